@@ -1,0 +1,232 @@
+"""``sag actor``: one PyBullet actor.
+
+Acts epsilon-greedily with the latest weights it has (fetched in the
+background, switched between steps), publishes each transition over Zenoh,
+pushes each frame pair to Redis, and keeps going through outages: transitions
+and frame pairs wait in a bounded buffer, and the actor slows down when it is
+full instead of dropping anything.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+from collections import deque
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from actors.config import ActorConfig
+from actors.policy import NetworkPolicy, epsilon, primitive_for
+from sag.bus import Bus
+from sag.cli_common import check_and_exit, resolve, role_parser
+from sag.config import Config
+from sag.metrics import Metrics, actor_port
+from sag.store import ConnectionErrors, FrameStream, StreamFull
+from sag.types import Stage, Transition
+from sag.variables import WeightsClient
+from sag.wire import Heartbeat, encode, transition_to_msg
+
+log = logging.getLogger("sag.actor")
+
+
+class ActorMetrics:
+    """The actor's Prometheus metrics."""
+
+    def __init__(self, m: Metrics) -> None:
+        self.m = m
+        self.transitions = m.counter("transitions_total", "Transitions published", ["primitive"])
+        self.frame_pairs = m.counter("frame_pairs_total", "Frame pairs pushed to Redis")
+        self.episodes = m.counter("episodes_total", "Episodes finished")
+        self.reward = m.counter("reward_total", "Sum of rewards", ["primitive"])
+        self.grasp_success = m.counter("grasp_success_total", "Successful grasps")
+        self.version = m.gauge("weight_version", "Weight version the actor acts with")
+        self.lag = m.gauge("weight_version_lag", "Latest announced version minus the version in use")
+        self.fetch_seconds = m.histogram("weights_fetch_seconds", "Time to fetch one weight version")
+        self.step_seconds = m.histogram("step_seconds", "Wall time of one primitive", ["part"])
+        self.buffered = m.gauge("buffered_items", "Items waiting for Zenoh or Redis", ["sink"])
+        self.outages = m.counter("outages_total", "Times a sink was unreachable", ["sink"])
+        self.epsilon = m.gauge("epsilon", "Exploration rate")
+        self.density = m.gauge("graph_density", "d(G) of the current state")
+
+
+class Actor:
+    """The actor loop: env + policy + publishing."""
+
+    def __init__(self, cfg: Config, bus: Bus, stream: FrameStream | None, metrics: ActorMetrics) -> None:
+        from actors.sim.env import SagEnv
+        from actors.sim.policies import HeuristicPolicy, RandomPolicy
+        from sag.qnet import SagQNet
+
+        self.cfg, self.acfg = cfg, cfg.actor
+        self.actor_id = self.acfg.actor_id or f"{socket.gethostname()}-{os.getpid()}"
+        seed = cfg.run.seed + 1000 * self.acfg.index + (os.getpid() if not self.acfg.actor_id else 0)
+        self.rng = np.random.default_rng(seed)
+        torch.manual_seed(seed)
+        self.env = SagEnv(cfg.env, seed=seed)
+        self.random, self.heuristic = RandomPolicy(), HeuristicPolicy()
+        self.net = SagQNet(cfg.net).to(self.acfg.device).eval()
+        self.policy = NetworkPolicy(self.net, self.acfg.device)
+        self.bus, self.stream, self.mx = bus, stream, metrics
+        self.publish = bus.publisher(bus.key("transitions", actor=self.actor_id))
+        self.heartbeat = bus.publisher(bus.key("heartbeat", role="actor", instance=self.actor_id), reliable=False)
+        self.weights = WeightsClient(bus, on_bad=metrics.m.bad_message,
+                                     on_fetch=lambda v, s, n: metrics.fetch_seconds.observe(s))
+        self.frames: deque[tuple[str, bytes]] = deque()
+        self.steps = 0
+        self.episode = 0
+
+    # ------------------------------------------------------------ weights and stage
+    def _maybe_switch_weights(self) -> None:
+        got = self.weights.poll()
+        if got is not None:
+            from sag.weights import arrays_to_state_dict
+
+            version, arrays = got
+            self.net.load_state_dict(arrays_to_state_dict(arrays))
+            self.mx.version.set(version)
+            log.info("acting with weight version %d", version)
+        self.mx.lag.set(max(0, self.weights.latest_announced - self.weights.version))
+
+    def stage(self) -> int:
+        return self.acfg.stage or self.weights.stage or int(Stage.SINGULATION)
+
+    def wait_for_first_weights(self) -> None:
+        if self.acfg.policy != "network":
+            return
+        deadline = time.monotonic() + self.acfg.weights_wait_s
+        while self.weights.version == 0 and time.monotonic() < deadline:
+            self._maybe_switch_weights()
+            time.sleep(0.1)
+
+    # ------------------------------------------------------------ acting
+    def choose(self, obs: object, stage: int, pushes: int) -> object:
+        prim = primitive_for(stage, obs.features.density, pushes, self.cfg.env.max_pushes)
+        if self.acfg.policy == "random":
+            return self.random.act(obs, Stage(stage), self.rng, primitive=prim)
+        if self.acfg.policy == "heuristic":
+            return self.heuristic.act(obs, Stage(stage), self.rng, primitive=prim)
+        eps = epsilon(self.acfg, self.steps)
+        self.mx.epsilon.set(eps)
+        if self.rng.random() < eps:
+            return self.random.act(obs, Stage(stage), self.rng, primitive=prim)
+        mask = obs.state.mask if self.acfg.q_filter == "mask_all" else obs.state.cluttered
+        t0 = time.perf_counter()
+        action = self.policy.act(obs.state.as_network_input(), prim, mask, self.acfg.q_filter)
+        self.mx.step_seconds.labels(part="forward").observe(time.perf_counter() - t0)
+        return action
+
+    def run(self, stop: threading.Event) -> None:
+        self.wait_for_first_weights()
+        last_hb = 0.0
+        while not stop.is_set() and (self.acfg.max_steps == 0 or self.steps < self.acfg.max_steps):
+            stage = self.stage()
+            obs = self.env.reset(Stage(stage))
+            pushes, done, step = 0, False, 0
+            while not done and not stop.is_set():
+                self._maybe_switch_weights()
+                action = self.choose(obs, stage, pushes)
+                t0 = time.perf_counter()
+                result = self.env.step(action)
+                self.mx.step_seconds.labels(part="env").observe(time.perf_counter() - t0)
+                pushes += action.primitive == "push"
+                done = result.done
+                self._emit(obs, action, result, stage, step)
+                obs = result.observation
+                step += 1
+                self.steps += 1
+                if time.monotonic() - last_hb > self.acfg.heartbeat_s:
+                    self._heartbeat()
+                    last_hb = time.monotonic()
+                if self.acfg.max_steps and self.steps >= self.acfg.max_steps:
+                    break
+            self.episode += 1
+            self.mx.episodes.inc()
+        self._flush_frames(final=True)
+
+    def _emit(self, obs: object, action: object, result: object, stage: int, step: int) -> None:
+        t = Transition(state=obs.state, action=action, reward=float(result.reward),
+                       next_state=result.observation.state, done=bool(result.done), stage=stage,
+                       weight_version=self.weights.version if self.acfg.policy == "network" else -1,
+                       actor_id=self.actor_id, episode=self.episode, step=step)
+        t0 = time.perf_counter()
+        blob = encode(transition_to_msg(t))
+        self.mx.step_seconds.labels(part="encode").observe(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        self.publish(blob)  # BLOCK congestion control: waits while the router or replay lags
+        self.mx.step_seconds.labels(part="publish").observe(time.perf_counter() - t0)
+        self.mx.transitions.labels(primitive=action.primitive).inc()
+        self.mx.reward.labels(primitive=action.primitive).inc(max(t.reward, 0.0))
+        self.mx.grasp_success.inc(int(bool(result.success)))
+        self.mx.density.set(result.observation.features.density)
+        if self.acfg.frame_pairs and self.stream is not None:
+            fp = result.frame_pair
+            fp.meta.update({"stage": stage, "weight_version": t.weight_version, "reward": t.reward})
+            self.frames.append((fp.frame_id, encode(fp, compress=True)))
+            self._flush_frames()
+
+    def _flush_frames(self, final: bool = False) -> None:
+        """Send buffered frame pairs; while Redis is away hold them, and wait when the buffer is full."""
+        while self.frames:
+            fid, blob = self.frames[0]
+            try:
+                self.stream.push(fid, blob, wait_s=5.0)
+                self.frames.popleft()
+                self.mx.frame_pairs.inc()
+            except (StreamFull, *ConnectionErrors) as exc:
+                self.mx.outages.labels(sink="redis").inc()
+                if len(self.frames) < self.acfg.outage_buffer and not final:
+                    log.warning("redis unavailable (%s); %d frame pairs buffered", exc, len(self.frames))
+                    break
+                log.warning("frame buffer full (%d): waiting for redis", len(self.frames))
+                time.sleep(1.0)
+                if final:
+                    return
+            finally:
+                self.mx.buffered.labels(sink="redis").set(len(self.frames))
+
+    def _heartbeat(self) -> None:
+        hb = Heartbeat(role="actor", instance=self.actor_id, time=time.time(),
+                       counters={"steps": float(self.steps), "version": float(self.weights.version)})
+        self.heartbeat(encode(hb))
+
+    def close(self) -> None:
+        self.weights.close()
+        self.env.close()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = role_parser("sag actor", "Run one PyBullet actor: act with the latest Q-network weights, publish "
+                    "transitions over Zenoh and frame pairs to Redis.")
+    p.add_argument("--policy", choices=["network", "random", "heuristic"], help="override actor.policy")
+    p.add_argument("--stage", type=int, choices=[0, 1, 2, 3], help="override actor.stage (0: follow the learner)")
+    p.add_argument("--max-steps", type=int, help="override actor.max_steps")
+    args = p.parse_args(argv)
+    extra = [f"actor.{k}={v}" for k, v in (("policy", args.policy), ("stage", args.stage),
+                                          ("max_steps", args.max_steps)) if v is not None]
+    cfg = resolve(args, extra)
+    check_and_exit(args, "actor")
+    torch.set_num_threads(cfg.actor.torch_threads)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    m = Metrics("actor", instance=cfg.actor.actor_id or str(cfg.actor.index))
+    if cfg.metrics.enabled:
+        m.serve(cfg.metrics.host, cfg.metrics.port or actor_port(cfg.actor.index))
+    bus = Bus(cfg.bus, cfg.run.run_id, "actor", cfg.actor.actor_id or f"{socket.gethostname()}-{os.getpid()}")
+    stream = FrameStream(cfg.redis, cfg.run.run_id) if cfg.actor.frame_pairs else None
+    actor = Actor(cfg, bus, stream, ActorMetrics(m))
+    log.info("actor %s: policy %s, segmenter %s, stage %s", actor.actor_id, cfg.actor.policy,
+             cfg.env.segmenter, cfg.actor.stage or "from learner")
+    try:
+        actor.run(stop)
+    finally:
+        m.set_down()
+        actor.close()
+        bus.close()
+    log.info("actor %s stopped after %d steps", actor.actor_id, actor.steps)
+    return 0

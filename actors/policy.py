@@ -1,0 +1,52 @@
+"""Acting with the Q-network: which primitive, and epsilon-greedy over its Q-maps."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from actors.config import ActorConfig
+from sag.types import GRASP, PUSH, Action, Stage
+
+
+def epsilon(cfg: ActorConfig, step: int) -> float:
+    """VPG's schedule: max(start * decay^step, min)."""
+    return max(cfg.epsilon_start * cfg.epsilon_decay ** step, cfg.epsilon_min)
+
+
+def primitive_for(stage: int, density: float, pushes: int, max_pushes: int) -> str:
+    """Stage I pushes, Stage II grasps; Stage III pushes until d(G) = 0 or ``max_pushes``, then grasps."""
+    if stage == Stage.SINGULATION:
+        return PUSH
+    if stage == Stage.GRASPING:
+        return GRASP
+    return PUSH if density > 0 and pushes < max_pushes else GRASP
+
+
+def filter_q(q: np.ndarray, mask: np.ndarray, mode: str) -> np.ndarray:
+    """Apply the paper's SaG-maskall / SaG-maskone Q filters (``q``: (k, H, W))."""
+    if mode == "none" or not mask.any():
+        return q
+    return np.where(mask[None] > 0, q, -np.inf)
+
+
+class NetworkPolicy:
+    """Greedy on the chosen head's Q-maps; the caller adds epsilon exploration."""
+
+    def __init__(self, net: torch.nn.Module, device: str) -> None:
+        self.net = net
+        self.device = device
+        self.last_q: np.ndarray | None = None
+
+    @torch.no_grad()
+    def q_maps(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(push_q, grasp_q), each (k, H, W), for one state tensor (6, H, W)."""
+        t = torch.from_numpy(x).unsqueeze(0).to(self.device)
+        push_q, grasp_q = self.net(t)
+        return push_q[0].float().cpu().numpy(), grasp_q[0].float().cpu().numpy()
+
+    def act(self, x: np.ndarray, primitive: str, filter_mask: np.ndarray, filter_mode: str) -> Action:
+        push_q, grasp_q = self.q_maps(x)
+        q = filter_q(push_q if primitive == PUSH else grasp_q, filter_mask, filter_mode)
+        self.last_q = q
+        r, row, col = np.unravel_index(int(np.argmax(q)), q.shape)
+        return Action(primitive, int(row), int(col), int(r))

@@ -1,0 +1,53 @@
+"""From a rendered frame to the state s_t, the clutter features and r_b."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from actors.sim.camera import Camera, Frame
+from actors.sim.config import WORKSPACE, EnvConfig
+from actors.sim.segmentation import finish_labels, make_segmenter
+from sag.clutter import border_occupancy, clutter_features, most_cluttered_mask
+from sag.types import ClutterFeatures, State
+
+
+class Observer:
+    """Projection + segmentation + features, timed into ``timings``."""
+
+    def __init__(self, cfg: EnvConfig, camera: Camera, timings: dict[str, float]):
+        self.cfg = cfg
+        self.camera = camera
+        self.timings = timings
+        self._segment = None  # built lazily: Mask R-CNN loads only when first needed
+
+    def _add(self, key: str, t0: float) -> float:
+        now = time.perf_counter()
+        self.timings[key] = self.timings.get(key, 0.0) + now - t0
+        return now
+
+    def observe(self, frame: Frame, object_ids: np.ndarray,
+                rng: np.random.Generator) -> tuple[State, ClutterFeatures, float]:
+        """Return (s_t with m_t of the most cluttered mask, features, r_b of that mask)."""
+        t0 = time.perf_counter()
+        proj = self.camera.project(frame.depth)
+        color = proj.gather(frame.rgb)
+        t0 = self._add("projection", t0)
+        if self._segment is None:
+            self._segment = make_segmenter(self.cfg)
+        raw = self._segment(frame, proj, object_ids, rng)
+        labels, centers = finish_labels(raw, self.cfg)
+        t0 = self._add("segmentation", t0)
+        feats = clutter_features(centers, self.cfg.cluster_threshold)
+        cluttered = most_cluttered_mask(labels, feats)
+        r_b = border_occupancy(cluttered, proj.height)
+        self._add("features", t0)
+        state = State(color=color, depth=proj.height, mask=(labels > 0).astype(np.uint8),
+                      cluttered=cluttered, labels=labels, centers=centers)
+        return state, feats, r_b
+
+    def world_to_heightmap(self, xy: np.ndarray) -> np.ndarray:
+        """World (x, y) in metres -> continuous heightmap (row, col)."""
+        (x0, _), (y0, _), _ = WORKSPACE
+        res = self.cfg.heightmap_resolution
+        return np.array([(xy[1] - y0) / res - 0.5, (xy[0] - x0) / res - 0.5])

@@ -1,0 +1,78 @@
+"""The paper's rewards (section 4.2): R_p for pushes, R_g for grasps.
+
+R_p's cases overlap; the paper gives no order. Precedence used here:
+
+1. -0.5 if d(G) increases (checked first: a push that re-clutters is penalised whatever
+   else improved);
+2. otherwise the highest applicable of 1.0 (d(G) decreases or |Sigma| increases),
+   0.5 (a_d or a_var increases), 0.25 (the push passes through a mask of h_t and the
+   number of masks does not decrease);
+3. otherwise 0.
+
+"Increases" means by more than a tolerance (:class:`RewardTolerances`), so that
+sub-pixel jitter of an untouched scene gives 0; d(G) is a ratio of integers and is
+compared exactly (to 1e-9).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sag.types import ClutterFeatures
+
+GRASP_SUCCESS_REWARD = 1.5
+
+
+@dataclass(frozen=True)
+class RewardTolerances:
+    """Smallest changes that count as an increase or decrease.
+
+    Attributes:
+        density: on d(G).
+        mean_dist: on a_d (m); one heightmap pixel.
+        var_dist: on a_var (m^2); one pixel squared.
+        cov_det_rel: on |Sigma|, relative to the value before.
+    """
+
+    density: float = 1e-9
+    mean_dist: float = 0.002
+    var_dist: float = 4e-6
+    cov_det_rel: float = 0.01
+
+
+def push_reward(before: ClutterFeatures, after: ClutterFeatures, passes_mask: bool,
+                tol: RewardTolerances = RewardTolerances()) -> tuple[float, str]:
+    """Return (R_p, case) with case in ``density-up``, ``density-down``, ``cov-up``,
+    ``dist-up``, ``through-mask``, ``none``."""
+    if after.density > before.density + tol.density:
+        return -0.5, "density-up"
+    if after.density < before.density - tol.density:
+        return 1.0, "density-down"
+    if after.cov_det > before.cov_det * (1.0 + tol.cov_det_rel) and after.cov_det > 0:
+        return 1.0, "cov-up"
+    if (after.mean_dist > before.mean_dist + tol.mean_dist
+            or after.var_dist > before.var_dist + tol.var_dist):
+        return 0.5, "dist-up"
+    if passes_mask and after.n >= before.n:
+        return 0.25, "through-mask"
+    return 0.0, "none"
+
+
+def grasp_reward(success: bool) -> float:
+    """R_g: 1.5 on success, else 0."""
+    return GRASP_SUCCESS_REWARD if success else 0.0
+
+
+def passes_mask(labels: np.ndarray, start_px: tuple[float, float],
+                end_px: tuple[float, float]) -> bool:
+    """Whether the straight segment (row, col) ``start_px`` -> ``end_px`` crosses h_t."""
+    s = np.asarray(start_px, dtype=np.float64)
+    e = np.asarray(end_px, dtype=np.float64)
+    n = int(np.ceil(np.linalg.norm(e - s))) + 1
+    t = np.linspace(0.0, 1.0, max(n, 2))[:, None]
+    pts = np.round(s + (e - s) * t).astype(int)
+    h, w = labels.shape
+    ok = (pts[:, 0] >= 0) & (pts[:, 0] < h) & (pts[:, 1] >= 0) & (pts[:, 1] < w)
+    pts = pts[ok]
+    return bool((labels[pts[:, 0], pts[:, 1]] > 0).any())

@@ -1,0 +1,123 @@
+"""Segmentation hypotheses h_t behind one interface, chosen by ``EnvConfig.segmenter``.
+
+A segmenter maps a rendered frame and its projection to heightmap instance labels
+(int16, 0 = none). :func:`finish_labels` then drops tiny hypotheses, relabels 1..n in
+the order of their ids (components: raster order; ground truth: object order) and
+computes the centres of their axis-aligned boxes.
+"""
+from __future__ import annotations
+
+from typing import Callable, Protocol
+
+import numpy as np
+from scipy import ndimage
+
+from actors.sim.camera import Frame, Projection
+from actors.sim.config import EnvConfig
+
+_EIGHT = np.ones((3, 3), bool)
+
+
+class Segmenter(Protocol):
+    """``segment(frame, projection, object_ids, rng) -> (S, S) int labels``."""
+
+    def __call__(self, frame: Frame, proj: Projection, object_ids: np.ndarray,
+                 rng: np.random.Generator) -> np.ndarray: ...
+
+
+def components(cfg: EnvConfig) -> Segmenter:
+    """Connected components (8-connected) of the heightmap above ``component_height``."""
+    def segment(frame, proj, object_ids, rng):
+        labels, _ = ndimage.label(proj.height > cfg.component_height, structure=_EIGHT)
+        return labels
+    return segment
+
+
+def _split(labels: np.ndarray, lab: int, new: int) -> None:
+    """Split mask ``lab`` in two along its principal axis (in place); one half -> ``new``."""
+    rr, cc = np.nonzero(labels == lab)
+    if len(rr) < 2:
+        return
+    pts = np.stack([rr, cc], 1).astype(np.float64)
+    pts -= pts.mean(0)
+    _, vecs = np.linalg.eigh(pts.T @ pts)
+    side = pts @ vecs[:, -1] > 0
+    labels[rr[side], cc[side]] = new
+
+
+def corrupt(labels: np.ndarray, cfg: EnvConfig, rng: np.random.Generator) -> np.ndarray:
+    """Corrupt ground-truth labels: merge touching neighbours, split, drop (in that order)."""
+    out = labels.copy()
+    if cfg.merge_prob > 0:
+        ids = [int(v) for v in np.unique(out) if v > 0]
+        for lab in ids:
+            grown = ndimage.binary_dilation(out == lab, structure=_EIGHT, iterations=2)
+            touching = sorted(int(v) for v in np.unique(out[grown]) if v > 0 and v != lab)
+            if touching and rng.random() < cfg.merge_prob:
+                out[out == touching[0]] = lab
+    nxt = int(out.max()) + 1
+    for lab in [int(v) for v in np.unique(out) if v > 0]:
+        if cfg.split_prob > 0 and rng.random() < cfg.split_prob:
+            _split(out, lab, nxt)
+            nxt += 1
+        if cfg.drop_prob > 0 and rng.random() < cfg.drop_prob:
+            out[out == lab] = 0
+    return out
+
+
+def ground_truth(cfg: EnvConfig) -> Segmenter:
+    """The simulator segmentation buffer projected into the heightmap, then corrupted."""
+    def segment(frame, proj, object_ids, rng):
+        seg = proj.gather(frame.seg, fill=-1)
+        labels = np.zeros(seg.shape, np.int32)
+        for i, body in enumerate(np.asarray(object_ids).tolist()):
+            labels[seg == body] = i + 1
+        return corrupt(labels, cfg, rng)
+    return segment
+
+
+def maskrcnn(cfg: EnvConfig) -> Segmenter:
+    """A Mask R-CNN checkpoint; ``labeler.maskrcnn.load_segmenter`` is imported lazily.
+
+    The predictor returns ``(n, H, W)`` bool camera-space masks; later masks overwrite
+    earlier ones where they overlap, then the label image is projected.
+    """
+    from labeler.maskrcnn import load_segmenter  # lazy: torch only when asked for
+
+    predict: Callable[[np.ndarray], np.ndarray] = load_segmenter(cfg.segmenter_checkpoint)
+
+    def segment(frame, proj, object_ids, rng):
+        masks = np.asarray(predict(frame.rgb), dtype=bool)
+        cam = np.zeros(frame.rgb.shape[:2], np.int32)
+        for i, m in enumerate(masks):
+            cam[m] = i + 1
+        return proj.gather(cam, fill=0)
+    return segment
+
+
+def make_segmenter(cfg: EnvConfig) -> Segmenter:
+    """Build the segmenter named by ``cfg.segmenter``."""
+    return {"components": components, "ground-truth": ground_truth,
+            "maskrcnn": maskrcnn}[cfg.segmenter](cfg)
+
+
+def finish_labels(labels: np.ndarray, cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Drop hypotheses under ``min_mask_pixels``, relabel 1..n, return (labels, centres).
+
+    Centres are the middles of the axis-aligned boxes in metres, in the heightmap frame
+    (origin at the workspace's (x_min, y_min) corner; x along columns, y along rows).
+    """
+    lab = np.asarray(labels)
+    ids, counts = np.unique(lab[lab > 0], return_counts=True)
+    keep = ids[counts >= cfg.min_mask_pixels]
+    lut = np.zeros(int(lab.max()) + 1 if lab.size else 1, np.int16)
+    lut[keep] = np.arange(1, len(keep) + 1, dtype=np.int16)
+    out = lut[np.clip(lab, 0, None)]
+    res = cfg.heightmap_resolution
+    centers = np.zeros((len(keep), 2), np.float32)
+    for i, sl in enumerate(ndimage.find_objects(out)):
+        if sl is None:
+            continue
+        rows, cols = sl
+        centers[i] = [(cols.start + cols.stop) / 2 * res, (rows.start + rows.stop) / 2 * res]
+    return out.astype(np.int16), centers

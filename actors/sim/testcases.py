@@ -1,0 +1,134 @@
+"""Test cases: deterministic scenes stored as JSON lines (no pickle).
+
+A file holds one test case per line::
+
+    {"name": "singulation-6-0000", "seed": 0, "layout": "packed",
+     "object_set": "toy-blocks",
+     "objects": [{"kind": "cube", "size": [..3], "color": [..3],
+                  "position": [..3], "orientation": [x, y, z, w]}, ...]}
+
+Poses are those *after settling*, so a loaded scene starts at rest. :func:`generate`
+builds a scene with :class:`~actors.sim.env.SagEnv` and records it; the same arguments
+give the same scene. Committed sets (``actors/testcases/``, :data:`DEFAULT_SETS`):
+200 singulation trials with 6 toy blocks packed together, and 20 segmentation scenes for
+each of toy blocks 10 (random drop) / 18 (pile) and novel test-split objects 8 / 15.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from actors.sim.config import EnvConfig
+from actors.sim.objects import ObjectSpec
+
+TESTCASE_DIR = Path(__file__).resolve().parent.parent / "testcases"
+DIGITS = 7  #: decimals kept in the files (well under the 1e-6 reproducibility check)
+#: name -> (layout, number of objects, object set, number of scenes, first seed)
+DEFAULT_SETS = {
+    "singulation-6": ("packed", 6, "toy-blocks", 200, 0),
+    "segmentation-toy-10": ("random", 10, "toy-blocks", 20, 10_000),
+    "segmentation-toy-18": ("pile", 18, "toy-blocks", 20, 20_000),
+    "segmentation-novel-8": ("random", 8, "novel", 20, 30_000),
+    "segmentation-novel-15": ("pile", 15, "novel", 20, 40_000),
+}
+
+
+@dataclass
+class TestCase:
+    """One scene.
+
+    Attributes:
+        name: identifier, e.g. ``singulation-6-0007``.
+        seed: the seed :func:`generate` used (-1 if hand-made).
+        layout: the layout it was generated with.
+        object_set: ``toy-blocks`` or ``novel``.
+        objects: the objects with their settled poses.
+    """
+
+    __test__ = False  # not a pytest class
+
+    name: str
+    seed: int = -1
+    layout: str = ""
+    object_set: str = "toy-blocks"
+    objects: list[ObjectSpec] = field(default_factory=list)
+
+    def specs(self) -> list[ObjectSpec]:
+        """Copies of the object specs (spawning never mutates the test case)."""
+        return [ObjectSpec(**asdict(o)) for o in self.objects]
+
+    def to_json(self) -> str:
+        """One JSON line."""
+        d = asdict(self)
+        for o in d["objects"]:
+            for k in ("size", "color", "position", "orientation"):
+                o[k] = [round(float(v), DIGITS) for v in o[k]]
+        return json.dumps(d, separators=(",", ":"))
+
+    @classmethod
+    def from_json(cls, line: str) -> "TestCase":
+        """Parse one JSON line."""
+        d = json.loads(line)
+        objs = [ObjectSpec(o["kind"], tuple(o["size"]), tuple(o["color"]),
+                           tuple(o["position"]), tuple(o["orientation"]))
+                for o in d.pop("objects")]
+        return cls(objects=objs, **d)
+
+    def save(self, path: str | Path) -> None:
+        """Write this test case alone as a one-line file."""
+        save_testcases(path, [self])
+
+    @classmethod
+    def load(cls, path: str | Path, index: int = 0) -> "TestCase":
+        """Read the ``index``-th test case of a file."""
+        return load_testcases(path)[index]
+
+
+def save_testcases(path: str | Path, cases: list[TestCase]) -> None:
+    """Write test cases, one JSON line each."""
+    Path(path).write_text("".join(c.to_json() + "\n" for c in cases))
+
+
+def load_testcases(path: str | Path) -> list[TestCase]:
+    """Read every test case of a JSON-lines file."""
+    lines = Path(path).read_text().splitlines()
+    return [TestCase.from_json(s) for s in lines if s.strip()]
+
+
+def generate(kind: str, n: int, seed: int, object_set: str = "toy-blocks",
+             name: str = "") -> TestCase:
+    """Build and settle a ``kind`` layout of ``n`` objects with ``seed``; record it.
+
+    Novel objects come from the test split (ids 800-999).
+    """
+    from actors.sim.env import SagEnv  # the env imports this module
+    from sag.types import Stage
+
+    cfg = EnvConfig(object_set=object_set, novel_split="test", num_objects=n, layout=kind)
+    env = SagEnv(cfg, seed)
+    try:
+        env.reset(Stage.SINGULATION, render=False)
+        objs = env.object_specs()
+    finally:
+        env.close()
+    return TestCase(name or f"{kind}-{n}-{seed}", seed, kind, object_set, objs)
+
+
+def generate_set(name: str) -> list[TestCase]:
+    """Generate one of :data:`DEFAULT_SETS`."""
+    layout, n, object_set, count, seed0 = DEFAULT_SETS[name]
+    return [generate(layout, n, seed0 + i, object_set, f"{name}-{i:04d}")
+            for i in range(count)]
+
+
+def write_default_sets(folder: str | Path = TESTCASE_DIR,
+                       names: tuple[str, ...] = tuple(DEFAULT_SETS)) -> list[Path]:
+    """(Re)generate the committed sets into ``folder``; returns the files written."""
+    out = []
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    for name in names:
+        path = Path(folder) / f"{name}.jsonl"
+        save_testcases(path, generate_set(name))
+        out.append(path)
+    return out

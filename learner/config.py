@@ -1,0 +1,88 @@
+"""The learner's training hyper-parameters."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+OPTIMIZERS = ("sgd", "adam")
+DEVICES = ("cpu", "cuda")
+STAGE2_TRUNK = ("train", "freeze")
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """How the Q-network is trained (defaults: VPG's where the paper is silent).
+
+    Attributes:
+        stage: training stage 1 (PushNet only), 2 (GraspNet only, PushNet frozen) or
+            3 (both), paper section 4.2.
+        gamma: discount of the future term; 0.5 as in VPG.
+        huber_delta: the smooth-L1 (Huber) threshold; 1.0 as in VPG.
+        target_sync_steps: copy the online network into the target network every this
+            many train steps; 0 = no target network, the online network (in eval mode,
+            no gradient) gives the targets, as in VPG.
+        double_dqn: pick argmax_a Q(s', a) with the online network and take its value
+            from the target network.
+        optimizer: ``"sgd"`` (VPG) or ``"adam"``.
+        lr: learning rate; 1e-4 as in VPG.
+        momentum: SGD momentum (0.9, VPG); Adam's beta1 when ``optimizer == "adam"``.
+        weight_decay: L2 weight decay; 2e-5 as in VPG.
+        batch_size: transitions per train step the learner asks the replay for.
+        grasp_opposite_rotation: a grasp is symmetric, so also back-propagate it at
+            rotation ``r + k/2`` (VPG).
+        grad_clip_norm: clip the gradient's global L2 norm to this; 0 = no clipping.
+        stage2_trunk: in stage 2, ``"train"`` the shared extractor and trunk with the
+            GraspNet head, or ``"freeze"`` them so PushNet's Q-maps stay exactly as
+            stage 1 left them.  PushNet's head is frozen in stage 2 either way.
+        device: ``"cpu"`` or ``"cuda"``.
+        seed: seed of torch's generators for the network's initialisation.
+        checkpoint_every_steps: the learner saves a checkpoint every this many steps
+            (0 = never).
+        keep_checkpoints: how many of the latest checkpoints to keep on disk.
+    """
+
+    stage: int = 1
+    gamma: float = 0.5
+    huber_delta: float = 1.0
+    target_sync_steps: int = 100
+    double_dqn: bool = False
+    optimizer: str = "sgd"
+    lr: float = 1e-4
+    momentum: float = 0.9
+    weight_decay: float = 2e-5
+    batch_size: int = 4
+    grasp_opposite_rotation: bool = True
+    grad_clip_norm: float = 0.0
+    stage2_trunk: str = "train"
+    device: str = "cpu"
+    seed: int = 0
+    checkpoint_every_steps: int = 500
+    keep_checkpoints: int = 3
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.stage in (1, 2, 3), f"stage must be 1, 2 or 3, got {self.stage!r}"),
+            (0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1), got {self.gamma}"),
+            (self.huber_delta > 0, f"huber_delta must be > 0, got {self.huber_delta}"),
+            (self.target_sync_steps >= 0,
+             f"target_sync_steps must be >= 0, got {self.target_sync_steps}"),
+            (not (self.double_dqn and self.target_sync_steps == 0),
+             "double_dqn needs a target network: set target_sync_steps > 0"),
+            (self.optimizer in OPTIMIZERS,
+             f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}"),
+            (self.lr > 0, f"lr must be > 0, got {self.lr}"),
+            (0.0 <= self.momentum < 1.0, f"momentum must be in [0, 1), got {self.momentum}"),
+            (self.weight_decay >= 0, f"weight_decay must be >= 0, got {self.weight_decay}"),
+            (self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}"),
+            (self.grad_clip_norm >= 0, f"grad_clip_norm must be >= 0, got {self.grad_clip_norm}"),
+            (self.stage2_trunk in STAGE2_TRUNK,
+             f"stage2_trunk must be one of {STAGE2_TRUNK}, got {self.stage2_trunk!r}"),
+            (self.device.split(":")[0] in DEVICES,
+             f"device must be 'cpu' or 'cuda[:n]', got {self.device!r}"),
+            (self.checkpoint_every_steps >= 0,
+             f"checkpoint_every_steps must be >= 0, got {self.checkpoint_every_steps}"),
+            (self.keep_checkpoints >= 1,
+             f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"LearnerConfig.{message}")

@@ -1,0 +1,182 @@
+"""The SaG Q-learning loss: Huber at the executed pixel and orientation only.
+
+For a batch of transitions (s, a, r, s', done) with a = (primitive, row, col, rotation):
+
+* target ``y = r + gamma * max_a' Q_target(s', a')`` (``y = r`` when done), the max taken
+  over every pixel and orientation of the heads the stage uses: PushNet in stage 1,
+  GraspNet in stage 2, both in stage 3.  With double DQN the argmax comes from the
+  online network and the value from the target network;
+* prediction ``Q(s, a)``: the executed primitive's Q-map at (rotation, row, col); every
+  other pixel has weight 0.  A grasp also counts at rotation ``r + k/2`` (VPG);
+* loss: the mean over the batch of ``w_i * huber(Q_i - y_i)`` with the replay's
+  importance weights ``w_i``; ``|y_i - Q_i|`` (executed orientation) are the new priorities.
+"""
+from __future__ import annotations
+
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Iterator
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from learner.config import LearnerConfig
+
+PUSH_ID, GRASP_ID = 0, 1
+STAGE_PRIMITIVES = {1: (PUSH_ID,), 2: (GRASP_ID,), 3: (PUSH_ID, GRASP_ID)}
+_NAMES = {PUSH_ID: "push", GRASP_ID: "grasp"}
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A batch of transitions as tensors on one device.
+
+    Attributes:
+        states, next_states: ``(B, 6, H, W)`` float32 (State.as_network_input).
+        primitive: ``(B,)`` long, 0 = push, 1 = grasp.
+        row, col, rotation: ``(B,)`` long, the executed pixel and orientation.
+        rewards: ``(B,)`` float32.
+        dones: ``(B,)`` float32 in {0, 1}.
+        weights: ``(B,)`` float32 importance weights from the replay.
+    """
+
+    states: Tensor
+    next_states: Tensor
+    primitive: Tensor
+    row: Tensor
+    col: Tensor
+    rotation: Tensor
+    rewards: Tensor
+    dones: Tensor
+    weights: Tensor
+
+
+@dataclass(frozen=True)
+class Rows:
+    """The (sample, orientation) pairs the loss reads: one per sample, plus the opposite
+    orientation of each grasp when enabled.
+
+    Attributes:
+        sample: ``(N,)`` long, index of the sample in the batch.
+        rotation: ``(N,)`` long, the orientation of this row.
+        primary: ``(N,)`` bool, True for the executed orientation.
+    """
+
+    sample: Tensor
+    rotation: Tensor
+    primary: Tensor
+
+
+@dataclass
+class LossOutput:
+    """Result of :func:`dqn_loss`.
+
+    Attributes:
+        loss: scalar, differentiable.
+        td_abs: ``(B,)`` |y - Q(s, a)| at the executed orientation (new priorities).
+        q_pred: ``(B,)`` Q(s, a), detached.
+        targets: ``(B,)`` y, detached.
+        push_maps, grasp_maps: the ``(N, 1, H, W)`` Q-maps of the rows (in the graph).
+        rows: which sample and orientation each map row is.
+    """
+
+    loss: Tensor
+    td_abs: Tensor
+    q_pred: Tensor
+    targets: Tensor
+    push_maps: Tensor
+    grasp_maps: Tensor
+    rows: Rows
+
+
+@contextmanager
+def eval_mode(net: nn.Module) -> Iterator[nn.Module]:
+    """Put ``net`` in eval mode (BatchNorm running statistics) and restore it after."""
+    was_training = net.training
+    net.eval()
+    try:
+        yield net
+    finally:
+        net.train(was_training)
+
+
+def check_primitives(primitive: Tensor, stage: int) -> None:
+    """Refuse actions whose primitive the stage does not train."""
+    allowed = STAGE_PRIMITIVES[stage]
+    bad = [i for i, p in enumerate(primitive.tolist()) if p not in allowed]
+    if bad:
+        names = [_NAMES.get(p, str(p)) for p in allowed]
+        raise ValueError(f"stage {stage} trains only {names} transitions; batch indices {bad} "
+                         f"hold other primitives")
+
+
+@torch.no_grad()
+def td_targets(target_net: nn.Module, batch: Batch, stage: int, gamma: float,
+               online_net: nn.Module | None = None) -> Tensor:
+    """``y = r + gamma * (1 - done) * max Q_target(s')`` over the stage's heads.
+
+    With ``online_net`` given (double DQN) the argmax is the online network's.
+    """
+    def flat_q(net: nn.Module) -> Tensor:
+        with eval_mode(net):
+            push, grasp = net(batch.next_states)
+        maps = [m for m, pid in ((push, PUSH_ID), (grasp, GRASP_ID)) if pid in STAGE_PRIMITIVES[stage]]
+        return torch.cat(maps, dim=1).flatten(1)
+
+    q_target = flat_q(target_net)
+    if online_net is None:
+        future = q_target.max(dim=1).values
+    else:
+        best = flat_q(online_net).argmax(dim=1, keepdim=True)
+        future = q_target.gather(1, best).squeeze(1)
+    return batch.rewards + gamma * (1.0 - batch.dones) * future
+
+
+def expand_rows(batch: Batch, num_rotations: int, opposite: bool) -> Rows:
+    """One row per sample, then one per grasp at ``rotation + k/2`` if ``opposite``."""
+    b = batch.primitive.shape[0]
+    sample = torch.arange(b, device=batch.primitive.device)
+    rotation = batch.rotation % num_rotations
+    primary = torch.ones(b, dtype=torch.bool, device=sample.device)
+    if opposite and num_rotations % 2 == 0:
+        grasps = torch.nonzero(batch.primitive == GRASP_ID).flatten()
+        sample = torch.cat([sample, grasps])
+        rotation = torch.cat([rotation, (rotation[grasps] + num_rotations // 2) % num_rotations])
+        primary = torch.cat([primary, torch.zeros_like(grasps, dtype=torch.bool)])
+    return Rows(sample, rotation, primary)
+
+
+def pixel_q(push_q: Tensor, grasp_q: Tensor, map_index: Tensor, channel: Tensor, row: Tensor,
+            col: Tensor, is_grasp: Tensor) -> Tensor:
+    """Q of each row read at ``[map_index, channel, row, col]`` of its primitive's map."""
+    q_push = push_q[map_index, channel, row, col]
+    q_grasp = grasp_q[map_index, channel, row, col]
+    return torch.where(is_grasp, q_grasp, q_push)
+
+
+def weighted_huber(pred: Tensor, target: Tensor, weights: Tensor, delta: float,
+                   batch_size: int) -> Tensor:
+    """``sum_i w_i huber(pred_i - target_i) / batch_size``."""
+    per_row = F.huber_loss(pred, target, reduction="none", delta=delta)
+    return (weights * per_row).sum() / batch_size
+
+
+def dqn_loss(net: nn.Module, target_net: nn.Module, batch: Batch, cfg: LearnerConfig,
+             stage: int) -> LossOutput:
+    """Forward the executed orientations, compute targets and the weighted Huber loss."""
+    check_primitives(batch.primitive, stage)
+    k = net.cfg.num_rotations
+    online = net if cfg.double_dqn else None
+    targets = td_targets(target_net, batch, stage, cfg.gamma, online_net=online)
+    rows = expand_rows(batch, k, cfg.grasp_opposite_rotation)
+    s = rows.sample
+    push_maps, grasp_maps = net(batch.states.index_select(0, s), rows.rotation)
+    zeros = torch.zeros_like(s)
+    pred = pixel_q(push_maps, grasp_maps, torch.arange(len(s), device=s.device), zeros,
+                   batch.row[s], batch.col[s], batch.primitive[s] == GRASP_ID)
+    loss = weighted_huber(pred, targets[s], batch.weights[s], cfg.huber_delta,
+                          batch.primitive.shape[0])
+    q_pred = pred[rows.primary].detach()
+    return LossOutput(loss=loss, td_abs=(targets - q_pred).abs(), q_pred=q_pred,
+                      targets=targets, push_maps=push_maps, grasp_maps=grasp_maps, rows=rows)

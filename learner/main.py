@@ -1,0 +1,237 @@
+"""``sag learner``: train the Q-network on replayed batches and broadcast its weights.
+
+Keeps I/O out of the inner loop (Acme): a prefetch thread asks replay for
+batches and decodes them ahead of time, a second thread sends the new
+priorities, and the :class:`~sag.variables.WeightsServer` answers the actors'
+weight fetches from its own threads.  The loop itself only trains.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from learner import checkpoint as ckpt
+from learner.trainer import Trainer, collate
+from replay.client import NotReadyError, ReplayClient
+from sag.bus import Bus, BusError
+from sag.cli_common import check_and_exit, resolve, role_parser
+from sag.config import Config
+from sag.metrics import Metrics
+from sag.types import GRASP, PUSH, Stage
+from sag.variables import WeightsServer
+from sag.weights import state_dict_to_arrays
+from sag.wire import WireError
+
+log = logging.getLogger("sag.learner")
+
+
+class LearnerMetrics:
+    def __init__(self, m: Metrics) -> None:
+        self.m = m
+        self.steps = m.counter("steps_total", "Gradient steps taken")
+        self.loss = m.gauge("loss", "Loss of the last step")
+        self.td = m.histogram("td_error", "|TD error| of trained samples",
+                              buckets=(0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0))
+        self.q_mean = m.gauge("q_mean", "Mean Q(s,a) at executed actions of the last batch")
+        self.q_max = m.gauge("q_max", "Max Q(s,a) at executed actions of the last batch")
+        self.steps_per_s = m.gauge("steps_per_second", "Gradient steps per second (last 10 s)")
+        self.wait = m.histogram("batch_wait_seconds", "Time the loop waited for a prefetched batch")
+        self.step_seconds = m.histogram("step_seconds", "Time of one gradient step")
+        self.version = m.gauge("weight_version", "Latest weight version published")
+        self.broadcast_bytes = m.counter("broadcast_bytes_total", "Bytes of weights published")
+        self.broadcast_seconds = m.histogram("broadcast_seconds", "Time to serialise and announce a version")
+        self.not_ready = m.counter("not_ready_total", "Sample requests replay answered 'not ready'")
+        self.stage = m.gauge("stage", "Training stage")
+        self.checkpoints = m.counter("checkpoints_total", "Checkpoints written")
+
+
+def tables_for(stage: int) -> list[str]:
+    """Stage I trains on pushes, II on grasps, III on both (alternating batches)."""
+    return {Stage.SINGULATION: [PUSH], Stage.GRASPING: [GRASP]}.get(Stage(stage), [PUSH, GRASP])
+
+
+class Prefetcher:
+    """Fetch and collate batches ahead of the training loop."""
+
+    def __init__(self, client: ReplayClient, trainer: Trainer, batch_size: int, depth: int,
+                 mx: LearnerMetrics) -> None:
+        self.client, self.trainer, self.n, self.mx = client, trainer, batch_size, mx
+        self.q: queue.Queue = queue.Queue(maxsize=max(1, depth))
+        self.stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="prefetch", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        turn = 0
+        while not self.stop.is_set():
+            tables = tables_for(self.trainer.stage)
+            table = tables[turn % len(tables)]
+            turn += 1
+            try:
+                samples = self.client.sample(table, self.n, timeout=1.0)
+            except NotReadyError:
+                self.mx.not_ready.inc()
+                continue
+            except (BusError, WireError) as exc:
+                log.debug("sample failed: %s", exc)
+                time.sleep(0.5)
+                continue
+            good, keys, weights = [], [], []
+            for s in samples:
+                try:
+                    good.append(s.transition())
+                    keys.append(s.info.key)
+                    weights.append(s.info.weight)
+                except WireError as exc:
+                    self.mx.m.bad_message(exc.reason)
+            if good:
+                batch = collate(good, self.trainer.device, weights=weights)
+                while not self.stop.is_set():
+                    try:
+                        self.q.put((table, np.array(keys, dtype=np.int64), batch), timeout=0.5)
+                        break
+                    except queue.Full:
+                        continue
+
+    def get(self, timeout: float) -> tuple | None:
+        try:
+            return self.q.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+
+class Learner:
+    def __init__(self, cfg: Config, bus: Bus, mx: LearnerMetrics, resume_from: str = "") -> None:
+        self.cfg, self.bus, self.mx = cfg, bus, mx
+        self.trainer = Trainer(cfg.net, cfg.learner)
+        self.ckpt_dir = Path(cfg.learner.checkpoint_dir or cfg.run.run_dir / "checkpoints")
+        self._resume(resume_from)
+        self.client = ReplayClient(bus)
+        self.weights = WeightsServer(bus, on_bad=mx.m.bad_message)
+        self._prio_q: queue.Queue = queue.Queue(maxsize=64)
+        threading.Thread(target=self._send_priorities, name="priorities", daemon=True).start()
+
+    def _resume(self, resume_from: str) -> None:
+        if resume_from:
+            state = ckpt.load(resume_from)
+            want = self.cfg.learner.stage
+            if int(state["stage"]) != want:
+                # a new stage continues from the previous one's network, with a fresh optimiser
+                self.trainer.net.load_state_dict(state["model"])
+                self.trainer.sync_target()
+                self.trainer.set_stage(want)
+                self.trainer.step = int(state["step"])
+                log.info("stage %d starts from %s (stage %s, step %d)", want, resume_from, state["stage"],
+                         self.trainer.step)
+                return
+            self.trainer.load_state_dict(state)
+            log.info("resumed from %s at step %d", resume_from, self.trainer.step)
+            return
+        found = ckpt.load_latest(self.ckpt_dir) if self.ckpt_dir.exists() else None
+        if found and found[0] is not None:
+            state, path = found[0], found[1]
+            self.trainer.load_state_dict(state)
+            log.info("resumed from %s at step %d (stage %d)", path, self.trainer.step, self.trainer.stage)
+
+    def _send_priorities(self) -> None:
+        while True:
+            table, keys, td = self._prio_q.get()
+            try:
+                self.client.update_priorities(table, keys, td)
+            except Exception as exc:  # never let the updater die
+                log.warning("priority update failed: %s", exc)
+
+    def publish_weights(self) -> None:
+        t0 = time.perf_counter()
+        arrays = state_dict_to_arrays(self.trainer.net)
+        ann = self.weights.publish(arrays, stage=int(self.trainer.stage), learner_step=self.trainer.step)
+        self.mx.broadcast_seconds.observe(time.perf_counter() - t0)
+        self.mx.broadcast_bytes.inc(ann.nbytes)
+        self.mx.version.set(ann.version)
+
+    def save(self) -> None:
+        self.trainer.extra = {"weight_version": self.weights.version}
+        ckpt.save_step(self.ckpt_dir, self.trainer.state_dict(), keep_last=self.cfg.learner.keep_checkpoints)
+        self.mx.checkpoints.inc()
+
+    def run(self, stop: threading.Event) -> None:
+        lc = self.cfg.learner
+        self.mx.stage.set(self.trainer.stage)
+        self.publish_weights()
+        pre = Prefetcher(self.client, self.trainer, lc.batch_size, lc.prefetch_batches, self.mx)
+        window, t_window = 0, time.monotonic()
+        try:
+            while not stop.is_set() and (lc.max_steps == 0 or self.trainer.step < lc.max_steps):
+                t0 = time.perf_counter()
+                item = pre.get(timeout=0.5)
+                self.mx.wait.observe(time.perf_counter() - t0)
+                if item is None:
+                    continue
+                table, keys, batch = item
+                t1 = time.perf_counter()
+                stats = self.trainer.train_batch(batch)
+                self.mx.step_seconds.observe(time.perf_counter() - t1)
+                self._prio_q.put((table, keys, stats.td_errors))
+                self._record(stats)
+                window += 1
+                if time.monotonic() - t_window > 10:
+                    self.mx.steps_per_s.set(window / (time.monotonic() - t_window))
+                    window, t_window = 0, time.monotonic()
+                if self.trainer.step % lc.weights_every_steps == 0:
+                    self.publish_weights()
+                if lc.checkpoint_every_steps and self.trainer.step % lc.checkpoint_every_steps == 0:
+                    self.save()
+        finally:
+            pre.stop.set()
+            self.save()
+
+    def _record(self, stats: object) -> None:
+        self.mx.steps.inc()
+        self.mx.loss.set(stats.loss)
+        self.mx.q_mean.set(stats.q_mean)
+        self.mx.q_max.set(stats.q_max)
+        for v in stats.td_errors[:64]:
+            self.mx.td.observe(float(v))
+        if self.trainer.step % 50 == 0:
+            log.info("step %d stage %d loss %.4f q_mean %.3f", stats.step, stats.stage, stats.loss, stats.q_mean)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = role_parser("sag learner", "Train the SaG Q-network (PushNet, GraspNet) on batches from replay and "
+                    "broadcast each new weight version to the actors.")
+    p.add_argument("--stage", type=int, choices=[1, 2, 3], help="override learner.stage")
+    p.add_argument("--from", dest="resume_from", default="",
+                   help="start from this checkpoint (e.g. runs/<id>/checkpoints/learner-00001000.pt)")
+    p.add_argument("--max-steps", type=int, help="override learner.max_steps")
+    p.add_argument("--device", help="override learner.device (cpu or cuda)")
+    args = p.parse_args(argv)
+    extra = [f"learner.{k}={v}" for k, v in (("stage", args.stage), ("max_steps", args.max_steps),
+                                            ("device", args.device)) if v is not None]
+    cfg = resolve(args, extra)
+    check_and_exit(args, "learner")
+    torch.set_num_threads(cfg.learner.torch_threads)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    m = Metrics("learner")
+    if cfg.metrics.enabled:
+        m.serve(cfg.metrics.host, cfg.metrics.port)
+    bus = Bus(cfg.bus, cfg.run.run_id, "learner")
+    learner = Learner(cfg, bus, LearnerMetrics(m), args.resume_from)
+    log.info("learner: stage %d, trunk %s, device %s, batch %d", learner.trainer.stage, cfg.net.trunk,
+             cfg.learner.device, cfg.learner.batch_size)
+    try:
+        learner.run(stop)
+    finally:
+        m.set_down()
+        bus.close()
+    log.info("learner stopped at step %d", learner.trainer.step)
+    return 0

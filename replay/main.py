@@ -1,0 +1,41 @@
+"""``sag replay``: the prioritized replay service."""
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+from typing import Sequence
+
+from replay.server import ReplayMetrics, ReplayServer
+from sag.bus import Bus
+from sag.cli_common import check_and_exit, resolve, role_parser
+from sag.metrics import Metrics
+
+log = logging.getLogger("sag.replay")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = role_parser("sag replay", "Run the prioritized replay service: store transitions from every actor, "
+                    "answer sample requests, apply priority updates, checkpoint and restore.")
+    p.add_argument("--checkpoint-dir", help="override replay.checkpoint_dir (default runs/<run_id>/replay)")
+    args = p.parse_args(argv)
+    cfg = resolve(args, [f"replay.checkpoint_dir={args.checkpoint_dir}"] if args.checkpoint_dir else [])
+    check_and_exit(args, "replay")
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    m = Metrics("replay")
+    if cfg.metrics.enabled:
+        m.serve(cfg.metrics.host, cfg.metrics.port)
+    ckpt_dir = cfg.replay.checkpoint_dir or str(cfg.run.run_dir / "replay")
+    bus = Bus(cfg.bus, cfg.run.run_id, "replay")
+    server = ReplayServer(cfg.replay, bus, ReplayMetrics(m), ckpt_dir)
+    log.info("replay serving tables %s; checkpoints in %s", list(server.tables), ckpt_dir)
+    stop.wait()
+    log.info("stopping: writing a final checkpoint")
+    server.stop()
+    path = server.checkpoint()
+    log.info("checkpoint written to %s", path)
+    m.set_down()
+    bus.close()
+    return 0

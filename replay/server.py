@@ -1,0 +1,188 @@
+"""The replay service on the bus: inserts, sampling, priority updates, checkpoints.
+
+* ``transitions/**`` subscription: each :class:`~sag.wire.TransitionMsg` is
+  validated (types and values; its heightmaps stay compressed) and inserted
+  into the table of its primitive.  An insert that the rate limiter holds back
+  blocks the subscriber thread; Zenoh's bounded FIFO then fills and BLOCK
+  congestion control slows the actors down: backpressure, not memory growth.
+* ``replay/sample/<table>`` queryable: a :class:`~sag.wire.SampleRequest` is
+  answered with one packed :class:`~sag.wire.SampleBatch` (``ready=False`` and
+  the reason after a bounded wait when the rate limiter says no).
+* ``replay/priorities/<table>`` subscription: :class:`~sag.wire.PriorityUpdate`.
+* checkpoints every ``checkpoint_period_s`` and on stop (atomic; the newest
+  good one is restored at start).
+"""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from replay.checkpoint import load_latest, write_checkpoint
+from replay.config import ReplayConfig
+from replay.ratelimiter import NotReady
+from replay.table import Table
+from sag.bus import Bus, BusError, Message
+from sag.metrics import Metrics
+from sag.wire import (PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg, WireError, decode,
+                      encode, validate_transition_header)
+
+log = logging.getLogger("sag.replay")
+
+
+class ReplayMetrics:
+    def __init__(self, m: Metrics) -> None:
+        self.m = m
+        self.items = m.gauge("items", "Items stored", ["table"])
+        self.bytes = m.gauge("bytes", "Bytes of item data stored", ["table"])
+        self.inserts = m.counter("inserts_total", "Items inserted", ["table"])
+        self.samples = m.counter("samples_total", "Items sampled", ["table"])
+        self.batches = m.counter("batches_total", "Sample requests answered", ["table", "ready"])
+        self.evictions = m.gauge("evictions", "Items evicted (FIFO) since start of the table", ["table"])
+        self.stale = m.gauge("stale_priority_updates", "Priority updates for evicted keys", ["table"])
+        self.waits = m.counter("rate_limiter_waits_total", "Inserts that waited for the rate limiter", ["table"])
+        self.latency = m.histogram("sample_seconds", "Time to answer one sample request", ["table"])
+        self.checkpoint_seconds = m.histogram("checkpoint_seconds", "Time to write one checkpoint")
+        self.checkpoints = m.counter("checkpoints_total", "Checkpoints written")
+        self.restored = m.gauge("restored_items", "Items restored from the checkpoint at start")
+        self.lost = m.counter("lost_items_total", "Transitions an actor sent that a crash lost (sequence gaps)")
+        self.insert_bytes = m.counter("insert_bytes_total", "Bytes of item data received", ["table"])
+
+
+class ReplayServer:
+    """Owns the tables and serves them over the bus."""
+
+    def __init__(self, cfg: ReplayConfig, bus: Bus, metrics: ReplayMetrics, checkpoint_dir: str) -> None:
+        self.cfg, self.bus, self.mx = cfg, bus, metrics
+        self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else None
+        self.tables: dict[str, Table] = self._restore()
+        self._last_seq: dict[str, int] = {}
+        self._stop = threading.Event()
+        bus.subscribe(bus.key("transitions", actor="*"), self._on_transition, queue_size=64)
+        for name in self.tables:
+            bus.serve(bus.key("sample", table=name), self._on_sample, workers=1)
+            bus.subscribe(bus.key("priorities", table=name), self._on_priorities, queue_size=256)
+        self._ckpt_thread = threading.Thread(target=self._checkpoint_loop, name="checkpoint", daemon=True)
+        self._ckpt_thread.start()
+
+    # ------------------------------------------------------------ restore / checkpoint
+    def _restore(self) -> dict[str, Table]:
+        tables: dict[str, Table] = {}
+        if self.checkpoint_dir and self.cfg.restore:
+            tables, path, skipped = load_latest(self.checkpoint_dir, self.cfg)
+            for bad, why in skipped:
+                log.error("skipped checkpoint %s: %s", bad, why)
+                self.mx.m.bad_message("corrupt_checkpoint")
+            if path:
+                n = sum(t.size for t in tables.values())
+                log.info("restored %d items from %s", n, path)
+                self.mx.restored.set(n)
+        for i, tcfg in enumerate(self.cfg.tables):
+            tables.setdefault(tcfg.name, Table(tcfg, rng=self.cfg.seed + i))
+        return tables
+
+    def checkpoint(self) -> Path | None:
+        if not self.checkpoint_dir:
+            return None
+        t0 = time.perf_counter()
+        path = write_checkpoint(self.checkpoint_dir, self.tables, keep=self.cfg.keep_checkpoints)
+        self.mx.checkpoint_seconds.observe(time.perf_counter() - t0)
+        self.mx.checkpoints.inc()
+        return path
+
+    def _checkpoint_loop(self) -> None:
+        while not self._stop.wait(self.cfg.checkpoint_period_s):
+            try:
+                self.checkpoint()
+            except OSError as exc:
+                log.error("checkpoint failed: %s", exc)
+
+    # ------------------------------------------------------------ handlers
+    def _on_transition(self, msg: Message) -> None:
+        try:
+            t = decode(msg.payload, TransitionMsg)
+            validate_transition_header(t)
+        except WireError as exc:
+            self.mx.m.bad_message(exc.reason)
+            log.warning("rejected transition on %s: %s", msg.key, exc)
+            return
+        table = self.tables.get(t.action.primitive)
+        if table is None:
+            self.mx.m.bad_message("unknown_table")
+            return
+        meta = {"reward": t.reward, "actor": t.actor_id, "stage": t.stage, "version": t.weight_version}
+        waited = False
+        while not self._stop.is_set():
+            try:
+                table.insert(msg.payload, meta, priority=t.priority, timeout=1.0)
+                break
+            except NotReady:
+                # backpressure: keep the subscriber blocked until the learner samples
+                if not waited:
+                    self.mx.waits.labels(table=table.cfg.name).inc()
+                    waited = True
+            except ValueError as exc:
+                self.mx.m.bad_message("too_large")
+                log.warning("refused transition: %s", exc)
+                return
+        self.mx.inserts.labels(table=table.cfg.name).inc()
+        self.mx.insert_bytes.labels(table=table.cfg.name).inc(len(msg.payload))
+        self._refresh(table)
+
+    def _on_sample(self, msg: Message) -> bytes:
+        t0 = time.perf_counter()
+        try:
+            req = decode(msg.payload, SampleRequest)
+        except WireError as exc:
+            self.mx.m.bad_message(exc.reason)
+            raise BusError(f"bad sample request: {exc}") from None
+        table = self.tables.get(req.table)
+        if table is None or not 0 < req.n <= self.cfg.max_sample_batch:
+            self.mx.m.bad_message("bad_request")
+            raise BusError(f"bad sample request: table {req.table!r}, n {req.n}")
+        try:
+            samples = table.sample(req.n, timeout=min(max(req.timeout_s, 0.0), 10.0))
+        except NotReady as exc:
+            self.mx.batches.labels(table=req.table, ready="false").inc()
+            return encode(SampleBatch(table=req.table, ready=False, reason=str(exc), table_size=table.size))
+        items = [SampledItem(key=s.key, probability=s.probability, priority=s.priority,
+                             times_sampled=s.times_sampled, weight=s.weight, data=s.data) for s in samples]
+        out = encode(SampleBatch(table=req.table, ready=True, reason="", table_size=table.size, items=items))
+        self.mx.samples.labels(table=req.table).inc(len(items))
+        self.mx.batches.labels(table=req.table, ready="true").inc()
+        self.mx.latency.labels(table=req.table).observe(time.perf_counter() - t0)
+        self._refresh(table)
+        return out
+
+    def _on_priorities(self, msg: Message) -> None:
+        try:
+            up = decode(msg.payload, PriorityUpdate)
+            if up.keys.shape != up.priorities.shape or len(up.keys) > self.cfg.max_update_batch:
+                raise WireError("bad_shape", "keys and priorities differ in length or are too many")
+            if (up.priorities < 0).any():
+                raise WireError("bad_value", "negative priority")
+        except WireError as exc:
+            self.mx.m.bad_message(exc.reason)
+            return
+        table = self.tables.get(up.table)
+        if table is None:
+            self.mx.m.bad_message("unknown_table")
+            return
+        table.update_priorities(up.keys.astype(np.int64), up.priorities.astype(np.float64))
+        self._refresh(table)
+
+    def _refresh(self, table: Table) -> None:
+        info = table.info()
+        name = table.cfg.name
+        self.mx.items.labels(table=name).set(info["items"])
+        self.mx.bytes.labels(table=name).set(info["bytes"])
+        self.mx.evictions.labels(table=name).set(info.get("evictions", 0))
+        self.mx.stale.labels(table=name).set(info.get("stale_updates", 0))
+
+    def stop(self) -> None:
+        self._stop.set()
+        for t in self.tables.values():
+            t.close()

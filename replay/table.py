@@ -1,0 +1,389 @@
+"""A thread-safe prioritized replay table (Reverb's Table, in-process, no networking).
+
+Items are opaque ``bytes`` (an encoded transition, never decoded here) plus a small
+metadata dict. Keys are increasing ints; eviction is FIFO, so the live keys are always
+the contiguous range ``[first_key, next_key)`` and item ``key`` sits in slot
+``key % max_items`` of the storage and of the :class:`~replay.sumtree.SumTree`.
+
+Sampling (``TableConfig.sampler``):
+
+* ``prioritized``: P(i) = p_i^alpha / sum_j p_j^alpha, importance weight
+  ``w_i = (N P(i))^-beta / max_batch w`` with beta annealed linearly from ``beta0`` to
+  ``beta_final`` over ``beta_anneal_samples`` sampled items (Schaul et al., Ape-X).
+  When every priority is 0 it falls back to uniform.
+* ``uniform``: P(i) = 1 / N, weight 1.
+* ``vpg``: VPG's surprise-based replay (Zeng et al. 2018): the candidates are the items
+  whose reward outcome (``meta["reward"] > 0``) differs from the latest item's, sorted
+  by priority (|TD|) ascending; each draw takes index ``round(X (m - 1))`` with
+  X ~ ``numpy power(2)``, so high-surprise items come first; weight 1.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import threading
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from replay.config import TableConfig
+from replay.ratelimiter import NotReady, RateLimiter
+from replay.sumtree import SumTree
+
+STATE_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One sampled item.
+
+    Attributes:
+        key: the item's key (use it for ``update_priorities``).
+        probability: the probability this draw had of picking the item.
+        priority: the item's priority (before the exponent alpha).
+        times_sampled: how often the item has been sampled, this draw included.
+        weight: importance-sampling weight (batch-max normalised; 1 for uniform and vpg).
+        data: the item's bytes, as inserted.
+        meta: the item's metadata dict, as inserted.
+    """
+
+    key: int
+    probability: float
+    priority: float
+    times_sampled: int
+    weight: float
+    data: bytes
+    meta: dict[str, Any]
+
+
+def _last_wins(slots: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Deduplicate ``slots`` keeping each one's last value."""
+    uniq, first = np.unique(slots[::-1], return_index=True)
+    return uniq, values[::-1][first]
+
+
+def _check_priority(priority: float) -> float:
+    p = float(priority)
+    if not (math.isfinite(p) and p >= 0):
+        raise ValueError(f"priority must be finite and >= 0, got {priority!r}")
+    return p
+
+
+class Table:
+    """A replay table; every public method is safe to call from many threads.
+
+    Usage::
+
+        table = Table(TableConfig(name="push", min_size_to_sample=64), rng=0)
+        key = table.insert(blob, {"primitive": "push", "reward": 0.5})
+        batch = table.sample(32, timeout=1.0)        # may raise NotReady
+        table.update_priorities([s.key for s in batch], new_abs_td)
+    """
+
+    def __init__(self, cfg: TableConfig, rng: np.random.Generator | int | None = None) -> None:
+        if not isinstance(cfg, TableConfig):
+            raise TypeError(f"cfg must be a TableConfig, got {type(cfg).__name__}")
+        self.cfg = cfg
+        self._rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        cap = cfg.max_items
+        self._cond = threading.Condition(threading.Lock())
+        self._limiter = RateLimiter(cfg.min_size_to_sample, cfg.samples_per_insert,
+                                    cfg.error_buffer, self._cond)
+        self._tree = SumTree(cap)
+        self._data: list[bytes | None] = [None] * cap
+        self._meta: list[dict[str, Any] | None] = [None] * cap
+        self._keys = np.full(cap, -1, dtype=np.int64)
+        self._priority = np.zeros(cap, dtype=np.float64)
+        self._times_sampled = np.zeros(cap, dtype=np.int64)
+        self._reward = np.full(cap, np.nan, dtype=np.float64)
+        self._sizes = np.zeros(cap, dtype=np.int64)
+        self._first_key = 0
+        self._next_key = 0
+        self._bytes = 0
+        self._max_priority = 0.0
+        self._stale_updates = 0
+        self._priority_updates = 0
+
+    # ---------------------------------------------------------------- insert
+    def insert(self, data: bytes, meta: dict[str, Any] | None = None,
+               priority: float | None = None, timeout: float | None = None) -> int:
+        """Store one item and return its key.
+
+        Args:
+            data: the encoded item (stored as is).
+            meta: small msgpack-able dict (``meta["reward"]`` is required by ``vpg``).
+            priority: initial priority; None enters at the running maximum (Ape-X).
+            timeout: longest wait for the rate limiter (None: ``cfg.max_wait_s``).
+
+        Raises:
+            ValueError: the item is larger than ``max_bytes`` or the metadata is invalid.
+            NotReady / RateLimited: the rate limiter kept the insert blocked too long.
+        """
+        data = data if isinstance(data, bytes) else bytes(data)
+        if len(data) > self.cfg.max_bytes:
+            raise ValueError(f"item of {len(data)} bytes exceeds table {self.cfg.name!r} "
+                             f"max_bytes={self.cfg.max_bytes}")
+        meta, reward = self._check_meta(meta)
+        p = None if priority is None else _check_priority(priority)
+        with self._cond:
+            self._limiter.await_can_insert(self._timeout(timeout))
+            self._make_room(len(data))
+            if p is None:
+                p = self._max_priority if self._max_priority > 0 else self.cfg.initial_priority
+            key = self._next_key
+            self._store(key, data, meta, reward, p, 0)
+            self._tree.update(key % self.cfg.max_items, float(self._scaled(np.array([p]))[0]))
+            self._next_key += 1
+            self._limiter.on_insert(1)
+        return key
+
+    def _check_meta(self, meta: dict[str, Any] | None) -> tuple[dict[str, Any], float]:
+        meta = {} if meta is None else meta
+        if not isinstance(meta, dict) or not all(isinstance(k, str) for k in meta):
+            raise ValueError(f"meta must be a dict with str keys, got {meta!r}")
+        try:
+            msgpack.packb(meta)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError(f"meta must be msgpack-serialisable: {exc}") from exc
+        reward = meta.get("reward")
+        if reward is None:
+            if self.cfg.sampler == "vpg":
+                raise ValueError("the vpg sampler needs meta['reward'] on every item")
+            return meta, math.nan
+        if isinstance(reward, bool) or not isinstance(reward, (int, float)):
+            raise ValueError(f"meta['reward'] must be a number, got {reward!r}")
+        return meta, float(reward)
+
+    def _store(self, key: int, data: bytes, meta: dict[str, Any], reward: float,
+               priority: float, times_sampled: int) -> None:
+        slot = key % self.cfg.max_items
+        self._data[slot] = data
+        self._meta[slot] = meta
+        self._keys[slot] = key
+        self._priority[slot] = priority
+        self._times_sampled[slot] = times_sampled
+        self._reward[slot] = reward
+        self._sizes[slot] = len(data)
+        self._bytes += len(data)
+        self._max_priority = max(self._max_priority, priority)
+
+    def _make_room(self, nbytes: int) -> None:
+        """Evict the oldest items until one more item of ``nbytes`` fits."""
+        while self.size >= self.cfg.max_items or self._bytes + nbytes > self.cfg.max_bytes:
+            slot = self._first_key % self.cfg.max_items
+            self._bytes -= int(self._sizes[slot])
+            self._data[slot] = None
+            self._meta[slot] = None
+            self._keys[slot] = -1
+            self._priority[slot] = 0.0
+            self._times_sampled[slot] = 0
+            self._reward[slot] = np.nan
+            self._sizes[slot] = 0
+            self._tree.update(slot, 0.0)
+            self._first_key += 1
+            self._limiter.on_delete(1)
+
+    # ---------------------------------------------------------------- sample
+    def sample(self, n: int, timeout: float | None = None) -> list[Sample]:
+        """Draw ``n`` items with replacement (see the module docstring for the samplers).
+
+        Raises:
+            NotReady: below ``min_size_to_sample`` for too long, or (vpg) no candidate.
+            RateLimited: the samples-per-insert ratio kept the sample blocked too long.
+            ValueError: ``n < 1`` or a batch the rate limiter could never allow.
+        """
+        if not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n must be an int >= 1, got {n!r}")
+        with self._cond:
+            self._limiter.await_can_sample(self._timeout(timeout), int(n))
+            if self.cfg.sampler == "vpg":
+                slots, probs, weights = self._draw_vpg(int(n))
+            elif self.cfg.sampler == "uniform" or self._tree.total <= 0:
+                slots, probs, weights = self._draw_uniform(int(n))
+            else:
+                slots, probs, weights = self._draw_prioritized(int(n))
+            out = []
+            for slot, prob, weight in zip(slots.tolist(), probs.tolist(), weights.tolist()):
+                self._times_sampled[slot] += 1
+                out.append(Sample(int(self._keys[slot]), prob, float(self._priority[slot]),
+                                  int(self._times_sampled[slot]), weight,
+                                  self._data[slot], self._meta[slot]))
+            self._limiter.on_sample(int(n))
+        return out
+
+    def beta(self) -> float:
+        """The importance-sampling exponent the next batch will use."""
+        cfg = self.cfg
+        if cfg.beta_anneal_samples == 0:
+            return cfg.beta_final
+        frac = min(1.0, self._limiter.samples / cfg.beta_anneal_samples)
+        return cfg.beta0 + (cfg.beta_final - cfg.beta0) * frac
+
+    def _draw_uniform(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        size = self.size
+        slots = (self._first_key + self._rng.integers(0, size, n)) % self.cfg.max_items
+        return slots, np.full(n, 1.0 / size), np.ones(n)
+
+    def _draw_prioritized(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        total = self._tree.total
+        slots = self._tree.find_prefix_sums(self._rng.random(n) * total)
+        probs = self._tree.values(slots) / total
+        weights = (self.size * probs) ** (-self.beta())
+        return slots, probs, weights / weights.max()
+
+    def _draw_vpg(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        cap = self.cfg.max_items
+        live = np.arange(self._first_key, self._next_key) % cap
+        latest = self._reward[(self._next_key - 1) % cap] > 0
+        cands = live[(self._reward[live] > 0) != latest]
+        if cands.size == 0:
+            raise NotReady("vpg: no item whose reward outcome differs from the latest item's",
+                           "sample", 0.0)
+        ranked = cands[np.argsort(self._priority[cands], kind="stable")]
+        m = ranked.size
+        picks = np.rint(self._rng.power(2.0, n) * (m - 1)).astype(np.int64)
+        if m == 1:
+            probs = np.ones(n)
+        else:  # P(round(X (m-1)) = i) with P(X <= x) = x^2
+            hi = np.minimum(1.0, (picks + 0.5) / (m - 1))
+            lo = np.maximum(0.0, (picks - 0.5) / (m - 1))
+            probs = hi ** 2 - lo ** 2
+        return ranked[picks], probs, np.ones(n)
+
+    # ------------------------------------------------------------ priorities
+    def update_priorities(self, keys: list[int] | np.ndarray,
+                          priorities: list[float] | np.ndarray) -> int:
+        """Set the priorities of the live ``keys``; return how many were applied.
+
+        Keys already evicted (or never issued) are ignored and counted as
+        ``stale_updates`` in :meth:`info`. For a repeated key the last priority wins.
+        """
+        keys = np.asarray(keys, dtype=np.int64).reshape(-1)
+        prios = np.asarray(priorities, dtype=np.float64).reshape(-1)
+        if keys.shape != prios.shape:
+            raise ValueError(f"update_priorities: {keys.size} keys but {prios.size} priorities")
+        if not np.all(np.isfinite(prios) & (prios >= 0)):
+            raise ValueError("priorities must be finite and >= 0")
+        with self._cond:
+            live = (keys >= self._first_key) & (keys < self._next_key)
+            applied = int(live.sum())
+            self._stale_updates += keys.size - applied
+            self._priority_updates += applied
+            if applied:
+                slots, vals = _last_wins(keys[live] % self.cfg.max_items, prios[live])
+                self._priority[slots] = vals
+                self._tree.update_many(slots, self._scaled(vals))
+                self._max_priority = max(self._max_priority, float(vals.max()))
+        return applied
+
+    # ------------------------------------------------------------------ misc
+    @property
+    def size(self) -> int:
+        return self._next_key - self._first_key
+
+    def __len__(self) -> int:
+        return self.size
+
+    def close(self) -> None:
+        """Wake every blocked insert and sample with ``NotReady("closed")``."""
+        self._limiter.close()
+
+    def _scaled(self, priorities: np.ndarray) -> np.ndarray:
+        """p^alpha, always through the same numpy kernel (restores are bit-exact)."""
+        return np.power(priorities, self.cfg.alpha)
+
+    def _timeout(self, timeout: float | None) -> float | None:
+        t = self.cfg.max_wait_s if timeout is None else float(timeout)
+        return None if math.isinf(t) else t
+
+    def info(self) -> dict[str, Any]:
+        """Counters and sizes, for metrics and the service's info message."""
+        with self._cond:
+            lim = self._limiter.state()
+            return {
+                "name": self.cfg.name, "sampler": self.cfg.sampler, "items": self.size,
+                "bytes": self._bytes, "max_items": self.cfg.max_items,
+                "max_bytes": self.cfg.max_bytes, "first_key": self._first_key,
+                "next_key": self._next_key, "inserts": lim["inserts"],
+                "samples": lim["samples"], "evictions": lim["deletes"],
+                "priority_updates": self._priority_updates,
+                "stale_updates": self._stale_updates, "insert_waits": lim["insert_waits"],
+                "sample_waits": lim["sample_waits"], "insert_timeouts": lim["insert_timeouts"],
+                "sample_timeouts": lim["sample_timeouts"], "rate_limiter_wait_s": lim["wait_s"],
+                "max_priority": self._max_priority, "priority_total": self._tree.total,
+                "beta": self.beta(),
+                "can_sample": self._limiter.can_sample(1),
+                "can_insert": self._limiter.can_insert(1),
+            }
+
+    # ----------------------------------------------------------- checkpoint
+    def state(self) -> dict[str, Any]:
+        """A consistent snapshot: numpy arrays, bytes, scalars (see :meth:`from_state`).
+
+        Taken under the table's lock; the copies are cheap (item bytes are shared).
+        """
+        with self._cond:
+            slots = np.arange(self._first_key, self._next_key) % self.cfg.max_items
+            return {
+                "format": STATE_FORMAT, "config": dataclasses.asdict(self.cfg),
+                "first_key": self._first_key, "next_key": self._next_key,
+                "data": [self._data[s] for s in slots.tolist()],
+                "meta": [self._meta[s] for s in slots.tolist()],
+                "priorities": self._priority[slots].copy(),
+                "leaves": self._tree.values(slots),
+                "times_sampled": self._times_sampled[slots].copy(),
+                "max_priority": self._max_priority, "stale_updates": self._stale_updates,
+                "priority_updates": self._priority_updates,
+                "limiter": self._limiter.state(),
+                "rng": json.dumps(self._rng.bit_generator.state),
+            }
+
+    @classmethod
+    def from_state(cls, cfg: TableConfig, state: dict[str, Any],
+                   rng: np.random.Generator | int | None = None) -> "Table":
+        """Rebuild a table from :meth:`state`.
+
+        ``rng`` None continues the saved generator's stream; a seed or generator
+        replaces it. When ``cfg`` is smaller than the saved table, the oldest items are
+        dropped (counted as evictions). Raises ValueError on an inconsistent state.
+        """
+        if state.get("format") != STATE_FORMAT:
+            raise ValueError(f"table state format {state.get('format')!r} != {STATE_FORMAT}")
+        first, nxt = int(state["first_key"]), int(state["next_key"])
+        n = nxt - first
+        cols = ("data", "meta", "priorities", "times_sampled")
+        if first < 0 or n < 0 or any(len(state[c]) != n for c in cols):
+            raise ValueError(f"table state: keys [{first}, {nxt}) do not match the columns' "
+                             f"lengths {[len(state[c]) for c in cols]}")
+        lim = state["limiter"]
+        if lim["inserts"] - lim["deletes"] != n:
+            raise ValueError(f"table state: limiter says {lim['inserts'] - lim['deletes']} "
+                             f"items but {n} are stored")
+        table = cls(cfg, rng=rng)
+        if rng is None and state.get("rng"):
+            table._rng.bit_generator.state = json.loads(state["rng"])
+        table._limiter.load_state(lim)
+        sizes = np.array([len(d) for d in state["data"]], dtype=np.int64)
+        suffix = np.cumsum(sizes[::-1])[::-1]  # bytes of items i.. n-1
+        over = np.flatnonzero(suffix > cfg.max_bytes)
+        start = max(n - cfg.max_items, int(over[-1]) + 1 if over.size else 0, 0)
+        table._first_key = table._next_key = first + start
+        for i in range(start, n):
+            meta, reward = table._check_meta(state["meta"][i])
+            table._store(first + i, bytes(state["data"][i]), meta, reward,
+                         _check_priority(state["priorities"][i]), int(state["times_sampled"][i]))
+            table._next_key += 1
+        slots = np.arange(first + start, nxt) % cfg.max_items
+        same_alpha = state["config"].get("alpha") == cfg.alpha and "leaves" in state
+        leaves = np.asarray(state["leaves"], dtype=np.float64)[start:] if same_alpha else None
+        if leaves is None or leaves.shape != slots.shape:
+            leaves = table._scaled(table._priority[slots])
+        table._tree.update_many(slots, leaves)
+        table._limiter.deletes += start
+        table._max_priority = max(table._max_priority, float(state["max_priority"]))
+        table._stale_updates = int(state["stale_updates"])
+        table._priority_updates = int(state["priority_updates"])
+        return table

@@ -1,0 +1,282 @@
+"""The transport: the only module that imports zenoh.
+
+Roles get a :class:`Bus` and use ``publisher``/``publish``, ``subscribe``,
+``serve``, ``request`` and liveliness (``declare_alive``/``alive``); they never
+see a zenoh session.  Every key lives under ``sag/<run_id>/`` (see
+:data:`KEYS`).  Data is published with BLOCK congestion control (a slow
+subscriber slows the publisher instead of losing messages).  Handlers run on
+the bus's own threads, never on zenoh's callback thread, so a handler may
+block or call the bus again.
+
+``run_router`` runs a Zenoh router from Python (no zenohd needed).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable, Iterable
+
+import zenoh
+
+from sag.config import BusConfig
+
+log = logging.getLogger(__name__)
+
+#: key expressions, relative to ``sag/<run_id>/``
+KEYS = {
+    "transitions": "transitions/{actor}",       # actors publish TransitionMsg
+    "sample": "replay/sample/{table}",          # replay answers SampleRequest with SampleBatch
+    "priorities": "replay/priorities/{table}",  # learner publishes PriorityUpdate
+    "replay_info": "replay/info",               # replay answers with a Heartbeat of its counters
+    "weights_announce": "weights/announce",     # learner publishes WeightsAnnouncement
+    "weights": "weights/data",                  # learner answers ?version=V&chunk=I with WeightsChunk
+    "heartbeat": "heartbeat/{role}/{instance}",  # every role publishes Heartbeat
+    "alive": "alive/{role}/{instance}",         # liveliness tokens
+    "control": "control/{role}",                # launcher -> role commands (JSON)
+}
+
+
+class BusError(RuntimeError):
+    """A request failed: timeout, no responder, or an error reply."""
+
+
+@dataclass
+class Message:
+    """What a subscriber or a queryable handler receives."""
+
+    key: str
+    payload: bytes
+    params: dict[str, str]
+
+
+def _session_config(cfg: BusConfig, mode: str, endpoints: Iterable[str], listen: bool) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints" if listen else "connect/endpoints", json.dumps(list(endpoints)))
+    if not listen:
+        # keep trying to reach the router forever once connected (router restarts)
+        conf.insert_json5("connect/timeout_ms", json.dumps(-1 if mode == "peer" else 0))
+    if cfg.user and not listen:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": cfg.user, "password": cfg.password}))
+    return conf
+
+
+def open_session(cfg: BusConfig, retry_s: float | None = None) -> zenoh.Session:
+    """Open a client/peer session, retrying for ``retry_s`` while the router is not up."""
+    deadline = time.monotonic() + (cfg.connect_retry_s if retry_s is None else retry_s)
+    delay = 0.2
+    while True:
+        try:
+            return zenoh.open(_session_config(cfg, cfg.mode, cfg.connect, listen=False))
+        except Exception as exc:  # zenoh raises ZError
+            if time.monotonic() > deadline:
+                raise BusError(f"cannot reach the Zenoh router at {list(cfg.connect)}: {exc}") from exc
+            log.warning("router %s not reachable (%s); retrying in %.1fs", list(cfg.connect), exc, delay)
+            time.sleep(delay)
+            delay = min(delay * 2, 5.0)
+
+
+class Subscription:
+    """A subscriber whose handler runs on its own thread."""
+
+    def __init__(self, sub: object, handler: Callable, name: str, raw: bool = False) -> None:
+        self._sub = sub
+        self._raw = raw
+        self._handler = handler
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._stopped = threading.Event()
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stopped.is_set():
+            try:
+                sample = self._sub.recv()
+            except Exception:  # the channel is closed when the subscriber is undeclared
+                return
+            try:
+                self._handler(sample if self._raw else
+                              Message(str(sample.key_expr), sample.payload.to_bytes(), {}))
+            except Exception:
+                log.exception("subscriber handler failed on %s", self._thread.name)
+
+    def close(self) -> None:
+        self._stopped.set()
+        try:
+            self._sub.undeclare()
+        except Exception:
+            pass
+
+
+class Service:
+    """A queryable whose handler returns the reply bytes (or raises BusError to reply an error)."""
+
+    def __init__(self, qable: object, handler: Callable[[Message], bytes | None], name: str,
+                 workers: int = 1) -> None:
+        self._q = qable
+        self._handler = handler
+        self._threads = [threading.Thread(target=self._run, name=f"{name}-{i}", daemon=True) for i in range(workers)]
+        for t in self._threads:
+            t.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                query = self._q.recv()
+            except Exception:
+                return
+            with query:
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                msg = Message(str(query.key_expr), payload, dict(query.parameters))
+                try:
+                    out = self._handler(msg)
+                    if out is not None:
+                        query.reply(query.key_expr, out)
+                except BusError as exc:
+                    query.reply_err(str(exc).encode())
+                except Exception as exc:
+                    log.exception("service handler failed on %s", msg.key)
+                    query.reply_err(f"internal error: {type(exc).__name__}".encode())
+
+    def close(self) -> None:
+        try:
+            self._q.undeclare()
+        except Exception:
+            pass
+
+
+class Bus:
+    """A role's handle on the transport.
+
+    Usage::
+
+        bus = Bus(cfg.bus, run_id="demo", role="actor", instance="0")
+        pub = bus.publisher(bus.key("transitions", actor="0"))
+        pub(encode(msg))
+        bus.subscribe(bus.key("weights_announce"), on_announce)
+        reply = bus.request(bus.key("weights"), params={"version": "3", "chunk": "0"})
+        bus.close()
+    """
+
+    def __init__(self, cfg: BusConfig, run_id: str, role: str, instance: str = "0",
+                 session: zenoh.Session | None = None) -> None:
+        self.cfg = cfg
+        self.run_id = run_id
+        self.role = role
+        self.instance = instance
+        self._session = session or open_session(cfg)
+        self._closables: list[object] = []
+        self._token = self._session.liveliness().declare_token(self.key("alive", role=role, instance=instance))
+
+    # ------------------------------------------------------------ keys
+    def key(self, name: str, **parts: str) -> str:
+        """The full key expression ``sag/<run_id>/...`` of one of :data:`KEYS`."""
+        return f"sag/{self.run_id}/" + KEYS[name].format(**parts)
+
+    # ------------------------------------------------------------ pub/sub
+    def publisher(self, key: str, reliable: bool = True) -> Callable[[bytes], None]:
+        """Return ``put(bytes)`` for one key (BLOCK congestion control when reliable)."""
+        cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
+        pub = self._session.declare_publisher(key, congestion_control=cc)
+        self._closables.append(pub)
+        return lambda data: pub.put(data)
+
+    def publish(self, key: str, data: bytes, reliable: bool = True) -> None:
+        cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
+        self._session.put(key, data, congestion_control=cc)
+
+    def subscribe(self, key: str, handler: Callable[[Message], None], queue_size: int = 256) -> Subscription:
+        """Call ``handler(Message)`` on a bus thread for every sample on ``key`` (a key expression)."""
+        sub = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(queue_size))
+        s = Subscription(sub, handler, f"sub:{key}")
+        self._closables.append(s)
+        return s
+
+    # ------------------------------------------------------------ query/reply
+    def serve(self, key: str, handler: Callable[[Message], bytes | None], workers: int = 1,
+              queue_size: int = 64) -> Service:
+        """Answer queries on ``key``; ``handler`` returns the reply payload."""
+        q = self._session.declare_queryable(key, zenoh.handlers.FifoChannel(queue_size))
+        s = Service(q, handler, f"srv:{key}", workers)
+        self._closables.append(s)
+        return s
+
+    def request(self, key: str, payload: bytes | None = None, params: dict[str, str] | None = None,
+                timeout: float | None = None) -> bytes:
+        """Send a query and return the first successful reply's payload."""
+        selector = key
+        if params:
+            selector += "?" + ";".join(f"{k}={v}" for k, v in params.items())
+        timeout = self.cfg.request_timeout_s if timeout is None else timeout
+        errors = []
+        for reply in self._session.get(selector, payload=payload, timeout=timeout,
+                                       consolidation=zenoh.ConsolidationMode.NONE):
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+        raise BusError(f"request {selector}: " + ("; ".join(errors) if errors else f"no reply in {timeout}s"))
+
+    # ------------------------------------------------------------ liveliness
+    def alive(self, role: str = "*", timeout: float = 1.0) -> set[tuple[str, str]]:
+        """Who holds a liveliness token now, as (role, instance) pairs."""
+        out = set()
+        for reply in self._session.liveliness().get(self.key("alive", role=role, instance="*"), timeout=timeout):
+            if reply.ok is not None:
+                parts = str(reply.ok.key_expr).split("/")
+                out.add((parts[-2], parts[-1]))
+        return out
+
+    def watch_alive(self, handler: Callable[[str, str, bool], None]) -> Subscription:
+        """Call ``handler(role, instance, alive)`` on joins and leaves (with history)."""
+        sub = self._session.liveliness().declare_subscriber(
+            self.key("alive", role="*", instance="*"), zenoh.handlers.FifoChannel(256), history=True)
+
+        def on_sample(sample: object) -> None:
+            parts = str(sample.key_expr).split("/")
+            handler(parts[-2], parts[-1], sample.kind == zenoh.SampleKind.PUT)
+
+        s = Subscription(sub, on_sample, "alive-watch", raw=True)
+        self._closables.append(s)
+        return s
+
+    def close(self) -> None:
+        for c in reversed(self._closables):
+            try:
+                (getattr(c, "close", None) or c.undeclare)()
+            except Exception:
+                pass
+        try:
+            self._token.undeclare()
+        except Exception:
+            pass
+        self._session.close()
+
+
+def run_router(cfg: BusConfig, stop: threading.Event, auth_file: str = "", acl_file: str = "") -> None:
+    """Run a Zenoh router on ``cfg.listen`` until ``stop`` is set.
+
+    ``auth_file``: a user:password dictionary (``transport/auth/usrpwd/dictionary_file``);
+    ``acl_file``: a JSON5 file holding an ``access_control`` section (see deploy/zenoh/).
+    """
+    conf = _session_config(cfg, "router", cfg.listen, listen=True)
+    if auth_file:
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(auth_file))
+    if acl_file:
+        with open(acl_file) as fh:
+            conf.insert_json5("access_control", fh.read())
+    session = zenoh.open(conf)
+    log.info("zenoh router listening on %s", list(cfg.listen))
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()
+
+
+def channel() -> "queue.Queue[object]":
+    """A bounded hand-off queue for moving work off bus threads."""
+    return queue.Queue(maxsize=1024)

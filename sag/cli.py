@@ -1,0 +1,55 @@
+"""``sag``: one command line for every role and tool.
+
+``sag <command> --help`` explains each command.  Roles read one YAML file
+(``--config``), overridden by ``SAG_<SECTION>_<FIELD>`` environment variables
+and by ``--set section.field=value``.
+"""
+from __future__ import annotations
+
+import importlib
+import sys
+from typing import Sequence
+
+#: command -> (module with main(argv), one-line description)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "router": ("sag.router", "run the Zenoh router every role connects to"),
+    "replay": ("replay.main", "run the prioritized replay service"),
+    "learner": ("learner.main", "run the learner: train the Q-network, broadcast weights"),
+    "actor": ("actors.main", "run one PyBullet actor"),
+    "labeler": ("labeler.main", "run a labeler worker, or train its classifier / fine-tune Mask R-CNN"),
+    "up": ("sag.up", "start the whole local cluster (router, redis, replay, learner, actors, labeler)"),
+    "scale": ("sag.up", "change the number of actors of a running `sag up`"),
+    "bench": ("sag.bench", "benchmarks: actor, replay, learner, labeler"),
+    "eval": ("sag.evaluate", "the paper's evaluations: singulation, grasp, segmentation"),
+    "report": ("sag.report", "a Markdown/HTML report of a run's results"),
+    "show": ("sag.show", "draw an episode or a labeled frame pair as PNG sheets"),
+    "soak": ("sag.soak", "run the cluster, kill roles at random, report recoveries"),
+    "testcases": ("actors.sim.testcases", "generate the committed test cases"),
+    "config": ("sag.configcmd", "show or check the effective configuration"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: sag <command> [options]   (sag <command> --help for each)", "", "commands:"]
+    lines += [f"  {name:<10} {desc}" for name, (_, desc) in COMMANDS.items()]
+    lines += ["", "Configuration: --config FILE, SAG_<SECTION>_<FIELD>=value, --set section.field=value.",
+              "`sag config show` prints the effective configuration."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0 if argv else 2
+    cmd, rest = argv[0], argv[1:]
+    if cmd not in COMMANDS:
+        print(f"sag: unknown command {cmd!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[cmd][0])
+    entry = getattr(module, f"main_{cmd}", None) or module.main
+    return int(entry(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,44 @@
+"""Flags every role shares, and turning them into the effective configuration."""
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from typing import Sequence
+
+from sag.config import Config, ConfigError, load_config
+
+
+def role_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    """An argument parser with the common flags: --config, --set, --run-id, --check-config."""
+    p = argparse.ArgumentParser(prog=prog, description=description,
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--config", metavar="FILE", help="YAML configuration file (sections as in `sag config show`)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="override one configuration value (repeatable); beats the file and SAG_* variables")
+    p.add_argument("--run-id", help="shorthand for --set run.run_id=ID")
+    p.add_argument("--check-config", action="store_true",
+                   help="parse the configuration and the command line, print OK and exit")
+    return p
+
+
+def resolve(args: argparse.Namespace, extra_sets: Sequence[str] = ()) -> Config:
+    """Build the configuration from parsed common flags; exit 2 with a clear message on error."""
+    sets = list(args.sets)
+    if getattr(args, "run_id", None):
+        sets.append(f"run.run_id={args.run_id}")
+    sets.extend(extra_sets)
+    try:
+        cfg = load_config(args.config, sets)
+    except (ConfigError, OSError) as exc:
+        print(f"configuration error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    logging.basicConfig(level=getattr(logging, cfg.run.log_level.upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    return cfg
+
+
+def check_and_exit(args: argparse.Namespace, role: str) -> None:
+    if args.check_config:
+        print(f"{role}: configuration OK")
+        raise SystemExit(0)

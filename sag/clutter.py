@@ -1,0 +1,102 @@
+"""Clutter measures of a segmentation (paper section 4.2) and the border occupancy ratio.
+
+Shared by the actors (rewards, the most-cluttered mask m_t) and the labeler (task features).
+
+Conventions, where the paper is silent:
+
+* the graph G has an edge between nodes i != j when their centres are *strictly* closer
+  than the threshold p;
+* with fewer than two nodes d(G), a_d and a_var are 0 (no pairs); |Sigma| is 0 with fewer
+  than three nodes (two points give a singular covariance anyway);
+* |Sigma| is the determinant of the maximum-likelihood covariance (``ddof=0``) of the
+  centres, i.e. of the fitted 2-D Gaussian;
+* a_var is the population variance of the pairwise distances;
+* the most cluttered node is the one with the most edges, ties to the lowest index; it is
+  -1 only when there are no nodes (a single blob is its own most cluttered mask).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from sag.types import ClutterFeatures
+
+#: grasping-the-invisible's ring and height band for r_b.
+BORDER_DILATION_ITERATIONS = 10
+BORDER_HEIGHT_RANGE = (0.02, 0.3)
+
+
+def pairwise_distances(centers: np.ndarray) -> np.ndarray:
+    """Return the ``(n, n)`` Euclidean distance matrix of ``(n, 2)`` centres."""
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
+    diff = c[:, None, :] - c[None, :, :]
+    return np.sqrt((diff ** 2).sum(-1))
+
+
+def adjacency(centers: np.ndarray, p: float) -> np.ndarray:
+    """Return the boolean adjacency matrix: an edge where centres are closer than ``p``."""
+    dist = pairwise_distances(centers)
+    adj = dist < p
+    np.fill_diagonal(adj, False)
+    return adj
+
+
+def clutter_features(centers: np.ndarray, p: float) -> ClutterFeatures:
+    """Compute d(G), a_d, a_var, |Sigma| and the most cluttered node of ``(n, 2)`` centres.
+
+    Args:
+        centers: instance centres in metres.
+        p: the edge threshold in metres.
+    """
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
+    n = len(c)
+    if n == 0:
+        return ClutterFeatures(0, 0, 0.0, 0.0, 0.0, 0.0, -1)
+    adj = adjacency(c, p)
+    degree = adj.sum(1)
+    edges = int(adj.sum()) // 2
+    most = int(np.argmax(degree))  # argmax returns the first maximum: ties -> lowest index
+    if n < 2:
+        return ClutterFeatures(n, 0, 0.0, 0.0, 0.0, 0.0, most)
+    iu = np.triu_indices(n, k=1)
+    d = pairwise_distances(c)[iu]
+    cov_det = 0.0
+    if n >= 3:
+        cov_det = float(np.linalg.det(np.cov(c.T, ddof=0)))
+    return ClutterFeatures(
+        n=n, edges=edges, density=2.0 * edges / (n * (n - 1)),
+        mean_dist=float(d.mean()), var_dist=float(d.var()), cov_det=cov_det,
+        most_cluttered=most)
+
+
+def border_occupancy(mask: np.ndarray, heightmap: np.ndarray,
+                     iterations: int = BORDER_DILATION_ITERATIONS,
+                     height_range: tuple[float, float] = BORDER_HEIGHT_RANGE) -> float:
+    """Return r_b of a mask (grasping-the-invisible): occupied ring pixels / ring pixels.
+
+    The ring is ``dilate(mask, iterations) - mask`` with a 3x3 square kernel (as
+    ``cv2.dilate(mask, np.ones((3, 3)), iterations=10)`` in grasping-the-invisible);
+    occupied pixels have a height in ``height_range`` (inclusive). An empty mask or an
+    empty ring gives 0.
+    """
+    m = np.asarray(mask).astype(bool)
+    if not m.any():
+        return 0.0
+    ring = ndimage.binary_dilation(m, structure=np.ones((3, 3), bool),
+                                   iterations=iterations) & ~m
+    total = int(ring.sum())
+    if total == 0:
+        return 0.0
+    h = np.asarray(heightmap)
+    occupied = ring & (h >= height_range[0]) & (h <= height_range[1])
+    return float(occupied.sum()) / total
+
+
+def most_cluttered_mask(labels: np.ndarray, features: ClutterFeatures) -> np.ndarray:
+    """Return m_t: the uint8 mask of label ``features.most_cluttered + 1`` (zeros if none).
+
+    Labels are 1..n in the order of the centres the features were computed from.
+    """
+    if features.most_cluttered < 0:
+        return np.zeros(np.shape(labels), np.uint8)
+    return (np.asarray(labels) == features.most_cluttered + 1).astype(np.uint8)

@@ -1,0 +1,303 @@
+"""``sag up``: the whole local cluster as separate processes.
+
+Starts the Zenoh router, its own ``redis-server`` (free port, password, data
+under the run's folder), replay, learner, N actors and the labeler(s) with the
+commands of :mod:`sag.topology`; streams their logs with a prefix (and keeps a
+copy under ``runs/<run_id>/logs/``); restarts a role that dies with backoff
+(``--max-restarts``), or exits non-zero naming it; scales actors while running
+(``sag scale`` writes ``runs/<run_id>/control/actors``; SIGUSR1 adds one,
+SIGUSR2 removes one); stops everything on Ctrl-C, SIGTERM or the end of
+``--duration`` and prints what every role did.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from sag.config import Config
+from sag.metrics import scrape, total
+from sag.topology import TOPOLOGY
+
+log = logging.getLogger("sag.up")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class Proc:
+    """One running role instance."""
+
+    role: str
+    index: int
+    env: dict[str, str]
+    metrics_port: int
+    popen: subprocess.Popen | None = None
+    restarts: int = 0
+    next_start: float = 0.0
+    stopping: bool = False
+    log_file: IO[str] | None = None
+    last_metrics: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.role if self.role in ("router", "replay", "learner") else f"{self.role}-{self.index}"
+
+
+class RedisServer:
+    """A private redis-server for the run (free port, password, AOF under the run dir)."""
+
+    def __init__(self, run_dir: Path, port: int, password: str) -> None:
+        exe = shutil.which("redis-server")
+        if exe is None:
+            raise SystemExit("redis-server is not installed: `sudo apt-get install -y redis-server` "
+                             "(or run `make`, which installs it when run as root)")
+        data = run_dir / "redis"
+        data.mkdir(parents=True, exist_ok=True)
+        self.port, self.password = port, password
+        self.popen = subprocess.Popen(
+            [exe, "--port", str(port), "--bind", "127.0.0.1", "--dir", str(data.resolve()), "--appendonly", "yes",
+             "--save", "", "--requirepass", password, "--protected-mode", "yes", "--logfile", "redis.log"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            try:
+                with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                    return
+            except OSError:
+                time.sleep(0.05)
+        raise SystemExit(f"redis-server did not start on port {port}: see {data}/redis.log")
+
+    def stop(self) -> None:
+        self.popen.terminate()
+        try:
+            self.popen.wait(10)
+        except subprocess.TimeoutExpired:
+            self.popen.kill()
+
+
+class Cluster:
+    """The processes of one ``sag up`` run."""
+
+    def __init__(self, cfg: Config, config_path: str | None, sets: list[str], actors: int, labelers: int,
+                 max_restarts: int) -> None:
+        self.cfg = cfg
+        self.run_dir = cfg.run.run_dir
+        (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "control").mkdir(parents=True, exist_ok=True)
+        self.max_restarts = max_restarts
+        self.procs: list[Proc] = []
+        self.failed: str | None = None
+        self.stop = threading.Event()
+        self.router_port = free_port()
+        self.redis = RedisServer(self.run_dir, free_port(), secrets.token_hex(16))
+        self.base_env = self._base_env(config_path, sets)
+        self.counts = {"router": 1, "replay": 1, "learner": 1, "actor": actors, "labeler": labelers}
+        self._lock = threading.Lock()
+        self.scale_file = self.run_dir / "control" / "actors"
+        self.scale_file.write_text(str(actors))
+
+    def _base_env(self, config_path: str | None, sets: list[str]) -> dict[str, str]:
+        env = {k: v for k, v in os.environ.items() if not k.startswith("SAG_")}
+        env.update({
+            "SAG_RUN_RUN_ID": self.cfg.run.run_id, "SAG_RUN_RUNS_DIR": str(Path(self.cfg.run.runs_dir).resolve()),
+            "SAG_BUS_CONNECT": f"[tcp/127.0.0.1:{self.router_port}]",
+            "SAG_BUS_LISTEN": f"[tcp/127.0.0.1:{self.router_port}]",
+            "SAG_REDIS_HOST": "127.0.0.1", "SAG_REDIS_PORT": str(self.redis.port),
+            "SAG_REDIS_PASSWORD": self.redis.password, "SAG_METRICS_HOST": "127.0.0.1",
+            "PYTHONUNBUFFERED": "1",
+        })
+        # the launcher's own --config/--set reach every role the same way
+        if config_path:
+            env["SAG_CONFIG_FILE"] = str(Path(config_path).resolve())
+        if sets:
+            env["SAG_SETS"] = "\n".join(sets)
+        return env
+
+    # ------------------------------------------------------------ processes
+    def _command(self, role: str) -> list[str]:
+        spec = next(s for s in TOPOLOGY if s.name == role)
+        return [sys.executable, "-m", "sag.cli", *spec.command]
+
+    def add(self, role: str, index: int) -> Proc:
+        port = free_port()
+        env = {**self.base_env, "SAG_METRICS_PORT": str(port)}
+        if role == "actor":
+            env.update({"SAG_ACTOR_INDEX": str(index), "SAG_ACTOR_ACTOR_ID": f"actor-{index}"})
+        if role == "labeler":
+            env["SAG_LABELER_CONSUMER"] = f"labeler-{index}"
+        proc = Proc(role, index, env, port)
+        proc.log_file = open(self.run_dir / "logs" / f"{proc.name}.log", "a")
+        self._spawn(proc)
+        with self._lock:
+            self.procs.append(proc)
+        return proc
+
+    def _spawn(self, proc: Proc) -> None:
+        proc.popen = subprocess.Popen(self._command(proc.role), env=proc.env, stdout=subprocess.PIPE,
+                                      stderr=subprocess.STDOUT, text=True, bufsize=1, start_new_session=True)
+        threading.Thread(target=self._pump, args=(proc, proc.popen), daemon=True).start()
+
+    def _pump(self, proc: Proc, popen: subprocess.Popen) -> None:
+        prefix = f"[{proc.name:>9}] "
+        for line in popen.stdout:  # type: ignore[union-attr]
+            sys.stdout.write(prefix + line)
+            if proc.log_file:
+                proc.log_file.write(line)
+                proc.log_file.flush()
+
+    def start(self) -> None:
+        for spec in TOPOLOGY:
+            for i in range(self.counts[spec.name]):
+                self.add(spec.name, i)
+            time.sleep(1.0 if spec.name == "router" else 0.2)
+
+    def scale_actors(self, n: int) -> None:
+        """Add or remove actors until ``n`` are running."""
+        with self._lock:
+            actors = [p for p in self.procs if p.role == "actor" and not p.stopping]
+        for i in range(len(actors), n):
+            idx = max([p.index for p in self.procs if p.role == "actor"], default=-1) + 1
+            log.info("scaling up: starting actor-%d", idx)
+            self.add("actor", idx)
+        for p in actors[n:][::-1]:
+            log.info("scaling down: stopping %s", p.name)
+            self._terminate(p)
+
+    def _terminate(self, p: Proc) -> None:
+        p.stopping = True
+        if p.popen and p.popen.poll() is None:
+            p.popen.send_signal(signal.SIGTERM)
+
+    # ------------------------------------------------------------ supervision
+    def supervise(self, duration: float) -> None:
+        end = time.monotonic() + duration if duration > 0 else float("inf")
+        last_scrape = 0.0
+        while not self.stop.is_set() and time.monotonic() < end:
+            self._check_procs()
+            self._check_scale_file()
+            if time.monotonic() - last_scrape > 5:
+                self._scrape_all()
+                last_scrape = time.monotonic()
+            if self.failed:
+                return
+            self.stop.wait(0.5)
+
+    def _check_procs(self) -> None:
+        now = time.monotonic()
+        for p in list(self.procs):
+            rc = p.popen.poll() if p.popen else None
+            if rc is None or p.stopping and rc is not None:
+                continue
+            if p.next_start == 0.0:
+                if p.restarts >= self.max_restarts:
+                    self.failed = f"{p.name} exited with code {rc} ({p.restarts} restarts used)"
+                    log.error("%s", self.failed)
+                    return
+                p.next_start = now + min(2 ** p.restarts, 30)
+                log.warning("%s exited with code %s; restarting in %.0fs", p.name, rc, p.next_start - now)
+            elif now >= p.next_start:
+                p.restarts += 1
+                p.next_start = 0.0
+                self._spawn(p)
+
+    def _check_scale_file(self) -> None:
+        try:
+            want = int(self.scale_file.read_text().strip())
+        except (OSError, ValueError):
+            return
+        have = sum(1 for p in self.procs if p.role == "actor" and not p.stopping)
+        if want != have and want >= 0:
+            self.scale_actors(want)
+
+    def _scrape_all(self) -> None:
+        for p in self.procs:
+            if p.popen and p.popen.poll() is None:
+                try:
+                    p.last_metrics = scrape(f"http://127.0.0.1:{p.metrics_port}/metrics", timeout=1.0)
+                except OSError:
+                    pass
+
+    def shutdown(self) -> None:
+        self._scrape_all()
+        order = ["actor", "labeler", "learner", "replay", "router"]
+        for role in order:
+            group = [p for p in self.procs if p.role == role]
+            for p in group:
+                self._terminate(p)
+            for p in group:
+                try:
+                    p.popen.wait(30)  # type: ignore[union-attr]
+                except subprocess.TimeoutExpired:
+                    log.warning("%s did not stop in 30 s; killing it", p.name)
+                    os.killpg(p.popen.pid, signal.SIGKILL)  # type: ignore[union-attr]
+        self.redis.stop()
+        for p in self.procs:
+            if p.log_file:
+                p.log_file.close()
+
+
+SUMMARY = [
+    ("actor", "sag_actor_transitions_total", "transitions published"),
+    ("actor", "sag_actor_frame_pairs_total", "frame pairs pushed"),
+    ("actor", "sag_actor_weight_version", "weight version in use"),
+    ("replay", "sag_replay_inserts_total", "items inserted"),
+    ("replay", "sag_replay_samples_total", "items sampled"),
+    ("learner", "sag_learner_steps_total", "learner steps"),
+    ("learner", "sag_learner_weight_version", "weight version published"),
+    ("labeler", "sag_labeler_acked_total", "frame pairs acknowledged"),
+    ("labeler", "sag_labeler_labels_total", "masks written"),
+]
+
+
+def summary(cluster: Cluster) -> str:
+    rows = [f"{'role':<10} {'what':<28} {'value':>10}"]
+    for p in cluster.procs:
+        m = p.last_metrics
+        for role, metric, what in SUMMARY:
+            if role == p.role:
+                rows.append(f"{p.name:<10} {what:<28} {total(m, metric):>10.0f}")
+        bad = total(m, "sag_bad_messages_total")
+        rows.append(f"{p.name:<10} {'bad messages / restarts':<28} {bad:>6.0f} / {p.restarts}")
+    return "\n".join(rows)
+
+
+def run(cfg: Config, config_path: str | None, sets: list[str], actors: int, labelers: int, duration: float,
+        max_restarts: int) -> int:
+    cluster = Cluster(cfg, config_path, sets, actors, labelers, max_restarts)
+    signal.signal(signal.SIGTERM, lambda *_: cluster.stop.set())
+    signal.signal(signal.SIGINT, lambda *_: cluster.stop.set())
+    signal.signal(signal.SIGUSR1, lambda *_: cluster.scale_file.write_text(str(_actor_count(cluster) + 1)))
+    signal.signal(signal.SIGUSR2, lambda *_: cluster.scale_file.write_text(str(max(0, _actor_count(cluster) - 1))))
+    log.info("run %s: outputs under %s; router tcp/127.0.0.1:%d; redis 127.0.0.1:%d",
+             cfg.run.run_id, cluster.run_dir, cluster.router_port, cluster.redis.port)
+    try:
+        cluster.start()
+        cluster.supervise(duration)
+    finally:
+        cluster.shutdown()
+    text = summary(cluster)
+    (cluster.run_dir / "summary.txt").write_text(text + "\n")
+    print("\n=== sag up: summary of run %s ===\n%s" % (cfg.run.run_id, text), flush=True)
+    if cluster.failed:
+        print(f"sag up: FAILED: {cluster.failed}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _actor_count(cluster: Cluster) -> int:
+    return sum(1 for p in cluster.procs if p.role == "actor" and not p.stopping)

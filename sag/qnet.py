@@ -1,0 +1,290 @@
+"""The SaG deep Q-network (paper section 4.1, Fig. 2): state -> PushNet / GraspNet Q-maps.
+
+Pipeline for one forward pass (all orientations in one batch, no Python loop):
+
+1. the 6-channel state (RGB [0, 1], height m, h_t, m_t) is reduced to the channels the
+   config keeps (the ablations "SaG no h_t" / "SaG no m_t" drop those channels);
+2. it is zero-padded to a square of side ``P >= H * sqrt(2)`` (a multiple of 32) so that
+   no content is lost when rotating (VPG pads the same way);
+3. it is rotated to every requested orientation with ONE ``affine_grid``/``grid_sample``;
+4. a feature extractor (grasping-the-invisible style: each channel group, RGB / height /
+   h_t / m_t, through its own residual BasicBlock, then concatenated), a trunk
+   (DenseNet-121 features, ResNet-18 up to layer3 or layer4, or a small 4-layer conv)
+   and the two heads (3x3 conv 128 -> BN/ReLU -> 1x1 conv 32 -> BN/ReLU -> 1x1 conv 1,
+   as in grasping-the-invisible) give a coarse Q-map per orientation;
+5. the maps are bilinearly upsampled to ``P x P``, rotated back and cropped to ``H x W``.
+
+Rotation convention (shared with the actors): rotation index ``r`` is the angle
+``theta = r * 2 pi / k`` counter-clockwise in the heightmap's (x = column, y = row) frame.
+The state is rotated by ``-theta`` before the trunk, so a primitive whose direction is
+``(cos theta, sin theta)`` in (x, y) points along +x (increasing column) in the rotated
+frame; the push stroke and the grasp's closing axis are therefore defined along +x of
+the rotated frame.  The affine matrices are VPG's.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torchvision.models import densenet121, resnet18
+from torchvision.models.resnet import BasicBlock
+
+TRUNKS = ("densenet121", "resnet18", "small")
+_PAD_MULTIPLE = 32
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """Architecture of :class:`SagQNet`.
+
+    Attributes:
+        trunk: ``"densenet121"`` (the paper's), ``"resnet18"`` or ``"small"`` (a 4-layer
+            conv, 0.25 M parameters, for tests and CPU smoke runs).
+        num_rotations: k, the number of orientations (16: 22.5 degrees).
+        use_mask_h: feed h_t (the union of the hypotheses); False is "SaG no h_t".
+        use_mask_m: feed m_t (the most-cluttered mask); False is "SaG no m_t".
+        trunk_weights: path of a local ``state_dict`` file for the trunk (torchvision key
+            names, e.g. a DenseNet-121 ``features.*`` dict); "" = random init.  Nothing is
+            downloaded.  Tensors whose shape differs (the first conv, which here takes
+            the extractor's channels, not RGB) are skipped.
+        heightmap_size: H = W of the input heightmaps; inputs of another size are refused.
+        resnet_layers: for ``resnet18``: 3 (up to layer3, 256 channels, stride 16) or 4
+            (up to layer4, 512 channels, stride 32).
+        stem_width: output channels of each input channel's share of the feature
+            extractor: the RGB group's BasicBlock gives ``3 * stem_width`` channels, each
+            single-channel group ``stem_width``.
+        pad_for_rotation: pad to ``P >= H sqrt 2`` before rotating (VPG); False rotates
+            the H x W map itself (about 2x cheaper, corners lost at oblique angles).
+    """
+
+    trunk: str = "densenet121"
+    num_rotations: int = 16
+    use_mask_h: bool = True
+    use_mask_m: bool = True
+    trunk_weights: str = ""
+    heightmap_size: int = 224
+    resnet_layers: int = 3
+    stem_width: int = 4
+    pad_for_rotation: bool = True
+
+    def __post_init__(self) -> None:
+        if self.trunk not in TRUNKS:
+            raise ValueError(f"NetConfig.trunk must be one of {TRUNKS}, got {self.trunk!r}")
+        if self.num_rotations < 1:
+            raise ValueError(f"NetConfig.num_rotations must be >= 1, got {self.num_rotations}")
+        if self.heightmap_size < 8:
+            raise ValueError(f"NetConfig.heightmap_size must be >= 8, got {self.heightmap_size}")
+        if self.resnet_layers not in (3, 4):
+            raise ValueError(f"NetConfig.resnet_layers must be 3 or 4, got {self.resnet_layers}")
+        if self.stem_width < 1:
+            raise ValueError(f"NetConfig.stem_width must be >= 1, got {self.stem_width}")
+
+    @property
+    def input_channels(self) -> tuple[int, ...]:
+        """Indices of the State.as_network_input channels this network reads."""
+        return (0, 1, 2, 3) + ((4,) if self.use_mask_h else ()) + ((5,) if self.use_mask_m else ())
+
+    @property
+    def padded_size(self) -> int:
+        """P, the side of the square the trunk sees."""
+        h = self.heightmap_size
+        side = math.ceil(h * math.sqrt(2.0)) if self.pad_for_rotation else h
+        return int(math.ceil(side / _PAD_MULTIPLE) * _PAD_MULTIPLE)
+
+
+def rotation_matrices(angles: Tensor) -> tuple[Tensor, Tensor]:
+    """Return the ``(N, 2, 3)`` affine matrices that rotate by ``-angle`` and back (VPG)."""
+    c, s = torch.cos(angles), torch.sin(angles)
+    z = torch.zeros_like(c)
+    before = torch.stack([torch.stack([c, -s, z], -1), torch.stack([s, c, z], -1)], 1)
+    after = torch.stack([torch.stack([c, s, z], -1), torch.stack([-s, c, z], -1)], 1)
+    return before, after
+
+
+def rotate(x: Tensor, theta: Tensor) -> Tensor:
+    """Resample ``x`` (N, C, H, W) with the affine matrices ``theta`` (N, 2, 3)."""
+    grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+    return F.grid_sample(x, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
+def _conv_bn_relu(cin: int, cout: int, stride: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout),
+                         nn.ReLU(inplace=True))
+
+
+class FeatureExtractor(nn.Module):
+    """Each channel group (RGB, height, h_t, m_t) through its own residual BasicBlock."""
+
+    def __init__(self, groups: list[int], width: int) -> None:
+        super().__init__()
+        self.groups = list(groups)
+        blocks = []
+        for cin in self.groups:
+            cout = cin * width
+            proj = nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout))
+            blocks.append(BasicBlock(cin, cout, downsample=proj))
+        self.blocks = nn.ModuleList(blocks)
+        self.out_channels = sum(self.groups) * width
+
+    def forward(self, x: Tensor) -> Tensor:
+        parts = torch.split(x, self.groups, dim=1)
+        return torch.cat([blk(p) for blk, p in zip(self.blocks, parts)], dim=1)
+
+
+class DenseNetTrunk(nn.Module):
+    """DenseNet-121 ``features`` (stride 32, 1024 channels) with a new first conv."""
+
+    def __init__(self, cin: int) -> None:
+        super().__init__()
+        self.features = densenet121(weights=None).features
+        self.features.conv0 = nn.Conv2d(cin, 64, 7, 2, 3, bias=False)
+        nn.init.kaiming_normal_(self.features.conv0.weight)
+        self.out_channels, self.stride = 1024, 32
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.relu(self.features(x))
+
+
+class ResNetTrunk(nn.Module):
+    """ResNet-18 up to layer3 (stride 16) or layer4 (stride 32), torchvision key names."""
+
+    def __init__(self, cin: int, layers: int) -> None:
+        super().__init__()
+        net = resnet18(weights=None)
+        self.conv1 = nn.Conv2d(cin, 64, 7, 2, 3, bias=False)
+        nn.init.kaiming_normal_(self.conv1.weight, mode="fan_out", nonlinearity="relu")
+        self.bn1, self.relu, self.maxpool = net.bn1, net.relu, net.maxpool
+        self.layer1, self.layer2, self.layer3 = net.layer1, net.layer2, net.layer3
+        self.layer4 = net.layer4 if layers == 4 else None
+        self.out_channels, self.stride = (512, 32) if layers == 4 else (256, 16)
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        x = self.layer3(self.layer2(self.layer1(x)))
+        return self.layer4(x) if self.layer4 is not None else x
+
+
+class SmallTrunk(nn.Module):
+    """Four 3x3 conv/BN/ReLU layers (32, 64, 128, 128 channels), stride 8."""
+
+    def __init__(self, cin: int) -> None:
+        super().__init__()
+        self.body = nn.Sequential(_conv_bn_relu(cin, 32, 2), _conv_bn_relu(32, 64, 2),
+                                  _conv_bn_relu(64, 128, 2), _conv_bn_relu(128, 128, 1))
+        self.out_channels, self.stride = 128, 8
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.body(x)
+
+
+def build_trunk(cfg: NetConfig, cin: int) -> nn.Module:
+    """The trunk named by ``cfg.trunk``, with ``trunk_weights`` loaded when given."""
+    if cfg.trunk == "densenet121":
+        trunk: nn.Module = DenseNetTrunk(cin)
+    elif cfg.trunk == "resnet18":
+        trunk = ResNetTrunk(cin, cfg.resnet_layers)
+    else:
+        trunk = SmallTrunk(cin)
+    if cfg.trunk_weights:
+        load_trunk_weights(trunk, cfg.trunk_weights)
+    return trunk
+
+
+def load_trunk_weights(trunk: nn.Module, path: str) -> list[str]:
+    """Copy the matching tensors of a local state_dict into ``trunk``; return the skipped keys."""
+    loaded = torch.load(path, map_location="cpu", weights_only=True)
+    if not isinstance(loaded, dict):
+        raise ValueError(f"NetConfig.trunk_weights {path!r} is not a state_dict")
+    own = trunk.state_dict()
+    take = {k: v for k, v in loaded.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+    if not take:
+        raise ValueError(f"NetConfig.trunk_weights {path!r} has no tensor matching the "
+                         f"{type(trunk).__name__} (wrong file or key names)")
+    trunk.load_state_dict(take, strict=False)
+    return sorted(set(own) - set(take))
+
+
+class QHead(nn.Module):
+    """3x3 conv -> BN/ReLU -> 1x1 conv -> BN/ReLU -> 1x1 conv to one channel (GTI)."""
+
+    def __init__(self, cin: int) -> None:
+        super().__init__()
+        self.body = nn.Sequential(
+            nn.Conv2d(cin, 128, 3, 1, 1, bias=False), nn.BatchNorm2d(128), nn.ReLU(inplace=True),
+            nn.Conv2d(128, 32, 1, bias=False), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
+            nn.Conv2d(32, 1, 1))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.body(x)
+
+
+class SagQNet(nn.Module):
+    """Q-maps for pushing and grasping at every pixel and orientation.
+
+    The feature extractor and trunk are shared by the two heads (grasping-the-invisible);
+    ``push_net_parameters()`` / ``grasp_net_parameters()`` are the heads (PushNet phi_p,
+    GraspNet phi_g) and ``shared_parameters()`` the extractor and trunk.
+    """
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        groups = [3, 1] + [1] * (len(cfg.input_channels) - 4)
+        self.register_buffer("channels", torch.tensor(cfg.input_channels), persistent=False)
+        self.extractor = FeatureExtractor(groups, cfg.stem_width)
+        self.trunk = build_trunk(cfg, self.extractor.out_channels)
+        self.push_head = QHead(self.trunk.out_channels)
+        self.grasp_head = QHead(self.trunk.out_channels)
+
+    def push_net_parameters(self) -> list[nn.Parameter]:
+        """PushNet phi_p's own parameters."""
+        return list(self.push_head.parameters())
+
+    def grasp_net_parameters(self) -> list[nn.Parameter]:
+        """GraspNet phi_g's own parameters."""
+        return list(self.grasp_head.parameters())
+
+    def shared_parameters(self) -> list[nn.Parameter]:
+        """The feature extractor's and trunk's parameters (used by both heads)."""
+        return list(self.extractor.parameters()) + list(self.trunk.parameters())
+
+    def forward(self, x: Tensor, rotations: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Return ``(push_q, grasp_q)``.
+
+        Args:
+            x: ``(B, 6, H, W)`` float states (State.as_network_input).
+            rotations: None for all k orientations -> maps ``(B, k, H, W)``; or a
+                LongTensor ``(B,)`` of one orientation per sample -> ``(B, 1, H, W)``.
+        """
+        b, c, h, w = x.shape
+        size = self.cfg.heightmap_size
+        if c != 6 or h != size or w != size:
+            raise ValueError(f"SagQNet expects (B, 6, {size}, {size}) states, got {tuple(x.shape)}")
+        k = self.cfg.num_rotations
+        if rotations is None:
+            rot = torch.arange(k, device=x.device).repeat(b)
+            src = torch.arange(b, device=x.device).repeat_interleave(k)
+        else:
+            if rotations.shape != (b,):
+                raise ValueError(f"rotations must have shape ({b},), got {tuple(rotations.shape)}")
+            rot, src = rotations.to(x.device).long() % k, torch.arange(b, device=x.device)
+        push, grasp = self._q_maps(x.index_select(1, self.channels), src, rot)
+        m = k if rotations is None else 1
+        return push.view(b, m, h, w), grasp.view(b, m, h, w)
+
+    def _q_maps(self, x: Tensor, src: Tensor, rot: Tensor) -> tuple[Tensor, Tensor]:
+        """Q-maps ``(N, H, W)`` for state ``src[n]`` at orientation ``rot[n]``."""
+        h, side = x.shape[-1], self.cfg.padded_size
+        lo = (side - h) // 2
+        padded = F.pad(x, (lo, side - h - lo, lo, side - h - lo))
+        angles = rot.to(x.dtype) * (2.0 * math.pi / self.cfg.num_rotations)
+        before, after = rotation_matrices(angles)
+        rotated = rotate(padded.index_select(0, src), before)
+        feats = self.trunk(self.extractor(rotated))
+        coarse = torch.cat([self.push_head(feats), self.grasp_head(feats)], dim=1)
+        fine = F.interpolate(coarse, size=(side, side), mode="bilinear", align_corners=False)
+        back = rotate(fine, after)[:, :, lo:lo + h, lo:lo + h]
+        return back[:, 0], back[:, 1]

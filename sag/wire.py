@@ -1,0 +1,429 @@
+"""The wire format: msgpack messages with a schema version, no pickle.
+
+Every message is ``MAGIC + codec byte + body`` where the body is a msgpack map
+``{"v": SCHEMA_VERSION, "kind": <name>, "body": {...}}``, zstd-compressed when
+the codec byte is ``b"Z"``.  Numpy arrays travel as ``{"nd": dtype, "shape":
+[...], "data": bytes}``.  One dataclass per kind of message (the contracts of
+:mod:`sag.types` plus the service messages below); :func:`decode` rebuilds it
+and validates everything on the way:
+
+* a known schema version and kind, and only the fields the class declares;
+* field types from the class's type hints (int, float, str, bool, bytes,
+  arrays, nested messages, lists, str->scalar dicts, optionals);
+* arrays: a dtype whitelist, ``prod(shape) * itemsize == len(data)``, a cap on
+  elements, and the per-field dtype/ndim rules in :data:`ARRAY_RULES`;
+* floats (scalars and float arrays) must be finite;
+* size caps on the whole message, on decompressed bytes, strings and lists.
+
+Every failure raises :class:`WireError` with a short ``reason`` that roles use
+as the ``reason`` label of ``sag_bad_messages_total``.
+
+Transitions are special in one way: their heightmaps are packed into one
+zstd blob (:class:`PackedStates`) so that the replay service can validate and
+store a transition without decompressing it; the learner unpacks it
+(:func:`unpack_states`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+import zstandard
+
+from sag.types import Action, FramePair, State, Transition
+
+SCHEMA_VERSION = 1
+MAGIC = b"SG"
+MAX_MESSAGE_BYTES = 256 * 1024 * 1024
+MAX_DECOMPRESSED_BYTES = 512 * 1024 * 1024
+MAX_ARRAY_ELEMENTS = 64 * 1024 * 1024
+MAX_STR = 4096
+MAX_LIST = 1_000_000
+DTYPES = frozenset({"uint8", "int8", "int16", "uint16", "int32", "int64", "float16", "float32",
+                    "float64", "bool"})
+_ZC = zstandard.ZstdCompressor(level=3)
+
+
+class WireError(ValueError):
+    """A message that cannot be accepted. ``reason`` is a short metric label."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+# ---------------------------------------------------------------- service messages
+@dataclass
+class PackedStates:
+    """A transition's s_t and s_t+1, packed and compressed once by the actor.
+
+    Attributes:
+        blob: zstd-compressed msgpack of both states' arrays (see :func:`pack_states`).
+        raw_bytes: size of the uncompressed arrays (for the replay's accounting).
+    """
+
+    blob: bytes
+    raw_bytes: int
+
+
+@dataclass
+class TransitionMsg:
+    """A transition on the wire: everything but the heightmaps in the clear."""
+
+    action: Action
+    reward: float
+    done: bool
+    stage: int
+    weight_version: int
+    actor_id: str
+    episode: int
+    step: int
+    states: PackedStates
+    priority: float | None = None
+
+
+@dataclass
+class SampleRequest:
+    """Ask replay for a batch. ``table`` is a table name (``push``, ``grasp``)."""
+
+    table: str
+    n: int
+    timeout_s: float = 1.0
+
+
+@dataclass
+class SampledItem:
+    """One sampled item: Reverb's SampleInfo plus the item's bytes."""
+
+    key: int
+    probability: float
+    priority: float
+    times_sampled: int
+    weight: float
+    data: bytes
+
+
+@dataclass
+class SampleBatch:
+    """A batch answered by replay, or ``ready=False`` with the reason."""
+
+    table: str
+    ready: bool
+    reason: str
+    table_size: int
+    items: list[SampledItem] = field(default_factory=list)
+
+
+@dataclass
+class PriorityUpdate:
+    """New priorities (|TD error|) for sampled keys of one table."""
+
+    table: str
+    keys: np.ndarray
+    priorities: np.ndarray
+
+
+@dataclass
+class WeightsAnnouncement:
+    """A new weight version exists (small; weights are fetched with a query)."""
+
+    version: int
+    stage: int
+    learner_step: int
+    nbytes: int
+    sha256: str
+    num_chunks: int
+
+
+@dataclass
+class WeightsChunk:
+    """One chunk of a weight version's serialised state dict."""
+
+    version: int
+    index: int
+    num_chunks: int
+    data: bytes
+
+
+@dataclass
+class Heartbeat:
+    """A role's periodic sign of life with a few counters."""
+
+    role: str
+    instance: str
+    time: float
+    counters: dict[str, float] = field(default_factory=dict)
+
+
+KINDS: dict[str, type] = {cls.__name__: cls for cls in (
+    TransitionMsg, SampleRequest, SampleBatch, PriorityUpdate, WeightsAnnouncement,
+    WeightsChunk, FramePair, Heartbeat, State, Action, PackedStates, SampledItem)}
+
+#: per (class name, field): (allowed dtypes, ndim or None)
+ARRAY_RULES: dict[tuple[str, str], tuple[frozenset[str], int | None]] = {
+    ("State", "color"): (frozenset({"uint8"}), 3),
+    ("State", "depth"): (frozenset({"float16", "float32"}), 2),
+    ("State", "mask"): (frozenset({"uint8", "bool"}), 2),
+    ("State", "cluttered"): (frozenset({"uint8", "bool"}), 2),
+    ("State", "labels"): (frozenset({"int16", "int32", "uint8"}), 2),
+    ("State", "centers"): (frozenset({"float32", "float64"}), 2),
+    ("PriorityUpdate", "keys"): (frozenset({"int64"}), 1),
+    ("PriorityUpdate", "priorities"): (frozenset({"float32", "float64"}), 1),
+    ("FramePair", "rgb_before"): (frozenset({"uint8"}), 3),
+    ("FramePair", "rgb_after"): (frozenset({"uint8"}), 3),
+    ("FramePair", "depth_before"): (frozenset({"float16", "float32"}), 2),
+    ("FramePair", "depth_after"): (frozenset({"float16", "float32"}), 2),
+    ("FramePair", "gt_seg_before"): (frozenset({"int32", "int16"}), 2),
+    ("FramePair", "gt_seg_after"): (frozenset({"int32", "int16"}), 2),
+    ("FramePair", "gt_ids"): (frozenset({"int32", "int64"}), 1),
+    ("FramePair", "gt_poses_before"): (frozenset({"float32", "float64"}), 2),
+    ("FramePair", "gt_poses_after"): (frozenset({"float32", "float64"}), 2),
+    ("FramePair", "action_px"): (frozenset({"float32", "float64"}), 1),
+    ("FramePair", "intrinsics"): (frozenset({"float32", "float64"}), 2),
+    ("FramePair", "cam_pose"): (frozenset({"float32", "float64"}), 2),
+}
+
+
+# ---------------------------------------------------------------- encoding
+def _enc(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        arr = np.ascontiguousarray(value)
+        return {"nd": arr.dtype.name, "shape": list(arr.shape), "data": arr.tobytes()}
+    if dataclasses.is_dataclass(value):
+        return {f.name: _enc(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, (list, tuple)):
+        return [_enc(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _enc(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def encode(msg: Any, compress: bool = False) -> bytes:
+    """Serialise one message (an instance of a class in :data:`KINDS`)."""
+    kind = type(msg).__name__
+    if kind not in KINDS:
+        raise TypeError(f"{kind} is not a wire message")
+    body = msgpack.packb({"v": SCHEMA_VERSION, "kind": kind, "body": _enc(msg)}, use_bin_type=True)
+    if compress:
+        return MAGIC + b"Z" + _ZC.compress(body)
+    return MAGIC + b"M" + body
+
+
+# ---------------------------------------------------------------- decoding
+def _dec_array(obj: Any, where: str, rule: tuple[frozenset[str], int | None] | None) -> np.ndarray:
+    if not isinstance(obj, dict) or set(obj) != {"nd", "shape", "data"}:
+        raise WireError("bad_array", f"{where}: not an array record")
+    dtype, shape, data = obj["nd"], obj["shape"], obj["data"]
+    if not isinstance(dtype, str) or dtype not in DTYPES:
+        raise WireError("bad_dtype", f"{where}: dtype {dtype!r} not allowed")
+    if rule is not None and dtype not in rule[0]:
+        raise WireError("bad_dtype", f"{where}: dtype {dtype} not one of {sorted(rule[0])}")
+    if not isinstance(shape, list) or not all(isinstance(s, int) and not isinstance(s, bool)
+                                              and 0 <= s for s in shape) or len(shape) > 8:
+        raise WireError("bad_shape", f"{where}: shape {shape!r}")
+    if rule is not None and rule[1] is not None and len(shape) != rule[1]:
+        raise WireError("bad_shape", f"{where}: expected {rule[1]} dimensions, got {len(shape)}")
+    if not isinstance(data, bytes):
+        raise WireError("bad_array", f"{where}: data is not bytes")
+    count = math.prod(shape)
+    if count > MAX_ARRAY_ELEMENTS:
+        raise WireError("too_large", f"{where}: {count} elements")
+    itemsize = np.dtype(dtype).itemsize
+    if count * itemsize != len(data):
+        raise WireError("bad_shape", f"{where}: shape {shape} needs {count * itemsize} bytes, got {len(data)}")
+    arr = np.frombuffer(data, dtype=dtype).reshape(shape)
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        raise WireError("not_finite", f"{where}: array holds NaN or infinity")
+    return arr
+
+
+def _dec_scalar(tp: Any, obj: Any, where: str) -> Any:
+    if tp is bool and isinstance(obj, bool):
+        return obj
+    if tp is int and isinstance(obj, int) and not isinstance(obj, bool):
+        return obj
+    if tp is float and isinstance(obj, (int, float)) and not isinstance(obj, bool):
+        if not math.isfinite(obj):
+            raise WireError("not_finite", f"{where}: {obj}")
+        return float(obj)
+    if tp is str and isinstance(obj, str):
+        if len(obj) > MAX_STR:
+            raise WireError("too_large", f"{where}: string of {len(obj)} characters")
+        return obj
+    if tp is bytes and isinstance(obj, bytes):
+        return obj
+    if tp is Any and isinstance(obj, (bool, int, float, str)):
+        return _dec_scalar(type(obj), obj, where)
+    raise WireError("bad_type", f"{where}: expected {getattr(tp, '__name__', tp)}, got {type(obj).__name__}")
+
+
+def _dec(tp: Any, obj: Any, where: str, owner: str) -> Any:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if obj is None and type(None) in args:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _dec(inner, obj, where, owner)
+    if tp is np.ndarray:
+        return _dec_array(obj, where, ARRAY_RULES.get((owner, where.rsplit(".", 1)[-1])))
+    if origin is list:
+        if not isinstance(obj, list) or len(obj) > MAX_LIST:
+            raise WireError("bad_type", f"{where}: expected a list")
+        return [_dec(args[0], v, f"{where}[{i}]", owner) for i, v in enumerate(obj)]
+    if origin is dict:
+        if not isinstance(obj, dict) or len(obj) > 1024:
+            raise WireError("bad_type", f"{where}: expected a mapping")
+        return {_dec_scalar(str, k, where): _dec_scalar(Any, v, f"{where}.{k}") for k, v in obj.items()}
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
+        return _dec_dataclass(tp, obj, where)
+    return _dec_scalar(tp, obj, where)
+
+
+def _dec_dataclass(cls: type, obj: Any, where: str) -> Any:
+    if not isinstance(obj, dict):
+        raise WireError("bad_type", f"{where}: expected a {cls.__name__} record")
+    hints = typing.get_type_hints(cls)
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    extra = set(obj) - set(names)
+    if extra:
+        raise WireError("unknown_field", f"{where}: unknown field {sorted(map(str, extra))[0]}")
+    kwargs = {}
+    for name, f in names.items():
+        if name not in obj:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise WireError("missing_field", f"{where}.{name} is missing")
+            continue
+        kwargs[name] = _dec(hints[name], obj[name], f"{where}.{name}" if where else name, cls.__name__)
+    return cls(**kwargs)
+
+
+def _unframe(data: bytes) -> bytes:
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise WireError("bad_frame", "payload is not bytes")
+    data = bytes(data)
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise WireError("too_large", f"message of {len(data)} bytes")
+    if len(data) < 3 or data[:2] != MAGIC:
+        raise WireError("bad_frame", "missing magic bytes")
+    codec, body = data[2:3], data[3:]
+    if codec == b"M":
+        return body
+    if codec == b"Z":
+        return _decompress(body)
+    raise WireError("bad_frame", f"unknown codec {codec!r}")
+
+
+def _decompress(body: bytes) -> bytes:
+    try:
+        return zstandard.ZstdDecompressor().decompress(body, max_output_size=MAX_DECOMPRESSED_BYTES)
+    except zstandard.ZstdError as exc:
+        raise WireError("bad_compression", str(exc)) from None
+
+
+def decode(data: bytes, expect: type | tuple[type, ...] | None = None) -> Any:
+    """Parse and validate one message; raise :class:`WireError` on anything wrong."""
+    body = _unframe(data)
+    try:
+        top = msgpack.unpackb(body, raw=False, strict_map_key=True, max_bin_len=MAX_MESSAGE_BYTES,
+                              max_str_len=MAX_MESSAGE_BYTES, max_array_len=MAX_LIST,
+                              max_map_len=MAX_LIST)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise WireError("bad_msgpack", f"{type(exc).__name__}: {exc}") from None
+    if not isinstance(top, dict) or set(top) != {"v", "kind", "body"}:
+        raise WireError("bad_envelope", "expected {v, kind, body}")
+    if top["v"] != SCHEMA_VERSION:
+        raise WireError("bad_version", f"schema version {top['v']!r}, this build reads {SCHEMA_VERSION}")
+    cls = KINDS.get(top["kind"]) if isinstance(top["kind"], str) else None
+    if cls is None:
+        raise WireError("unknown_kind", f"kind {top['kind']!r}")
+    if expect is not None and not issubclass(cls, expect):
+        raise WireError("wrong_kind", f"got {cls.__name__} where {expect} was expected")
+    try:
+        return _dec_dataclass(cls, top["body"], "")
+    except WireError:
+        raise
+    except (TypeError, ValueError, RecursionError) as exc:
+        raise WireError("bad_body", f"{type(exc).__name__}: {exc}") from None
+
+
+# ---------------------------------------------------------------- transitions
+def pack_states(state: State, next_state: State, level: int = 3) -> PackedStates:
+    """Compress both states once. Depth travels as float16 (0.1 mm near 0.1 m)."""
+    raw = msgpack.packb({"s": _enc(_compact(state)), "s2": _enc(_compact(next_state))}, use_bin_type=True)
+    return PackedStates(blob=zstandard.ZstdCompressor(level=level).compress(raw), raw_bytes=len(raw))
+
+
+def _compact(state: State) -> State:
+    return dataclasses.replace(state, depth=state.depth.astype(np.float16),
+                               mask=state.mask.astype(np.uint8), cluttered=state.cluttered.astype(np.uint8),
+                               labels=state.labels.astype(np.int16), centers=state.centers.astype(np.float32))
+
+
+def unpack_states(packed: PackedStates) -> tuple[State, State]:
+    """Decompress and validate a transition's two states."""
+    raw = _decompress(packed.blob)
+    try:
+        obj = msgpack.unpackb(raw, raw=False, max_bin_len=MAX_MESSAGE_BYTES)
+    except Exception as exc:
+        raise WireError("bad_msgpack", f"states: {exc}") from None
+    if not isinstance(obj, dict) or set(obj) != {"s", "s2"}:
+        raise WireError("bad_body", "states: expected {s, s2}")
+    s, s2 = _dec_dataclass(State, obj["s"], "s"), _dec_dataclass(State, obj["s2"], "s2")
+    for st in (s, s2):
+        hw = st.color.shape[:2]
+        if st.color.shape[2] != 3 or any(a.shape != hw for a in (st.depth, st.mask, st.cluttered, st.labels)):
+            raise WireError("bad_shape", "states: heightmaps of different sizes")
+    return s, s2
+
+
+def transition_to_msg(t: Transition) -> TransitionMsg:
+    return TransitionMsg(action=t.action, reward=float(t.reward), done=bool(t.done), stage=int(t.stage),
+                         weight_version=int(t.weight_version), actor_id=t.actor_id, episode=int(t.episode),
+                         step=int(t.step), states=pack_states(t.state, t.next_state), priority=t.priority)
+
+
+def msg_to_transition(m: TransitionMsg) -> Transition:
+    s, s2 = unpack_states(m.states)
+    return Transition(state=s, action=m.action, reward=m.reward, next_state=s2, done=m.done, stage=m.stage,
+                      weight_version=m.weight_version, actor_id=m.actor_id, episode=m.episode, step=m.step,
+                      priority=m.priority)
+
+
+def validate_transition_header(m: TransitionMsg, num_rotations: int = 16) -> None:
+    """Semantic checks replay applies before storing (beyond the types)."""
+    a = m.action
+    if a.primitive not in ("push", "grasp"):
+        raise WireError("bad_value", f"action.primitive {a.primitive!r}")
+    if not (0 <= a.rotation < num_rotations) or a.row < 0 or a.col < 0:
+        raise WireError("bad_value", f"action out of range: {a}")
+    if m.stage not in (1, 2, 3):
+        raise WireError("bad_value", f"stage {m.stage}")
+    if m.priority is not None and m.priority < 0:
+        raise WireError("bad_value", f"priority {m.priority}")
+
+
+# ---------------------------------------------------------------- named arrays (weights)
+def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes:
+    """Serialise a flat {name: array} mapping (a state dict) as zstd msgpack."""
+    raw = msgpack.packb({k: _enc(v) for k, v in arrays.items()}, use_bin_type=True)
+    return zstandard.ZstdCompressor(level=level).compress(raw)
+
+
+def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
+    """Inverse of :func:`encode_arrays`, validating every array."""
+    raw = _decompress(blob)
+    try:
+        obj = msgpack.unpackb(raw, raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES)
+    except Exception as exc:
+        raise WireError("bad_msgpack", f"arrays: {exc}") from None
+    if not isinstance(obj, dict) or not all(isinstance(k, str) for k in obj):
+        raise WireError("bad_body", "arrays: expected a mapping of names")
+    return {k: _dec_array(v, k, None) for k, v in obj.items()}

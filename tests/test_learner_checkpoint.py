@@ -1,0 +1,145 @@
+"""Checkpoints (atomic, checksummed, weights_only) and the weight-broadcast arrays."""
+from __future__ import annotations
+
+import hashlib
+import random
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from learner import checkpoint
+from learner.config import LearnerConfig
+from learner.trainer import Trainer
+from sag.qnet import NetConfig, SagQNet
+from sag.weights import arrays_to_state_dict, chunk, join, pack_arrays, state_dict_to_arrays, unpack_arrays
+
+torch.set_num_threads(1)
+SIZE = 32
+NET = NetConfig(trunk="small", heightmap_size=SIZE)
+
+
+class NotATensor:
+    """An arbitrary object: pickling it into a checkpoint must make the file unloadable."""
+
+    def __init__(self) -> None:
+        self.payload = "anything"
+
+
+def _batch(seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.rand(2, 6, SIZE, SIZE, generator=g), torch.tensor([[0, 4, 5, 1], [1, 9, 2, 6]]),
+            torch.tensor([0.5, 1.5]), torch.rand(2, 6, SIZE, SIZE, generator=g), [0.0, 1.0])
+
+
+def _trained(steps: int) -> Trainer:
+    trainer = Trainer(NET, LearnerConfig(stage=3, lr=1e-2, target_sync_steps=2))
+    for _ in range(steps):
+        trainer.train_step(*_batch())
+    return trainer
+
+
+def _params(trainer: Trainer) -> list[torch.Tensor]:
+    return [t.clone() for t in trainer.net.state_dict().values()] + \
+        [t.clone() for t in trainer.target_net.state_dict().values()]
+
+
+def test_resume_continues_step_and_weights(tmp_path: Path) -> None:
+    a = _trained(3)
+    a.extra["replay_position"] = 1234
+    path = checkpoint.save_step(tmp_path, a.state_dict())
+    assert path.name == "ckpt-0000000003.pt"
+    state, found = checkpoint.load_latest(tmp_path)
+    assert found == path
+    b = Trainer(NET, LearnerConfig(stage=1, lr=1e-2, target_sync_steps=2, seed=99))
+    b.load_state_dict(state)
+    assert b.step == 3 and b.stage == 3 and b.extra == {"replay_position": 1234}
+    assert all(torch.equal(x, y) for x, y in zip(_params(a), _params(b)))
+    sa, sb = a.train_step(*_batch(1)), b.train_step(*_batch(1))  # momentum restored too
+    assert sa.step == sb.step == 4 and sa.loss == sb.loss
+    assert all(torch.equal(x, y) for x, y in zip(_params(a), _params(b)))
+
+
+def test_truncated_and_unsigned_checkpoints_are_skipped(tmp_path: Path) -> None:
+    trainer = _trained(1)
+    checkpoint.save_step(tmp_path, trainer.state_dict(), keep_last=5)
+    trainer.train_step(*_batch())
+    newest = checkpoint.save_step(tmp_path, trainer.state_dict(), keep_last=5)
+    data = newest.read_bytes()
+    newest.write_bytes(data[: len(data) // 2])
+    state, path, skipped = checkpoint.find_latest(tmp_path)
+    assert state["step"] == 1 and path.name == "ckpt-0000000001.pt"
+    assert [s.path for s in skipped] == [newest] and "checksum" in skipped[0].reason
+    Path(f"{path}.sha256").unlink()
+    state, path, skipped = checkpoint.find_latest(tmp_path)
+    assert state is None and path is None and "sidecar" in skipped[1].reason
+    assert checkpoint.load_latest(tmp_path) == (None, None)
+
+
+def _write_signed(path: Path, obj: object) -> None:
+    torch.save(obj, path)
+    Path(f"{path}.sha256").write_text(hashlib.sha256(path.read_bytes()).hexdigest())
+
+
+def test_pickled_object_and_non_dict_refused(tmp_path: Path) -> None:
+    good = checkpoint.save_step(tmp_path, _trained(1).state_dict())
+    evil = checkpoint.checkpoint_path(tmp_path, 7)
+    _write_signed(evil, {"model": {}, "optimizer": {}, "stage": 1, "step": 7, "x": NotATensor()})
+    plain = checkpoint.checkpoint_path(tmp_path, 5)
+    _write_signed(plain, torch.zeros(3))
+    state, path, skipped = checkpoint.find_latest(tmp_path)
+    assert path == good and state["step"] == 1
+    reasons = {s.path.name: s.reason for s in skipped}
+    assert "weights_only" in reasons[evil.name]
+    assert "not a state dict" in reasons[plain.name]
+
+
+def test_keep_last_and_atomic_write(tmp_path: Path) -> None:
+    trainer = _trained(0)
+    for step in range(5):
+        trainer.step = step
+        checkpoint.save_step(tmp_path, trainer.state_dict(), keep_last=2)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["ckpt-0000000003.pt", "ckpt-0000000003.pt.sha256",
+                     "ckpt-0000000004.pt", "ckpt-0000000004.pt.sha256"]
+
+
+def test_arrays_round_trip_and_float16() -> None:
+    torch.manual_seed(0)
+    net = SagQNet(NET).eval()
+    arrays = state_dict_to_arrays(net)
+    assert set(arrays) == set(net.state_dict())
+    assert arrays["push_head.body.0.weight"].dtype == np.float32
+    assert arrays["push_head.body.1.num_batches_tracked"].dtype == np.int64
+    blob = pack_arrays(arrays)
+    torch.manual_seed(1)
+    other = SagQNet(NET).eval()
+    other.load_state_dict(arrays_to_state_dict(unpack_arrays(blob)))
+    x = torch.rand(1, 6, SIZE, SIZE)
+    with torch.no_grad():
+        torch.testing.assert_close(other(x)[0], net(x)[0], atol=0, rtol=0)
+        half = state_dict_to_arrays(net.state_dict(), np.float16)
+        assert half["push_head.body.0.weight"].dtype == np.float16
+        assert len(pack_arrays(half)) < 0.6 * len(blob)
+        restored = arrays_to_state_dict(half)
+        assert restored["push_head.body.0.weight"].dtype == torch.float32
+        other.load_state_dict(restored)
+        scale = net(x)[1].abs().max()
+        assert (other(x)[1] - net(x)[1]).abs().max() < 0.05 * scale + 1e-3
+
+
+def test_chunk_join() -> None:
+    blob = bytes(random.Random(0).getrandbits(8) for _ in range(10_001))
+    parts = chunk(blob, 1000)
+    assert len(parts) == 11 and all(len(p.data) <= 1000 for p in parts)
+    shuffled = parts[:]
+    random.Random(1).shuffle(shuffled)
+    assert join(shuffled) == blob
+    with pytest.raises(ValueError, match="missing chunks"):
+        join(parts[:-1])
+    bad = parts[:]
+    bad[3] = type(bad[3])(3, 11, bad[3].sha256, b"x" + bad[3].data[1:])
+    with pytest.raises(ValueError, match="sha256 mismatch"):
+        join(bad)
+    assert join(chunk(b"", 10)) == b""

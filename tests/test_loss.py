@@ -1,0 +1,145 @@
+"""The SaG Q-learning loss: executed-pixel Huber, targets from the target network."""
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from learner.config import LearnerConfig
+from learner.loss import (GRASP_ID, PUSH_ID, Batch, dqn_loss, expand_rows, pixel_q,
+                          td_targets, weighted_huber)
+from sag.qnet import NetConfig, SagQNet
+
+torch.set_num_threads(1)
+SIZE, K = 32, 16
+
+
+def _nets() -> tuple[SagQNet, SagQNet]:
+    torch.manual_seed(0)
+    net = SagQNet(NetConfig(trunk="small", heightmap_size=SIZE, num_rotations=K))
+    target = copy.deepcopy(net)
+    with torch.no_grad():  # make the two networks differ
+        for p in target.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    return net, target
+
+
+def _batch(primitives: list[int], dones: list[float] | None = None, seed: int = 3) -> Batch:
+    g = torch.Generator().manual_seed(seed)
+    b = len(primitives)
+    return Batch(states=torch.rand(b, 6, SIZE, SIZE, generator=g),
+                 next_states=torch.rand(b, 6, SIZE, SIZE, generator=g),
+                 primitive=torch.tensor(primitives), row=torch.randint(0, SIZE, (b,), generator=g),
+                 col=torch.randint(0, SIZE, (b,), generator=g),
+                 rotation=torch.randint(0, K, (b,), generator=g),
+                 rewards=torch.rand(b, generator=g),
+                 dones=torch.tensor(dones if dones is not None else [0.0] * b),
+                 weights=torch.rand(b, generator=g) + 0.5)
+
+
+@pytest.mark.parametrize("opposite", [True, False])
+def test_gradient_only_at_executed_pixels_of_full_maps(opposite: bool) -> None:
+    batch = _batch([PUSH_ID, GRASP_ID, GRASP_ID])
+    push = torch.randn(3, K, SIZE, SIZE, requires_grad=True)
+    grasp = torch.randn(3, K, SIZE, SIZE, requires_grad=True)
+    rows = expand_rows(batch, K, opposite)
+    s = rows.sample
+    pred = pixel_q(push, grasp, s, rows.rotation, batch.row[s], batch.col[s],
+                   batch.primitive[s] == GRASP_ID)
+    loss = weighted_huber(pred, torch.zeros_like(pred) + 5.0, batch.weights[s], 1.0, 3)
+    loss.backward()
+    expect_push = torch.zeros_like(push, dtype=torch.bool)
+    expect_grasp = torch.zeros_like(grasp, dtype=torch.bool)
+    for i in range(3):
+        r, c, rot = int(batch.row[i]), int(batch.col[i]), int(batch.rotation[i])
+        if batch.primitive[i] == PUSH_ID:
+            expect_push[i, rot, r, c] = True
+        else:
+            expect_grasp[i, rot, r, c] = True
+            if opposite:
+                expect_grasp[i, (rot + K // 2) % K, r, c] = True
+    assert torch.equal(push.grad != 0, expect_push)
+    assert torch.equal(grasp.grad != 0, expect_grasp)
+
+
+def test_gradient_of_network_maps_only_at_executed_pixel() -> None:
+    net, target = _nets()
+    batch = _batch([PUSH_ID, GRASP_ID])
+    out = dqn_loss(net, target, batch, LearnerConfig(stage=3), stage=3)
+    out.push_maps.retain_grad()
+    out.grasp_maps.retain_grad()
+    out.loss.backward()
+    # rows: push sample, grasp sample, grasp sample at the opposite orientation
+    assert out.rows.sample.tolist() == [0, 1, 1]
+    rot = int(batch.rotation[1])
+    assert out.rows.rotation.tolist()[1:] == [rot, (rot + K // 2) % K]
+    for n, s in enumerate(out.rows.sample.tolist()):
+        own = out.push_maps.grad if batch.primitive[s] == PUSH_ID else out.grasp_maps.grad
+        other = out.grasp_maps.grad if batch.primitive[s] == PUSH_ID else out.push_maps.grad
+        nz = torch.nonzero(own[n, 0]).tolist()
+        assert nz == [[int(batch.row[s]), int(batch.col[s])]]
+        assert not other[n].any()
+
+
+def test_target_comes_from_target_network() -> None:
+    net, target = _nets()
+    batch = _batch([PUSH_ID, PUSH_ID])
+    y0 = td_targets(target, batch, stage=1, gamma=0.5)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.mul_(3.0)
+    torch.testing.assert_close(td_targets(target, batch, stage=1, gamma=0.5), y0)
+    with torch.no_grad():
+        target.push_head.body[-1].bias.add_(1.0)
+    y1 = td_targets(target, batch, stage=1, gamma=0.5)
+    torch.testing.assert_close(y1, y0 + 0.5, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("stage", [1, 2, 3])
+def test_target_is_reward_plus_discounted_max_of_stage_heads(stage: int) -> None:
+    net, target = _nets()
+    batch = _batch([PUSH_ID, GRASP_ID], dones=[0.0, 1.0])
+    target.eval()
+    with torch.no_grad():
+        push, grasp = target(batch.next_states)
+    maps = {1: [push], 2: [grasp], 3: [push, grasp]}[stage]
+    best = torch.cat(maps, 1).flatten(1).max(1).values
+    y = td_targets(target, batch, stage=stage, gamma=0.5)
+    torch.testing.assert_close(y[0], batch.rewards[0] + 0.5 * best[0])
+    assert float(y[1]) == float(batch.rewards[1])  # done: no future term
+
+
+def test_double_dqn_takes_online_argmax_and_target_value() -> None:
+    net, target = _nets()
+    batch = _batch([GRASP_ID, GRASP_ID])
+    net.eval(), target.eval()
+    with torch.no_grad():
+        q_online = net(batch.next_states)[1].flatten(1)
+        q_target = target(batch.next_states)[1].flatten(1)
+    idx = q_online.argmax(1)
+    expected = batch.rewards + 0.5 * q_target[torch.arange(2), idx]
+    y = td_targets(target, batch, stage=2, gamma=0.5, online_net=net)
+    torch.testing.assert_close(y, expected)
+    assert not torch.allclose(y, td_targets(target, batch, stage=2, gamma=0.5))
+
+
+def test_huber_weights_and_td_errors() -> None:
+    pred = torch.tensor([0.5, 3.0])
+    target = torch.tensor([0.0, 0.0])
+    w = torch.tensor([1.0, 2.0])
+    # 0.5 * 0.5^2 = 0.125 ; delta (|3| - delta / 2) = 2.5, weighted by 2 -> 5
+    assert float(weighted_huber(pred, target, w, 1.0, 2)) == pytest.approx((0.125 + 5.0) / 2)
+    net, target_net = _nets()
+    batch = _batch([PUSH_ID, PUSH_ID], dones=[1.0, 1.0])
+    out = dqn_loss(net, target_net, batch, LearnerConfig(stage=1), stage=1)
+    torch.testing.assert_close(out.targets, batch.rewards)
+    torch.testing.assert_close(out.td_abs, (batch.rewards - out.q_pred).abs())
+
+
+def test_stage_refuses_wrong_primitive() -> None:
+    net, target = _nets()
+    with pytest.raises(ValueError, match="stage 1 trains only"):
+        dqn_loss(net, target, _batch([PUSH_ID, GRASP_ID]), LearnerConfig(stage=1), stage=1)
+    with pytest.raises(ValueError, match="stage 2 trains only"):
+        dqn_loss(net, target, _batch([PUSH_ID]), LearnerConfig(stage=2), stage=2)
