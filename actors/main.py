@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from actors.config import ActorConfig
-from actors.policy import NetworkPolicy, epsilon, primitive_for
+from actors.policy import NetworkPolicy, epsilon
 from sag.bus import Bus
 from sag.cli_common import check_and_exit, resolve, role_parser
 from sag.config import Config
@@ -67,8 +67,9 @@ class Actor:
         seed = cfg.run.seed + 1000 * self.acfg.index + (os.getpid() if not self.acfg.actor_id else 0)
         self.rng = np.random.default_rng(seed)
         torch.manual_seed(seed)
-        self.env = SagEnv(cfg.env, seed=seed)
-        self.random, self.heuristic = RandomPolicy(), HeuristicPolicy()
+        self.env = SagEnv(cfg.env, seed=seed, actor_id=self.actor_id)
+        k = cfg.env.num_rotations
+        self.random, self.heuristic = RandomPolicy(k), HeuristicPolicy(k)
         self.net = SagQNet(cfg.net).to(self.acfg.device).eval()
         self.policy = NetworkPolicy(self.net, self.acfg.device)
         self.bus, self.stream, self.mx = bus, stream, metrics
@@ -104,19 +105,19 @@ class Actor:
             time.sleep(0.1)
 
     # ------------------------------------------------------------ acting
-    def choose(self, obs: object, stage: int, pushes: int) -> object:
-        prim = primitive_for(stage, obs.features.density, pushes, self.cfg.env.max_pushes)
+    def choose(self, obs: object, stage: int) -> object:
+        """The env says which primitive the stage calls for (``obs.primitive``); pick where."""
         if self.acfg.policy == "random":
-            return self.random.act(obs, Stage(stage), self.rng, primitive=prim)
+            return self.random.act(obs, Stage(stage), self.rng)
         if self.acfg.policy == "heuristic":
-            return self.heuristic.act(obs, Stage(stage), self.rng, primitive=prim)
+            return self.heuristic.act(obs, Stage(stage), self.rng)
         eps = epsilon(self.acfg, self.steps)
         self.mx.epsilon.set(eps)
         if self.rng.random() < eps:
-            return self.random.act(obs, Stage(stage), self.rng, primitive=prim)
+            return self.random.act(obs, Stage(stage), self.rng)
         mask = obs.state.mask if self.acfg.q_filter == "mask_all" else obs.state.cluttered
         t0 = time.perf_counter()
-        action = self.policy.act(obs.state.as_network_input(), prim, mask, self.acfg.q_filter)
+        action = self.policy.act(obs.state.as_network_input(), obs.primitive, mask, self.acfg.q_filter)
         self.mx.step_seconds.labels(part="forward").observe(time.perf_counter() - t0)
         return action
 
@@ -126,14 +127,13 @@ class Actor:
         while not stop.is_set() and (self.acfg.max_steps == 0 or self.steps < self.acfg.max_steps):
             stage = self.stage()
             obs = self.env.reset(Stage(stage))
-            pushes, done, step = 0, False, 0
+            done, step = False, 0
             while not done and not stop.is_set():
                 self._maybe_switch_weights()
-                action = self.choose(obs, stage, pushes)
+                action = self.choose(obs, stage)
                 t0 = time.perf_counter()
                 result = self.env.step(action)
                 self.mx.step_seconds.labels(part="env").observe(time.perf_counter() - t0)
-                pushes += action.primitive == "push"
                 done = result.done
                 self._emit(obs, action, result, stage, step)
                 obs = result.observation

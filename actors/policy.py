@@ -5,21 +5,12 @@ import numpy as np
 import torch
 
 from actors.config import ActorConfig
-from sag.types import GRASP, PUSH, Action, Stage
+from sag.types import PUSH, Action
 
 
 def epsilon(cfg: ActorConfig, step: int) -> float:
     """VPG's schedule: max(start * decay^step, min)."""
     return max(cfg.epsilon_start * cfg.epsilon_decay ** step, cfg.epsilon_min)
-
-
-def primitive_for(stage: int, density: float, pushes: int, max_pushes: int) -> str:
-    """Stage I pushes, Stage II grasps; Stage III pushes until d(G) = 0 or ``max_pushes``, then grasps."""
-    if stage == Stage.SINGULATION:
-        return PUSH
-    if stage == Stage.GRASPING:
-        return GRASP
-    return PUSH if density > 0 and pushes < max_pushes else GRASP
 
 
 def filter_q(q: np.ndarray, mask: np.ndarray, mode: str) -> np.ndarray:

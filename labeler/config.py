@@ -70,6 +70,16 @@ class LabelerConfig:
         maskrcnn_max_size: Mask R-CNN's resize max side.
         maskrcnn_detections: most detections per image.
         maskrcnn_score_thresh: score below which predictions are discarded.
+        consumer: this worker's consumer name in the Redis group ("" = ``<hostname>-<pid>``).
+        read_count: stream entries read per XREADGROUP.
+        claim_idle_ms: entries pending on another consumer for longer than this are claimed
+            (a labeler that died mid-batch); keep it above the slowest pair's labelling time.
+        output_dir: where labels go ("" = ``runs/<run_id>/labels``); each worker writes
+            ``<output_dir>/<consumer>/`` (COCO dataset, manifest, classifier samples).
+        classifier_path: a trained single-object-motion classifier ("" = ``<output_dir>/classifier.pt``
+            if it exists); without one the filter is off and every pair goes to the cut.
+        classifier_samples_every: write the classifier's training samples (downsampled flow,
+            task features, simulator label) in shards of this many pairs.
     """
 
     flow_method: str = "dis"
@@ -116,6 +126,12 @@ class LabelerConfig:
     maskrcnn_max_size: int = 640
     maskrcnn_detections: int = 100
     maskrcnn_score_thresh: float = 0.5
+    consumer: str = ""
+    read_count: int = 4
+    claim_idle_ms: int = 60_000
+    output_dir: str = ""
+    classifier_path: str = ""
+    classifier_samples_every: int = 50
 
     def __post_init__(self) -> None:
         _check(self.flow_method in FLOW_METHODS,

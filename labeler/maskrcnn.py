@@ -95,8 +95,10 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
     data = CocoDataset(coco_dir)
     if len(data) == 0:
         raise ValueError(f"{coco_dir} holds no annotated images")
+    variant = cfg.maskrcnn_variant
     if init_checkpoint:
-        model, _ = load_checkpoint(init_checkpoint, device)
+        model, init_meta = load_checkpoint(init_checkpoint, device)
+        variant = str(init_meta["variant"])
     else:
         model = build_model(cfg.maskrcnn_variant, 2, cfg.maskrcnn_min_size,
                             cfg.maskrcnn_max_size, cfg.maskrcnn_detections).to(device)
@@ -117,22 +119,17 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
         opt.zero_grad()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(loss.item())
         log.info("finetune iteration %d/%d loss %.4f %s", it + 1, cfg.maskrcnn_iterations,
-                 float(loss), {k: round(float(v), 4) for k, v in loss_dict.items()})
-    meta = {"variant": _variant_of(model, cfg, init_checkpoint), "num_classes": 2,
-            "min_size": cfg.maskrcnn_min_size, "max_size": cfg.maskrcnn_max_size,
-            "detections": cfg.maskrcnn_detections, "iterations": cfg.maskrcnn_iterations,
+                 losses[-1], {k: round(v.item(), 4) for k, v in loss_dict.items()})
+    meta = {"variant": variant, "num_classes": 2,
+            "min_size": int(model.transform.min_size[0]),
+            "max_size": int(model.transform.max_size),
+            "detections": int(model.roi_heads.detections_per_img), "iterations": cfg.maskrcnn_iterations,
             "images": len(data), "final_loss": losses[-1]}
     save_checkpoint(model, out_path, meta)
     return {"losses": losses, "seconds": time.perf_counter() - t0, "images": len(data),
             "checkpoint": out_path}
-
-
-def _variant_of(model: MaskRCNN, cfg: LabelerConfig, init: str | None) -> str:
-    if init:
-        return str(torch.load(init, map_location="cpu", weights_only=True)["meta"]["variant"])
-    return cfg.maskrcnn_variant
 
 
 class Segmenter:

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 from scipy import ndimage
+from skimage import measure
 
 from labeler.config import LabelerConfig
 from labeler.flow import flow_magnitude
@@ -118,6 +119,11 @@ def depth_consistent(mask: np.ndarray, depth: np.ndarray, tol_m: float) -> np.nd
     return mask & (np.abs(depth - med) <= tol_m)
 
 
+def connected_segments(seg: np.ndarray) -> np.ndarray:
+    """Split segments into 4-connected pieces (a cut may group disjoint regions): 0..n-1, -1."""
+    return (measure.label(seg + 1, background=0, connectivity=1) - 1).astype(np.int32)
+
+
 def select_segment(seg: np.ndarray, mag_w: np.ndarray, action_px_w: np.ndarray,
                    scale: float, cfg: LabelerConfig) -> tuple[int | None, str]:
     """Pick the segment id by the module's constraints; returns (id or None, reason)."""
@@ -186,7 +192,7 @@ def push_mask(pair: FramePair, flow: np.ndarray, cfg: LabelerConfig) -> MaskResu
     depth_w = cv2.resize(pair.depth_before, (gw, gh), interpolation=cv2.INTER_NEAREST)
     table_w = table_depth(depth_w, cfg)
     labels = superpixels(flow_w, rgb_w, foreground(depth_w, table_w, cfg), cfg)
-    seg = ncut_segments(labels, flow_w, cfg)
+    seg = connected_segments(ncut_segments(labels, flow_w, cfg))
     t1 = time.perf_counter()
     action_w = np.asarray(pair.action_px, np.float64) / scale
     best, reason = select_segment(seg, flow_magnitude(flow_w), action_w, scale, cfg)

@@ -8,6 +8,7 @@ differences (numpy, not skimage's per-pixel ``rag_mean_color``); skimage's
 from __future__ import annotations
 
 import cv2
+import networkx as nx
 import numpy as np
 from skimage.graph import RAG, cut_normalized
 from skimage.segmentation import slic
@@ -69,17 +70,40 @@ def build_rag(labels: np.ndarray, flow_w: np.ndarray, sigma_px: float) -> RAG:
     return rag
 
 
+def _coherent(means: np.ndarray, sigma_px: float) -> bool:
+    """All mean flows within sigma/2 of their average: one rigid motion, nothing to cut."""
+    return bool(np.linalg.norm(means - means.mean(axis=0), axis=1).max() <= 0.5 * sigma_px)
+
+
 def ncut_segments(labels: np.ndarray, flow_w: np.ndarray, cfg: LabelerConfig,
                   seed: int = 0) -> np.ndarray:
-    """Normalized-cut segment ids ``(h, w)`` int32; -1 where ``labels`` is 0 (background)."""
+    """Normalized-cut segment ids ``(h, w)`` int32; -1 where ``labels`` is 0 (background).
+
+    The cut runs per connected component of the RAG (disjoint objects are separate
+    already, and a disconnected graph makes the eigensolver slow); components with fewer
+    than 3 superpixels or a single coherent motion stay whole.
+    """
     out = np.full(labels.shape, -1, np.int32)
     if labels.max() == 0:
         return out
     rag = build_rag(labels, flow_w, cfg.ncut_sigma_px)
-    if rag.number_of_nodes() < 3:
-        out[labels > 0] = labels[labels > 0]
-        return out
-    seg = cut_normalized(labels, rag, thresh=cfg.ncut_threshold, num_cuts=cfg.ncut_num_cuts,
-                         in_place=True, rng=seed)
-    out[labels > 0] = seg[labels > 0]
+    means = mean_per_label(labels, flow_w)
+    lut = np.full(int(labels.max()) + 1, -1, np.int32)
+    next_id = 0
+    for comp in nx.connected_components(rag):
+        nodes = sorted(comp)
+        if len(nodes) < 3 or _coherent(means[nodes], cfg.ncut_sigma_px):
+            lut[nodes] = next_id
+            next_id += 1
+            continue
+        sub = rag.subgraph(nodes).copy()
+        cut_normalized(labels, sub, thresh=cfg.ncut_threshold, num_cuts=cfg.ncut_num_cuts,
+                       in_place=True, rng=seed)
+        cut_ids: dict[int, int] = {}
+        for node, data in sub.nodes(data=True):
+            if data["ncut label"] not in cut_ids:
+                cut_ids[data["ncut label"]] = next_id
+                next_id += 1
+            lut[node] = cut_ids[data["ncut label"]]
+    out[labels > 0] = lut[labels[labels > 0]]
     return out

@@ -58,10 +58,14 @@ def _classify(pair: FramePair, flow: np.ndarray, classifier: MotionClassifier | 
 
 
 def label_pair(pair: FramePair, classifier: MotionClassifier | None, cfg: LabelerConfig,
-               carry_state: CarryState | None = None) -> LabelResult:
-    """Label frame I_t of ``pair``; updates ``carry_state`` when given and enabled."""
+               carry_state: CarryState | None = None, flow: np.ndarray | None = None) -> LabelResult:
+    """Label frame I_t of ``pair``; updates ``carry_state`` when given and enabled.
+
+    ``flow``: the optical flow I_t -> I_t+1 if the caller computed it already.
+    """
     t0 = time.perf_counter()
-    flow = compute_flow(pair.rgb_before, pair.rgb_after, cfg.flow_method)
+    if flow is None:
+        flow = compute_flow(pair.rgb_before, pair.rgb_after, cfg.flow_method)
     t1 = time.perf_counter()
     prob = _classify(pair, flow, classifier, cfg)
     t2 = time.perf_counter()

@@ -90,6 +90,14 @@ def list_checkpoints(directory: str | os.PathLike[str]) -> list[Path]:
     return sorted(found, key=lambda p: int(_NAME.match(p.name).group(1)), reverse=True)
 
 
+def _summary(error: Exception) -> str:
+    """The informative line of torch's (long, ANSI-coloured) load error."""
+    lines = [re.sub(r"\x1b\[[0-9;]*m", "", ln).strip() for ln in str(error).splitlines()]
+    lines = [ln for ln in lines if ln] or [""]
+    special = [ln for ln in lines if "Unsupported global" in ln or "Unsupported operand" in ln]
+    return (special or lines)[0][:200]
+
+
 def load(path: str | os.PathLike[str], map_location: str = "cpu") -> dict[str, Any]:
     """Verify and load one checkpoint; raise :class:`CheckpointError` saying why not."""
     path = Path(path)
@@ -106,7 +114,7 @@ def load(path: str | os.PathLike[str], map_location: str = "cpu") -> dict[str, A
         state = torch.load(io.BytesIO(data), map_location=map_location, weights_only=True)
     except Exception as e:  # torch raises UnpicklingError, RuntimeError, EOFError, ...
         raise CheckpointError(f"torch.load(weights_only=True) refused it: "
-                              f"{type(e).__name__}: {str(e).splitlines()[0][:200]}") from e
+                              f"{type(e).__name__}: {_summary(e)}") from e
     if not isinstance(state, dict):
         raise CheckpointError(f"not a state dict but a {type(state).__name__}")
     missing = [k for k in REQUIRED_KEYS if k not in state]

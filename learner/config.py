@@ -38,6 +38,12 @@ class LearnerConfig:
         checkpoint_every_steps: the learner saves a checkpoint every this many steps
             (0 = never).
         keep_checkpoints: how many of the latest checkpoints to keep on disk.
+        checkpoint_dir: where checkpoints go; "" = ``<run_dir>/checkpoints``.
+        weights_every_steps: broadcast the online network's weights every this many
+            train steps.
+        prefetch_batches: batches sampled and collated ahead of the training loop.
+        max_steps: stop after this many train steps (0 = run until stopped).
+        torch_threads: CPU threads torch may use in the learner process.
     """
 
     stage: int = 1
@@ -57,6 +63,11 @@ class LearnerConfig:
     seed: int = 0
     checkpoint_every_steps: int = 500
     keep_checkpoints: int = 3
+    checkpoint_dir: str = ""
+    weights_every_steps: int = 10
+    prefetch_batches: int = 2
+    max_steps: int = 0
+    torch_threads: int = 1
 
     def __post_init__(self) -> None:
         checks = [
@@ -82,6 +93,12 @@ class LearnerConfig:
              f"checkpoint_every_steps must be >= 0, got {self.checkpoint_every_steps}"),
             (self.keep_checkpoints >= 1,
              f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}"),
+            (self.weights_every_steps >= 1,
+             f"weights_every_steps must be >= 1, got {self.weights_every_steps}"),
+            (self.prefetch_batches >= 1,
+             f"prefetch_batches must be >= 1, got {self.prefetch_batches}"),
+            (self.torch_threads >= 1, f"torch_threads must be >= 1, got {self.torch_threads}"),
+            (self.max_steps >= 0, f"max_steps must be >= 0, got {self.max_steps}"),
         ]
         for ok, message in checks:
             if not ok:

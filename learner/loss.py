@@ -121,7 +121,8 @@ def td_targets(target_net: nn.Module, batch: Batch, stage: int, gamma: float,
     def flat_q(net: nn.Module) -> Tensor:
         with eval_mode(net):
             push, grasp = net(batch.next_states)
-        maps = [m for m, pid in ((push, PUSH_ID), (grasp, GRASP_ID)) if pid in STAGE_PRIMITIVES[stage]]
+        heads = STAGE_PRIMITIVES[stage]
+        maps = [m for m, pid in ((push, PUSH_ID), (grasp, GRASP_ID)) if pid in heads]
         return torch.cat(maps, dim=1).flatten(1)
 
     q_target = flat_q(target_net)

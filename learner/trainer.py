@@ -231,13 +231,15 @@ def _timed_ms(fn: Any, repeats: int, device: torch.device) -> float:
     return statistics.median(times)
 
 
-def bench_net(trunk: str, device: str = "cpu", size: int = 224, repeats: int = 3) -> dict[str, float]:
+def bench_net(trunk: str, device: str = "cpu", size: int = 224, repeats: int = 3,
+              pad_for_rotation: bool = True) -> dict[str, float]:
     """Median milliseconds of: a no-grad forward of one state at all 16 orientations
     (``forward_16_ms``, what an actor pays per action); a full stage-3 train step on one
     grasp transition (``train_step_ms``: target max over 16 orientations of s' plus the
     forward/backward of 2 orientations); and ``update_1_ms``, forward + backward +
     optimiser step of one orientation without the target."""
-    trainer = Trainer(NetConfig(trunk=trunk, heightmap_size=size),
+    net_cfg = NetConfig(trunk=trunk, heightmap_size=size, pad_for_rotation=pad_for_rotation)
+    trainer = Trainer(net_cfg,
                       LearnerConfig(stage=3, device=device, batch_size=1, target_sync_steps=100))
     dev = trainer.device
     gen = torch.Generator().manual_seed(0)

@@ -13,7 +13,8 @@ from learner import checkpoint
 from learner.config import LearnerConfig
 from learner.trainer import Trainer
 from sag.qnet import NetConfig, SagQNet
-from sag.weights import arrays_to_state_dict, chunk, join, pack_arrays, state_dict_to_arrays, unpack_arrays
+from sag.weights import (arrays_to_state_dict, chunk, join, pack_arrays, state_dict_to_arrays,
+                         unpack_arrays)
 
 torch.set_num_threads(1)
 SIZE = 32
@@ -91,7 +92,7 @@ def test_pickled_object_and_non_dict_refused(tmp_path: Path) -> None:
     state, path, skipped = checkpoint.find_latest(tmp_path)
     assert path == good and state["step"] == 1
     reasons = {s.path.name: s.reason for s in skipped}
-    assert "weights_only" in reasons[evil.name]
+    assert "weights_only" in reasons[evil.name] and "NotATensor" in reasons[evil.name]
     assert "not a state dict" in reasons[plain.name]
 
 

@@ -71,8 +71,8 @@ def test_stage_freezing(stage: int, stage2_trunk: str) -> None:
     states, actions, rewards, next_states = _inputs(primitives=prims)
     for _ in range(2):
         trainer.train_step(states, actions, rewards, next_states, [0.0, 0.0])
-    trains = {1: {"push", "shared"}, 2: {"grasp"} | ({"shared"} if stage2_trunk == "train" else set()),
-              3: {"push", "grasp", "shared"}}[stage]
+    stage2 = {"grasp"} | ({"shared"} if stage2_trunk == "train" else set())
+    trains = {1: {"push", "shared"}, 2: stage2, 3: {"push", "grasp", "shared"}}[stage]
     in_opt = {id(p) for g in trainer.optimizer.param_groups for p in g["params"]}
     for name, modules in groups.items():
         params = [p for m in modules for p in m.parameters()]

@@ -16,6 +16,7 @@ import pybullet as p
 from actors.sim.config import WORKSPACE, EnvConfig
 
 TABLE_Z = 0.0  #: world height of the table top
+FLAT_Z = 0.002  #: points lower than this are table: no need to sort them
 
 
 @dataclass
@@ -74,7 +75,8 @@ class Camera:
         u, v = np.meshgrid(np.arange(cfg.camera_width), np.arange(cfg.camera_height))
         rays_cam = np.stack([(u + 0.5 - cfg.cx) / cfg.fx, (v + 0.5 - cfg.cy) / cfg.fy,
                              np.ones_like(u, dtype=np.float64)], -1).reshape(-1, 3)
-        self._rays = (rays_cam @ self.cam_pose[:3, :3].T).astype(np.float32)
+        rays = (rays_cam @ self.cam_pose[:3, :3].T).astype(np.float32)
+        self._rx, self._ry, self._rz = (np.ascontiguousarray(rays[:, i]) for i in range(3))
         self._origin = self.cam_pose[:3, 3].astype(np.float32)
 
     def _projection_matrix(self) -> list[float]:
@@ -114,18 +116,23 @@ class Camera:
         res = self.cfg.heightmap_resolution
         s = self.cfg.heightmap_size
         (x0, _), (y0, _), (z0, z1) = WORKSPACE
-        pts = self._origin + depth.reshape(-1, 1) * self._rays
-        col = np.floor((pts[:, 0] - x0) / res).astype(np.int64)
-        row = np.floor((pts[:, 1] - y0) / res).astype(np.int64)
-        z = pts[:, 2] - TABLE_Z
-        ok = (col >= 0) & (col < s) & (row >= 0) & (row < s) & (z >= z0) & (z <= z1)
+        d = depth.reshape(-1)
+        fc = (self._origin[0] - x0 + d * self._rx) / res  # column, continuous
+        fr = (self._origin[1] - y0 + d * self._ry) / res  # row, continuous
+        z = self._origin[2] - TABLE_Z + d * self._rz
+        ok = (fc >= 0) & (fc < s) & (fr >= 0) & (fr < s) & (z >= z0) & (z <= z1)
+        col = fc.astype(np.int64)
+        row = fr.astype(np.int64)
         pix = np.flatnonzero(ok)
         cell = row[ok] * s + col[ok]
         zz = z[ok]
-        best = np.full(s * s, -np.inf, dtype=np.float32)
-        np.maximum.at(best, cell, zz)
-        top = zz >= best[cell]
         winner = np.full(s * s, -1, dtype=np.int64)
+        best = np.zeros(s * s, dtype=np.float32)
+        low = zz < FLAT_Z
+        winner[cell[low]] = pix[low]  # table-level points: any of them will do
+        best[cell[low]] = np.maximum(zz[low], 0.0)
+        hi = np.flatnonzero(~low)
+        np.maximum.at(best, cell[hi], zz[hi])  # hi points are all above the table ones
+        top = hi[zz[hi] >= best[cell[hi]]]  # the highest point(s) of each cell
         winner[cell[top]] = pix[top]
-        height = np.where(np.isfinite(best), np.maximum(best, 0.0), 0.0)
-        return Projection(winner, height.reshape(s, s).astype(np.float32))
+        return Projection(winner, best.reshape(s, s))

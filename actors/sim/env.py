@@ -15,6 +15,11 @@ pushes while d(G) > 0 and fewer than ``max_pushes`` pushes since the last grasp 
 counter restarts after every grasp), then grasps. ``Observation.primitive`` says which
 primitive the next step must use; ``step`` rejects any other. One render per step: the
 after-image becomes the next before-image.
+
+Done rules: no objects left; fewer than ``min_occupied_pixels`` heightmap pixels above
+2 cm (VPG); Stage I only: singulated by the ground-truth criterion
+(:meth:`SagEnv.singulation_success`) or ``max_pushes`` pushes; the step limit;
+``max_no_change`` steps in a row that changed nothing (VPG).
 """
 from __future__ import annotations
 
@@ -132,7 +137,8 @@ class SagEnv:
         else:
             specs = [sample_spec(self.cfg.object_set, self.cfg.novel_split, self.rng)
                      for _ in range(self.cfg.num_objects)]
-            bodies = scene.build_layout(c, specs, self._layout(), self.cfg, self.rng)
+            bodies = scene.build_layout(c, specs, self._layout(), self.cfg, self.rng,
+                                        self.physics)
         self._specs = dict(zip(bodies, specs))
         self.bodies, _ = scene.settle_and_prune(c, self.physics, bodies)
         self._obs = self._frame = None

@@ -25,6 +25,7 @@ NOVEL_TEST_IDS = tuple(range(800, 1000))
 NOVEL_SCALE = (0.4, 0.6)
 OBJECT_MASS = 0.1
 FRICTION = 0.6
+ROLLING = 2e-3  #: rolling and spinning friction: cylinders stop instead of rolling away
 #: Tableau 10, as VPG colours its blocks.
 TABLEAU = np.array([
     [78, 121, 167], [89, 161, 79], [156, 117, 95], [242, 142, 43], [237, 201, 72],
@@ -99,11 +100,18 @@ def _half_cylinder_vertices(sx: float, sy: float, sz: float, n: int = 12) -> lis
 
 
 def _hull_indices(vertices: list[list[float]]) -> list[int]:
-    """Triangle indices of the convex hull of ``vertices`` (for the visual mesh)."""
+    """Outward-wound (counter-clockwise) triangles of the convex hull of ``vertices``."""
     from scipy.spatial import ConvexHull
 
-    hull = ConvexHull(np.asarray(vertices))
-    return [int(i) for i in hull.simplices.reshape(-1)]
+    pts = np.asarray(vertices, dtype=np.float64)
+    hull = ConvexHull(pts)
+    tris = hull.simplices.copy()
+    a, b, c = pts[tris[:, 0]], pts[tris[:, 1]], pts[tris[:, 2]]
+    normal = np.cross(b - a, c - a)
+    outward = (a + b + c) / 3 - pts.mean(0)
+    flip = (normal * outward).sum(1) < 0
+    tris[flip] = tris[flip][:, [0, 2, 1]]
+    return [int(i) for i in tris.reshape(-1)]
 
 
 def _toy_shapes(client, spec: ObjectSpec) -> tuple[int, int]:
@@ -150,6 +158,6 @@ def spawn(client, spec: ObjectSpec) -> int:
     else:
         col, vis = _toy_shapes(client, spec)
         body = client.createMultiBody(OBJECT_MASS, col, vis, spec.position, spec.orientation)
-    client.changeDynamics(body, -1, lateralFriction=FRICTION, rollingFriction=1e-4,
-                          spinningFriction=1e-4)
+    client.changeDynamics(body, -1, lateralFriction=FRICTION, rollingFriction=ROLLING,
+                          spinningFriction=ROLLING)
     return body

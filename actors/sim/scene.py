@@ -9,7 +9,9 @@ from actors.sim.objects import ObjectSpec, spawn
 from actors.sim.physics import Physics
 
 TABLE_HALF = (0.5, 0.5, 0.02)
-PACK_CANDIDATES = 300
+PACK_CANDIDATES = 2000
+PACK_RADIUS = 0.13
+DROP_STEPS = 60  #: at most this many steps between two drops
 
 
 def make_table(client) -> int:
@@ -35,21 +37,25 @@ def _random_quat(client, rng: np.random.Generator) -> list[float]:
     return list(client.getQuaternionFromEuler(rng.uniform(-np.pi, np.pi, 3).tolist()))
 
 
-def _drop(client, specs: list[ObjectSpec], xy: np.ndarray, rng) -> list[int]:
-    """Drop objects at ``xy`` with random orientations, stacked so none overlap at spawn."""
-    placed: list[tuple[np.ndarray, float, float]] = []
-    bodies = []
+def _drop(client, specs: list[ObjectSpec], xy: np.ndarray, rng,
+          physics: Physics) -> list[int]:
+    """Drop objects one at a time (as VPG) at ``xy`` with random orientations, each from
+    just above whatever lies below it, stepping ``DROP_STEPS`` between drops."""
+    bodies: list[int] = []
     for spec, pt in zip(specs, xy):
-        r = 0.5 * float(np.linalg.norm(spec.size)) if not spec.kind.startswith("urdf:") \
-            else 0.09 * spec.size[0]
-        z = 0.02 + r
-        for q, rq, zq in placed:
-            if np.linalg.norm(q - pt) < r + rq:
-                z = max(z, zq + rq + r + 0.005)
-        placed.append((pt, r, z))
-        spec.position = (float(pt[0]), float(pt[1]), float(z))
+        spec.position = (float(pt[0]), float(pt[1]), 1.0)
         spec.orientation = tuple(_random_quat(client, rng))
-        bodies.append(spawn(client, spec))
+        body = spawn(client, spec)
+        lo, hi = client.getAABB(body)
+        top = 0.0
+        for o in bodies:
+            olo, ohi = client.getAABB(o)
+            if olo[0] < hi[0] and ohi[0] > lo[0] and olo[1] < hi[1] and ohi[1] > lo[1]:
+                top = max(top, ohi[2])
+        z = top + 0.005 + (1.0 - lo[2])
+        client.resetBasePositionAndOrientation(body, [pt[0], pt[1], z], spec.orientation)
+        bodies.append(body)
+        physics.settle(bodies, DROP_STEPS)
     return bodies
 
 
@@ -71,7 +77,7 @@ def _packed(client, specs, centre, cfg: EnvConfig, rng) -> list[int]:
     for spec in specs:
         body = spawn(client, spec)
         ang = rng.uniform(0, 2 * np.pi, PACK_CANDIDATES)
-        rad = 0.15 * np.sqrt(rng.uniform(0, 1, PACK_CANDIDATES))
+        rad = PACK_RADIUS * np.sqrt(rng.uniform(0, 1, PACK_CANDIDATES))
         cand = centre + np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
         yaws = rng.uniform(-np.pi, np.pi, PACK_CANDIDATES)
         order = np.argsort(rad)
@@ -112,17 +118,17 @@ def _margin_box(cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build_layout(client, specs: list[ObjectSpec], layout: str, cfg: EnvConfig,
-                 rng: np.random.Generator) -> list[int]:
+                 rng: np.random.Generator, physics: Physics) -> list[int]:
     """Spawn ``specs`` in ``layout`` (not settled); returns body ids in spec order."""
     lo, hi = _margin_box(cfg)
     if layout == "random":
-        return _drop(client, specs, rng.uniform(lo, hi, (len(specs), 2)), rng)
+        return _drop(client, specs, rng.uniform(lo, hi, (len(specs), 2)), rng, physics)
     centre = rng.uniform(lo + 0.03, hi - 0.03)
     if layout == "pile":
         ang = rng.uniform(0, 2 * np.pi, len(specs))
         rad = cfg.pile_radius * np.sqrt(rng.uniform(0, 1, len(specs)))
         xy = centre + np.stack([rad * np.cos(ang), rad * np.sin(ang)], 1)
-        return _drop(client, specs, xy, rng)
+        return _drop(client, specs, xy, rng, physics)
     if layout == "packed":
         return _packed(client, specs, centre, cfg, rng)
     if layout == "scattered":

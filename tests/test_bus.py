@@ -1,0 +1,69 @@
+"""Contract tests of the transport against a real Zenoh router on a free port."""
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from sag.bus import BusError
+from tests.conftest import wait_for
+
+
+def test_publish_subscribe_delivers_in_order(make_bus):
+    a, b = make_bus("actor", "1"), make_bus("replay")
+    got = []
+    b.subscribe(b.key("transitions", actor="*"), lambda m: got.append((m.key, m.payload)))
+    pub = a.publisher(a.key("transitions", actor="1"))
+    wait_for(lambda: False, 0.3)
+    for i in range(50):
+        pub(bytes([i]) * 1000)
+    assert wait_for(lambda: len(got) == 50)
+    assert [p[0] for _, p in got] == list(range(50))
+    assert got[0][0] == "sag/t/transitions/1"
+
+
+def test_request_reply_and_error_reply(make_bus):
+    server, client = make_bus("replay"), make_bus("learner")
+
+    def handler(msg):
+        if msg.params.get("fail"):
+            raise BusError("not ready")
+        return msg.payload[::-1] + msg.params.get("n", "").encode()
+
+    server.serve(server.key("sample", table="push"), handler)
+    wait_for(lambda: False, 0.3)
+    assert client.request(client.key("sample", table="push"), b"abc", {"n": "32"}) == b"cba32"
+    with pytest.raises(BusError, match="not ready"):
+        client.request(client.key("sample", table="push"), b"", {"fail": "1"})
+
+
+def test_request_without_responder_times_out(make_bus):
+    c = make_bus("learner")
+    with pytest.raises(BusError):
+        c.request(c.key("sample", table="nobody"), b"", timeout=0.5)
+
+
+def test_liveliness_shows_joins_and_leaves(make_bus, router):
+    from sag.bus import Bus
+
+    watcher = make_bus("launcher")
+    events = []
+    watcher.watch_alive(lambda role, inst, alive: events.append((role, inst, alive)))
+    actor = Bus(router.cfg, "t", "actor", "7")
+    assert wait_for(lambda: ("actor", "7") in watcher.alive())
+    actor.close()
+    assert wait_for(lambda: ("actor", "7", False) in events)
+    assert ("actor", "7") not in watcher.alive()
+
+
+def test_handler_may_block_without_stalling_other_keys(make_bus):
+    a, b = make_bus("x"), make_bus("y")
+    release = threading.Event()
+    fast = []
+    b.subscribe(b.key("heartbeat", role="slow", instance="0"), lambda m: release.wait(5))
+    b.subscribe(b.key("heartbeat", role="fast", instance="0"), lambda m: fast.append(1))
+    wait_for(lambda: False, 0.3)
+    a.publish(a.key("heartbeat", role="slow", instance="0"), b"x")
+    a.publish(a.key("heartbeat", role="fast", instance="0"), b"y")
+    assert wait_for(lambda: fast == [1], 3)
+    release.set()

@@ -1,0 +1,77 @@
+"""Mask R-CNN: build both variants, a 2-iteration fine-tune on a CocoWriter set,
+checkpoint round trip (weights_only=True), predict shapes."""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+import torch
+
+from labeler.coco import CocoWriter
+from labeler.config import LabelerConfig
+from labeler.maskrcnn import (CocoDataset, build_model, finetune, load_checkpoint,
+                              load_segmenter, predict_with_scores)
+
+torch.set_num_threads(1)
+
+
+def _tiny_set(path) -> None:
+    rng = np.random.default_rng(0)
+    w = CocoWriter(str(path))
+    for i in range(2):
+        rgb = np.full((96, 128, 3), 90, np.uint8)
+        masks = []
+        for k in range(2):
+            y, x = rng.integers(5, 50), rng.integers(5, 80)
+            m = np.zeros((96, 128), bool)
+            m[y:y + 30, x:x + 35] = True
+            rgb[m] = rng.integers(0, 255, 3)
+            masks.append(m)
+        w.add(f"t-0-{i}", rgb, masks, ["push", "carried"])
+
+
+def test_dataset_reads_writer_output(tmp_path):
+    _tiny_set(tmp_path)
+    ds = CocoDataset(str(tmp_path))
+    img, target = ds[0]
+    assert len(ds) == 2 and img.shape == (3, 96, 128) and float(img.max()) <= 1.0
+    assert target["masks"].shape == (2, 96, 128) and target["labels"].tolist() == [1, 1]
+    x0, y0, x1, y1 = target["boxes"][0].tolist()
+    assert (x1 - x0, y1 - y0) == (35.0, 30.0)
+
+
+def test_finetune_roundtrip_and_predict(tmp_path, caplog):
+    _tiny_set(tmp_path / "coco")
+    cfg = LabelerConfig(maskrcnn_variant="mobilenet_v3_fpn", maskrcnn_iterations=2,
+                        maskrcnn_batch_size=2, maskrcnn_min_size=96, maskrcnn_max_size=128,
+                        maskrcnn_detections=10)
+    out = str(tmp_path / "seg.pt")
+    with caplog.at_level(logging.INFO, logger="labeler.maskrcnn"):
+        report = finetune(str(tmp_path / "coco"), cfg, None, out, "cpu", seed=0)
+    assert len(report["losses"]) == 2 and all(np.isfinite(report["losses"]))
+    assert sum("finetune iteration" in r.message for r in caplog.records) == 2
+    model, meta = load_checkpoint(out)
+    assert meta["variant"] == "mobilenet_v3_fpn" and meta["iterations"] == 2
+    blob = torch.load(out, weights_only=True)
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, blob["state_dict"][k])
+    report2 = finetune(str(tmp_path / "coco"), cfg, out, str(tmp_path / "seg2.pt"), "cpu")
+    assert len(report2["losses"]) == 2
+    seg = load_segmenter(out, score_thresh=0.0)
+    rgb = np.zeros((96, 128, 3), np.uint8)
+    masks, scores = predict_with_scores(seg, rgb)
+    assert masks.dtype == bool and masks.shape[1:] == (96, 128)
+    assert masks.shape[0] == scores.shape[0] <= 10
+    assert seg(rgb).shape == masks.shape
+    strict = load_segmenter(out, score_thresh=1.0)
+    assert strict(rgb).shape[1:] == (96, 128)
+    with pytest.raises(ValueError):
+        seg(np.zeros((96, 128), np.uint8))
+
+
+def test_resnet50_variant_builds_without_weights():
+    model = build_model("resnet50_fpn", num_classes=2, min_size=64, max_size=64)
+    assert model.roi_heads.box_predictor.cls_score.out_features == 2
+    with pytest.raises(ValueError, match="unknown variant"):
+        build_model("vit")

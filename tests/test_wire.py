@@ -1,0 +1,140 @@
+"""The wire format: round trips, and malformed input rejected with WireError (never a crash)."""
+from __future__ import annotations
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from sag import wire
+from sag.types import Action, State, Transition
+from sag.wire import (Heartbeat, PriorityUpdate, SampleRequest, TransitionMsg, WireError, decode, encode,
+                      msg_to_transition, transition_to_msg)
+
+
+def make_state(rng: np.random.Generator, size: int = 32) -> State:
+    return State(color=rng.integers(0, 255, (size, size, 3), dtype=np.uint8),
+                 depth=rng.random((size, size)).astype(np.float32) * 0.1,
+                 mask=(rng.random((size, size)) > 0.5).astype(np.uint8),
+                 cluttered=(rng.random((size, size)) > 0.8).astype(np.uint8),
+                 labels=rng.integers(0, 5, (size, size)).astype(np.int16),
+                 centers=rng.random((4, 2)).astype(np.float32))
+
+
+def make_transition(seed: int = 0) -> Transition:
+    rng = np.random.default_rng(seed)
+    return Transition(state=make_state(rng), action=Action("push", 3, 4, 5), reward=0.5,
+                      next_state=make_state(rng), done=False, stage=1, weight_version=7, actor_id="a-1",
+                      episode=2, step=3)
+
+
+def test_transition_round_trip_keeps_every_field():
+    t = make_transition()
+    back = msg_to_transition(decode(encode(transition_to_msg(t)), TransitionMsg))
+    assert back.action == t.action and back.reward == t.reward and back.actor_id == "a-1"
+    assert np.array_equal(back.state.color, t.state.color)
+    assert np.array_equal(back.next_state.labels, t.next_state.labels)
+    # depth travels as float16: 1e-4 m is far below the 2 mm heightmap cell
+    assert np.abs(back.state.depth.astype(np.float32) - t.state.depth).max() < 1e-4
+
+
+def test_priority_update_and_compression_round_trip():
+    up = PriorityUpdate(table="push", keys=np.arange(5, dtype=np.int64), priorities=np.ones(5, np.float32))
+    for compress in (False, True):
+        back = decode(encode(up, compress=compress), PriorityUpdate)
+        assert np.array_equal(back.keys, up.keys)
+
+
+def _envelope(kind: str, body) -> bytes:
+    return wire.MAGIC + b"M" + msgpack.packb({"v": wire.SCHEMA_VERSION, "kind": kind, "body": body})
+
+
+@pytest.mark.parametrize("data,reason", [
+    (b"", "bad_frame"),
+    (b"XX" + b"M" + b"abc", "bad_frame"),
+    (wire.MAGIC + b"Q" + b"abc", "bad_frame"),
+    (wire.MAGIC + b"Z" + b"not zstd", "bad_compression"),
+    (wire.MAGIC + b"M" + b"\xc1", "bad_msgpack"),
+    (wire.MAGIC + b"M" + msgpack.packb({"v": 99, "kind": "Heartbeat", "body": {}}), "bad_version"),
+    (_envelope("Pickle", {}), "unknown_kind"),
+    (_envelope("SampleRequest", {"table": "push"}), "missing_field"),
+    (_envelope("SampleRequest", {"table": "push", "n": "32"}), "bad_type"),
+    (_envelope("SampleRequest", {"table": "push", "n": 3, "evil": 1}), "unknown_field"),
+    (_envelope("SampleRequest", {"table": "push", "n": 3, "timeout_s": float("nan")}), "not_finite"),
+    (_envelope("PriorityUpdate", {"table": "p", "keys": {"nd": "int64", "shape": [10], "data": b"\0" * 8},
+                                  "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4}}), "bad_shape"),
+    (_envelope("PriorityUpdate", {"table": "p", "keys": {"nd": "object", "shape": [1], "data": b"\0" * 8},
+                                  "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4}}), "bad_dtype"),
+    (_envelope("PriorityUpdate", {"table": "p", "keys": {"nd": "float32", "shape": [1], "data": b"\0" * 4},
+                                  "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4}}), "bad_dtype"),
+    (_envelope("PriorityUpdate", {"table": "p", "keys": {"nd": "int64", "shape": [2 ** 40], "data": b""},
+                                  "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4}}), "too_large"),
+    (_envelope("PriorityUpdate", {"table": "p", "keys": {"nd": "int64", "shape": [1], "data": b"\0" * 8},
+                                  "priorities": {"nd": "float32", "shape": [1],
+                                                 "data": np.array([np.inf], np.float32).tobytes()}}), "not_finite"),
+])
+def test_malformed_messages_are_rejected_with_a_reason(data, reason):
+    with pytest.raises(WireError) as err:
+        decode(data)
+    assert err.value.reason == reason
+
+
+def test_wrong_kind_is_rejected():
+    with pytest.raises(WireError) as err:
+        decode(encode(SampleRequest(table="push", n=1)), TransitionMsg)
+    assert err.value.reason == "wrong_kind"
+
+
+def test_corrupted_state_blob_is_rejected_on_unpack():
+    m = transition_to_msg(make_transition())
+    m.states.blob = m.states.blob[: len(m.states.blob) // 2]
+    with pytest.raises(WireError):
+        msg_to_transition(decode(encode(m), TransitionMsg))
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=2048))
+def test_random_bytes_never_crash(data):
+    try:
+        decode(data)
+    except WireError:
+        pass
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.data())
+def test_mutated_real_messages_are_rejected_or_decoded(data):
+    blob = bytearray(encode(transition_to_msg(make_transition())))
+    n = data.draw(st.integers(1, 8))
+    for _ in range(n):
+        i = data.draw(st.integers(0, len(blob) - 1))
+        blob[i] = data.draw(st.integers(0, 255))
+    cut = data.draw(st.integers(1, len(blob)))
+    try:
+        m = decode(bytes(blob[:cut]))
+        if isinstance(m, TransitionMsg):
+            msg_to_transition(m)
+    except WireError:
+        pass
+
+
+json_like = st.recursive(st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.floats() | st.text(max_size=8)
+                         | st.binary(max_size=16),
+                         lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4),
+                         max_leaves=20)
+
+
+@settings(max_examples=300, deadline=None)
+@given(kind=st.sampled_from(sorted(wire.KINDS)), body=json_like)
+def test_well_framed_garbage_bodies_raise_wire_error(kind, body):
+    try:
+        decode(_envelope(kind, body))
+    except WireError:
+        pass
+
+
+def test_heartbeat_counters_must_be_scalars():
+    ok = decode(encode(Heartbeat(role="actor", instance="1", time=1.0, counters={"steps": 3.0})))
+    assert ok.counters == {"steps": 3.0}
+    with pytest.raises(WireError):
+        decode(_envelope("Heartbeat", {"role": "a", "instance": "1", "time": 1.0, "counters": {"x": [1]}}))
