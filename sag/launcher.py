@@ -11,6 +11,7 @@ SIGUSR2 removes one); stops everything on Ctrl-C, SIGTERM or the end of
 """
 from __future__ import annotations
 
+import json
 import logging
 import os
 import secrets
@@ -104,7 +105,7 @@ class Cluster:
         self.failed: str | None = None
         self.stop = threading.Event()
         self.router_port = free_port()
-        self.redis = RedisServer(self.run_dir, free_port(), secrets.token_hex(16))
+        self.redis = RedisServer(self.run_dir, free_port(), cfg.redis.password or secrets.token_hex(16))
         self.base_env = self._base_env(config_path, sets)
         self.counts = {"router": 1, "replay": 1, "learner": 1, "actor": actors, "labeler": labelers}
         self._lock = threading.Lock()
@@ -145,7 +146,16 @@ class Cluster:
         self._spawn(proc)
         with self._lock:
             self.procs.append(proc)
+        self._write_ports()
         return proc
+
+    def _write_ports(self) -> None:
+        """runs/<id>/ports.json: every instance's metrics port, the router and redis (for tools and tests)."""
+        ports = {p.name: p.metrics_port for p in self.procs if not p.stopping}
+        doc = {"metrics": ports, "router": f"tcp/127.0.0.1:{self.router_port}", "redis_port": self.redis.port}
+        tmp = self.run_dir / "ports.json.tmp"
+        tmp.write_text(json.dumps(doc, indent=1))
+        os.replace(tmp, self.run_dir / "ports.json")
 
     def _spawn(self, proc: Proc) -> None:
         proc.popen = subprocess.Popen(self._command(proc.role), env=proc.env, stdout=subprocess.PIPE,
@@ -177,6 +187,7 @@ class Cluster:
         for p in actors[n:][::-1]:
             log.info("scaling down: stopping %s", p.name)
             self._terminate(p)
+        self._write_ports()
 
     def _terminate(self, p: Proc) -> None:
         p.stopping = True
@@ -292,6 +303,8 @@ def run(cfg: Config, config_path: str | None, sets: list[str], actors: int, labe
         cluster.shutdown()
     text = summary(cluster)
     (cluster.run_dir / "summary.txt").write_text(text + "\n")
+    (cluster.run_dir / "summary.json").write_text(json.dumps(
+        {p.name: {"restarts": p.restarts, "metrics": p.last_metrics} for p in cluster.procs}, indent=1))
     print("\n=== sag up: summary of run %s ===\n%s" % (cfg.run.run_id, text), flush=True)
     if cluster.failed:
         print(f"sag up: FAILED: {cluster.failed}", file=sys.stderr)

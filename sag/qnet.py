@@ -58,6 +58,11 @@ class NetConfig:
             single-channel group ``stem_width``.
         pad_for_rotation: pad to ``P >= H sqrt 2`` before rotating (VPG); False rotates
             the H x W map itself (about 2x cheaper, corners lost at oblique angles).
+        input_downsample: the network reads the (padded) heightmaps average-pooled by this
+            factor and its Q-maps are upsampled back to H x W (1 = full resolution, the
+            paper's; 2 = 4 mm cells, 4x fewer operations, for CPU runs).
+        small_width: channels of the ``small`` trunk's first layer (then 2x, 4x, 4x).
+        head_width: channels of the first conv of PushNet and GraspNet (GTI: 128).
     """
 
     trunk: str = "densenet121"
@@ -69,6 +74,9 @@ class NetConfig:
     resnet_layers: int = 3
     stem_width: int = 4
     pad_for_rotation: bool = True
+    input_downsample: int = 1
+    small_width: int = 32
+    head_width: int = 128
 
     def __post_init__(self) -> None:
         if self.trunk not in TRUNKS:
@@ -79,6 +87,10 @@ class NetConfig:
             raise ValueError(f"NetConfig.heightmap_size must be >= 8, got {self.heightmap_size}")
         if self.resnet_layers not in (3, 4):
             raise ValueError(f"NetConfig.resnet_layers must be 3 or 4, got {self.resnet_layers}")
+        if self.input_downsample not in (1, 2, 4):
+            raise ValueError(f"NetConfig.input_downsample must be 1, 2 or 4, got {self.input_downsample}")
+        if self.small_width < 1 or self.head_width < 1:
+            raise ValueError("NetConfig.small_width and head_width must be >= 1")
         if self.stem_width < 1:
             raise ValueError(f"NetConfig.stem_width must be >= 1, got {self.stem_width}")
 
@@ -168,13 +180,13 @@ class ResNetTrunk(nn.Module):
 
 
 class SmallTrunk(nn.Module):
-    """Four 3x3 conv/BN/ReLU layers (32, 64, 128, 128 channels), stride 8."""
+    """Four 3x3 conv/BN/ReLU layers (w, 2w, 4w, 4w channels; w = 32 by default), stride 8."""
 
-    def __init__(self, cin: int) -> None:
+    def __init__(self, cin: int, w: int = 32) -> None:
         super().__init__()
-        self.body = nn.Sequential(_conv_bn_relu(cin, 32, 2), _conv_bn_relu(32, 64, 2),
-                                  _conv_bn_relu(64, 128, 2), _conv_bn_relu(128, 128, 1))
-        self.out_channels, self.stride = 128, 8
+        self.body = nn.Sequential(_conv_bn_relu(cin, w, 2), _conv_bn_relu(w, 2 * w, 2),
+                                  _conv_bn_relu(2 * w, 4 * w, 2), _conv_bn_relu(4 * w, 4 * w, 1))
+        self.out_channels, self.stride = 4 * w, 8
 
     def forward(self, x: Tensor) -> Tensor:
         return self.body(x)
@@ -187,7 +199,7 @@ def build_trunk(cfg: NetConfig, cin: int) -> nn.Module:
     elif cfg.trunk == "resnet18":
         trunk = ResNetTrunk(cin, cfg.resnet_layers)
     else:
-        trunk = SmallTrunk(cin)
+        trunk = SmallTrunk(cin, cfg.small_width)
     if cfg.trunk_weights:
         load_trunk_weights(trunk, cfg.trunk_weights)
     return trunk
@@ -210,12 +222,13 @@ def load_trunk_weights(trunk: nn.Module, path: str) -> list[str]:
 class QHead(nn.Module):
     """3x3 conv -> BN/ReLU -> 1x1 conv -> BN/ReLU -> 1x1 conv to one channel (GTI)."""
 
-    def __init__(self, cin: int) -> None:
+    def __init__(self, cin: int, width: int = 128) -> None:
         super().__init__()
+        w2 = max(1, width // 4)
         self.body = nn.Sequential(
-            nn.Conv2d(cin, 128, 3, 1, 1, bias=False), nn.BatchNorm2d(128), nn.ReLU(inplace=True),
-            nn.Conv2d(128, 32, 1, bias=False), nn.BatchNorm2d(32), nn.ReLU(inplace=True),
-            nn.Conv2d(32, 1, 1))
+            nn.Conv2d(cin, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width), nn.ReLU(inplace=True),
+            nn.Conv2d(width, w2, 1, bias=False), nn.BatchNorm2d(w2), nn.ReLU(inplace=True),
+            nn.Conv2d(w2, 1, 1))
 
     def forward(self, x: Tensor) -> Tensor:
         return self.body(x)
@@ -236,8 +249,8 @@ class SagQNet(nn.Module):
         self.register_buffer("channels", torch.tensor(cfg.input_channels), persistent=False)
         self.extractor = FeatureExtractor(groups, cfg.stem_width)
         self.trunk = build_trunk(cfg, self.extractor.out_channels)
-        self.push_head = QHead(self.trunk.out_channels)
-        self.grasp_head = QHead(self.trunk.out_channels)
+        self.push_head = QHead(self.trunk.out_channels, cfg.head_width)
+        self.grasp_head = QHead(self.trunk.out_channels, cfg.head_width)
 
     def push_net_parameters(self) -> list[nn.Parameter]:
         """PushNet phi_p's own parameters."""
@@ -280,11 +293,17 @@ class SagQNet(nn.Module):
         h, side = x.shape[-1], self.cfg.padded_size
         lo = (side - h) // 2
         padded = F.pad(x, (lo, side - h - lo, lo, side - h - lo))
+        ds = self.cfg.input_downsample
+        if ds > 1:
+            padded = F.avg_pool2d(padded, ds)
         angles = rot.to(x.dtype) * (2.0 * math.pi / self.cfg.num_rotations)
         before, after = rotation_matrices(angles)
         rotated = rotate(padded.index_select(0, src), before)
         feats = self.trunk(self.extractor(rotated))
         coarse = torch.cat([self.push_head(feats), self.grasp_head(feats)], dim=1)
-        fine = F.interpolate(coarse, size=(side, side), mode="bilinear", align_corners=False)
-        back = rotate(fine, after)[:, :, lo:lo + h, lo:lo + h]
+        fine = F.interpolate(coarse, size=rotated.shape[-2:], mode="bilinear", align_corners=False)
+        back = rotate(fine, after)
+        if ds > 1:
+            back = F.interpolate(back, size=(side, side), mode="bilinear", align_corners=False)
+        back = back[:, :, lo:lo + h, lo:lo + h]
         return back[:, 0], back[:, 1]

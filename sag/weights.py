@@ -60,7 +60,7 @@ def arrays_to_state_dict(arrays: Mapping[str, np.ndarray]) -> dict[str, Tensor]:
         a = np.asarray(arr)
         if a.dtype == np.float16:
             a = a.astype(np.float32)
-        out[name] = torch.from_numpy(np.ascontiguousarray(a))
+        out[name] = torch.from_numpy(np.array(a, copy=True))
     return out
 
 

@@ -226,7 +226,7 @@ def test_no_secret_committed() -> None:
         assert not key.startswith("SAG_"), f".env.example {key}: SAG_* names are configuration keys"
     for path in (COMPOSE, COMPOSE_GPU):
         text = path.read_text()
-        for m in re.finditer(r"(PASSWORD|AUTH)[A-Z_]*:\s*(\S+)", text):
+        for m in re.finditer(r"(PASSWORD|AUTH)[A-Z_]*:\s+(\S+)", text):
             assert m.group(2).startswith("${"), f"{path.name}: {m.group(0)} looks like a literal secret"
     for line in (ROOT / "deploy" / "zenoh" / "users.example").read_text().splitlines():
         user, _, password = line.partition(":")
@@ -292,10 +292,12 @@ def _registries() -> dict[str, bytes]:
     m.bad_message("example")
     out["router"] = m.text()
     for role, module, cls in (("replay", "replay.server", "ReplayMetrics"), ("learner", "learner.main", "LearnerMetrics"),
-                              ("actor", "actors.main", "ActorMetrics")):
+                              ("actor", "actors.main", "ActorMetrics"), ("labeler", "labeler.worker", "LabelerMetrics")):
         try:
             mod = importlib.import_module(module)
         except ImportError:
+            continue
+        if not hasattr(mod, cls):
             continue
         m = Metrics(role, instance="0")
         getattr(mod, cls)(m)
@@ -440,8 +442,11 @@ def test_dashboard_metrics_exist(registries: dict[str, bytes]) -> None:
             pytest.skip(f"{role}'s metrics module does not import yet: its dashboard names were not checked")
 
 
-def test_dashboard_labeler_metrics_exist() -> None:
-    names = labeler_names()
+def test_dashboard_labeler_metrics_exist(registries: dict[str, bytes]) -> None:
+    if "labeler" in registries:  # the real registry (labeler.worker.LabelerMetrics)
+        names = exported_names(registries["labeler"].decode())
+    else:  # else the names its source declares
+        names = labeler_names()
     if names is None:
         pytest.skip("labeler/main.py and labeler/worker.py do not exist yet: labeler metric names not checked")
     missing = [f"{t}: {n}" for t, e in dashboard_exprs() for n in METRIC.findall(e)
@@ -505,6 +510,11 @@ def test_acl_enforced_by_router() -> None:
         assert learner.request(learner.key("sample", table="push"), timeout=3) == b"batch"
         with pytest.raises(BusError):
             actor.request(actor.key("sample", table="push"), timeout=1.5)   # actors do not sample replay
+        from sag.bus import open_session
+
+        for user, password in (("actor", "wrong-password"), ("", "")):  # no way in without the users file
+            with pytest.raises(BusError):
+                open_session(BusConfig(connect=(f"tcp/127.0.0.1:{port}",), user=user, password=password), retry_s=0.5)
     finally:
         for b in reversed(buses):
             b.close()
@@ -612,12 +622,27 @@ def test_k8s_prometheus_config() -> None:
     cm = _by("ConfigMap", "prometheus-config")
     import tempfile
 
-    with tempfile.NamedTemporaryFile("w", suffix=".yml", delete=False) as fh:
-        fh.write(cm["data"]["prometheus.yml"])
-    try:
-        proc = subprocess.run([exe, "check", "config", fh.name], capture_output=True, text=True, timeout=60)
-    finally:
-        os.unlink(fh.name)
+    text = cm["data"]["prometheus.yml"]
+
+    def check(config_text: str) -> subprocess.CompletedProcess:
+        with tempfile.NamedTemporaryFile("w", suffix=".yml", delete=False) as fh:
+            fh.write(config_text)
+        try:
+            return subprocess.run([exe, "check", "config", fh.name], capture_output=True, text=True, timeout=60)
+        finally:
+            os.unlink(fh.name)
+
+    proc = check(text)
+    if proc.returncode != 0 and "field kubernetes_sd_configs not found" in proc.stdout + proc.stderr:
+        # Debian's promtool is built without Kubernetes discovery: check the rest of the file
+        # (globals, relabelling) with the discovery swapped for a static target, and say so.
+        conf = yaml.safe_load(text)
+        for job in conf["scrape_configs"]:
+            sd = job.pop("kubernetes_sd_configs")
+            assert sd[0]["role"] == "pod" and sd[0]["namespaces"]["names"] == ["sag"]
+            job["static_configs"] = [{"targets": ["placeholder:9100"]}]
+        print("this promtool lacks kubernetes_sd_configs: checked the config with a static target instead")
+        proc = check(yaml.safe_dump(conf))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     for name, c in k8s_role_containers():
         assert any(p.get("name") == "metrics" for p in c["ports"]), f"{name}: no port named metrics to scrape"

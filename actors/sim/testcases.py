@@ -132,3 +132,18 @@ def write_default_sets(folder: str | Path = TESTCASE_DIR,
         save_testcases(path, generate_set(name))
         out.append(path)
     return out
+
+
+def main(argv=None) -> int:
+    """``sag testcases``: regenerate the committed test-case sets (deterministic)."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="sag testcases", description="Regenerate the committed test cases "
+                                "(200 singulation trials with 6 toy blocks; the segmentation test scenes). "
+                                "The same seed always gives the same scenes.")
+    p.add_argument("--out", default=str(TESTCASE_DIR), help="folder to write the .jsonl sets into")
+    args = p.parse_args(argv)
+    written = write_default_sets(args.out)
+    for path in (written if isinstance(written, (list, tuple)) else [written]):
+        print(path)
+    return 0

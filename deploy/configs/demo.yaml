@@ -7,8 +7,17 @@ env:
   object_set: toy-blocks
   num_objects: 6
   layout: packed
+  # connected components merge a packed pile into one mask (d(G) = 0), so Stage I reads
+  # the simulator's segmentation with merge/split noise: an imperfect, UOIS-like segmenter
+  segmenter: ground-truth
+  merge_prob: 0.1
+  split_prob: 0.05
 net:
   trunk: small
+  input_downsample: 2
+  stem_width: 2
+  small_width: 16
+  head_width: 32
 learner:
   stage: 1
   batch_size: 4

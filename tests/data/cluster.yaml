@@ -1,0 +1,24 @@
+# The integration test's cluster: every data path must move within about a minute on 2 cores.
+env:
+  num_objects: 4
+  layout: packed
+  segmenter: ground-truth
+  merge_prob: 0.1
+net:
+  trunk: small
+  input_downsample: 2
+  stem_width: 2
+  small_width: 16
+  head_width: 32
+learner:
+  batch_size: 2
+  weights_every_steps: 2
+  checkpoint_every_steps: 20
+  target_sync_steps: 10
+replay:
+  checkpoint_period_s: 10
+  tables:
+    - {name: push, min_size_to_sample: 2}
+    - {name: grasp, min_size_to_sample: 2}
+actor:
+  weights_wait_s: 30

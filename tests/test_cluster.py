@@ -1,0 +1,103 @@
+"""Integration: `sag up --actors 2` moves real data through every role, and survives bad input."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import redis
+
+from sag.metrics import scrape, total
+
+pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _metrics(ports: dict, name: str) -> dict:
+    try:
+        return scrape(f"http://127.0.0.1:{ports[name]}/metrics", timeout=2)
+    except OSError:
+        return {}
+
+
+def _send_garbage(router: str, run_id: str, redis_port: int) -> None:
+    from sag.bus import Bus, BusError
+    from sag.config import BusConfig
+
+    bus = Bus(BusConfig(connect=(router,)), run_id, "attacker", "0")
+    try:
+        for key in (bus.key("transitions", actor="evil"), bus.key("priorities", table="push"),
+                    bus.key("weights_announce")):
+            for blob in (b"\x00garbage", b"SGM\xc1", b"SGZ" + os.urandom(64)):
+                bus.publish(key, blob)
+        for params in ({"version": "abc"}, {"version": "1", "chunk": "-5"}):
+            with pytest.raises(BusError):
+                bus.request(bus.key("weights"), params=params, timeout=3)
+        with pytest.raises(BusError):
+            bus.request(bus.key("sample", table="push"), payload=b"not a request", timeout=3)
+    finally:
+        bus.close()
+    r = redis.Redis(port=redis_port, password="cluster-test")
+    r.xadd(f"sag:{run_id}:framepairs", {"frame_id": "evil-0-0", "data": b"SGM" + os.urandom(100)})
+
+
+def test_sag_up_moves_every_data_path(tmp_path):
+    run_id = "itest"
+    cmd = [sys.executable, "-m", "sag.cli", "up", "--config", str(ROOT / "tests/data/cluster.yaml"),
+           "--actors", "2", "--duration", "150", "--run-id", run_id,
+           "--set", f"run.runs_dir={tmp_path}", "--set", "redis.password=cluster-test"]
+    log = open(tmp_path / "up.log", "w")
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    run_dir = tmp_path / run_id
+    try:
+        want = {"router", "replay", "learner", "actor-0", "actor-1", "labeler-0"}
+        deadline = time.monotonic() + 60
+        doc: dict = {"metrics": {}}
+        while not want <= set(doc["metrics"]) and time.monotonic() < deadline:
+            time.sleep(0.5)
+            if (run_dir / "ports.json").exists():
+                doc = json.loads((run_dir / "ports.json").read_text())
+        ports = doc["metrics"]
+        assert want <= set(ports)
+        garbage_sent = False
+        ok = False
+        deadline = time.monotonic() + 140
+        while time.monotonic() < deadline and proc.poll() is None:
+            m = {name: _metrics(ports, name) for name in ports}
+            if not garbage_sent and total(m["learner"], "sag_learner_weight_version") >= 1 \
+                    and all(total(m[a], "sag_actor_transitions_total") > 0 for a in ("actor-0", "actor-1")):
+                _send_garbage(doc["router"], run_id, doc["redis_port"])
+                garbage_sent = True
+            ok = garbage_sent and all([
+                all(total(m[a], "sag_actor_transitions_total") > 0 for a in ("actor-0", "actor-1")),
+                total(m["replay"], "sag_replay_inserts_total") > 0,
+                total(m["replay"], "sag_replay_samples_total") > 0,
+                total(m["learner"], "sag_learner_steps_total") > 0,
+                all(total(m[a], "sag_actor_weight_version") >= 2 for a in ("actor-0", "actor-1")),
+                total(m["labeler-0"], "sag_labeler_acked_total") > 0,
+                total(m["replay"], "sag_bad_messages_total") >= 7,  # 3 transitions + 3 priorities + 1 sample request
+                total(m["learner"], "sag_bad_messages_total") >= 2,
+                all(total(m[a], "sag_bad_messages_total") >= 3 for a in ("actor-0", "actor-1")),
+                total(m["labeler-0"], "sag_bad_messages_total") >= 1,
+            ])
+            if ok:
+                break
+            time.sleep(3)
+        assert ok, f"data paths did not all move; last metrics: " + json.dumps(
+            {k: {n: v for n, v in d.items() if n.startswith(("sag_actor_t", "sag_actor_w", "sag_replay_in",
+                                                              "sag_replay_sa", "sag_learner_st", "sag_labeler_ack",
+                                                              "sag_bad"))} for k, d in m.items()})
+        proc.send_signal(2)  # Ctrl-C: a clean stop
+        assert proc.wait(90) == 0, (tmp_path / "up.log").read_text()[-3000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        log.close()
+    text = (tmp_path / "up.log").read_text()
+    assert "summary of run itest" in text
+    assert (run_dir / "replay").glob("replay-*.ckpt")
+    assert list((run_dir / "checkpoints").glob("*"))
