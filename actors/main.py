@@ -80,6 +80,7 @@ class Actor:
         self.frames: deque[tuple[str, bytes]] = deque()
         self.steps = 0
         self.episode = 0
+        self.seq = 0  # global transition counter of this process (persisted nowhere; replay counts gaps)
 
     # ------------------------------------------------------------ weights and stage
     def _maybe_switch_weights(self) -> None:
@@ -154,7 +155,8 @@ class Actor:
                        weight_version=self.weights.version if self.acfg.policy == "network" else -1,
                        actor_id=self.actor_id, episode=self.episode, step=step)
         t0 = time.perf_counter()
-        blob = encode(transition_to_msg(t))
+        self.seq += 1
+        blob = encode(transition_to_msg(t, seq=self.seq))
         self.mx.step_seconds.labels(part="encode").observe(time.perf_counter() - t0)
         t0 = time.perf_counter()
         self.publish(blob)  # BLOCK congestion control: waits while the router or replay lags

@@ -86,6 +86,9 @@ class TransitionMsg:
     step: int
     states: PackedStates
     priority: float | None = None
+    #: the actor's global transition counter (1, 2, ... per actor process; 0 = not numbered);
+    #: replay counts jumps in it as items lost (``sag_replay_lost_items_total``)
+    seq: int = 0
 
 
 @dataclass
@@ -384,10 +387,11 @@ def unpack_states(packed: PackedStates) -> tuple[State, State]:
     return s, s2
 
 
-def transition_to_msg(t: Transition) -> TransitionMsg:
+def transition_to_msg(t: Transition, seq: int = 0) -> TransitionMsg:
     return TransitionMsg(action=t.action, reward=float(t.reward), done=bool(t.done), stage=int(t.stage),
                          weight_version=int(t.weight_version), actor_id=t.actor_id, episode=int(t.episode),
-                         step=int(t.step), states=pack_states(t.state, t.next_state), priority=t.priority)
+                         step=int(t.step), states=pack_states(t.state, t.next_state), priority=t.priority,
+                         seq=int(seq))
 
 
 def msg_to_transition(m: TransitionMsg) -> Transition:
@@ -408,6 +412,8 @@ def validate_transition_header(m: TransitionMsg, num_rotations: int = 16) -> Non
         raise WireError("bad_value", f"stage {m.stage}")
     if m.priority is not None and m.priority < 0:
         raise WireError("bad_value", f"priority {m.priority}")
+    if m.seq < 0:
+        raise WireError("bad_value", f"seq {m.seq}")
 
 
 # ---------------------------------------------------------------- named arrays (weights)
