@@ -51,6 +51,7 @@ class LearnerMetrics:
         self.not_ready = m.counter("not_ready_total", "Sample requests replay answered 'not ready'")
         self.stage = m.gauge("stage", "Training stage")
         self.checkpoints = m.counter("checkpoints_total", "Checkpoints written")
+        self.step = m.gauge("step", "The trainer's step (continues from the checkpoint after a restart)")
 
 
 def tables_for(stage: int) -> list[str]:
@@ -115,7 +116,14 @@ class Learner:
         self.ckpt_dir = Path(cfg.learner.checkpoint_dir or cfg.run.run_dir / "checkpoints")
         self._resume(resume_from)
         self.client = ReplayClient(bus)
-        self.weights = WeightsServer(bus, on_bad=mx.m.bad_message)
+        # a restarted learner numbers its versions on from the checkpoint's: actors only switch up
+        # (those published after the checkpoint are skipped over: at most checkpoint_every/weights_every + 1)
+        base = int(self.trainer.extra.get("weight_version", 0) or 0)
+        if base:
+            lc = cfg.learner
+            base += -(-lc.checkpoint_every_steps // max(1, lc.weights_every_steps)) + 1
+        self.weights = WeightsServer(bus, on_bad=mx.m.bad_message, base_version=base)
+        mx.step.set(self.trainer.step)
         self._prio_q: queue.Queue = queue.Queue(maxsize=64)
         threading.Thread(target=self._send_priorities, name="priorities", daemon=True).start()
 
@@ -195,6 +203,7 @@ class Learner:
 
     def _record(self, stats: object) -> None:
         self.mx.steps.inc()
+        self.mx.step.set(self.trainer.step)
         self.mx.loss.set(stats.loss)
         self.mx.q_mean.set(stats.q_mean)
         self.mx.q_max.set(stats.q_max)

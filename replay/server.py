@@ -11,6 +11,13 @@
 * ``replay/priorities/<table>`` subscription: :class:`~sag.wire.PriorityUpdate`.
 * checkpoints every ``checkpoint_period_s`` and on stop (atomic; the newest
   good one is restored at start).
+* crash accounting: each item's metadata keeps its actor's ``seq`` (the actor's
+  transition counter), so a checkpoint holds the last sequence number per actor
+  atomically with the items.  After a restore, the first transition of each actor
+  shows how many it sent that the crash window lost (published while replay was
+  down, or inserted after the last checkpoint): they are counted in
+  ``sag_replay_lost_items_total`` and logged.  A sequence that goes back is a new
+  actor process (its counter restarts at 1), not a loss.
 """
 from __future__ import annotations
 
@@ -58,8 +65,10 @@ class ReplayServer:
     def __init__(self, cfg: ReplayConfig, bus: Bus, metrics: ReplayMetrics, checkpoint_dir: str) -> None:
         self.cfg, self.bus, self.mx = cfg, bus, metrics
         self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else None
-        self.tables: dict[str, Table] = self._restore()
         self._last_seq: dict[str, int] = {}
+        self._restored_seq: set[str] = set()  # actors whose last seq came from the checkpoint
+        self._seq_lock = threading.Lock()
+        self.tables: dict[str, Table] = self._restore()
         self._stop = threading.Event()
         bus.subscribe(bus.key("transitions", actor="*"), self._on_transition, queue_size=64)
         for name in self.tables:
@@ -80,6 +89,8 @@ class ReplayServer:
                 n = sum(t.size for t in tables.values())
                 log.info("restored %d items from %s", n, path)
                 self.mx.restored.set(n)
+                self._last_seq = last_seqs(tables)
+                self._restored_seq = set(self._last_seq)
         for i, tcfg in enumerate(self.cfg.tables):
             tables.setdefault(tcfg.name, Table(tcfg, rng=self.cfg.seed + i))
         return tables
@@ -113,7 +124,8 @@ class ReplayServer:
         if table is None:
             self.mx.m.bad_message("unknown_table")
             return
-        meta = {"reward": t.reward, "actor": t.actor_id, "stage": t.stage, "version": t.weight_version}
+        meta = {"reward": t.reward, "actor": t.actor_id, "stage": t.stage, "version": t.weight_version,
+                "seq": t.seq}
         waited = False
         while not self._stop.is_set():
             try:
@@ -130,7 +142,28 @@ class ReplayServer:
                 return
         self.mx.inserts.labels(table=table.cfg.name).inc()
         self.mx.insert_bytes.labels(table=table.cfg.name).inc(len(msg.payload))
+        self._track_seq(t.actor_id, t.seq)
         self._refresh(table)
+
+    def _track_seq(self, actor: str, seq: int) -> int:
+        """Count the transitions of ``actor`` that never arrived (a jump in its ``seq``); return them."""
+        if seq <= 0:
+            return 0
+        with self._seq_lock:
+            last = self._last_seq.get(actor)
+            after_restore = actor in self._restored_seq
+            self._restored_seq.discard(actor)
+            self._last_seq[actor] = seq
+        if last is None or seq <= last:
+            return 0  # first sight of this actor, or a restarted actor (its counter begins again)
+        gap = seq - last - 1
+        if gap > 0:
+            self.mx.lost.inc(gap)
+            if after_restore:
+                log.warning("lost %d items to the crash window (actor %s: seq %d -> %d)", gap, actor, last, seq)
+            else:
+                log.warning("lost %d items (actor %s: seq %d -> %d)", gap, actor, last, seq)
+        return gap
 
     def _on_sample(self, msg: Message) -> bytes:
         t0 = time.perf_counter()
@@ -186,3 +219,13 @@ class ReplayServer:
         self._stop.set()
         for t in self.tables.values():
             t.close()
+
+
+def last_seqs(tables: dict[str, Table]) -> dict[str, int]:
+    """The highest ``seq`` per actor among the items of ``tables`` (from their metadata)."""
+    out: dict[str, int] = {}
+    for table in tables.values():
+        for meta in table.state()["meta"]:
+            if isinstance(meta, dict) and isinstance(meta.get("seq"), int) and isinstance(meta.get("actor"), str):
+                out[meta["actor"]] = max(out.get(meta["actor"], 0), meta["seq"])
+    return out

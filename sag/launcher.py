@@ -150,9 +150,18 @@ class Cluster:
         return proc
 
     def _write_ports(self) -> None:
-        """runs/<id>/ports.json: every instance's metrics port, the router and redis (for tools and tests)."""
-        ports = {p.name: p.metrics_port for p in self.procs if not p.stopping}
-        doc = {"metrics": ports, "router": f"tcp/127.0.0.1:{self.router_port}", "redis_port": self.redis.port}
+        """runs/<id>/ports.json: every instance's metrics port and pid, the router and redis (for tools and tests).
+
+        Rewritten on every (re)start, so ``pids`` always names the running processes
+        (``sag soak`` and the reliability tests kill them from there).
+        """
+        with self._lock:
+            live = [p for p in self.procs if not p.stopping]
+        ports = {p.name: p.metrics_port for p in live}
+        pids = {p.name: p.popen.pid for p in live if p.popen is not None}
+        restarts = {p.name: p.restarts for p in live}
+        doc = {"metrics": ports, "pids": pids, "restarts": restarts, "launcher_pid": os.getpid(),
+               "router": f"tcp/127.0.0.1:{self.router_port}", "redis_port": self.redis.port}
         tmp = self.run_dir / "ports.json.tmp"
         tmp.write_text(json.dumps(doc, indent=1))
         os.replace(tmp, self.run_dir / "ports.json")
@@ -225,6 +234,7 @@ class Cluster:
                 p.restarts += 1
                 p.next_start = 0.0
                 self._spawn(p)
+                self._write_ports()
 
     def _check_scale_file(self) -> None:
         try:

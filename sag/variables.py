@@ -36,8 +36,10 @@ class Published:
 class WeightsServer:
     """Serve the latest weight versions and announce each new one."""
 
-    def __init__(self, bus: Bus, on_bad: Callable[[str], None] = lambda r: None, keep: int = 2) -> None:
+    def __init__(self, bus: Bus, on_bad: Callable[[str], None] = lambda r: None, keep: int = 2,
+                 base_version: int = 0) -> None:
         self.bus = bus
+        self._base = int(base_version)  # a restarted learner continues its numbering (actors only go up)
         self._lock = threading.Lock()
         self._versions: dict[int, Published] = {}
         self._keep = keep
@@ -48,14 +50,14 @@ class WeightsServer:
     @property
     def version(self) -> int:
         with self._lock:
-            return max(self._versions, default=0)
+            return max(self._versions, default=self._base)
 
     def publish(self, arrays: dict[str, np.ndarray], stage: int, learner_step: int) -> WeightsAnnouncement:
         """Make ``arrays`` the next version and announce it; returns the announcement."""
         blob = encode_arrays(arrays)
         chunks = [blob[i:i + CHUNK_BYTES] for i in range(0, len(blob), CHUNK_BYTES)] or [b""]
         with self._lock:
-            version = max(self._versions, default=0) + 1
+            version = max(self._versions, default=self._base) + 1
             ann = WeightsAnnouncement(version=version, stage=stage, learner_step=learner_step, nbytes=len(blob),
                                       sha256=hashlib.sha256(blob).hexdigest(), num_chunks=len(chunks))
             self._versions[version] = Published(ann, chunks)
