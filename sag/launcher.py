@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import IO
 
 from sag.config import Config
-from sag.metrics import scrape, total
+from sag.metrics import Metrics, scrape, total
 from sag.topology import TOPOLOGY
 
 log = logging.getLogger("sag.up")
@@ -111,6 +111,11 @@ class Cluster:
         self._lock = threading.Lock()
         self.scale_file = self.run_dir / "control" / "actors"
         self.scale_file.write_text(str(actors))
+        self.metrics = Metrics("launcher")
+        self.m_actors = self.metrics.gauge("actors", "Actor processes running (the scaling target)")
+        self.m_restarts = self.metrics.counter("restarts_total", "Role restarts after an unexpected exit", ["role"])
+        self.metrics_port = free_port()
+        self.metrics.serve("127.0.0.1", self.metrics_port)
 
     def _base_env(self, config_path: str | None, sets: list[str]) -> dict[str, str]:
         env = {k: v for k, v in os.environ.items() if not k.startswith("SAG_")}
@@ -232,6 +237,7 @@ class Cluster:
                 log.warning("%s exited with code %s; restarting in %.0fs", p.name, rc, p.next_start - now)
             elif now >= p.next_start:
                 p.restarts += 1
+                self.m_restarts.labels(role=p.role).inc()
                 p.next_start = 0.0
                 self._spawn(p)
                 self._write_ports()

@@ -6,7 +6,9 @@ after its label is durably written, and ``claim_stale`` entries left pending
 by a labeler that died.  An acknowledged entry is deleted at once (XACK + XDEL
 in one transaction): the stream is trimmed only of acknowledged entries, never
 with MAXLEN (which would drop unread frames).  When the stream holds
-``max_len`` entries, ``push`` waits (backpressure) instead of dropping.
+``max_len`` entries, ``push`` waits (backpressure) instead of dropping.  The
+length check and the XADD run as one server-side script, so many producers
+together never take the stream past ``max_len``.
 """
 from __future__ import annotations
 
@@ -24,6 +26,13 @@ log = logging.getLogger(__name__)
 
 ConnectionErrors = (redis.ConnectionError, redis.TimeoutError, ConnectionRefusedError, OSError)
 AuthErrors = (redis.AuthenticationError, redis.ResponseError)
+
+
+#: XADD only while the stream holds fewer than ARGV[1] entries (atomic: one script); nil when full
+_PUSH_IF_ROOM = """
+if redis.call('XLEN', KEYS[1]) >= tonumber(ARGV[1]) then return false end
+return redis.call('XADD', KEYS[1], '*', 'frame_id', ARGV[2], 'data', ARGV[3])
+"""
 
 
 class StreamFull(RuntimeError):
@@ -56,6 +65,7 @@ class FrameStream:
         self.key = f"sag:{run_id}:{cfg.stream}"
         self.group = cfg.group
         self.r = client or connect(cfg)
+        self._push_script = self.r.register_script(_PUSH_IF_ROOM)
 
     def ping(self) -> bool:
         try:
@@ -68,12 +78,14 @@ class FrameStream:
         """Append one entry; wait while the stream is full. Raises StreamFull or a connection error."""
         deadline = time.monotonic() + wait_s
         delay = 0.05
-        while self.r.xlen(self.key) >= self.cfg.max_len:
+        while True:
+            entry_id = self._push_script(keys=[self.key], args=[self.cfg.max_len, frame_id, data])
+            if entry_id is not None:
+                return entry_id.decode() if isinstance(entry_id, bytes) else str(entry_id)
             if time.monotonic() > deadline:
                 raise StreamFull(f"{self.key} held {self.cfg.max_len} entries for {wait_s}s")
             time.sleep(delay)
             delay = min(delay * 2, 1.0)
-        return self.r.xadd(self.key, {"frame_id": frame_id, "data": data}).decode()
 
     def length(self) -> int:
         return int(self.r.xlen(self.key))

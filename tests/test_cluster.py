@@ -45,10 +45,42 @@ def _send_garbage(router: str, run_id: str, redis_port: int) -> None:
     r.xadd(f"sag:{run_id}:framepairs", {"frame_id": "evil-0-0", "data": b"SGM" + os.urandom(100)})
 
 
+def _scale_up_and_down(run_dir: Path, run_id: str, runs_dir: Path) -> None:
+    """`sag scale`: a new actor joins, gets the current weights and publishes; then two leave."""
+    def ports() -> dict:
+        return json.loads((run_dir / "ports.json").read_text())["metrics"]
+
+    scale = [sys.executable, "-m", "sag.cli", "scale", "--run-id", run_id, "--set", f"run.runs_dir={runs_dir}"]
+    assert subprocess.run(scale + ["3"], cwd=ROOT).returncode == 0
+    deadline = time.monotonic() + 90
+    joined = False
+    while time.monotonic() < deadline and not joined:
+        time.sleep(2)
+        p = ports()
+        m2 = _metrics(p, "actor-2") if "actor-2" in p else {}
+        learner_v = total(_metrics(p, "learner"), "sag_learner_weight_version")
+        joined = (total(m2, "sag_actor_transitions_total") > 0 and total(m2, "sag_actor_weight_version") >= 2
+                  and total(_metrics(p, "launcher"), "sag_launcher_actors") == 3)
+    assert joined, "a third actor did not join, fetch weights and publish"
+    assert learner_v - total(m2, "sag_actor_weight_version") <= 5
+    assert subprocess.run(scale + ["1"], cwd=ROOT).returncode == 0
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and set(ports()) & {"actor-1", "actor-2"}:
+        time.sleep(1)
+    p = ports()
+    assert "actor-0" in p and not set(p) & {"actor-1", "actor-2"}
+    assert total(_metrics(p, "launcher"), "sag_launcher_actors") == 1
+    before = total(_metrics(p, "replay"), "sag_replay_inserts_total")
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and total(_metrics(p, "replay"), "sag_replay_inserts_total") <= before:
+        time.sleep(2)
+    assert total(_metrics(p, "replay"), "sag_replay_inserts_total") > before  # data still moves
+
+
 def test_sag_up_moves_every_data_path(tmp_path):
     run_id = "itest"
     cmd = [sys.executable, "-m", "sag.cli", "up", "--config", str(ROOT / "tests/data/cluster.yaml"),
-           "--actors", "2", "--duration", "150", "--run-id", run_id,
+           "--actors", "2", "--duration", "420", "--run-id", run_id,
            "--set", f"run.runs_dir={tmp_path}", "--set", "redis.password=cluster-test"]
     log = open(tmp_path / "up.log", "w")
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
@@ -91,6 +123,7 @@ def test_sag_up_moves_every_data_path(tmp_path):
             {k: {n: v for n, v in d.items() if n.startswith(("sag_actor_t", "sag_actor_w", "sag_replay_in",
                                                               "sag_replay_sa", "sag_learner_st", "sag_labeler_ack",
                                                               "sag_bad"))} for k, d in m.items()})
+        _scale_up_and_down(run_dir, run_id, tmp_path)
         proc.send_signal(2)  # Ctrl-C: a clean stop
         assert proc.wait(90) == 0, (tmp_path / "up.log").read_text()[-3000:]
     finally:

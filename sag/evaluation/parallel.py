@@ -31,10 +31,12 @@ class Progress:
 
 def run_parallel(fn: Callable[[Any], Any], jobs: Iterable[Any], workers: int,
                  label: str, initializer: Callable | None = None, initargs: tuple = (),
-                 note: Callable[[list], str] | None = None) -> list:
+                 note: Callable[[list], str] | None = None,
+                 on_result: Callable[[Any], None] | None = None) -> list:
     """``[fn(job) for job in jobs]`` (in job order), over ``workers`` spawned processes.
 
     ``workers <= 1`` runs in this process (after calling ``initializer``).
+    ``on_result`` sees each result as it arrives (e.g. to append it to a log file).
     """
     jobs = list(jobs)
     bar = Progress(len(jobs), label)
@@ -44,6 +46,8 @@ def run_parallel(fn: Callable[[Any], Any], jobs: Iterable[Any], workers: int,
             initializer(*initargs)
         for job in jobs:
             results.append(fn(job))
+            if on_result is not None:
+                on_result(results[-1])
             bar.update(note=note(results) if note else "")
         return results
     ctx = mp.get_context("spawn")
@@ -51,6 +55,8 @@ def run_parallel(fn: Callable[[Any], Any], jobs: Iterable[Any], workers: int,
     with ctx.Pool(workers, initializer=initializer, initargs=initargs) as pool:
         for i, res in pool.imap_unordered(_Indexed(fn), list(enumerate(jobs))):
             indexed[i] = res
+            if on_result is not None:
+                on_result(res)
             bar.update(note=note(list(indexed.values())) if note else "")
     return [indexed[i] for i in range(len(jobs))]
 

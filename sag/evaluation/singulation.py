@@ -13,6 +13,7 @@ whose first success came at a push <= n.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -95,8 +96,15 @@ def _note(done: list) -> str:
 
 def evaluate(policy_spec, trials_path: str | None = None, trials: int | None = None,
              workers: int = 1, config: str | None = None, sets=(), seed: int = 0,
-             max_pushes: int = MAX_PUSHES) -> dict[str, Any]:
-    """Run the trials and return the JSON-ready result."""
+             max_pushes: int = MAX_PUSHES, log_path: str | None = None,
+             resume: bool = False) -> dict[str, Any]:
+    """Run the trials and return the JSON-ready result.
+
+    ``log_path``: each finished trial is appended there as one JSON line (a partial
+    result survives an interrupted run); ``resume`` keeps the trials already logged
+    there (same index and seed) and runs only the others.
+    """
+    import json
     from actors.sim.testcases import load_testcases
     from sag.types import Stage
 
@@ -107,9 +115,31 @@ def evaluate(policy_spec, trials_path: str | None = None, trials: int | None = N
     cfg = env_config(config, sets)
     jobs = [(i, tc.to_json(), trial_seed(seed, i), max_pushes) for i, tc in enumerate(cases)]
     t0 = time.perf_counter()
-    results = run_parallel(run_trial, jobs, workers, f"singulation {policy_spec.label}",
+    on_result = None
+    done: dict[int, dict] = {}
+    if log_path:
+        Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+        if resume and Path(log_path).is_file():
+            seeds = {j[0]: j[2] for j in jobs}
+            for line in Path(log_path).read_text().splitlines():
+                try:
+                    r = json.loads(line)
+                except ValueError:
+                    continue  # a line cut by the interruption
+                if seeds.get(r.get("index")) == r.get("seed"):
+                    done[r["index"]] = r
+        Path(log_path).write_text("".join(json.dumps(r) + "\n" for r in done.values()))
+
+        def on_result(r):
+            with open(log_path, "a") as f:
+                f.write(json.dumps(r) + "\n")
+    todo = [j for j in jobs if j[0] not in done]
+    fresh = run_parallel(run_trial, todo, workers, f"singulation {policy_spec.label}",
                            initializer=init_worker,
-                           initargs=(policy_spec.to_dict(), env_dict(cfg)), note=_note)
+                           initargs=(policy_spec.to_dict(), env_dict(cfg)), note=_note,
+                           on_result=on_result) if todo else []
+    by_index = {**done, **{r["index"]: r for r in fresh}}
+    results = [by_index[j[0]] for j in jobs]
     policy_info = {}
     if policy_spec.name == "sag":
         from sag.evaluation.policies import build
@@ -119,5 +149,5 @@ def evaluate(policy_spec, trials_path: str | None = None, trials: int | None = N
             "policy_info": policy_info, "trials_file": path, "stage": int(Stage.SINGULATION),
             "config": config or "deploy/configs/cpu.yaml (default)", "env": env_dict(cfg),
             "seed": seed, "seeds": [j[2] for j in jobs], "workers": workers,
-            "max_pushes": max_pushes, "seconds": round(time.perf_counter() - t0, 1),
+            "max_pushes": max_pushes, "resumed_trials": len(done), "seconds": round(time.perf_counter() - t0, 1),
             "summary": aggregate(results, max_pushes), "trials": results}

@@ -1,0 +1,203 @@
+"""``sag bench learner``: steps/s fed by replay vs in memory; weight delivery; per-trunk costs.
+
+1. learner steps/s with batches from a real ReplayServer over Zenoh (learner.main.Prefetcher
+   + ReplayClient; the table holds real encoded transitions from SagEnv via sag.wire) vs
+   the same Trainer.train_batch on an in-memory batch, in the same run;
+2. time to deliver a new weight version to 4 WeightsClients (each on its own Bus session)
+   vs one raw get of a blob of the same size from a queryable, same router;
+3. per trunk: learner.trainer.bench_net (forward at 16 orientations, a train step).
+"""
+from __future__ import annotations
+
+import os
+import time
+from typing import Any, Sequence
+
+from sag.bench import common
+
+CPU_PROFILE = os.path.join(os.path.dirname(__file__), "..", "..", "deploy", "configs", "cpu.yaml")
+
+
+def _real_transitions(n: int) -> list[Any]:
+    """n transitions from SagEnv (cpu profile env) with a random policy."""
+    import numpy as np
+
+    from actors.sim.env import SagEnv
+    from actors.sim.policies import RandomPolicy
+    from sag.config import load_config
+    from sag.types import Stage, Transition
+
+    cfg = load_config(CPU_PROFILE, environ={})
+    env, pol, rng = SagEnv(cfg.env, seed=3, actor_id="bench"), RandomPolicy(cfg.env.num_rotations), \
+        np.random.default_rng(3)
+    obs, out, ep = env.reset(Stage.SINGULATION), [], 0
+    while len(out) < n:
+        a = pol.act(obs, Stage.SINGULATION, rng)
+        r = env.step(a)
+        out.append(Transition(obs.state, a, float(r.reward), r.observation.state, bool(r.done), 1, 1, "bench",
+                              ep, len(out)))
+        obs = r.observation
+        if r.done:
+            obs, ep = env.reset(Stage.SINGULATION), ep + 1
+    env.close()
+    return out
+
+
+def bench_feed(bcfg: Any, steps: int, n_items: int) -> dict[str, Any]:
+    import torch
+
+    from learner.main import LearnerMetrics, Prefetcher
+    from learner.trainer import Trainer, collate
+    from replay.client import ReplayClient
+    from replay.config import ReplayConfig, TableConfig
+    from replay.server import ReplayMetrics, ReplayServer
+    from sag.bus import Bus
+    from sag.config import load_config
+    from sag.metrics import Metrics
+    from sag.wire import encode, transition_to_msg
+
+    cfg = load_config(CPU_PROFILE, environ={})
+    torch.set_num_threads(cfg.learner.torch_threads)
+    bs = cfg.learner.batch_size
+    trans = _real_transitions(n_items)
+    rid = common.run_id()
+    rbus, lbus, abus = Bus(bcfg, rid, "replay"), Bus(bcfg, rid, "learner"), Bus(bcfg, rid, "actor", "b")
+    server = ReplayServer(ReplayConfig(tables=(TableConfig(name="push"), TableConfig(name="grasp"))), rbus,
+                          ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+    time.sleep(0.3)
+    pub = abus.publisher(abus.key("transitions", actor="b"))
+    blobs = [encode(transition_to_msg(t, seq=i + 1)) for i, t in enumerate(trans)]
+    for b in blobs:
+        pub(b)
+    common.wait_until(lambda: server.tables["push"].size >= len(blobs), timeout=60)
+
+    trainer = Trainer(cfg.net, cfg.learner)
+    mem_batch = collate(trans[:bs], trainer.device)
+    trainer.train_batch(mem_batch)  # warm-up
+    client = ReplayClient(lbus)
+    mx = LearnerMetrics(Metrics("learner"))
+    mem_s, rep_s, waits = [], [], []
+    pre = Prefetcher(client, trainer, bs, cfg.learner.prefetch_batches, mx)
+    first = pre.get(timeout=60)
+    if first is None:
+        raise RuntimeError("no batch from replay in 60 s")
+    # alternate the two feeds step by step so both see the same machine noise
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        trainer.train_batch(mem_batch)
+        mem_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        item = pre.get(timeout=60)
+        t1 = time.perf_counter()
+        table, keys, batch = item
+        stats = trainer.train_batch(batch)
+        client.update_priorities(table, keys, stats.td_errors)
+        rep_s.append(time.perf_counter() - t0)
+        waits.append(t1 - t0)
+    pre.stop.set()
+    server.stop()
+    for b in (abus, lbus, rbus):
+        b.close()
+    mem_rate, rep_rate = len(mem_s) / sum(mem_s), len(rep_s) / sum(rep_s)
+    return {"batch_size": bs, "steps": steps, "table_items": len(blobs),
+            "item_bytes_mean": sum(map(len, blobs)) / len(blobs),
+            "in_memory_steps_per_s": mem_rate, "replay_steps_per_s": rep_rate, "ratio": rep_rate / mem_rate,
+            "replay_wait_ms_mean": 1e3 * sum(waits) / len(waits), "replay_wait_ms_max": 1e3 * max(waits)}
+
+
+def bench_weights(bcfg: Any, trunk: str, rounds: int) -> dict[str, Any]:
+    from sag.bus import Bus
+    from sag.config import load_config
+    from sag.qnet import NetConfig, SagQNet
+    from sag.variables import WeightsClient, WeightsServer
+    from sag.weights import state_dict_to_arrays
+    from sag.wire import encode_arrays
+
+    cfg = load_config(CPU_PROFILE, environ={})
+    net_cfg = cfg.net if trunk == "small" else NetConfig(trunk=trunk)
+    arrays = state_dict_to_arrays(SagQNet(net_cfg))
+    nbytes = len(encode_arrays(arrays))
+    rid = common.run_id()
+    lbus = Bus(bcfg, rid, "learner")
+    server = WeightsServer(lbus)
+    abuses = [Bus(bcfg, rid, "actor", str(i)) for i in range(4)]
+    clients = [WeightsClient(b) for b in abuses]
+    time.sleep(1.0)  # their first "latest" fetch fails (nothing published) and they go idle
+    deliver = []
+    for _ in range(rounds + 1):
+        ann = None
+        done = [False] * 4
+        t0 = time.perf_counter()
+        ann = server.publish(arrays, stage=1, learner_step=0)
+
+        def all_got() -> bool:
+            for i, c in enumerate(clients):
+                if not done[i]:
+                    got = c.poll()
+                    done[i] = got is not None and got[0] == ann.version
+            return all(done)
+        if not common.wait_until(all_got, timeout=120):
+            raise RuntimeError(f"weights version {ann.version} not delivered to 4 clients in 120 s")
+        deliver.append(time.perf_counter() - t0)
+        time.sleep(0.2)
+    deliver = deliver[1:]  # the first round warms the sessions
+    blob = os.urandom(nbytes)
+    key = lbus.key("control", role="rawweights")
+    lbus.serve(key, lambda m: blob)
+    time.sleep(0.3)
+    raw = []
+    for _ in range(rounds + 1):
+        t0 = time.perf_counter()
+        assert len(abuses[0].request(key, timeout=60)) == nbytes
+        raw.append(time.perf_counter() - t0)
+    raw = raw[1:]
+    for c in clients:
+        c.close()
+    time.sleep(0.5)  # let each client's last wake-up finish before its session closes
+    for b in abuses + [lbus]:
+        b.close()
+    d, r = common.median(deliver), common.median(raw)
+    return {"trunk": trunk, "bytes": nbytes, "rounds": rounds, "deliver_4_ms": 1e3 * d, "raw_get_ms": 1e3 * r,
+            "deliver_rounds_ms": [1e3 * x for x in deliver], "raw_rounds_ms": [1e3 * x for x in raw],
+            "ratio": d / r}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    import torch
+
+    from learner.trainer import bench_net
+
+    argv = list(argv or [])
+    p = common.parser("learner", __doc__.splitlines()[0])
+    p.add_argument("--trunks", default="", help="trunks for bench_net (default small,resnet18,densenet121)")
+    args = p.parse_args(argv)
+    q = args.quick
+    trunks = [t for t in (args.trunks or ("small" if q else "small,resnet18,densenet121")).split(",") if t]
+    with common.router() as bcfg:
+        feed = bench_feed(bcfg, steps=1 if q else 4, n_items=8 if q else 24)
+        weights = [bench_weights(bcfg, t, rounds=1 if q else 5) for t in (["small"] if q else ["small", "resnet18"])]
+    torch.set_num_threads(1)
+    nets = []
+    for t in trunks:
+        r = bench_net(t, size=64 if q else 224, repeats=1 if (q or t != "small") else 3)
+        nets.append({"trunk": t, "size": 64 if q else 224, **r})
+
+    common.print_table("learner steps/s: replay over Zenoh vs in memory (cpu profile net, same run)",
+                       ["batch", "steps", "in memory /s", "from replay /s", "ratio", "wait ms mean", "wait ms max"],
+                       [[feed["batch_size"], feed["steps"], feed["in_memory_steps_per_s"], feed["replay_steps_per_s"],
+                         feed["ratio"], feed["replay_wait_ms_mean"], feed["replay_wait_ms_max"]]])
+    common.print_table("weight delivery to 4 actors vs one raw get of the same bytes (median)",
+                       ["net", "MB", "4 actors ms", "raw get ms", "ratio"],
+                       [[w["trunk"], w["bytes"] / 1e6, w["deliver_4_ms"], w["raw_get_ms"], w["ratio"]]
+                        for w in weights])
+    common.print_table("bench_net (1 torch thread; paper NetConfig defaults per trunk)",
+                       ["trunk", "size", "params M", "forward 16 ms", "train step ms", "update 1 ms"],
+                       [[n["trunk"], n["size"], n["parameters_m"], n["forward_16_ms"], n["train_step_ms"],
+                         n["update_1_ms"]] for n in nets])
+    worst_w = max(w["ratio"] for w in weights)
+    targets = [common.target_row("replay-fed / in-memory steps/s", feed["ratio"], ">= 0.9", feed["ratio"] >= 0.9, "x"),
+               common.target_row("weights to 4 actors / raw get (worst)", worst_w, "<= 1.5", worst_w <= 1.5, "x")]
+    common.print_table("targets", common.TARGET_HEADER, targets)
+    return common.finish("learner", args, {"feed": feed, "weights": weights, "nets": nets,
+                                           "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]}
+                                                       for r in targets}}, argv)

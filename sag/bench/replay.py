@@ -1,0 +1,192 @@
+"""``sag bench replay``: the replay service against raw Zenoh, the sum tree, memory.
+
+1. inserts/s of real encoded TransitionMsg items (100 KB, 600 KB) published from a
+   thread on its own Bus session into a real :class:`replay.server.ReplayServer`,
+   against raw publish/subscribe of the same payloads through the same router;
+2. sampled batches/s (32 items) with :class:`replay.client.ReplayClient` and their
+   p50/p99 latency, against one raw get of a reply of the same size;
+3. sum-tree updates/s at 10^6 items (:func:`replay.sumtree.bench_sumtree`);
+4. peak traced memory of a :class:`replay.table.Table` with ``max_bytes = B`` fed 2B.
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+import tracemalloc
+from typing import Any, Sequence
+
+from sag.bench import common
+
+TARGETS = {"insert_ratio": 0.8, "p99_ms": 50.0, "sumtree_updates_per_s": 200_000, "memory_ratio": 1.10}
+
+
+def _publish_all(bus: Any, key: str, items: list[bytes], n: int) -> None:
+    pub = bus.publisher(key)
+    for i in range(n):
+        pub(items[i % len(items)])
+
+
+def _inserts(server: Any, pub_bus: Any, items: list[bytes], n: int) -> float:
+    """Items/s from the first publish until the replay table holds n more items."""
+    table = server.tables["push"]
+    before = table.size
+    key = pub_bus.key("transitions", actor="bench")
+    t0 = time.perf_counter()
+    th = threading.Thread(target=_publish_all, args=(pub_bus, key, items, n), daemon=True)
+    th.start()
+    ok = common.wait_until(lambda: table.size >= before + n, timeout=120)
+    dt = time.perf_counter() - t0
+    th.join(timeout=10)
+    if not ok:
+        raise RuntimeError(f"replay stored {table.size - before} of {n} items in 120 s")
+    return n / dt
+
+
+def _raw(sub_bus: Any, pub_bus: Any, items: list[bytes], n: int, tag: str) -> float:
+    """Messages/s of raw pub/sub of the same payloads (subscriber copies the bytes, like Bus does)."""
+    got = [0]
+    key = pub_bus.key("control", role=f"rawbench{tag}")
+    sub = sub_bus.subscribe(key, lambda m: got.__setitem__(0, got[0] + 1), queue_size=64)
+    time.sleep(0.3)  # let the subscription reach the router
+    t0 = time.perf_counter()
+    th = threading.Thread(target=_publish_all, args=(pub_bus, key, items, n), daemon=True)
+    th.start()
+    ok = common.wait_until(lambda: got[0] >= n, timeout=120)
+    dt = time.perf_counter() - t0
+    th.join(timeout=10)
+    sub.close()
+    if not ok:
+        raise RuntimeError(f"raw subscriber got {got[0]} of {n} messages in 120 s")
+    return n / dt
+
+
+def _sample_latencies(client: Any, k: int) -> list[float]:
+    out = []
+    client.sample("push", 32, timeout=1.0)  # warm-up
+    for _ in range(k):
+        t0 = time.perf_counter()
+        got = client.sample("push", 32, timeout=1.0)
+        out.append(time.perf_counter() - t0)
+        assert len(got) == 32
+    return out
+
+
+def _raw_get_latencies(srv_bus: Any, cli_bus: Any, nbytes: int, k: int, tag: str) -> list[float]:
+    blob = os.urandom(nbytes)
+    key = srv_bus.key("control", role=f"rawget{tag}")
+    srv_bus.serve(key, lambda m: blob)
+    time.sleep(0.3)
+    cli_bus.request(key, timeout=30)
+    out = []
+    for _ in range(k):
+        t0 = time.perf_counter()
+        r = cli_bus.request(key, timeout=30)
+        out.append(time.perf_counter() - t0)
+        assert len(r) == nbytes
+    return out
+
+
+def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int, rounds: int) -> list[dict]:
+    from replay.config import ReplayConfig, TableConfig
+    from replay.server import ReplayMetrics, ReplayServer
+    from sag.bus import Bus
+    from sag.metrics import Metrics
+
+    out = []
+    with common.router() as bcfg:
+        for size in sizes:
+            rid = common.run_id()
+            items = [common.sized_transition_bytes(size, seed=i) for i in range(4)]
+            n = n_items[size]
+            rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=4 << 30),
+                                        TableConfig(name="grasp")))
+            rbus = Bus(bcfg, rid, "replay")
+            pbus = Bus(bcfg, rid, "actor", "bench")
+            lbus = Bus(bcfg, rid, "learner")
+            server = ReplayServer(rcfg, rbus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+            time.sleep(0.5)
+            raw_rates, svc_rates = [], []
+            for r in range(rounds):  # alternate baseline and service: both see the same noise
+                raw_rates.append(_raw(lbus, pbus, items, n, f"{size}x{r}"))
+                svc_rates.append(_inserts(server, pbus, items, n))
+            from replay.client import ReplayClient
+
+            client = ReplayClient(lbus)
+            lat = _sample_latencies(client, k_samples)
+            batch_bytes = 32 * len(items[0])
+            raw_lat = _raw_get_latencies(rbus, lbus, batch_bytes, k_samples, str(size))
+            server.stop()
+            for b in (lbus, pbus, rbus):
+                b.close()
+            row = {"item_bytes": len(items[0]), "items_per_round": n, "rounds": rounds,
+                   "inserts_per_s": max(svc_rates), "raw_pubsub_per_s": max(raw_rates),
+                   "insert_rounds_per_s": svc_rates, "raw_rounds_per_s": raw_rates,
+                   "batches_per_s": len(lat) / sum(lat), "raw_gets_per_s": len(raw_lat) / sum(raw_lat),
+                   "batch_p50_ms": 1e3 * common.percentile(lat, 50),
+                   "batch_p99_ms": 1e3 * common.percentile(lat, 99),
+                   "raw_get_p50_ms": 1e3 * common.percentile(raw_lat, 50),
+                   "raw_get_p99_ms": 1e3 * common.percentile(raw_lat, 99), "samples": len(lat)}
+            row["insert_ratio"] = row["inserts_per_s"] / row["raw_pubsub_per_s"]
+            row["batch_ratio"] = row["batches_per_s"] / row["raw_gets_per_s"]
+            out.append(row)
+    return out
+
+
+def bench_memory(budget: int, item: int) -> dict[str, float]:
+    """Fill a Table(max_bytes=budget) with 2 x budget of random items; peak traced bytes."""
+    from replay.config import TableConfig
+    from replay.table import Table
+
+    n = 2 * budget // item
+    tracemalloc.start()
+    base, _ = tracemalloc.get_traced_memory()
+    table = Table(TableConfig(name="mem", max_bytes=budget, max_items=max(64, 4 * budget // item)), rng=0)
+    for i in range(n):
+        table.insert(os.urandom(item), {"reward": 0.0})
+    cur, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    info = table.info()
+    return {"budget_bytes": float(budget), "item_bytes": float(item), "inserted_bytes": float(n * item),
+            "stored_bytes": float(info["bytes"]), "stored_items": float(info["items"]),
+            "peak_traced_bytes": float(peak - base), "final_traced_bytes": float(cur - base),
+            "memory_ratio": (peak - base) / budget}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from replay.sumtree import bench_sumtree
+
+    argv = list(argv or [])
+    args = common.parser("replay", __doc__.splitlines()[0]).parse_args(argv)
+    q = args.quick
+    sizes = [100_000, 600_000]
+    n_items = {100_000: 40, 600_000: 20} if q else {100_000: 600, 600_000: 150}
+    service = bench_service(sizes, n_items, k_samples=5 if q else 40, rounds=1 if q else 2)
+    st = bench_sumtree(n=10**5 if q else 10**6, ops=20_000 if q else 200_000)
+    mem = bench_memory(budget=(8 if q else 64) << 20, item=100_000)
+
+    common.print_table("replay service vs raw Zenoh (same router, same run)",
+                       ["item", "inserts/s", "raw pub/sub/s", "ratio", "batches/s (32)", "raw gets/s",
+                        "p50 ms", "p99 ms", "raw p50 ms", "raw p99 ms"],
+                       [[f"{r['item_bytes'] / 1e3:.0f} KB", r["inserts_per_s"], r["raw_pubsub_per_s"],
+                         r["insert_ratio"], r["batches_per_s"], r["raw_gets_per_s"], r["batch_p50_ms"],
+                         r["batch_p99_ms"], r["raw_get_p50_ms"], r["raw_get_p99_ms"]] for r in service])
+    common.print_table("sum tree", ["n", "single updates/s", "batched updates/s (256)", "samples/s"],
+                       [[int(st["n"]), st["single_updates_per_s"], st["batched_updates_per_s"],
+                         st["samples_per_s"]]])
+    common.print_table("table memory", ["budget MB", "inserted MB", "stored MB", "peak traced MB", "ratio"],
+                       [[mem["budget_bytes"] / 2**20, mem["inserted_bytes"] / 2**20, mem["stored_bytes"] / 2**20,
+                         mem["peak_traced_bytes"] / 2**20, mem["memory_ratio"]]])
+    big = service[-1]
+    worst_ratio = min(r["insert_ratio"] for r in service)
+    targets = [
+        common.target_row("insert ratio (worst size)", worst_ratio, ">= 0.8", worst_ratio >= 0.8, "x"),
+        common.target_row("p99 batch 32 x 600 KB", big["batch_p99_ms"], "< 50", big["batch_p99_ms"] < 50, "ms"),
+        common.target_row("sum-tree updates/s (batched)", st["batched_updates_per_s"], ">= 200,000",
+                          st["batched_updates_per_s"] >= 200_000, "/s"),
+        common.target_row("peak memory / budget", mem["memory_ratio"], "<= 1.10", mem["memory_ratio"] <= 1.10, "x"),
+    ]
+    common.print_table("targets", common.TARGET_HEADER, targets)
+    return common.finish("replay", args, {"service": service, "sumtree": st, "memory": mem,
+                                          "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]}
+                                                      for r in targets}}, argv)
