@@ -10,7 +10,6 @@ handlers with coverage guidance (``pip install .[fuzz]``).
 """
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
 import msgpack

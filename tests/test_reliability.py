@@ -5,7 +5,6 @@ assertions are about what arrived, what was counted and what was lost.
 """
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -15,7 +14,6 @@ import time
 import types
 from pathlib import Path
 
-import numpy as np
 import pytest
 import redis
 

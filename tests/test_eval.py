@@ -1,0 +1,171 @@
+"""sag eval / sag show / sag report: outputs, interval arithmetic, metric wiring."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sag.evaluation.stats import wilson
+
+
+# ------------------------------------------------------------------ Wilson interval
+@pytest.mark.parametrize("k, n, lo, hi", [
+    # hand-computed with z = 1.96: centre = (k/n + z^2/2n) / (1 + z^2/n),
+    # half = z sqrt(p(1-p)/n + z^2/4n^2) / (1 + z^2/n)
+    (8, 10, 0.4902, 0.9433),
+    (0, 10, 0.0, 0.2775),
+    (10, 10, 0.7225, 1.0),
+    (50, 100, 0.4038, 0.5962),
+    (1, 3, 0.0615, 0.7923),
+])
+def test_wilson_matches_hand_computed(k, n, lo, hi):
+    got = wilson(k, n)
+    assert got == pytest.approx((lo, hi), abs=1e-4)
+
+
+def test_wilson_edge_cases():
+    assert wilson(0, 0) == (0.0, 1.0)
+    with pytest.raises(ValueError):
+        wilson(4, 3)
+
+
+def test_parallel_spawn_keeps_job_order():
+    from sag.evaluation.parallel import run_parallel
+
+    assert run_parallel(abs, [-3, 1, -2, 5], 2, "test") == [3, 1, 2, 5]
+
+
+# ------------------------------------------------------------------ singulation
+PUSHES = 3  #: push budget of the test trials (the real evaluation: 8); keeps the test short
+
+
+@pytest.fixture(scope="module")
+def singulation_runs(tmp_path_factory):
+    from sag.evaluate import main
+
+    out = tmp_path_factory.mktemp("sing")
+    for policy in ("random", "heuristic"):
+        assert main(["singulation", "--policy", policy, "--trials", "3", "--workers", "1",
+                     "--max-pushes", str(PUSHES), "--out", str(out), "--seed", "1"]) == 0
+    return out
+
+
+@pytest.mark.parametrize("policy", ["random", "heuristic"])
+def test_singulation_writes_json_table_plots(singulation_runs, policy):
+    out = singulation_runs
+    r = json.loads((out / f"singulation-{policy}.json").read_text())
+    assert (out / f"singulation-{policy}.md").read_text().count(f"| {policy} | 3 |") == 1
+    for png in (f"singulation-{policy}-thresholds.png", f"singulation-{policy}-mean.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    s = r["summary"]
+    assert s["n"] == 3 and len(r["trials"]) == 3 and len(r["seeds"]) == 3
+    assert [t["seed"] for t in r["trials"]] == r["seeds"]
+    assert set(s["thresholds"]) == {"6", "7", "8", "9", "10"}
+    for p, d in s["thresholds"].items():
+        rates = [c["rate"] for c in d["curve"]]
+        assert len(rates) == PUSHES and all(0.0 <= v <= 1.0 for v in rates)
+        assert rates == sorted(rates)  # cumulative
+        firsts = [t["first_success"][p] for t in r["trials"]]
+        assert d["final"]["k"] == sum(f is not None and f <= PUSHES for f in firsts)
+        assert all(c["n"] == 3 for c in d["curve"])
+        lo, hi = d["final"]["ci95"]
+        assert lo <= d["final"]["rate"] <= hi
+    for t in r["trials"]:
+        assert 1 <= t["pushes"] <= PUSHES
+        # a larger threshold is never reached before a smaller one
+        f = [t["first_success"][p] for p in ("6", "7", "8", "9", "10")]
+        reached = [v for v in f if v is not None]
+        assert reached == sorted(reached) and f[: len(reached)] == reached
+
+
+def test_singulation_resume_reuses_logged_trials(singulation_runs):
+    from sag.evaluation.policies import PolicySpec
+    from sag.evaluation.singulation import evaluate
+
+    log = singulation_runs / "singulation-heuristic.trials.jsonl"
+    before = json.loads((singulation_runs / "singulation-heuristic.json").read_text())
+    again = evaluate(PolicySpec("heuristic"), trials=3, seed=1, log_path=str(log), resume=True,
+                     max_pushes=PUSHES)
+    assert again["resumed_trials"] == 3
+    assert again["summary"] == before["summary"]
+
+
+def test_plot_combines_results(singulation_runs, tmp_path):
+    from sag.evaluate import main
+
+    png, md = tmp_path / "bs.png", tmp_path / "bs.md"
+    res = [str(singulation_runs / f"singulation-{p}.json") for p in ("random", "heuristic")]
+    assert main(["plot", "--results", *res, "--out", str(png), "--table", str(md)]) == 0
+    assert png.stat().st_size > 1000
+    text = md.read_text()
+    assert "| random | 3 |" in text and "| heuristic | 3 |" in text
+
+
+def test_report_collects_eval_results(singulation_runs, tmp_path):
+    import shutil
+
+    from sag.report import main
+
+    run = tmp_path / "run"
+    (run / "eval").mkdir(parents=True)
+    shutil.copy(singulation_runs / "singulation-random.json", run / "eval")
+    (run / "summary.txt").write_text("role what value\nactor-0 transitions 7\n")
+    assert main([str(run)]) == 0
+    md = (run / "report" / "report.md").read_text()
+    assert "| random | 3 |" in md and "actor-0 transitions 7" in md
+    assert "98.7" in md and "V-REP" in md  # the paper's Table ablation and the caveat
+    assert "<table>" in (run / "report" / "report.html").read_text()
+    assert (run / "report" / "singulation-policies.png").is_file()
+
+
+# ------------------------------------------------------------------ segmentation
+@pytest.fixture(scope="module")
+def one_scene():
+    from sag.evaluation.segmentation import render_scenes
+
+    frames = render_scenes("toy-10", limit=1)
+    assert len(frames) == 1 and len(frames[0]["gt"]) >= 2
+    return frames
+
+
+def test_segmentation_gt_as_prediction_is_perfect(one_scene):
+    from sag.evaluation.segmentation import score
+
+    gt = one_scene[0]["gt"]
+    r = score(one_scene, [(list(gt), [1.0] * len(gt))])
+    assert r["ap"] == pytest.approx({"AP50": 1.0, "AP75": 1.0, "AP": 1.0})
+    for k in ("overlap", "boundary"):
+        assert r[k] == pytest.approx({"precision": 1.0, "recall": 1.0, "f": 1.0})
+    assert r["objects"] == len(gt) and r["images"] == 1
+
+
+def test_segmentation_missing_mask_lowers_recall(one_scene):
+    from sag.evaluation.segmentation import score
+
+    gt = one_scene[0]["gt"]
+    r = score(one_scene, [(list(gt[1:]), [1.0] * (len(gt) - 1))])
+    assert r["overlap"]["precision"] == pytest.approx(1.0)
+    assert r["overlap"]["recall"] < 1.0 and r["ap"]["AP50"] < 1.0
+
+
+def test_components_baseline_finds_objects(one_scene):
+    from sag.evaluation.common import env_config
+    from sag.evaluation.segmentation import components_predict, score
+
+    f = one_scene[0]
+    masks, scores = components_predict(env_config(None))(f["rgb"], f["depth"])
+    assert masks and all(s == 1.0 for s in scores)
+    r = score(one_scene, [(masks, scores)])
+    assert r["overlap"]["precision"] > 0.5
+
+
+# ------------------------------------------------------------------ show
+def test_show_episode_writes_pngs_and_gif(tmp_path):
+    from sag.show import main
+
+    assert main(["episode", "--policy", "heuristic", "--max-steps", "2", "--out", str(tmp_path)]) == 0
+    pngs = sorted(tmp_path.glob("step-*.png"))
+    assert 1 <= len(pngs) <= 2
+    assert all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
+    assert (tmp_path / "episode.gif").read_bytes()[:3] == b"GIF"
