@@ -163,6 +163,8 @@ class Cluster:
         with self._lock:
             live = [p for p in self.procs if not p.stopping]
         ports = {p.name: p.metrics_port for p in live}
+        ports["launcher"] = self.metrics_port
+        self.m_actors.set(sum(1 for p in live if p.role == "actor"))
         pids = {p.name: p.popen.pid for p in live if p.popen is not None}
         restarts = {p.name: p.restarts for p in live}
         doc = {"metrics": ports, "pids": pids, "restarts": restarts, "launcher_pid": os.getpid(),
