@@ -17,7 +17,6 @@ import os
 import secrets
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -28,15 +27,10 @@ from typing import IO
 
 from sag.config import Config
 from sag.metrics import Metrics, scrape, total
+from sag.ports import free_port, wait_port
 from sag.topology import TOPOLOGY
 
 log = logging.getLogger("sag.up")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @dataclass
@@ -74,14 +68,8 @@ class RedisServer:
             [exe, "--port", str(port), "--bind", "127.0.0.1", "--dir", str(data.resolve()), "--appendonly", "yes",
              "--save", "", "--requirepass", password, "--protected-mode", "yes", "--logfile", "redis.log"],
             stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            try:
-                with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                    return
-            except OSError:
-                time.sleep(0.05)
-        raise SystemExit(f"redis-server did not start on port {port}: see {data}/redis.log")
+        if not wait_port(port, 10):
+            raise SystemExit(f"redis-server did not start on port {port}: see {data}/redis.log")
 
     def stop(self) -> None:
         self.popen.terminate()

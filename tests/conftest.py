@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import threading
 import time
@@ -11,24 +10,14 @@ from pathlib import Path
 
 import pytest
 
+from sag.ports import free_port, wait_port as _wait_port
+
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def wait_port(port: int, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on {port}")
+    if not _wait_port(port, timeout):
+        raise TimeoutError(f"nothing listens on {port}")
 
 
 class RedisProc:

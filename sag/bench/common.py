@@ -10,7 +10,6 @@ import datetime
 import json
 import os
 import platform
-import socket
 import statistics
 import subprocess
 import threading
@@ -20,6 +19,7 @@ from contextlib import contextmanager
 from typing import Any, Iterator, Sequence
 
 from sag.config import BusConfig
+from sag.ports import free_port, wait_port
 
 
 def parser(name: str, description: str) -> argparse.ArgumentParser:
@@ -44,12 +44,6 @@ def machine() -> dict[str, Any]:
             "note": "shared machine, other jobs running: timings are noisy; compare ratios"}
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextmanager
 def router() -> Iterator[BusConfig]:
     """Run a Zenoh router (sag.bus.run_router) in a thread on a free port; yield the BusConfig."""
@@ -61,13 +55,7 @@ def router() -> Iterator[BusConfig]:
     stop = threading.Event()
     t = threading.Thread(target=run_router, args=(cfg, stop), name="bench-router", daemon=True)
     t.start()
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-                break
-        except OSError:
-            time.sleep(0.05)
+    wait_port(port, 20)
     try:
         yield cfg
     finally:
