@@ -22,6 +22,8 @@ class ActorConfig:
         frame_pairs: push a frame pair per primitive to Redis for the labeler.
         outage_buffer: how many transitions/frame pairs to hold while Zenoh or Redis is away;
             when full the actor waits (slows down) instead of dropping.
+        flow_stale_s: a pause in replay's FlowControl older than this is ignored (replay gone
+            or restarting: the actor goes on publishing, and replay counts what it lost).
         device: torch device for the forward pass (``cpu`` or ``cuda``).
         torch_threads: CPU threads for torch in this process.
         heartbeat_s: seconds between heartbeats.
@@ -40,6 +42,7 @@ class ActorConfig:
     max_steps: int = 0
     frame_pairs: bool = True
     outage_buffer: int = 64
+    flow_stale_s: float = 3.0
     device: str = "cpu"
     torch_threads: int = 1
     heartbeat_s: float = 2.0
@@ -54,5 +57,7 @@ class ActorConfig:
             raise ValueError(f"actor.q_filter must be none, mask_all or mask_one, got {self.q_filter!r}")
         if not 0 <= self.epsilon_min <= self.epsilon_start <= 1:
             raise ValueError("actor.epsilon_min <= actor.epsilon_start must hold, both in [0, 1]")
+        if not self.flow_stale_s > 0:
+            raise ValueError("actor.flow_stale_s must be > 0")
         if self.outage_buffer < 1:
             raise ValueError("actor.outage_buffer must be >= 1")

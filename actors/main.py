@@ -29,7 +29,7 @@ from sag.metrics import Metrics, actor_port
 from sag.store import ConnectionErrors, FrameStream, StreamFull
 from sag.types import Stage, Transition
 from sag.variables import WeightsClient
-from sag.wire import Heartbeat, encode, transition_to_msg
+from sag.wire import FlowControl, Heartbeat, WireError, decode, encode, transition_to_msg
 
 log = logging.getLogger("sag.actor")
 
@@ -49,6 +49,8 @@ class ActorMetrics:
         self.fetch_seconds = m.histogram("weights_fetch_seconds", "Time to fetch one weight version")
         self.step_seconds = m.histogram("step_seconds", "Wall time of one primitive", ["part"])
         self.buffered = m.gauge("buffered_items", "Items waiting for Zenoh or Redis", ["sink"])
+        self.flow_waits = m.counter("flow_waits_total", "Transitions held because replay paused their table")
+        self.flow_wait_seconds = m.counter("flow_wait_seconds_total", "Seconds spent holding for replay's pause")
         self.outages = m.counter("outages_total", "Times a sink was unreachable", ["sink"])
         self.epsilon = m.gauge("epsilon", "Exploration rate")
         self.density = m.gauge("graph_density", "d(G) of the current state")
@@ -74,13 +76,46 @@ class Actor:
         self.policy = NetworkPolicy(self.net, self.acfg.device)
         self.bus, self.stream, self.mx = bus, stream, metrics
         self.publish = bus.publisher(bus.key("transitions", actor=self.actor_id))
+        self._flow: dict[str, bool] = {}
+        self._flow_at = 0.0  # monotonic time of the last FlowControl
+        bus.subscribe(bus.key("flow"), self._on_flow, queue_size=16)
         self.heartbeat = bus.publisher(bus.key("heartbeat", role="actor", instance=self.actor_id), reliable=False)
         self.weights = WeightsClient(bus, on_bad=metrics.m.bad_message,
                                      on_fetch=lambda v, s, n: metrics.fetch_seconds.observe(s))
         self.frames: deque[tuple[str, bytes]] = deque()
         self.steps = 0
         self.episode = 0
+        self._stop: threading.Event | None = None
+        self._last_hb = 0.0
         self.seq = 0  # global transition counter of this process (persisted nowhere; replay counts gaps)
+
+    # ------------------------------------------------------------ flow control
+    def _on_flow(self, msg: object) -> None:
+        try:
+            fc = decode(msg.payload, FlowControl)
+        except WireError as exc:
+            self.mx.m.bad_message(exc.reason)
+            log.warning("rejected flow control on %s: %s", msg.key, exc)
+            return
+        self._flow = {str(k): bool(v) for k, v in fc.paused.items()}
+        self._flow_at = time.monotonic()
+
+    def paused(self, table: str) -> bool:
+        """Replay said recently that ``table`` refuses inserts (the learner is behind)."""
+        return self._flow.get(table, False) and time.monotonic() - self._flow_at < self.acfg.flow_stale_s
+
+    def _await_admission(self, table: str, stop: threading.Event | None = None) -> None:
+        """Hold the next transition while replay pauses its table: backpressure in the actor."""
+        if not self.paused(table):
+            return
+        t0 = time.monotonic()
+        self.mx.flow_waits.inc()
+        while self.paused(table) and not (stop is not None and stop.is_set()):
+            time.sleep(0.02)
+            self._maybe_switch_weights()
+            if time.monotonic() - self._last_hb > self.acfg.heartbeat_s:
+                self._heartbeat()
+        self.mx.flow_wait_seconds.inc(time.monotonic() - t0)
 
     # ------------------------------------------------------------ weights and stage
     def _maybe_switch_weights(self) -> None:
@@ -123,8 +158,8 @@ class Actor:
         return action
 
     def run(self, stop: threading.Event) -> None:
+        self._stop = stop
         self.wait_for_first_weights()
-        last_hb = 0.0
         while not stop.is_set() and (self.acfg.max_steps == 0 or self.steps < self.acfg.max_steps):
             stage = self.stage()
             obs = self.env.reset(Stage(stage))
@@ -140,9 +175,8 @@ class Actor:
                 obs = result.observation
                 step += 1
                 self.steps += 1
-                if time.monotonic() - last_hb > self.acfg.heartbeat_s:
+                if time.monotonic() - self._last_hb > self.acfg.heartbeat_s:
                     self._heartbeat()
-                    last_hb = time.monotonic()
                 if self.acfg.max_steps and self.steps >= self.acfg.max_steps:
                     break
             self.episode += 1
@@ -159,7 +193,8 @@ class Actor:
         blob = encode(transition_to_msg(t, seq=self.seq))
         self.mx.step_seconds.labels(part="encode").observe(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        self.publish(blob)  # BLOCK congestion control: waits while the router or replay lags
+        self._await_admission(action.primitive, self._stop)
+        self.publish(blob)  # BLOCK congestion control: waits while the router lags
         self.mx.step_seconds.labels(part="publish").observe(time.perf_counter() - t0)
         self.mx.transitions.labels(primitive=action.primitive).inc()
         self.mx.reward.labels(primitive=action.primitive).inc(max(t.reward, 0.0))
@@ -195,6 +230,7 @@ class Actor:
         hb = Heartbeat(role="actor", instance=self.actor_id, time=time.time(),
                        counters={"steps": float(self.steps), "version": float(self.weights.version)})
         self.heartbeat(encode(hb))
+        self._last_hb = time.monotonic()
 
     def close(self) -> None:
         self.weights.close()

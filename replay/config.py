@@ -117,6 +117,8 @@ class ReplayConfig:
             names must be unique.
         checkpoint_dir: folder of the periodic checkpoints ("" = no checkpoints).
         checkpoint_period_s: seconds between two checkpoints.
+        flow_period_s: seconds between two FlowControl messages when nothing changes (actors
+            treat a pause older than ``actor.flow_stale_s`` as lifted).
         keep_checkpoints: how many of the newest checkpoints to keep on disk (>= 1).
         restore: load the newest good checkpoint of ``checkpoint_dir`` at start.
         max_sample_batch: the most items one sample request may ask for.
@@ -129,6 +131,7 @@ class ReplayConfig:
     tables: tuple[TableConfig, ...] = field(default_factory=_default_tables)
     checkpoint_dir: str = ""
     checkpoint_period_s: float = 300.0
+    flow_period_s: float = 1.0
     keep_checkpoints: int = 3
     restore: bool = True
     max_sample_batch: int = 4096
@@ -143,6 +146,8 @@ class ReplayConfig:
         names = [t.name for t in self.tables]
         dupes = sorted({n for n in names if names.count(n) > 1})
         _check(not dupes, f"tables must have unique names, repeated: {dupes}")
+        _check(_finite(self.flow_period_s) and self.flow_period_s > 0,
+               f"flow_period_s must be > 0, got {self.flow_period_s}")
         _check(_finite(self.checkpoint_period_s) and self.checkpoint_period_s > 0,
                f"checkpoint_period_s must be > 0, got {self.checkpoint_period_s}")
         _check(isinstance(self.keep_checkpoints, int) and self.keep_checkpoints >= 1,

@@ -2,9 +2,15 @@
 
 * ``transitions/**`` subscription: each :class:`~sag.wire.TransitionMsg` is
   validated (types and values; its heightmaps stay compressed) and inserted
-  into the table of its primitive.  An insert that the rate limiter holds back
-  blocks the subscriber thread; Zenoh's bounded FIFO then fills and BLOCK
-  congestion control slows the actors down: backpressure, not memory growth.
+  into the table of its primitive.  The subscriber never waits: a thread that
+  blocks in a Zenoh handler stalls the whole session (sample queries queue
+  behind it: a deadlock with the learner) and Zenoh closes a link that stays
+  blocked longer than its ``wait_before_close``.  Backpressure is explicit
+  instead: ``replay/flow`` carries a :class:`~sag.wire.FlowControl` saying
+  which tables' rate limiters refuse inserts (on every change, and every
+  ``flow_period_s``), and actors hold their next transition for a paused table.
+  Items already in flight when a pause begins are stored anyway (counted in
+  ``sag_replay_admitted_while_paused_total``; at most one per actor).
 * ``replay/sample/<table>`` queryable: a :class:`~sag.wire.SampleRequest` is
   answered with one packed :class:`~sag.wire.SampleBatch` (``ready=False`` and
   the reason after a bounded wait when the rate limiter says no).
@@ -34,7 +40,7 @@ from replay.ratelimiter import NotReady
 from replay.table import Table
 from sag.bus import Bus, BusError, Message
 from sag.metrics import Metrics
-from sag.wire import (PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg, WireError, decode,
+from sag.wire import (FlowControl, PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg, WireError, decode,
                       encode, validate_transition_header)
 
 log = logging.getLogger("sag.replay")
@@ -57,6 +63,11 @@ class ReplayMetrics:
         self.restored = m.gauge("restored_items", "Items restored from the checkpoint at start")
         self.lost = m.counter("lost_items_total", "Transitions an actor sent that a crash lost (sequence gaps)")
         self.insert_bytes = m.counter("insert_bytes_total", "Bytes of item data received", ["table"])
+        self.overshoot = m.counter("admitted_while_paused_total",
+                                   "Items stored although the rate limiter refused inserts (sent before the pause)",
+                                   ["table"])
+        self.paused = m.gauge("paused", "1 while the table refuses inserts (actors hold back)", ["table"])
+        self.flow_messages = m.counter("flow_messages_total", "FlowControl messages published")
 
 
 class ReplayServer:
@@ -76,6 +87,10 @@ class ReplayServer:
             bus.subscribe(bus.key("priorities", table=name), self._on_priorities, queue_size=256)
         self._ckpt_thread = threading.Thread(target=self._checkpoint_loop, name="checkpoint", daemon=True)
         self._ckpt_thread.start()
+        self._flow_pub = bus.publisher(bus.key("flow"))
+        self._flow_wake = threading.Event()
+        self._flow_thread = threading.Thread(target=self._flow_loop, name="flow", daemon=True)
+        self._flow_thread.start()
 
     # ------------------------------------------------------------ restore / checkpoint
     def _restore(self) -> dict[str, Table]:
@@ -111,6 +126,29 @@ class ReplayServer:
             except OSError as exc:
                 log.error("checkpoint failed: %s", exc)
 
+    # ------------------------------------------------------------ flow control
+    def paused(self) -> dict[str, bool]:
+        """Per table: True while its rate limiter refuses inserts."""
+        return {name: not t.can_insert() for name, t in self.tables.items()}
+
+    def _flow_loop(self) -> None:
+        """Publish FlowControl on every change of :meth:`paused` and every ``flow_period_s``."""
+        last: dict[str, bool] | None = None
+        last_t = 0.0
+        while not self._stop.is_set():
+            self._flow_wake.wait(0.05)
+            self._flow_wake.clear()
+            now = self.paused()
+            if now != last or time.monotonic() - last_t >= self.cfg.flow_period_s:
+                try:
+                    self._flow_pub(encode(FlowControl(time=time.time(), paused=now)))
+                    self.mx.flow_messages.inc()
+                except Exception as exc:  # the router is away: actors see stale flow and go on
+                    log.warning("cannot publish flow control: %s", exc)
+                for name, p in now.items():
+                    self.mx.paused.labels(table=name).set(int(p))
+                last, last_t = now, time.monotonic()
+
     # ------------------------------------------------------------ handlers
     def _on_transition(self, msg: Message) -> None:
         try:
@@ -126,20 +164,23 @@ class ReplayServer:
             return
         meta = {"reward": t.reward, "actor": t.actor_id, "stage": t.stage, "version": t.weight_version,
                 "seq": t.seq}
-        waited = False
-        while not self._stop.is_set():
+        try:
             try:
-                table.insert(msg.payload, meta, priority=t.priority, timeout=1.0)
-                break
-            except NotReady:
-                # backpressure: keep the subscriber blocked until the learner samples
-                if not waited:
-                    self.mx.waits.labels(table=table.cfg.name).inc()
-                    waited = True
-            except ValueError as exc:
-                self.mx.m.bad_message("too_large")
-                log.warning("refused transition: %s", exc)
-                return
+                table.insert(msg.payload, meta, priority=t.priority, timeout=0.0)
+            except NotReady as exc:
+                if exc.reason == "closed":
+                    raise
+                # sent before the actor saw the pause: store it (never block a Zenoh handler)
+                self.mx.waits.labels(table=table.cfg.name).inc()
+                self.mx.overshoot.labels(table=table.cfg.name).inc()
+                table.insert(msg.payload, meta, priority=t.priority, force=True)
+        except ValueError as exc:
+            self.mx.m.bad_message("too_large")
+            log.warning("refused transition: %s", exc)
+            return
+        except NotReady:  # the table is closed: the service is stopping
+            return
+        self._flow_wake.set()
         self.mx.inserts.labels(table=table.cfg.name).inc()
         self.mx.insert_bytes.labels(table=table.cfg.name).inc(len(msg.payload))
         self._track_seq(t.actor_id, t.seq)
@@ -188,6 +229,7 @@ class ReplayServer:
         self.mx.batches.labels(table=req.table, ready="true").inc()
         self.mx.latency.labels(table=req.table).observe(time.perf_counter() - t0)
         self._refresh(table)
+        self._flow_wake.set()
         return out
 
     def _on_priorities(self, msg: Message) -> None:

@@ -109,7 +109,7 @@ class Table:
 
     # ---------------------------------------------------------------- insert
     def insert(self, data: bytes, meta: dict[str, Any] | None = None,
-               priority: float | None = None, timeout: float | None = None) -> int:
+               priority: float | None = None, timeout: float | None = None, force: bool = False) -> int:
         """Store one item and return its key.
 
         Args:
@@ -117,6 +117,8 @@ class Table:
             meta: small msgpack-able dict (``meta["reward"]`` is required by ``vpg``).
             priority: initial priority; None enters at the running maximum (Ape-X).
             timeout: longest wait for the rate limiter (None: ``cfg.max_wait_s``).
+            force: store without asking the rate limiter (it still counts the insert). The
+                replay service uses it for items that actors sent before they saw a pause.
 
         Raises:
             ValueError: the item is larger than ``max_bytes`` or the metadata is invalid.
@@ -129,7 +131,8 @@ class Table:
         meta, reward = self._check_meta(meta)
         p = None if priority is None else _check_priority(priority)
         with self._cond:
-            self._limiter.await_can_insert(self._timeout(timeout))
+            if not force:
+                self._limiter.await_can_insert(self._timeout(timeout))
             self._make_room(len(data))
             if p is None:
                 p = self._max_priority if self._max_priority > 0 else self.cfg.initial_priority
@@ -286,6 +289,11 @@ class Table:
 
     def __len__(self) -> int:
         return self.size
+
+    def can_insert(self) -> bool:
+        """Whether the rate limiter would let one insert through now."""
+        with self._cond:
+            return self._limiter.can_insert(1)
 
     def close(self) -> None:
         """Wake every blocked insert and sample with ``NotReady("closed")``."""

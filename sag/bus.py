@@ -32,6 +32,7 @@ KEYS = {
     "sample": "replay/sample/{table}",          # replay answers SampleRequest with SampleBatch
     "priorities": "replay/priorities/{table}",  # learner publishes PriorityUpdate
     "replay_info": "replay/info",               # replay answers with a Heartbeat of its counters
+    "flow": "replay/flow",                      # replay publishes FlowControl (tables refusing inserts)
     "weights_announce": "weights/announce",     # learner publishes WeightsAnnouncement
     "weights": "weights/data",                  # learner answers ?version=V&chunk=I with WeightsChunk
     "heartbeat": "heartbeat/{role}/{instance}",  # every role publishes Heartbeat

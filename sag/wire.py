@@ -164,9 +164,22 @@ class Heartbeat:
     counters: dict[str, float] = field(default_factory=dict)
 
 
+@dataclass
+class FlowControl:
+    """Replay's admission state, published on ``replay/flow`` on every change and every second.
+
+    ``paused[table]`` is True while that table's rate limiter refuses inserts (the learner is
+    behind): actors hold their next transition for that table until it turns False, so the
+    backpressure happens in the actors, never in Zenoh's receive threads.
+    """
+
+    time: float
+    paused: dict[str, bool] = field(default_factory=dict)
+
+
 KINDS: dict[str, type] = {cls.__name__: cls for cls in (
     TransitionMsg, SampleRequest, SampleBatch, PriorityUpdate, WeightsAnnouncement,
-    WeightsChunk, FramePair, Heartbeat, State, Action, PackedStates, SampledItem)}
+    WeightsChunk, FramePair, Heartbeat, FlowControl, State, Action, PackedStates, SampledItem)}
 
 #: per (class name, field): (allowed dtypes, ndim or None)
 ARRAY_RULES: dict[tuple[str, str], tuple[frozenset[str], int | None]] = {
