@@ -42,6 +42,7 @@ class ActorMetrics:
         self.transitions = m.counter("transitions_total", "Transitions published", ["primitive"])
         self.frame_pairs = m.counter("frame_pairs_total", "Frame pairs pushed to Redis")
         self.episodes = m.counter("episodes_total", "Episodes finished")
+        self.singulated = m.counter("singulated_total", "Episodes that ended singulated (Stage I criterion)")
         self.reward = m.counter("reward_total", "Sum of rewards", ["primitive"])
         self.grasp_success = m.counter("grasp_success_total", "Successful grasps")
         self.version = m.gauge("weight_version", "Weight version the actor acts with")
@@ -199,6 +200,8 @@ class Actor:
         self.mx.transitions.labels(primitive=action.primitive).inc()
         self.mx.reward.labels(primitive=action.primitive).inc(max(t.reward, 0.0))
         self.mx.grasp_success.inc(int(bool(result.success)))
+        if result.done and result.info.get("done_reason") == "singulated":
+            self.mx.singulated.inc()
         self.mx.density.set(result.observation.features.density)
         if self.acfg.frame_pairs and self.stream is not None:
             fp = result.frame_pair

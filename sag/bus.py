@@ -209,13 +209,25 @@ class Bus:
     def request(self, key: str, payload: bytes | None = None, params: dict[str, str] | None = None,
                 timeout: float | None = None) -> bytes:
         """Send a query and return the first successful reply's payload."""
-        selector = key
-        if params:
-            selector += "?" + ";".join(f"{k}={v}" for k, v in params.items())
+        return self.request_many(key, [params or {}], payload=payload, timeout=timeout)[0]
+
+    def request_many(self, key: str, params_list: list[dict[str, str]], payload: bytes | None = None,
+                     timeout: float | None = None) -> list[bytes]:
+        """Send one query per ``params`` at once (they travel in parallel); replies in order.
+
+        Raises BusError if any of them gets no successful reply.
+        """
         timeout = self.cfg.request_timeout_s if timeout is None else timeout
+        selectors = [key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
+                     for params in params_list]
+        pending = [self._session.get(sel, payload=payload, timeout=timeout,
+                                     consolidation=zenoh.ConsolidationMode.NONE) for sel in selectors]
+        return [self._first_ok(sel, replies, timeout) for sel, replies in zip(selectors, pending)]
+
+    @staticmethod
+    def _first_ok(selector: str, replies: Iterable, timeout: float) -> bytes:
         errors = []
-        for reply in self._session.get(selector, payload=payload, timeout=timeout,
-                                       consolidation=zenoh.ConsolidationMode.NONE):
+        for reply in replies:
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
             errors.append(reply.err.payload.to_bytes().decode(errors="replace"))

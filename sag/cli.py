@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("sag.evaluate", "the paper's evaluations: singulation, grasp, segmentation"),
     "report": ("sag.report", "a Markdown/HTML report of a run's results"),
     "show": ("sag.show", "draw an episode or a labeled frame pair as PNG sheets"),
+    "history": ("sag.history", "record or plot a run's metric history (runs/<id>/history.jsonl)"),
     "soak": ("sag.soak", "run the cluster, kill roles at random, report recoveries"),
     "testcases": ("actors.sim.testcases", "generate the committed test cases"),
     "config": ("sag.configcmd", "show or check the effective configuration"),

@@ -18,6 +18,7 @@ Values from the environment and ``--set`` are parsed as YAML scalars
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import types
 import typing
@@ -42,12 +43,19 @@ class RunConfig:
         runs_dir: folder holding every run's outputs.
         seed: base seed; each role derives its own from it (actor i: seed + 1000 i).
         log_level: Python logging level name for every role.
+        history_every_s: seconds between two lines of ``runs/<id>/history.jsonl`` written by
+            ``sag up`` (0 = none); ``sag history plot`` draws it.
     """
 
     run_id: str = "demo"
     runs_dir: str = "runs"
     seed: int = 0
     log_level: str = "INFO"
+    history_every_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.history_every_s) and self.history_every_s >= 0):
+            raise ConfigError(f"run.history_every_s must be >= 0, got {self.history_every_s}")
 
     @property
     def run_dir(self) -> Path:

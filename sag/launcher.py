@@ -92,6 +92,7 @@ class Cluster:
         self.procs: list[Proc] = []
         self.failed: str | None = None
         self.stop = threading.Event()
+        self.started_at = time.monotonic()
         self.router_port = free_port()
         self.redis = RedisServer(self.run_dir, free_port(), cfg.redis.password or secrets.token_hex(16))
         self.base_env = self._base_env(config_path, sets)
@@ -201,13 +202,17 @@ class Cluster:
     # ------------------------------------------------------------ supervision
     def supervise(self, duration: float) -> None:
         end = time.monotonic() + duration if duration > 0 else float("inf")
-        last_scrape = 0.0
+        last_scrape = last_history = 0.0
+        every = self.cfg.run.history_every_s
         while not self.stop.is_set() and time.monotonic() < end:
             self._check_procs()
             self._check_scale_file()
             if time.monotonic() - last_scrape > 5:
                 self._scrape_all()
                 last_scrape = time.monotonic()
+            if every > 0 and time.monotonic() - last_history >= every:
+                self._record_history()
+                last_history = time.monotonic()
             if self.failed:
                 return
             self.stop.wait(0.5)
@@ -249,8 +254,19 @@ class Cluster:
                 except OSError:
                     pass
 
+    def _record_history(self) -> None:
+        """One line per live role process in ``runs/<id>/history.jsonl`` (see sag.history)."""
+        from sag.history import append, row
+
+        t = time.monotonic() - self.started_at
+        append(self.run_dir / "history.jsonl",
+               [row(p.name, p.role, p.last_metrics, t) for p in self.procs
+                if p.last_metrics and p.popen and p.popen.poll() is None])
+
     def shutdown(self) -> None:
         self._scrape_all()
+        if self.cfg.run.history_every_s > 0:
+            self._record_history()
         order = ["actor", "labeler", "learner", "replay", "router"]
         for role in order:
             group = [p for p in self.procs if p.role == role]

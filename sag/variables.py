@@ -1,14 +1,17 @@
 """Weight broadcast: the learner's :class:`WeightsServer` and the actors' :class:`WeightsClient`.
 
-The learner announces each new version with a small
-:class:`~sag.wire.WeightsAnnouncement` and serves the weights, in chunks, from a
-queryable (``weights/data?version=V;chunk=I``; ``version=latest`` for a
-late-joining actor).  An actor's client fetches in a background thread
-(Acme's VariableClient) and the actor switches between steps; versions only go
-up.  One slow actor cannot delay the others: each pulls at its own pace.
+The learner announces each new version with a :class:`~sag.wire.WeightsAnnouncement`.
+Weights of at most :data:`INLINE_BYTES` (the CPU profile's small net) ride in the
+announcement itself: one publish delivers them to every actor.  Larger ones are
+served in chunks from a queryable (``weights/data?version=V;chunk=I``), which an
+actor queries all at once (in parallel) as soon as the announcement arrives;
+``version=latest`` serves a late-joining actor.  An actor's client fetches in a
+background thread (Acme's VariableClient) and the actor switches between steps;
+versions only go up.  One slow actor cannot delay the others.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import logging
 import threading
@@ -23,6 +26,8 @@ from sag.wire import WeightsAnnouncement, WeightsChunk, WireError, decode, decod
 
 log = logging.getLogger(__name__)
 CHUNK_BYTES = 4 * 1024 * 1024
+#: weights up to this size are sent inside the announcement
+INLINE_BYTES = 1024 * 1024
 
 
 @dataclass
@@ -43,6 +48,7 @@ class WeightsServer:
         self._lock = threading.Lock()
         self._versions: dict[int, Published] = {}
         self._keep = keep
+        self.inline_bytes = INLINE_BYTES
         self._on_bad = on_bad
         self._announce = bus.publisher(bus.key("weights_announce"))
         bus.serve(bus.key("weights"), self._handle, workers=2)
@@ -63,7 +69,8 @@ class WeightsServer:
             self._versions[version] = Published(ann, chunks)
             for old in sorted(self._versions)[:-self._keep]:
                 del self._versions[old]
-        self._announce(encode(ann))
+        inline = len(blob) <= self.inline_bytes
+        self._announce(encode(dataclasses.replace(ann, data=blob) if inline else ann))
         return ann
 
     def _handle(self, msg: Message) -> bytes:
@@ -99,6 +106,7 @@ class WeightsClient:
         self.version = 0          # the version the actor acts with
         self.stage = 0            # the stage the learner announced
         self.latest_announced = 0
+        self._pending: WeightsAnnouncement | None = None  # the newest announcement not yet fetched
         self._ready: tuple[int, int, dict[str, np.ndarray]] | None = None
         self._lock = threading.Lock()
         self._wake = threading.Event()
@@ -117,34 +125,65 @@ class WeightsClient:
             log.warning("bad weights announcement: %s", exc)
             return
         if ann.version > self.latest_announced:
-            self.latest_announced = ann.version
-            self.stage = ann.stage
+            if ann.data:  # inline weights: no query at all
+                try:
+                    self._install(ann, ann.data, time.monotonic())
+                except WireError as exc:
+                    self._on_bad(exc.reason)
+                    log.warning("bad inline weights: %s", exc)
+                    return
+                except ValueError as exc:  # checksum (already counted)
+                    log.warning("bad inline weights: %s", exc)
+                    return
+                self.latest_announced, self.stage = ann.version, ann.stage
+                return
+            self.latest_announced, self.stage = ann.version, ann.stage
+            with self._lock:
+                self._pending = ann
             self._wake.set()
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            self._wake.wait(2.0)
+            woke = self._wake.wait(2.0)
             self._wake.clear()
+            with self._lock:
+                ann, self._pending = self._pending, None
             try:
-                self._fetch("latest")
+                if ann is not None:
+                    self._fetch(ann)
+                elif not woke or self.version == 0:
+                    # nothing announced lately (a late joiner, or announcements lost): ask
+                    self._fetch(None)
             except (BusError, WireError, ValueError) as exc:
                 log.debug("weights fetch failed: %s", exc)
 
-    def _fetch(self, want: str) -> None:
-        t0 = time.monotonic()
-        ann = decode(self.bus.request(self.bus.key("weights"), params={"version": want}), WeightsAnnouncement)
+    def _have(self) -> int:
         with self._lock:
-            have = self._ready[0] if self._ready else self.version
-        self.stage = ann.stage
-        if ann.version <= have:
+            return self._ready[0] if self._ready else self.version
+
+    def _fetch(self, ann: WeightsAnnouncement | None) -> None:
+        t0 = time.monotonic()
+        if ann is None:
+            ann = decode(self.bus.request(self.bus.key("weights"), params={"version": "latest"}),
+                         WeightsAnnouncement)
+            self.stage = ann.stage
+        if ann.version <= self._have():
             return
+        replies = self.bus.request_many(self.bus.key("weights"), [
+            {"version": str(ann.version), "chunk": str(i)} for i in range(ann.num_chunks)])
         parts = []
-        for i in range(ann.num_chunks):
-            c = decode(self.bus.request(self.bus.key("weights"), params={"version": str(ann.version),
-                                                                          "chunk": str(i)}), WeightsChunk)
+        for i, raw in enumerate(replies):
+            c = decode(raw, WeightsChunk)
+            if c.version != ann.version or c.index != i:
+                raise ValueError(f"weights version {ann.version}: got chunk {c.index} of version {c.version}")
             parts.append(c.data)
-        blob = b"".join(parts)
-        if hashlib.sha256(blob).hexdigest() != ann.sha256:
+        self._install(ann, b"".join(parts), t0)
+
+    def _install(self, ann: WeightsAnnouncement, blob: bytes, t0: float) -> None:
+        """Check and decode one version's bytes and make them ready for :meth:`poll`."""
+        if ann.version <= self._have():
+            return
+        if len(blob) != ann.nbytes or hashlib.sha256(blob).hexdigest() != ann.sha256:
             self._on_bad("bad_checksum")
             raise ValueError(f"weights version {ann.version}: sha256 mismatch")
         arrays = decode_arrays(blob)

@@ -134,7 +134,11 @@ class PriorityUpdate:
 
 @dataclass
 class WeightsAnnouncement:
-    """A new weight version exists (small; weights are fetched with a query)."""
+    """A new weight version exists.
+
+    Weights up to ``sag.variables.INLINE_BYTES`` ride in ``data`` (one publish delivers them);
+    larger ones are fetched with queries, ``num_chunks`` of them in parallel.
+    """
 
     version: int
     stage: int
@@ -142,6 +146,7 @@ class WeightsAnnouncement:
     nbytes: int
     sha256: str
     num_chunks: int
+    data: bytes = b""
 
 
 @dataclass

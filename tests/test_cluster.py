@@ -31,7 +31,7 @@ def _send_garbage(router: str, run_id: str, redis_port: int) -> None:
     bus = Bus(BusConfig(connect=(router,)), run_id, "attacker", "0")
     try:
         for key in (bus.key("transitions", actor="evil"), bus.key("priorities", table="push"),
-                    bus.key("weights_announce")):
+                    bus.key("weights_announce"), bus.key("flow")):
             for blob in (b"\x00garbage", b"SGM\xc1", b"SGZ" + os.urandom(64)):
                 bus.publish(key, blob)
         for params in ({"version": "abc"}, {"version": "1", "chunk": "-5"}):
@@ -113,7 +113,7 @@ def test_sag_up_moves_every_data_path(tmp_path):
                 total(m["labeler-0"], "sag_labeler_acked_total") > 0,
                 total(m["replay"], "sag_bad_messages_total") >= 7,  # 3 transitions + 3 priorities + 1 sample request
                 total(m["learner"], "sag_bad_messages_total") >= 2,
-                all(total(m[a], "sag_bad_messages_total") >= 3 for a in ("actor-0", "actor-1")),
+                all(total(m[a], "sag_bad_messages_total") >= 6 for a in ("actor-0", "actor-1")),  # + 3 flow
                 total(m["labeler-0"], "sag_bad_messages_total") >= 1,
             ])
             if ok:
@@ -134,3 +134,8 @@ def test_sag_up_moves_every_data_path(tmp_path):
     assert "summary of run itest" in text
     assert (run_dir / "replay").glob("replay-*.ckpt")
     assert list((run_dir / "checkpoints").glob("*"))
+    from sag.history import load, series
+
+    hist = load(run_dir / "history.jsonl")  # written by the launcher every 30 s
+    assert {"learner", "replay", "actor"} <= {r["role"] for r in hist}
+    assert series(hist, "learner", "sag_learner_steps_total")[1][-1] > 0

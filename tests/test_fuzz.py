@@ -21,7 +21,7 @@ from sag import wire
 from sag.bus import BusError, Message
 from sag.metrics import Metrics
 from sag.types import Action, FramePair, State, Transition
-from sag.wire import (PriorityUpdate, SampleRequest, WeightsAnnouncement, encode, transition_to_msg)
+from sag.wire import (FlowControl, PriorityUpdate, SampleRequest, WeightsAnnouncement, encode, transition_to_msg)
 
 SETTINGS = settings(max_examples=80, deadline=None, suppress_health_check=list(HealthCheck))
 
@@ -45,6 +45,9 @@ class FakeBus:
         return lambda data: None
 
     def request(self, key, payload=None, params=None, timeout=None):
+        raise BusError("no router in this test")
+
+    def request_many(self, key, params_list, payload=None, timeout=None):
         raise BusError("no router in this test")
 
 
@@ -83,6 +86,7 @@ REAL = {
     "announce": encode(WeightsAnnouncement(version=1, stage=1, learner_step=0, nbytes=1, sha256="0" * 64,
                                            num_chunks=1)),
     "framepair": encode(frame_pair(), compress=True),
+    "flow": encode(FlowControl(time=1.0, paused={"push": True, "grasp": False})),
 }
 
 
@@ -154,7 +158,8 @@ def hostile(draw, name: str) -> bytes:
         top["body"][draw(st.sampled_from(["__reduce__", "evil", "x"]))] = 1
         return _pack(top)
     if kind == "missing_key":
-        required = [k for k in top["body"] if k not in ("priority", "meta", "timeout_s", "seq", "items")]
+        required = [k for k in top["body"] if k not in ("priority", "meta", "timeout_s", "seq", "items", "data",
+                                                         "paused")]
         del top["body"][draw(st.sampled_from(required))]
         return _pack(top)
     if kind == "non_str_key":
@@ -307,6 +312,21 @@ def test_weights_client_announce_handler(weights, data):
     cli._on_announce(Message("sag/fuzz/weights/announce", data, {}))
     assert bad_count(m) == before + 1
     assert cli.latest_announced == latest
+
+
+@SETTINGS
+@given(data=hostile("flow"))
+def test_actor_flow_handler(data):
+    """The actor's FlowControl handler (actors.main.Actor._on_flow) on hostile bytes."""
+    from types import SimpleNamespace
+
+    from actors.main import Actor
+
+    m = Metrics("actor")
+    fake = SimpleNamespace(mx=SimpleNamespace(m=m), _flow={"push": False}, _flow_at=0.0)
+    Actor._on_flow(fake, Message("sag/fuzz/replay/flow", data, {}))
+    assert bad_count(m) == 1
+    assert fake._flow == {"push": False} and fake._flow_at == 0.0
 
 
 # ---------------------------------------------------------------- labeler

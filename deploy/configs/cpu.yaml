@@ -9,6 +9,9 @@ env:
   segmenter: ground-truth
   merge_prob: 0.1
   split_prob: 0.05
+actor:
+  # reach epsilon_min (0.1) after ~1,600 actions instead of VPG's ~8,000: runs here are short
+  epsilon_decay: 0.999
 net:
   trunk: small
   input_downsample: 2
@@ -18,11 +21,15 @@ net:
 learner:
   stage: 1
   batch_size: 8
+  # the actors wait for replay's pauses most of the time: give the learner both cores
+  torch_threads: 2
   weights_every_steps: 25
   checkpoint_every_steps: 200
   target_sync_steps: 100
 replay:
   checkpoint_period_s: 120
   tables:
-    - {name: push, min_size_to_sample: 32, samples_per_insert: 8.0, error_buffer: 200.0}
-    - {name: grasp, min_size_to_sample: 32, samples_per_insert: 8.0, error_buffer: 200.0}
+    # each transition is sampled about 4 times (VPG trains ~2 samples per action): on 2 cores an
+    # actor step costs ~2 core-seconds and a learner sample ~0.5, so this balances data and updates
+    - {name: push, min_size_to_sample: 32, samples_per_insert: 4.0, error_buffer: 100.0}
+    - {name: grasp, min_size_to_sample: 32, samples_per_insert: 4.0, error_buffer: 100.0}
