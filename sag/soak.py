@@ -181,11 +181,13 @@ def offline_frame_accounting(run_dir: Path, run_id: str, password: str,
 
 def rss_growth(samples: dict[str, list[tuple[float, int, int]]],
                warmup_s: float = 60.0) -> tuple[dict[str, float | None], dict[str, float]]:
-    """Per role: MB/h between the first and last sample of its longest-lived pid; and the last RSS (MB).
+    """Per role: MB/h of its longest-lived pid (least-squares slope of RSS over time); the last RSS (MB).
 
     The first ``warmup_s`` of each process (imports, model, first batches) are left out: start-up is
-    not growth.
+    not growth. A slope over every sample is far less noisy than last minus first.
     """
+    import numpy as np
+
     growth: dict[str, float | None] = {}
     last: dict[str, float] = {}
     for role, rows in samples.items():
@@ -195,14 +197,24 @@ def rss_growth(samples: dict[str, list[tuple[float, int, int]]],
             seen.setdefault(pid, t)
             if t - seen[pid] >= warmup_s:
                 by_pid.setdefault(pid, []).append((t, kb))
+        last[role] = rows[-1][2] / 1024
         if not by_pid:
-            growth[role], last[role] = None, rows[-1][2] / 1024
+            growth[role] = None
             continue
         best = max(by_pid.values(), key=lambda r: r[-1][0] - r[0][0])
-        (t0, kb0), (t1, kb1) = best[0], best[-1]
-        growth[role] = (kb1 - kb0) / 1024 / ((t1 - t0) / 3600) if t1 - t0 >= 30 else None
-        last[role] = rows[-1][2] / 1024
+        if len(best) < 3 or best[-1][0] - best[0][0] < 30:
+            growth[role] = None
+            continue
+        t = np.array([r[0] for r in best]) / 3600.0
+        mb = np.array([r[1] for r in best]) / 1024.0
+        growth[role] = float(np.polyfit(t - t[0], mb, 1)[0])
     return growth, last
+
+
+def growth_percent_per_h(res: "SoakResult") -> dict[str, float | None]:
+    """MB/h as a percentage of the role's last RSS (the issue's target: under 5 % per hour)."""
+    return {role: (None if g is None or not res.rss_last_mb.get(role) else 100.0 * g / res.rss_last_mb[role])
+            for role, g in res.rss_mb_per_h.items()}
 
 
 # ---------------------------------------------------------------- the soak
@@ -310,10 +322,12 @@ def table(res: SoakResult) -> str:
             "", f"{'kill':<6} {'role':<10} {'t (s)':>7} {'back after (s)':>15}"]
     rows += [f"{i:<6} {k.role:<10} {k.at_s:>7.0f} {'NOT BACK' if not k.survived else f'{k.back_after_s:.1f}':>15}"
              for i, k in enumerate(res.kills, 1)]
-    rows += ["", f"{'role':<10} {'RSS (MB)':>10} {'growth (MB/h, after 60 s warm-up)':>34}"]
+    rows += ["", f"{'role':<10} {'RSS (MB)':>10} {'growth MB/h (slope after 60 s)':>31} {'% per h':>8}"]
+    pct = growth_percent_per_h(res)
     for role in sorted(res.rss_last_mb):
-        g = res.rss_mb_per_h.get(role)
-        rows.append(f"{role:<10} {res.rss_last_mb[role]:>10.0f} {'n/a' if g is None else f'{g:+.0f}':>34}")
+        g, p = res.rss_mb_per_h.get(role), pct.get(role)
+        rows.append(f"{role:<10} {res.rss_last_mb[role]:>10.0f} {'n/a' if g is None else f'{g:+.1f}':>31} "
+                    f"{'n/a' if p is None else f'{p:+.1f}':>8}")
     rows.append(f"\nsag up exit code {res.up_rc}; {'OK' if res.ok else 'FAILED: a role did not come back'}")
     return "\n".join(rows)
 
@@ -340,6 +354,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"run folder: {runs_dir / run_id}")
     if args.json:
         doc = {**asdict(res), "frames_lost": res.frames_lost, "ok": res.ok,
-               "kills_survived": sum(k.survived for k in res.kills)}
+               "kills_survived": sum(k.survived for k in res.kills),
+               "rss_percent_per_h": growth_percent_per_h(res)}
         Path(args.json).write_text(json.dumps(doc, indent=2))
     return 0 if res.ok else 1

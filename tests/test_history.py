@@ -43,3 +43,19 @@ def test_plot_writes_a_png_and_load_skips_a_cut_line(tmp_path):
     assert len(load(path)) == 15
     out = plot(tmp_path)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_soak_rss_growth_is_a_slope_after_the_warm_up():
+    from sag.soak import SoakResult, growth_percent_per_h, rss_growth
+
+    # pid 7: 500 MB flat for 10 min after a start-up jump; pid 8 (a restart) lives 2 min
+    rows = [(float(t), 7, (300 if t < 60 else 500) * 1024 + (t % 2) * 64) for t in range(0, 600, 10)]
+    rows += [(float(t), 8, 800 * 1024 + (t - 600) * 1024) for t in range(600, 720, 10)]
+    growth, last = rss_growth({"learner": rows})
+    assert abs(growth["learner"]) < 30  # flat apart from +-64 KB noise; the start-up jump is left out
+    assert last["learner"] == (800 * 1024 + 110 * 1024) / 1024
+    res = SoakResult(duration_s=720, rss_mb_per_h={"learner": 9.1}, rss_last_mb={"learner": 910.0})
+    assert abs(growth_percent_per_h(res)["learner"] - 1.0) < 1e-9
+    growing = [(float(t), 9, 100 * 1024 + t * 10) for t in range(0, 3600, 60)]  # 10 KB/s = 35 MB/h
+    g, _ = rss_growth({"actor": growing})
+    assert abs(g["actor"] - 36000 * 10 / 1024 / 10) < 0.5

@@ -170,12 +170,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(argv or [])
     p = common.parser("learner", __doc__.splitlines()[0])
     p.add_argument("--trunks", default="", help="trunks for bench_net (default small,resnet18,densenet121)")
+    p.add_argument("--parts", default="feed,weights,nets",
+                   help="which parts to run (comma-separated subset of feed,weights,nets)")
     args = p.parse_args(argv)
     q = args.quick
+    parts = set(args.parts.split(","))
+    if not parts <= {"feed", "weights", "nets"}:
+        p.error(f"--parts: unknown {sorted(parts - {'feed', 'weights', 'nets'})}")
     trunks = [t for t in (args.trunks or ("small" if q else "small,resnet18,densenet121")).split(",") if t]
+    trunks = trunks if "nets" in parts else []
+    nan = float("nan")
+    feed = {"batch_size": 0, "steps": 0, "in_memory_steps_per_s": nan, "replay_steps_per_s": nan, "ratio": nan,
+            "replay_wait_ms_mean": nan, "replay_wait_ms_max": nan}
+    weights = []
     with common.router() as bcfg:
-        feed = bench_feed(bcfg, steps=1 if q else 4, n_items=8 if q else 24)
-        weights = [bench_weights(bcfg, t, rounds=1 if q else 5) for t in (["small"] if q else ["small", "resnet18"])]
+        if "feed" in parts:
+            feed = bench_feed(bcfg, steps=1 if q else 4, n_items=8 if q else 24)
+        if "weights" in parts:
+            weights = [bench_weights(bcfg, t, rounds=1 if q else 5)
+                       for t in (["small"] if q else ["small", "resnet18"])]
     torch.set_num_threads(1)
     nets = []
     for t in trunks:
@@ -194,9 +207,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                        ["trunk", "size", "params M", "forward 16 ms", "train step ms", "update 1 ms"],
                        [[n["trunk"], n["size"], n["parameters_m"], n["forward_16_ms"], n["train_step_ms"],
                          n["update_1_ms"]] for n in nets])
-    worst_w = max(w["ratio"] for w in weights)
-    targets = [common.target_row("replay-fed / in-memory steps/s", feed["ratio"], ">= 0.9", feed["ratio"] >= 0.9, "x"),
-               common.target_row("weights to 4 actors / raw get (worst)", worst_w, "<= 1.5", worst_w <= 1.5, "x")]
+    worst_w = max((w["ratio"] for w in weights), default=nan)
+    targets = []
+    if "feed" in parts:
+        targets.append(common.target_row("replay-fed / in-memory steps/s", feed["ratio"], ">= 0.9",
+                                         feed["ratio"] >= 0.9, "x"))
+    if "weights" in parts:
+        targets.append(common.target_row("weights to 4 actors / raw get (worst)", worst_w, "<= 1.5",
+                                         worst_w <= 1.5, "x"))
     common.print_table("targets", common.TARGET_HEADER, targets)
     return common.finish("learner", args, {"feed": feed, "weights": weights, "nets": nets,
                                            "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]}
