@@ -139,6 +139,8 @@ class ReplayServer:
             self._flow_wake.wait(0.05)
             self._flow_wake.clear()
             now = self.paused()
+            for table in self.tables.values():
+                self._refresh(table)
             if now != last or time.monotonic() - last_t >= self.cfg.flow_period_s:
                 try:
                     self._flow_pub(encode(FlowControl(time=time.time(), paused=now)))
@@ -180,11 +182,10 @@ class ReplayServer:
             return
         except NotReady:  # the table is closed: the service is stopping
             return
-        self._flow_wake.set()
         self.mx.inserts.labels(table=table.cfg.name).inc()
         self.mx.insert_bytes.labels(table=table.cfg.name).inc(len(msg.payload))
         self._track_seq(t.actor_id, t.seq)
-        self._refresh(table)
+        self._flow_wake.set()  # the flow loop refreshes the gauges and the pause state
 
     def _track_seq(self, actor: str, seq: int) -> int:
         """Count the transitions of ``actor`` that never arrived (a jump in its ``seq``); return them."""
@@ -228,7 +229,6 @@ class ReplayServer:
         self.mx.samples.labels(table=req.table).inc(len(items))
         self.mx.batches.labels(table=req.table, ready="true").inc()
         self.mx.latency.labels(table=req.table).observe(time.perf_counter() - t0)
-        self._refresh(table)
         self._flow_wake.set()
         return out
 
@@ -247,7 +247,6 @@ class ReplayServer:
             self.mx.m.bad_message("unknown_table")
             return
         table.update_priorities(up.keys.astype(np.int64), up.priorities.astype(np.float64))
-        self._refresh(table)
 
     def _refresh(self, table: Table) -> None:
         info = table.info()

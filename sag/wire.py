@@ -26,6 +26,7 @@ store a transition without decompressing it; the learner unpacks it
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import types
 import typing
@@ -286,8 +287,24 @@ def _dec_scalar(tp: Any, obj: Any, where: str) -> Any:
     raise WireError("bad_type", f"{where}: expected {getattr(tp, '__name__', tp)}, got {type(obj).__name__}")
 
 
+@functools.lru_cache(maxsize=None)
+def _shape_of(tp: Any) -> tuple[Any, tuple[Any, ...]]:
+    """``(get_origin(tp), get_args(tp))``, computed once per type."""
+    return typing.get_origin(tp), typing.get_args(tp)
+
+
+@functools.lru_cache(maxsize=None)
+def _schema(cls: type) -> tuple[frozenset[str], tuple[tuple[str, Any, bool], ...]]:
+    """``(field names, ((name, type hint, required), ...))`` of a message class, computed once."""
+    hints = typing.get_type_hints(cls)
+    fs = dataclasses.fields(cls)
+    return (frozenset(f.name for f in fs),
+            tuple((f.name, hints[f.name], f.default is dataclasses.MISSING
+                   and f.default_factory is dataclasses.MISSING) for f in fs))
+
+
 def _dec(tp: Any, obj: Any, where: str, owner: str) -> Any:
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    origin, args = _shape_of(tp)
     if origin in (typing.Union, types.UnionType):
         if obj is None and type(None) in args:
             return None
@@ -311,18 +328,17 @@ def _dec(tp: Any, obj: Any, where: str, owner: str) -> Any:
 def _dec_dataclass(cls: type, obj: Any, where: str) -> Any:
     if not isinstance(obj, dict):
         raise WireError("bad_type", f"{where}: expected a {cls.__name__} record")
-    hints = typing.get_type_hints(cls)
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    extra = set(obj) - set(names)
-    if extra:
+    names, fields_ = _schema(cls)
+    if not names.issuperset(obj):
+        extra = set(obj) - names
         raise WireError("unknown_field", f"{where}: unknown field {sorted(map(str, extra))[0]}")
     kwargs = {}
-    for name, f in names.items():
+    for name, hint, required in fields_:
         if name not in obj:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            if required:
                 raise WireError("missing_field", f"{where}.{name} is missing")
             continue
-        kwargs[name] = _dec(hints[name], obj[name], f"{where}.{name}" if where else name, cls.__name__)
+        kwargs[name] = _dec(hint, obj[name], f"{where}.{name}" if where else name, cls.__name__)
     return cls(**kwargs)
 
 
