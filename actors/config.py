@@ -16,6 +16,10 @@ class ActorConfig:
         epsilon_start: VPG's exploration: epsilon = max(start * decay^step, min).
         epsilon_decay: per-step multiplicative decay of epsilon.
         epsilon_min: the floor of epsilon.
+        explore_heuristic: the fraction of exploratory (epsilon) actions that the scripted
+            heuristic takes instead of a uniformly random one. 0 is VPG's and the paper's
+            exploration; Q-learning is off-policy, so the scripted pushes are valid training
+            data that reach informative (rewarded) states far more often on a short CPU budget.
         q_filter: ``none``; ``mask_all`` keeps Q only on h_t (the paper's SaG-maskall);
             ``mask_one`` keeps Q only on m_t (SaG-maskone).
         max_steps: stop after this many primitives (0 = run until stopped).
@@ -38,6 +42,7 @@ class ActorConfig:
     epsilon_start: float = 0.5
     epsilon_decay: float = 0.9998
     epsilon_min: float = 0.1
+    explore_heuristic: float = 0.0
     q_filter: str = "none"
     max_steps: int = 0
     frame_pairs: bool = True
@@ -59,5 +64,7 @@ class ActorConfig:
             raise ValueError("actor.epsilon_min <= actor.epsilon_start must hold, both in [0, 1]")
         if not self.flow_stale_s > 0:
             raise ValueError("actor.flow_stale_s must be > 0")
+        if not 0.0 <= self.explore_heuristic <= 1.0:
+            raise ValueError(f"actor.explore_heuristic must be in [0, 1], got {self.explore_heuristic}")
         if self.outage_buffer < 1:
             raise ValueError("actor.outage_buffer must be >= 1")

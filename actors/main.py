@@ -54,6 +54,7 @@ class ActorMetrics:
         self.flow_wait_seconds = m.counter("flow_wait_seconds_total", "Seconds spent holding for replay's pause")
         self.outages = m.counter("outages_total", "Times a sink was unreachable", ["sink"])
         self.epsilon = m.gauge("epsilon", "Exploration rate")
+        self.explore = m.counter("exploratory_actions_total", "Epsilon actions, by who chose them", ["by"])
         self.density = m.gauge("graph_density", "d(G) of the current state")
 
 
@@ -151,7 +152,9 @@ class Actor:
         eps = epsilon(self.acfg, self.steps)
         self.mx.epsilon.set(eps)
         if self.rng.random() < eps:
-            return self.random.act(obs, Stage(stage), self.rng)
+            scripted = self.acfg.explore_heuristic > 0 and self.rng.random() < self.acfg.explore_heuristic
+            self.mx.explore.labels(by="heuristic" if scripted else "random").inc()
+            return (self.heuristic if scripted else self.random).act(obs, Stage(stage), self.rng)
         mask = obs.state.mask if self.acfg.q_filter == "mask_all" else obs.state.cluttered
         t0 = time.perf_counter()
         action = self.policy.act(obs.state.as_network_input(), obs.primitive, mask, self.acfg.q_filter)

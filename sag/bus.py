@@ -220,17 +220,23 @@ class Bus:
         timeout = self.cfg.request_timeout_s if timeout is None else timeout
         selectors = [key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
                      for params in params_list]
-        pending = [self._session.get(sel, payload=payload, timeout=timeout,
-                                     consolidation=zenoh.ConsolidationMode.NONE) for sel in selectors]
+        try:
+            pending = [self._session.get(sel, payload=payload, timeout=timeout,
+                                         consolidation=zenoh.ConsolidationMode.NONE) for sel in selectors]
+        except zenoh.ZError as exc:  # e.g. "session closed" while the role stops
+            raise BusError(f"request {selectors[0]}: {exc}") from exc
         return [self._first_ok(sel, replies, timeout) for sel, replies in zip(selectors, pending)]
 
     @staticmethod
     def _first_ok(selector: str, replies: Iterable, timeout: float) -> bytes:
         errors = []
-        for reply in replies:
-            if reply.ok is not None:
-                return reply.ok.payload.to_bytes()
-            errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+        try:
+            for reply in replies:
+                if reply.ok is not None:
+                    return reply.ok.payload.to_bytes()
+                errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+        except zenoh.ZError as exc:
+            raise BusError(f"request {selector}: {exc}") from exc
         raise BusError(f"request {selector}: " + ("; ".join(errors) if errors else f"no reply in {timeout}s"))
 
     # ------------------------------------------------------------ liveliness

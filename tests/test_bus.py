@@ -67,3 +67,15 @@ def test_handler_may_block_without_stalling_other_keys(make_bus):
     a.publish(a.key("heartbeat", role="fast", instance="0"), b"y")
     assert wait_for(lambda: fast == [1], 3)
     release.set()
+
+
+def test_a_request_on_a_closed_session_is_a_bus_error(make_bus):
+    """A background fetch racing a role's shutdown must see BusError, not zenoh's ZError."""
+    import pytest
+
+    from sag.bus import BusError
+
+    b = make_bus("actor", "closing")
+    b.close()
+    with pytest.raises(BusError):
+        b.request(b.key("weights"), params={"version": "latest"}, timeout=1)

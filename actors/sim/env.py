@@ -23,8 +23,12 @@ Done rules: no objects left; fewer than ``min_occupied_pixels`` heightmap pixels
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
 from dataclasses import dataclass, field
+from typing import Iterator
 
 import numpy as np
 import pybullet as p
@@ -38,6 +42,25 @@ from actors.sim.objects import ObjectSpec, sample_spec
 from actors.sim.observe import Observer
 from actors.sim.physics import Physics
 from actors.sim.primitives import PrimitiveResult, grasp, push
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """Send file descriptor 1 to /dev/null for the block (C-level prints included)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # no real stdout (captured): nothing to hide
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
 from actors.sim.rewards import grasp_reward, passes_mask, push_reward
 from actors.sim.testcases import TestCase
 from sag.clutter import clutter_features
@@ -102,7 +125,8 @@ class SagEnv:
         self.cfg = cfg
         self.actor_id = actor_id
         self.rng = np.random.default_rng(seed)
-        self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+        with _quiet_stdout():  # pybullet's C code prints "argv[0]=" on every connect
+            self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
         self.timings: dict[str, float] = {}
         self.camera = Camera(cfg)
         self.observer = Observer(cfg, self.camera, self.timings)

@@ -5,13 +5,19 @@ env:
   num_objects: 6
   layout: packed
   # connected components merge a packed pile into one mask (d(G) = 0), so Stage I reads
-  # the simulator's segmentation with merge/split noise: an imperfect, UOIS-like segmenter
+  # the simulator's segmentation. Without noise: merge/split noise drawn afresh for every
+  # frame changes d(G) of an unchanged scene (P(some event) ~ 0.6 per step with 6 objects),
+  # so the push reward, computed from the segmentation, became mostly noise and the first
+  # 45-minute run learned nothing (results/README.md).
   segmenter: ground-truth
-  merge_prob: 0.1
-  split_prob: 0.05
+  merge_prob: 0.0
+  split_prob: 0.0
 actor:
   # reach epsilon_min (0.1) after ~1,600 actions instead of VPG's ~8,000: runs here are short
   epsilon_decay: 0.999
+  # half of the exploratory pushes are the scripted heuristic's (off-policy data that reaches
+  # rewarded states); the paper and VPG explore uniformly at random (0.0)
+  explore_heuristic: 0.5
 net:
   trunk: small
   input_downsample: 2
