@@ -342,15 +342,19 @@ def _dec_dataclass(cls: type, obj: Any, where: str) -> Any:
     return cls(**kwargs)
 
 
-def _unframe(data: bytes) -> bytes:
+def _unframe(data: bytes) -> bytes | memoryview:
+    """The message body after the 3-byte frame (a view, not a copy, for uncompressed bodies)."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise WireError("bad_frame", "payload is not bytes")
-    data = bytes(data)
-    if len(data) > MAX_MESSAGE_BYTES:
-        raise WireError("too_large", f"message of {len(data)} bytes")
-    if len(data) < 3 or data[:2] != MAGIC:
+    try:
+        view = memoryview(data).cast("B") if isinstance(data, memoryview) else memoryview(data)
+    except TypeError as exc:  # a non-contiguous view
+        raise WireError("bad_frame", f"payload is not contiguous bytes: {exc}") from None
+    if view.nbytes > MAX_MESSAGE_BYTES:
+        raise WireError("too_large", f"message of {view.nbytes} bytes")
+    if view.nbytes < 3 or view[:2] != MAGIC:
         raise WireError("bad_frame", "missing magic bytes")
-    codec, body = data[2:3], data[3:]
+    codec, body = bytes(view[2:3]), view[3:]
     if codec == b"M":
         return body
     if codec == b"Z":
