@@ -25,6 +25,8 @@ def test_precedence():
     assert push_reward(b, feats(mean=0.11), True) == (0.5, "dist-up")
     assert push_reward(b, feats(var=0.002), False) == (0.5, "dist-up")
     assert push_reward(b, feats(), True) == (0.25, "through-mask")
+    # a push across a mask that moved nothing (the finger slid over a block) earns nothing
+    assert push_reward(b, feats(), True, changed=False) == (0.0, "none")
     assert push_reward(b, feats(n=2), True) == (0.0, "none")  # fewer masks
     assert push_reward(b, feats(), False) == (0.0, "none")
     assert push_reward(b, feats(mean=0.1005), False) == (0.0, "none")  # under tolerance

@@ -291,7 +291,7 @@ class SagEnv:
         a = np.array([action.row, action.col], float)
         end_px = self.observer.world_to_heightmap(res.end[:2])
         return push_reward(before.features, after.features,
-                           passes_mask(before.state.labels, a, end_px))
+                           passes_mask(before.state.labels, a, end_px), changed=self._changed(before, after))
 
     @staticmethod
     def _changed(before: Observation, after: Observation) -> bool:

@@ -5,9 +5,16 @@ R_p's cases overlap; the paper gives no order. Precedence used here:
 1. -0.5 if d(G) increases (checked first: a push that re-clutters is penalised whatever
    else improved);
 2. otherwise the highest applicable of 1.0 (d(G) decreases or |Sigma| increases),
-   0.5 (a_d or a_var increases), 0.25 (the push passes through a mask of h_t and the
-   number of masks does not decrease);
+   0.5 (a_d or a_var increases), 0.25 (the push passes through a mask of h_t, the
+   number of masks does not decrease, **and the scene changed**);
 3. otherwise 0.
+
+The paper's 0.25 case reads "an end-effector trajectory across the segmentation masks";
+taken as pure geometry (the action's line crosses a mask) it pays 0.25 for a push whose
+finger lands on top of a block and slides over it, moving nothing. The first Stage I run
+learned exactly that: a greedy policy repeating one motionless push for 0.25 a step. A
+trajectory that truly passes through a mask moves something, so the case also needs VPG's
+change detection (``changed``: enough heightmap pixels moved; :meth:`SagEnv._changed`).
 
 "Increases" means by more than a tolerance (:class:`RewardTolerances`), so that
 sub-pixel jitter of an untouched scene gives 0; d(G) is a ratio of integers and is
@@ -42,7 +49,7 @@ class RewardTolerances:
 
 
 def push_reward(before: ClutterFeatures, after: ClutterFeatures, passes_mask: bool,
-                tol: RewardTolerances = RewardTolerances()) -> tuple[float, str]:
+                tol: RewardTolerances = RewardTolerances(), changed: bool = True) -> tuple[float, str]:
     """Return (R_p, case) with case in ``density-up``, ``density-down``, ``cov-up``,
     ``dist-up``, ``through-mask``, ``none``."""
     if after.density > before.density + tol.density:
@@ -54,7 +61,7 @@ def push_reward(before: ClutterFeatures, after: ClutterFeatures, passes_mask: bo
     if (after.mean_dist > before.mean_dist + tol.mean_dist
             or after.var_dist > before.var_dist + tol.var_dist):
         return 0.5, "dist-up"
-    if passes_mask and after.n >= before.n:
+    if passes_mask and changed and after.n >= before.n:
         return 0.25, "through-mask"
     return 0.0, "none"
 
