@@ -21,6 +21,10 @@ from typing import Any, Sequence
 
 #: The paper's headline numbers (Self-Supervised Interactive Object Segmentation Through
 #: a Singulation-and-Grasping Approach, ECCV 2022; /work/shared/paper/sag-eccv2022.tex).
+#: the column order of the paper's segmentation tables
+AP_COLUMNS = ["Default AP50", "Default AP75", "Default AP50:95",
+              "Cluttered AP50", "Cluttered AP75", "Cluttered AP50:95"]
+
 PAPER: dict[str, dict[str, Any]] = {
     "singulation": {
         "source": "Sec. 5.2 text on Fig. diff_thresh and Fig. bs (the figures' data are not in the .tex)",
@@ -30,8 +34,7 @@ PAPER: dict[str, dict[str, Any]] = {
     },
     "segmentation_toy": {
         "source": "Table tab:ablation (toy blocks, simulation; COCO mask AP, %)",
-        "columns": ["Default AP50", "Default AP75", "Default AP50:95",
-                    "Cluttered AP50", "Cluttered AP75", "Cluttered AP50:95"],
+        "columns": AP_COLUMNS,
         "rows": {
             "SaG (OPF)": [98.7, 96.6, 87.8, 88.6, 81.0, 73.0],
             "SaG (no OPF)": [96.8, 94.7, 81.5, 87.8, 80.6, 72.1],
@@ -51,8 +54,7 @@ PAPER: dict[str, dict[str, Any]] = {
     },
     "segmentation_ycb": {
         "source": "Table tab:ycb (YCB objects, simulation; COCO mask AP, %)",
-        "columns": ["Default AP50", "Default AP75", "Default AP50:95",
-                    "Cluttered AP50", "Cluttered AP75", "Cluttered AP50:95"],
+        "columns": AP_COLUMNS,
         "rows": {
             "SaG (OPF)": [92.9, 82.8, 73.9, 84.7, 66.8, 61.7],
             "SaG (no OPF)": [91.7, 82.7, 73.1, 81.5, 65.1, 58.7],
