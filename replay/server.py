@@ -185,7 +185,10 @@ class ReplayServer:
         self.mx.inserts.labels(table=table.cfg.name).inc()
         self.mx.insert_bytes.labels(table=table.cfg.name).inc(len(msg.payload))
         self._track_seq(t.actor_id, t.seq)
-        self._flow_wake.set()  # the flow loop refreshes the gauges and the pause state
+        if not table.can_insert():
+            # this insert paused the table: tell the actors now. Otherwise the flow loop's own
+            # 50 ms tick refreshes gauges and state (waking it per message cost 1/3 of ingest)
+            self._flow_wake.set()
 
     def _track_seq(self, actor: str, seq: int) -> int:
         """Count the transitions of ``actor`` that never arrived (a jump in its ``seq``); return them."""

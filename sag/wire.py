@@ -455,19 +455,103 @@ def validate_transition_header(m: TransitionMsg, num_rotations: int = 16) -> Non
 
 
 # ---------------------------------------------------------------- named arrays (weights)
+ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
+_ALIGN = 8
+
+
 def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes:
-    """Serialise a flat {name: array} mapping (a state dict) as zstd msgpack."""
-    raw = msgpack.packb({k: _enc(v) for k, v in arrays.items()}, use_bin_type=True)
-    return zstandard.ZstdCompressor(level=level).compress(raw)
+    """Serialise a flat {name: array} mapping (a state dict) as one packed buffer.
+
+    The msgpack body is ``{"index": [[name, dtype, shape, offset], ...], "data": bytes}``:
+    every array lies in ``data`` at an 8-byte-aligned offset, floating-point arrays first
+    and grouped by dtype, so :func:`decode_arrays` checks finiteness in one call per dtype
+    and returns zero-copy views.  ``level`` > 0 compresses with zstd at that level
+    (``level=0``: not compressed; network weights barely compress, so the weight broadcast
+    skips the cost).
+    """
+    items = [(k, a if a.flags.c_contiguous else a.copy(order="C"))
+             for k, a in ((k, np.asarray(v)) for k, v in arrays.items())]  # (ascontiguousarray makes 0-d 1-d)
+    order = sorted(range(len(items)), key=lambda i: (items[i][1].dtype.kind != "f", items[i][1].dtype.name))
+    offsets, off = [0] * len(items), 0
+    for i in order:
+        offsets[i] = off
+        off += -(-items[i][1].nbytes // _ALIGN) * _ALIGN
+    data = bytearray(off)
+    dst = np.frombuffer(data, dtype=np.uint8)
+    for i in order:
+        a = items[i][1]
+        dst[offsets[i]:offsets[i] + a.nbytes] = a.reshape(-1).view(np.uint8)
+    index = [[k, a.dtype.name, list(a.shape), offsets[i]] for i, (k, a) in enumerate(items)]
+    raw = msgpack.packb({"index": index, "data": memoryview(data)}, use_bin_type=True)
+    return zstandard.ZstdCompressor(level=level).compress(raw) if level > 0 else raw
 
 
 def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
-    """Inverse of :func:`encode_arrays`, validating every array."""
-    raw = _decompress(blob)
+    """Inverse of :func:`encode_arrays` (compressed or not), validating every array:
+    names, dtypes, shapes, bounds of each array in the buffer, finite floats."""
+    raw = _decompress(blob) if bytes(blob[:4]) == ZSTD_MAGIC else blob
     try:
-        obj = msgpack.unpackb(raw, raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES)
+        obj = msgpack.unpackb(raw, raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES, max_array_len=MAX_LIST,
+                              max_map_len=MAX_LIST)
     except Exception as exc:
         raise WireError("bad_msgpack", f"arrays: {exc}") from None
-    if not isinstance(obj, dict) or not all(isinstance(k, str) for k in obj):
-        raise WireError("bad_body", "arrays: expected a mapping of names")
-    return {k: _dec_array(v, k, None) for k, v in obj.items()}
+    if not isinstance(obj, dict) or set(obj) != {"index", "data"} or not isinstance(obj["index"], list) \
+            or not isinstance(obj["data"], bytes):
+        raise WireError("bad_body", "arrays: expected {index: [...], data: bytes}")
+    data, index = obj["data"], obj["index"]
+    cached = _last_layout
+    layout = cached[1] if cached is not None and cached[0] == index else _layout(index, len(data))
+    if layout[2] > len(data):
+        raise WireError("bad_shape", f"arrays: the index needs {layout[2]} bytes, the buffer holds {len(data)}")
+    for dtype, a, n in layout[1]:  # one isfinite per contiguous run of floats (padding is zeros)
+        if not np.isfinite(np.frombuffer(data, dtype=dtype, count=n, offset=a)).all():
+            raise WireError("not_finite", f"arrays: {dtype} data hold NaN or infinity")
+    globals()["_last_layout"] = (index, layout)
+    return {name: np.frombuffer(data, dtype=dtype, count=count, offset=offset).reshape(shape)
+            for name, dtype, count, offset, shape in layout[0]}
+
+
+#: the last validated index and its layout: every weight version of one network has the
+#: same index, so the per-array checks run once (equality of the index is still checked)
+_last_layout: tuple[list, tuple] | None = None
+
+
+def _layout(index: list, nbytes: int) -> tuple[list[tuple], list[tuple[str, int, int]], int]:
+    """Validate an arrays index: ``([(name, dtype, count, offset, shape)], float runs
+    [(dtype, offset, count)], bytes needed)``."""
+    entries, names, end = [], set(), 0
+    runs: dict[str, list[tuple[int, int]]] = {}
+    for entry in index:
+        if not (isinstance(entry, list) and len(entry) == 4 and isinstance(entry[0], str)):
+            raise WireError("bad_array", f"arrays: bad index entry {str(entry)[:80]}")
+        name, dtype, shape, offset = entry
+        if name in names:
+            raise WireError("bad_array", f"arrays: {name} twice")
+        names.add(name)
+        if not isinstance(dtype, str) or dtype not in DTYPES:
+            raise WireError("bad_dtype", f"{name}: dtype {dtype!r} not allowed")
+        if not isinstance(shape, list) or len(shape) > 8 or not all(
+                isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape):
+            raise WireError("bad_shape", f"{name}: shape {shape!r}")
+        count, itemsize = math.prod(shape), np.dtype(dtype).itemsize
+        if count > MAX_ARRAY_ELEMENTS:
+            raise WireError("too_large", f"{name}: {count} elements")
+        if not isinstance(offset, int) or isinstance(offset, bool) or offset < 0 or offset % itemsize \
+                or offset + count * itemsize > nbytes:
+            raise WireError("bad_shape", f"{name}: {count} x {dtype} at offset {offset!r} "
+                                         f"outside the {nbytes}-byte buffer")
+        end = max(end, offset + count * itemsize)
+        entries.append((name, dtype, count, offset, tuple(shape)))
+        if np.dtype(dtype).kind == "f" and count:
+            runs.setdefault(dtype, []).append((offset, offset + count * itemsize))
+    float_runs = []
+    for dtype, spans in runs.items():
+        spans.sort()
+        merged = [list(spans[0])]
+        for a, b in spans[1:]:
+            if a - merged[-1][1] < _ALIGN:
+                merged[-1][1] = max(merged[-1][1], b)
+            else:
+                merged.append([a, b])
+        float_runs += [(dtype, a, (b - a) // np.dtype(dtype).itemsize) for a, b in merged]
+    return entries, float_runs, end

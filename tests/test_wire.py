@@ -138,3 +138,72 @@ def test_heartbeat_counters_must_be_scalars():
     assert ok.counters == {"steps": 3.0}
     with pytest.raises(WireError):
         decode(_envelope("Heartbeat", {"role": "a", "instance": "1", "time": 1.0, "counters": {"x": [1]}}))
+
+
+# ---------------------------------------------------------------- named arrays (weights)
+def _arrays() -> dict[str, np.ndarray]:
+    return {"w": np.arange(5, dtype=np.float32), "n": np.array(3, dtype=np.int64),
+            "h": np.ones((2, 3), np.float16), "empty": np.zeros((0, 4), np.float32),
+            "t": np.arange(12.0).reshape(3, 4).T, "b": np.array([[1, 2]], np.uint8)}
+
+
+@pytest.mark.parametrize("level", [0, 1])
+def test_arrays_round_trip_with_dtypes_shapes_and_0d(level):
+    a = _arrays()
+    for _ in range(2):  # the second decode goes through the cached layout
+        out = wire.decode_arrays(wire.encode_arrays(a, level=level))
+        assert list(out) == list(a)
+        for k in a:
+            assert out[k].dtype == a[k].dtype and out[k].shape == a[k].shape
+            np.testing.assert_array_equal(out[k], a[k])
+
+
+def _packed(index, data: bytes) -> bytes:
+    return msgpack.packb({"index": index, "data": data}, use_bin_type=True)
+
+
+@pytest.mark.parametrize("index,reason", [
+    ([["w", "float32", [4], 8]], "bad_shape"),            # runs past the buffer
+    ([["w", "float32", [2], 2]], "bad_shape"),            # misaligned offset
+    ([["w", "float32", [2], -8]], "bad_shape"),           # negative offset
+    ([["w", "object", [2], 0]], "bad_dtype"),
+    ([["w", "float32", [2, -1], 0]], "bad_shape"),
+    ([["w", "float32", [2], 0], ["w", "float32", [2], 8]], "bad_array"),  # a name twice
+    ([["w", "float32", [1 << 20, 1 << 20], 0]], "too_large"),
+    ([["w", "float32"]], "bad_array"),
+])
+def test_arrays_hostile_index_is_refused(index, reason):
+    with pytest.raises(WireError) as e:
+        wire.decode_arrays(_packed(index, bytes(16)))
+    assert e.value.reason == reason
+
+
+def test_arrays_nan_and_short_buffer_refused_even_with_a_cached_layout():
+    a = {"w": np.ones(4, np.float32), "v": np.ones(3, np.float32)}
+    blob = wire.encode_arrays(a, level=0)
+    wire.decode_arrays(blob)  # caches this layout
+    bad = dict(a, v=np.array([1, np.inf, 2], np.float32))
+    with pytest.raises(WireError) as e:
+        wire.decode_arrays(wire.encode_arrays(bad, level=0))
+    assert e.value.reason == "not_finite"
+    index = msgpack.unpackb(blob)["index"]
+    with pytest.raises(WireError) as e:
+        wire.decode_arrays(_packed(index, bytes(8)))  # same index, buffer too short
+    assert e.value.reason == "bad_shape"
+    with pytest.raises(WireError):
+        wire.decode_arrays(b"\x28\xb5\x2f\xfd garbage")
+    with pytest.raises(WireError):
+        wire.decode_arrays(msgpack.packb({"w": 1}))
+
+
+@settings(max_examples=200, deadline=None)
+@given(data=st.data())
+def test_arrays_random_corruption_raises_wire_error_only(data):
+    blob = bytearray(wire.encode_arrays(_arrays(), level=data.draw(st.sampled_from([0, 1]))))
+    for _ in range(data.draw(st.integers(1, 4))):
+        blob[data.draw(st.integers(0, len(blob) - 1))] = data.draw(st.integers(0, 255))
+    cut = data.draw(st.integers(1, len(blob)))
+    try:
+        wire.decode_arrays(bytes(blob[:cut]))
+    except WireError:
+        pass

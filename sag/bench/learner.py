@@ -3,8 +3,10 @@
 1. learner steps/s with batches from a real ReplayServer over Zenoh (learner.main.Prefetcher
    + ReplayClient; the table holds real encoded transitions from SagEnv via sag.wire) vs
    the same Trainer.train_batch on an in-memory batch, in the same run;
-2. time to deliver a new weight version to 4 WeightsClients (each on its own Bus session)
-   vs one raw get of a blob of the same size from a queryable, same router;
+2. time to deliver a new weight version to 4 actor processes (spawned; each a WeightsClient
+   on its own Bus session; "delivered" = decoded, checked and ready for the actor to switch)
+   vs the raw transfer of the same bytes to the same 4 processes (one put, the same
+   fan-out, same router); one raw get by one client is reported too;
 3. per trunk: learner.trainer.bench_net (forward at 16 orientations, a train step).
 """
 from __future__ import annotations
@@ -105,61 +107,121 @@ def bench_feed(bcfg: Any, steps: int, n_items: int) -> dict[str, Any]:
             "replay_wait_ms_mean": 1e3 * sum(waits) / len(waits), "replay_wait_ms_max": 1e3 * max(waits)}
 
 
-def bench_weights(bcfg: Any, trunk: str, rounds: int) -> dict[str, Any]:
+def _now() -> float:
+    return time.clock_gettime(time.CLOCK_MONOTONIC)  # one clock for every process on the host
+
+
+def _weights_actor(bcfg: Any, rid: str, index: int, nbytes: int, events: Any, stop: Any) -> None:
+    """One actor process of bench_weights: a WeightsClient plus a raw subscriber; reports
+    ``(index, "weights", version, t)`` when a version is installed and ``(index, "raw", seq, t)``
+    when a raw blob arrives (t on CLOCK_MONOTONIC)."""
+    from sag.bus import Bus
+    from sag.variables import WeightsClient
+
+    bus = Bus(bcfg, rid, "actor", str(index))
+
+    def on_raw(msg: Any) -> None:
+        if len(msg.payload) == nbytes:
+            events.put((index, "raw", int.from_bytes(bytes(msg.payload[:4]), "little"), _now(), 0.0))
+    bus.subscribe(bus.key("control", role="rawfanout"), on_raw, queue_size=4)
+    client = WeightsClient(bus, on_fetch=lambda v, secs, n: events.put((index, "weights", v, _now(), secs)))
+    events.put((index, "ready", 0, _now(), 0.0))
+    while not stop.wait(0.05):
+        client.poll()  # the actor switches between steps (the cost is not on the clock)
+    client.close()
+    time.sleep(0.3)
+    bus.close()
+
+
+def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[str, Any]:
+    """Deliver weight versions to ``actors`` actor processes vs one raw put of the same bytes
+    to the same processes (and one raw get by one of them)."""
+    import multiprocessing as mp
+
     from sag.bus import Bus
     from sag.config import load_config
     from sag.qnet import NetConfig, SagQNet
-    from sag.variables import WeightsClient, WeightsServer
+    from sag.variables import WeightsServer
     from sag.weights import state_dict_to_arrays
     from sag.wire import encode_arrays
 
     cfg = load_config(CPU_PROFILE, environ={})
     net_cfg = cfg.net if trunk == "small" else NetConfig(trunk=trunk)
     arrays = state_dict_to_arrays(SagQNet(net_cfg))
-    nbytes = len(encode_arrays(arrays))
+    nbytes = len(encode_arrays(arrays, level=0))  # as WeightsServer.publish sends them
     rid = common.run_id()
     lbus = Bus(bcfg, rid, "learner")
     server = WeightsServer(lbus)
-    abuses = [Bus(bcfg, rid, "actor", str(i)) for i in range(4)]
-    clients = [WeightsClient(b) for b in abuses]
-    time.sleep(1.0)  # their first "latest" fetch fails (nothing published) and they go idle
-    deliver = []
-    for _ in range(rounds + 1):
-        ann = None
-        done = [False] * 4
-        t0 = time.perf_counter()
-        ann = server.publish(arrays, stage=1, learner_step=0)
+    ctx = mp.get_context("spawn")
+    events, stop = ctx.Queue(), ctx.Event()
+    procs = [ctx.Process(target=_weights_actor, args=(bcfg, rid, i, nbytes, events, stop), daemon=True)
+             for i in range(actors)]
+    for pr in procs:
+        pr.start()
 
-        def all_got() -> bool:
-            for i, c in enumerate(clients):
-                if not done[i]:
-                    got = c.poll()
-                    done[i] = got is not None and got[0] == ann.version
-            return all(done)
-        if not common.wait_until(all_got, timeout=120):
-            raise RuntimeError(f"weights version {ann.version} not delivered to 4 clients in 120 s")
-        deliver.append(time.perf_counter() - t0)
-        time.sleep(0.2)
-    deliver = deliver[1:]  # the first round warms the sessions
-    blob = os.urandom(nbytes)
+    work: list[float] = []  # seconds each client spent fetching, checking and decoding
+
+    def collect(kind: str, tag: int, timeout: float = 120.0) -> list[float]:
+        times: dict[int, float] = {}
+        deadline = time.monotonic() + timeout
+        while len(times) < actors:
+            try:
+                i, k, t, when, secs = events.get(timeout=max(0.01, deadline - time.monotonic()))
+            except Exception:
+                raise RuntimeError(f"{kind} {tag} reached {len(times)} of {actors} actors in {timeout} s") from None
+            if k == kind and t == tag:
+                times[i] = when
+                if k == "weights":
+                    work.append(secs)
+        return list(times.values())
+
+    try:
+        collect("ready", 0)
+        time.sleep(1.0)  # their first "latest" fetch fails (nothing published) and they go idle
+        deliver, publish = [], []
+        for _ in range(rounds + 1):
+            t0 = _now()
+            ann = server.publish(arrays, stage=1, learner_step=0)
+            publish.append(_now() - t0)
+            deliver.append(max(collect("weights", ann.version)) - t0)
+            time.sleep(0.3)
+        deliver = deliver[1:]  # the first round warms the sessions
+        blob = bytearray(os.urandom(nbytes))
+        put = lbus.publisher(lbus.key("control", role="rawfanout"))
+        fanout = []
+        for seq in range(rounds + 1):
+            blob[:4] = seq.to_bytes(4, "little")
+            t0 = _now()
+            put(bytes(blob))
+            fanout.append(max(collect("raw", seq)) - t0)
+            time.sleep(0.3)
+        fanout = fanout[1:]
+    finally:
+        stop.set()
+        for pr in procs:
+            pr.join(timeout=10)
+            if pr.is_alive():
+                pr.kill()
+    # one raw get of the same bytes by one client (the first runs' baseline)
+    abus = Bus(bcfg, rid, "actor", "get")
     key = lbus.key("control", role="rawweights")
-    lbus.serve(key, lambda m: blob)
+    data = bytes(blob)
+    lbus.serve(key, lambda m: data)
     time.sleep(0.3)
     raw = []
     for _ in range(rounds + 1):
         t0 = time.perf_counter()
-        assert len(abuses[0].request(key, timeout=60)) == nbytes
+        assert len(abus.request(key, timeout=60)) == nbytes
         raw.append(time.perf_counter() - t0)
     raw = raw[1:]
-    for c in clients:
-        c.close()
-    time.sleep(0.5)  # let each client's last wake-up finish before its session closes
-    for b in abuses + [lbus]:
+    for b in (abus, lbus):
         b.close()
-    d, r = common.median(deliver), common.median(raw)
-    return {"trunk": trunk, "bytes": nbytes, "rounds": rounds, "deliver_4_ms": 1e3 * d, "raw_get_ms": 1e3 * r,
-            "deliver_rounds_ms": [1e3 * x for x in deliver], "raw_rounds_ms": [1e3 * x for x in raw],
-            "ratio": d / r}
+    d, r, f = common.median(deliver), common.median(raw), common.median(fanout)
+    return {"trunk": trunk, "bytes": nbytes, "rounds": rounds, "actors": actors, "deliver_4_ms": 1e3 * d,
+            "raw_fanout_4_ms": 1e3 * f, "raw_get_ms": 1e3 * r,
+            "publish_ms": 1e3 * common.median(publish[1:]), "client_work_ms": 1e3 * common.median(work[actors:]),
+            "deliver_rounds_ms": [1e3 * x for x in deliver], "raw_fanout_rounds_ms": [1e3 * x for x in fanout],
+            "raw_rounds_ms": [1e3 * x for x in raw], "ratio": d / f, "ratio_vs_one_get": d / r}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -199,9 +261,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                        ["batch", "steps", "in memory /s", "from replay /s", "ratio", "wait ms mean", "wait ms max"],
                        [[feed["batch_size"], feed["steps"], feed["in_memory_steps_per_s"], feed["replay_steps_per_s"],
                          feed["ratio"], feed["replay_wait_ms_mean"], feed["replay_wait_ms_max"]]])
-    common.print_table("weight delivery to 4 actors vs one raw get of the same bytes (median)",
-                       ["net", "MB", "4 actors ms", "raw get ms", "ratio"],
-                       [[w["trunk"], w["bytes"] / 1e6, w["deliver_4_ms"], w["raw_get_ms"], w["ratio"]]
+    common.print_table("weight delivery to 4 actors vs raw transfer of the same bytes (median)",
+                       ["net", "MB", "4 actors ms", "raw put to 4 ms", "ratio", "publish ms", "client work ms",
+                        "raw get (1) ms", "ratio vs get"],
+                       [[w["trunk"], w["bytes"] / 1e6, w["deliver_4_ms"], w["raw_fanout_4_ms"], w["ratio"],
+                         w["publish_ms"], w["client_work_ms"], w["raw_get_ms"], w["ratio_vs_one_get"]]
                         for w in weights])
     common.print_table("bench_net (1 torch thread; paper NetConfig defaults per trunk)",
                        ["trunk", "size", "params M", "forward 16 ms", "train step ms", "update 1 ms"],
@@ -213,7 +277,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         targets.append(common.target_row("replay-fed / in-memory steps/s", feed["ratio"], ">= 0.9",
                                          feed["ratio"] >= 0.9, "x"))
     if "weights" in parts:
-        targets.append(common.target_row("weights to 4 actors / raw get (worst)", worst_w, "<= 1.5",
+        targets.append(common.target_row("weights to 4 actors / raw put to 4 (worst)", worst_w, "<= 1.5",
                                          worst_w <= 1.5, "x"))
     common.print_table("targets", common.TARGET_HEADER, targets)
     return common.finish("learner", args, {"feed": feed, "weights": weights, "nets": nets,

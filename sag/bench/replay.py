@@ -1,17 +1,17 @@
 """``sag bench replay``: the replay service against raw Zenoh, the sum tree, memory.
 
-1. inserts/s of real encoded TransitionMsg items (100 KB, 600 KB) published from a
-   thread on its own Bus session into a real :class:`replay.server.ReplayServer`,
-   against raw publish/subscribe of the same payloads through the same router;
-2. sampled batches/s (32 items) with :class:`replay.client.ReplayClient` and their
-   p50/p99 latency, against one raw get of a reply of the same size;
+1. inserts/s of real encoded TransitionMsg items (100 KB, 600 KB) published from an actor
+   process (spawned, its own Bus session) into a real :class:`replay.server.ReplayServer`
+   in this process, against raw publish/subscribe of the same payloads from the same
+   process to a subscriber in this process, through the same router;
+2. sampled batches/s (32 items) by a learner process with :class:`replay.client.ReplayClient`
+   and their p50/p99 latency, against a raw get of a reply of the same size by that process;
 3. sum-tree updates/s at 10^6 items (:func:`replay.sumtree.bench_sumtree`);
 4. peak traced memory of a :class:`replay.table.Table` with ``max_bytes = B`` fed 2B.
 """
 from __future__ import annotations
 
 import os
-import threading
 import time
 import tracemalloc
 from typing import Any, Sequence
@@ -21,73 +21,125 @@ from sag.bench import common
 TARGETS = {"insert_ratio": 0.8, "p99_ms": 50.0, "sumtree_updates_per_s": 200_000, "memory_ratio": 1.10}
 
 
-def _publish_all(bus: Any, key: str, items: list[bytes], n: int) -> None:
-    pub = bus.publisher(key)
-    for i in range(n):
-        pub(items[i % len(items)])
+def _peer(bcfg: Any, rid: str, role: str, conn: Any) -> None:
+    """A spawned process with its own Bus session, like an actor or the learner: it
+    publishes items and samples batches on command (``conn`` is a multiprocessing Pipe)."""
+    from sag.bus import Bus
+
+    bus = Bus(bcfg, rid, role, "bench")
+    items: list[bytes] = []
+    client = None
+    try:
+        while True:
+            cmd, *args = conn.recv()
+            if cmd == "stop":
+                break
+            if cmd == "items":  # make the payloads before the clock starts
+                items = [common.sized_transition_bytes(args[0], seed=i) for i in range(4)]
+                conn.send(len(items[0]))
+            elif cmd == "publish":
+                key, n = args
+                pub = bus.publisher(key)
+                t0 = time.perf_counter()
+                for i in range(n):
+                    pub(items[i % len(items)])
+                conn.send(time.perf_counter() - t0)
+            elif cmd == "sample":
+                from replay.client import ReplayClient
+
+                client = client or ReplayClient(bus)
+                client.sample("push", 32, timeout=1.0)  # warm-up
+                out = []
+                for _ in range(args[0]):
+                    t0 = time.perf_counter()
+                    got = client.sample("push", 32, timeout=1.0)
+                    out.append(time.perf_counter() - t0)
+                    assert len(got) == 32
+                conn.send(out)
+            elif cmd == "rawget":
+                key, nbytes, k = args
+                bus.request(key, timeout=30)
+                out = []
+                for _ in range(k):
+                    t0 = time.perf_counter()
+                    r = bus.request(key, timeout=30)
+                    out.append(time.perf_counter() - t0)
+                    assert len(r) == nbytes
+                conn.send(out)
+    finally:
+        bus.close()
 
 
-def _inserts(server: Any, pub_bus: Any, items: list[bytes], n: int) -> float:
-    """Items/s from the first publish until the replay table holds n more items."""
+class _Peer:
+    """Parent side of :func:`_peer`."""
+
+    def __init__(self, bcfg: Any, rid: str, role: str) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_peer, args=(bcfg, rid, role, child), daemon=True)
+        self.proc.start()
+
+    def call(self, *cmd: Any, timeout: float = 300.0) -> Any:
+        self.conn.send(cmd)
+        if not self.conn.poll(timeout):
+            raise RuntimeError(f"bench peer: no answer to {cmd[0]} in {timeout} s")
+        return self.conn.recv()
+
+    def send(self, *cmd: Any) -> None:
+        self.conn.send(cmd)
+
+    def recv(self, timeout: float = 300.0) -> Any:
+        if not self.conn.poll(timeout):
+            raise RuntimeError(f"bench peer: no answer in {timeout} s")
+        return self.conn.recv()
+
+    def close(self) -> None:
+        try:
+            self.conn.send(("stop",))
+        except OSError:
+            pass
+        self.proc.join(timeout=10)
+        if self.proc.is_alive():
+            self.proc.kill()
+
+
+def _inserts(server: Any, actor: _Peer, key: str, n: int) -> float:
+    """Items/s from the first publish (in the actor process) until the replay table holds n more."""
     table = server.tables["push"]
     before = table.size
-    key = pub_bus.key("transitions", actor="bench")
     t0 = time.perf_counter()
-    th = threading.Thread(target=_publish_all, args=(pub_bus, key, items, n), daemon=True)
-    th.start()
+    actor.send("publish", key, n)
     ok = common.wait_until(lambda: table.size >= before + n, timeout=120)
     dt = time.perf_counter() - t0
-    th.join(timeout=10)
+    actor.recv()
     if not ok:
         raise RuntimeError(f"replay stored {table.size - before} of {n} items in 120 s")
     return n / dt
 
 
-def _raw(sub_bus: Any, pub_bus: Any, items: list[bytes], n: int, tag: str) -> float:
-    """Messages/s of raw pub/sub of the same payloads (subscriber copies the bytes, like Bus does)."""
+def _raw(sub_bus: Any, actor: _Peer, n: int, tag: str) -> float:
+    """Messages/s of raw pub/sub of the same payloads from the same actor process to a plain
+    subscriber in the replay's process (it copies the bytes, like Bus does)."""
     got = [0]
-    key = pub_bus.key("control", role=f"rawbench{tag}")
+    key = sub_bus.key("control", role=f"rawbench{tag}")
     sub = sub_bus.subscribe(key, lambda m: got.__setitem__(0, got[0] + 1), queue_size=64)
     time.sleep(0.3)  # let the subscription reach the router
     t0 = time.perf_counter()
-    th = threading.Thread(target=_publish_all, args=(pub_bus, key, items, n), daemon=True)
-    th.start()
+    actor.send("publish", key, n)
     ok = common.wait_until(lambda: got[0] >= n, timeout=120)
     dt = time.perf_counter() - t0
-    th.join(timeout=10)
+    actor.recv()
     sub.close()
     if not ok:
         raise RuntimeError(f"raw subscriber got {got[0]} of {n} messages in 120 s")
     return n / dt
 
 
-def _sample_latencies(client: Any, k: int) -> list[float]:
-    out = []
-    client.sample("push", 32, timeout=1.0)  # warm-up
-    for _ in range(k):
-        t0 = time.perf_counter()
-        got = client.sample("push", 32, timeout=1.0)
-        out.append(time.perf_counter() - t0)
-        assert len(got) == 32
-    return out
-
-
-def _raw_get_latencies(srv_bus: Any, cli_bus: Any, nbytes: int, k: int, tag: str) -> list[float]:
-    blob = os.urandom(nbytes)
-    key = srv_bus.key("control", role=f"rawget{tag}")
-    srv_bus.serve(key, lambda m: blob)
-    time.sleep(0.3)
-    cli_bus.request(key, timeout=30)
-    out = []
-    for _ in range(k):
-        t0 = time.perf_counter()
-        r = cli_bus.request(key, timeout=30)
-        out.append(time.perf_counter() - t0)
-        assert len(r) == nbytes
-    return out
-
-
 def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int, rounds: int) -> list[dict]:
+    """Replay (in this process) fed by an actor process and sampled by a learner process, as
+    deployed; the baselines move the same bytes between the same processes."""
     from replay.config import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.bus import Bus
@@ -97,29 +149,33 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
     with common.router() as bcfg:
         for size in sizes:
             rid = common.run_id()
-            items = [common.sized_transition_bytes(size, seed=i) for i in range(4)]
             n = n_items[size]
             rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=4 << 30),
                                         TableConfig(name="grasp")))
             rbus = Bus(bcfg, rid, "replay")
-            pbus = Bus(bcfg, rid, "actor", "bench")
-            lbus = Bus(bcfg, rid, "learner")
             server = ReplayServer(rcfg, rbus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
-            time.sleep(0.5)
-            raw_rates, svc_rates = [], []
-            for r in range(rounds):  # alternate baseline and service: both see the same noise
-                raw_rates.append(_raw(lbus, pbus, items, n, f"{size}x{r}"))
-                svc_rates.append(_inserts(server, pbus, items, n))
-            from replay.client import ReplayClient
-
-            client = ReplayClient(lbus)
-            lat = _sample_latencies(client, k_samples)
-            batch_bytes = 32 * len(items[0])
-            raw_lat = _raw_get_latencies(rbus, lbus, batch_bytes, k_samples, str(size))
-            server.stop()
-            for b in (lbus, pbus, rbus):
-                b.close()
-            row = {"item_bytes": len(items[0]), "items_per_round": n, "rounds": rounds,
+            actor, learner = _Peer(bcfg, rid, "actor"), _Peer(bcfg, rid, "learner")
+            try:
+                item_bytes = actor.call("items", size)
+                time.sleep(0.5)
+                raw_rates, svc_rates = [], []
+                key = rbus.key("transitions", actor="bench")
+                for r in range(rounds):  # alternate baseline and service: both see the same noise
+                    raw_rates.append(_raw(rbus, actor, n, f"{size}x{r}"))
+                    svc_rates.append(_inserts(server, actor, key, n))
+                lat = learner.call("sample", k_samples)
+                batch_bytes = 32 * item_bytes
+                blob = os.urandom(batch_bytes)
+                raw_key = rbus.key("control", role=f"rawget{size}")
+                rbus.serve(raw_key, lambda m: blob)
+                time.sleep(0.3)
+                raw_lat = learner.call("rawget", raw_key, batch_bytes, k_samples)
+            finally:
+                actor.close()
+                learner.close()
+                server.stop()
+                rbus.close()
+            row = {"item_bytes": item_bytes, "items_per_round": n, "rounds": rounds,
                    "inserts_per_s": max(svc_rates), "raw_pubsub_per_s": max(raw_rates),
                    "insert_rounds_per_s": svc_rates, "raw_rounds_per_s": raw_rates,
                    "batches_per_s": len(lat) / sum(lat), "raw_gets_per_s": len(raw_lat) / sum(raw_lat),
