@@ -70,6 +70,10 @@ class LabelerConfig:
         maskrcnn_max_size: Mask R-CNN's resize max side.
         maskrcnn_detections: most detections per image.
         maskrcnn_score_thresh: score below which predictions are discarded.
+        maskrcnn_proposals: RPN proposals kept after NMS while training (half of them at
+            test time); torchvision's default 2000 (1000). Fewer is faster on a CPU.
+        maskrcnn_roi_batch: RoIs sampled per image for the box and mask heads while
+            training (torchvision: 512).
         consumer: this worker's consumer name in the Redis group ("" = ``<hostname>-<pid>``).
         read_count: stream entries read per XREADGROUP.
         claim_idle_ms: entries pending on another consumer for longer than this are claimed
@@ -126,6 +130,8 @@ class LabelerConfig:
     maskrcnn_max_size: int = 640
     maskrcnn_detections: int = 100
     maskrcnn_score_thresh: float = 0.5
+    maskrcnn_proposals: int = 2000
+    maskrcnn_roi_batch: int = 512
     consumer: str = ""
     read_count: int = 4
     claim_idle_ms: int = 60_000
@@ -142,7 +148,7 @@ class LabelerConfig:
                      "n_superpixels", "ncut_num_cuts", "min_mask_area_px", "morph_kernel_px",
                      "carry_max_age", "clf_epochs", "clf_batch_size", "maskrcnn_iterations",
                      "maskrcnn_batch_size", "maskrcnn_min_size", "maskrcnn_max_size",
-                     "maskrcnn_detections"):
+                     "maskrcnn_detections", "maskrcnn_proposals", "maskrcnn_roi_batch"):
             _check(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("move_threshold_m", "flow_scale_px", "slic_compactness", "ncut_sigma_px",
                      "max_action_dist_px", "table_tolerance_m", "depth_tolerance_m",

@@ -26,9 +26,17 @@ log = logging.getLogger(__name__)
 
 
 def build_model(variant: str = "resnet50_fpn", num_classes: int = 2, min_size: int = 480,
-                max_size: int = 640, detections: int = 100) -> MaskRCNN:
-    """A randomly initialised Mask R-CNN (``weights=None, weights_backbone=None``)."""
-    kw = dict(min_size=min_size, max_size=max_size, box_detections_per_img=detections)
+                max_size: int = 640, detections: int = 100, proposals: int = 2000,
+                roi_batch: int = 512) -> MaskRCNN:
+    """A randomly initialised Mask R-CNN (``weights=None, weights_backbone=None``).
+
+    ``proposals`` / ``roi_batch``: RPN proposals after NMS while training (half at test
+    time) and RoIs sampled per image for the heads (torchvision's defaults: 2000 / 512).
+    """
+    kw = dict(min_size=min_size, max_size=max_size, box_detections_per_img=detections,
+              rpn_pre_nms_top_n_train=proposals, rpn_post_nms_top_n_train=proposals,
+              rpn_pre_nms_top_n_test=max(1, proposals // 2), rpn_post_nms_top_n_test=max(1, proposals // 2),
+              box_batch_size_per_image=roi_batch)
     if variant == "resnet50_fpn":
         return maskrcnn_resnet50_fpn(weights=None, weights_backbone=None,
                                      num_classes=num_classes, **kw)
@@ -78,12 +86,17 @@ def save_checkpoint(model: MaskRCNN, path: str, meta: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: str, device: str = "cpu") -> tuple[MaskRCNN, dict[str, Any]]:
-    """Rebuild the model a checkpoint describes and load its weights (weights_only=True)."""
+def load_checkpoint(path: str, device: str = "cpu", proposals: int | None = None,
+                    roi_batch: int | None = None) -> tuple[MaskRCNN, dict[str, Any]]:
+    """Rebuild the model a checkpoint describes and load its weights (weights_only=True).
+
+    ``proposals`` / ``roi_batch`` override the checkpoint's (they shape no weights)."""
     blob = torch.load(path, map_location=device, weights_only=True)
     meta = blob["meta"]
     model = build_model(meta["variant"], int(meta["num_classes"]), int(meta["min_size"]),
-                        int(meta["max_size"]), int(meta.get("detections", 100)))
+                        int(meta["max_size"]), int(meta.get("detections", 100)),
+                        int(proposals or meta.get("proposals", 2000)),
+                        int(roi_batch or meta.get("roi_batch", 512)))
     model.load_state_dict(blob["state_dict"])
     return model.to(device), meta
 
@@ -97,11 +110,11 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
         raise ValueError(f"{coco_dir} holds no annotated images")
     variant = cfg.maskrcnn_variant
     if init_checkpoint:
-        model, init_meta = load_checkpoint(init_checkpoint, device)
+        model, init_meta = load_checkpoint(init_checkpoint, device, cfg.maskrcnn_proposals, cfg.maskrcnn_roi_batch)
         variant = str(init_meta["variant"])
     else:
-        model = build_model(cfg.maskrcnn_variant, 2, cfg.maskrcnn_min_size,
-                            cfg.maskrcnn_max_size, cfg.maskrcnn_detections).to(device)
+        model = build_model(cfg.maskrcnn_variant, 2, cfg.maskrcnn_min_size, cfg.maskrcnn_max_size,
+                            cfg.maskrcnn_detections, cfg.maskrcnn_proposals, cfg.maskrcnn_roi_batch).to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.SGD(params, lr=cfg.maskrcnn_lr, momentum=cfg.maskrcnn_momentum,
                           weight_decay=cfg.maskrcnn_weight_decay)
@@ -126,6 +139,8 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
             "min_size": int(model.transform.min_size[0]),
             "max_size": int(model.transform.max_size),
             "detections": int(model.roi_heads.detections_per_img), "iterations": cfg.maskrcnn_iterations,
+            "proposals": int(model.rpn._post_nms_top_n["training"]),
+            "roi_batch": int(model.roi_heads.fg_bg_sampler.batch_size_per_image),
             "images": len(data), "final_loss": losses[-1]}
     save_checkpoint(model, out_path, meta)
     return {"losses": losses, "seconds": time.perf_counter() - t0, "images": len(data),

@@ -1,0 +1,55 @@
+"""``sag labeler experiment --quick``: the segmentation comparison end to end, tiny, for real
+(PyBullet scenes and frame pairs, DIS flow, the classifier, normalized cut, Mask R-CNN
+training and pycocotools evaluation)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from labeler.config import LabelerConfig
+from labeler.experiment import QUICK, VARIANTS, labels_table, run
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory) -> tuple[Path, dict]:
+    import torch
+
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("experiment")
+    return out, run(out, LabelerConfig(), QUICK, limit=1)
+
+
+def test_every_step_writes_its_outputs(quick_run):
+    out, steps = quick_run
+    for name in ["initial.pt", "classifier.pt", "labels.json", "segmentation.json", "segmentation.md",
+                 "summary.json", "labels.md"] + [f"{v}.pt" for v in VARIANTS]:
+        assert (out / name).exists(), name
+    pairs = list((out / "pairs").glob("*.sagmsg"))
+    assert len(pairs) == steps["labels"]["pairs"] >= 4
+    result = json.loads((out / "segmentation.json").read_text())
+    names = [m["name"] for m in result["methods"]]
+    assert names == ["components", "initial", *VARIANTS]
+    for m in result["methods"]:
+        r = m["per_set"]["novel-8"]
+        assert r["images"] == 1 and 0.0 <= r["overlap"]["f"] <= 1.0
+
+
+def test_labels_are_scored_against_the_simulator(quick_run):
+    _, steps = quick_run
+    v = steps["labels"]["variants"]
+    assert set(v) == set(VARIANTS)
+    # the flow + normalized-cut masks of these seeded pushes match the moved object
+    assert v["sag-noopf"]["accepted"] >= 1 and v["sag-noopf"]["mean_iou"] > 0.5
+    assert v["sag-carried"]["masks"] >= v["sag"]["masks"]
+    table = labels_table(steps["labels"])
+    assert "| sbi |" in table and "ROC AUC" in table
+
+
+def test_a_rerun_resumes_without_redoing_steps(quick_run):
+    out, _ = quick_run
+    before = {p: p.stat().st_mtime_ns for p in out.glob("*.pt")}
+    steps = run(out, LabelerConfig(), QUICK, limit=1)
+    assert all(r.get("skipped") for r in steps["finetune"].values())
+    assert {p: p.stat().st_mtime_ns for p in out.glob("*.pt")} == before
