@@ -138,7 +138,7 @@ def _section_types() -> dict[str, type]:
     from labeler.config import LabelerConfig
     from learner.config import LearnerConfig
     from replay.config import ReplayConfig
-    from sag.qnet import NetConfig
+    from sag.netconfig import NetConfig
 
     return {"run": RunConfig, "bus": BusConfig, "redis": RedisConfig, "metrics": MetricsConfig,
             "env": EnvConfig, "net": NetConfig, "actor": ActorConfig, "replay": ReplayConfig,

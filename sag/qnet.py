@@ -32,79 +32,8 @@ from torch import Tensor, nn
 from torchvision.models import densenet121, resnet18
 from torchvision.models.resnet import BasicBlock
 
-TRUNKS = ("densenet121", "resnet18", "small")
-_PAD_MULTIPLE = 32
+from sag.netconfig import TRUNKS, NetConfig  # noqa: F401  (re-exported: sag.qnet.NetConfig)
 
-
-@dataclass(frozen=True)
-class NetConfig:
-    """Architecture of :class:`SagQNet`.
-
-    Attributes:
-        trunk: ``"densenet121"`` (the paper's), ``"resnet18"`` or ``"small"`` (a 4-layer
-            conv, 0.25 M parameters, for tests and CPU smoke runs).
-        num_rotations: k, the number of orientations (16: 22.5 degrees).
-        use_mask_h: feed h_t (the union of the hypotheses); False is "SaG no h_t".
-        use_mask_m: feed m_t (the most-cluttered mask); False is "SaG no m_t".
-        trunk_weights: path of a local ``state_dict`` file for the trunk (torchvision key
-            names, e.g. a DenseNet-121 ``features.*`` dict); "" = random init.  Nothing is
-            downloaded.  Tensors whose shape differs (the first conv, which here takes
-            the extractor's channels, not RGB) are skipped.
-        heightmap_size: H = W of the input heightmaps; inputs of another size are refused.
-        resnet_layers: for ``resnet18``: 3 (up to layer3, 256 channels, stride 16) or 4
-            (up to layer4, 512 channels, stride 32).
-        stem_width: output channels of each input channel's share of the feature
-            extractor: the RGB group's BasicBlock gives ``3 * stem_width`` channels, each
-            single-channel group ``stem_width``.
-        pad_for_rotation: pad to ``P >= H sqrt 2`` before rotating (VPG); False rotates
-            the H x W map itself (about 2x cheaper, corners lost at oblique angles).
-        input_downsample: the network reads the (padded) heightmaps average-pooled by this
-            factor and its Q-maps are upsampled back to H x W (1 = full resolution, the
-            paper's; 2 = 4 mm cells, 4x fewer operations, for CPU runs).
-        small_width: channels of the ``small`` trunk's first layer (then 2x, 4x, 4x).
-        head_width: channels of the first conv of PushNet and GraspNet (GTI: 128).
-    """
-
-    trunk: str = "densenet121"
-    num_rotations: int = 16
-    use_mask_h: bool = True
-    use_mask_m: bool = True
-    trunk_weights: str = ""
-    heightmap_size: int = 224
-    resnet_layers: int = 3
-    stem_width: int = 4
-    pad_for_rotation: bool = True
-    input_downsample: int = 1
-    small_width: int = 32
-    head_width: int = 128
-
-    def __post_init__(self) -> None:
-        if self.trunk not in TRUNKS:
-            raise ValueError(f"NetConfig.trunk must be one of {TRUNKS}, got {self.trunk!r}")
-        if self.num_rotations < 1:
-            raise ValueError(f"NetConfig.num_rotations must be >= 1, got {self.num_rotations}")
-        if self.heightmap_size < 8:
-            raise ValueError(f"NetConfig.heightmap_size must be >= 8, got {self.heightmap_size}")
-        if self.resnet_layers not in (3, 4):
-            raise ValueError(f"NetConfig.resnet_layers must be 3 or 4, got {self.resnet_layers}")
-        if self.input_downsample not in (1, 2, 4):
-            raise ValueError(f"NetConfig.input_downsample must be 1, 2 or 4, got {self.input_downsample}")
-        if self.small_width < 1 or self.head_width < 1:
-            raise ValueError("NetConfig.small_width and head_width must be >= 1")
-        if self.stem_width < 1:
-            raise ValueError(f"NetConfig.stem_width must be >= 1, got {self.stem_width}")
-
-    @property
-    def input_channels(self) -> tuple[int, ...]:
-        """Indices of the State.as_network_input channels this network reads."""
-        return (0, 1, 2, 3) + ((4,) if self.use_mask_h else ()) + ((5,) if self.use_mask_m else ())
-
-    @property
-    def padded_size(self) -> int:
-        """P, the side of the square the trunk sees."""
-        h = self.heightmap_size
-        side = math.ceil(h * math.sqrt(2.0)) if self.pad_for_rotation else h
-        return int(math.ceil(side / _PAD_MULTIPLE) * _PAD_MULTIPLE)
 
 
 def rotation_matrices(angles: Tensor) -> tuple[Tensor, Tensor]:

@@ -56,3 +56,17 @@ def test_cli_help_and_config_show():
     bad = subprocess.run([sys.executable, "-m", "sag.cli", "config", "show", "--set", "actor.bogus=1"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "actor.bogus" in bad.stderr
+
+
+def test_router_and_replay_do_not_import_torch():
+    """torch and its CUDA libraries cost ~650 MB of RSS per process: the roles that do not
+    train or act (router, replay) must parse the configuration without importing them."""
+    from pathlib import Path
+
+    code = ("import sys\n"
+            "from sag.cli_common import resolve, role_parser\n"
+            "import sag.router, replay.main, replay.server, replay.client\n"
+            "resolve(role_parser('x', 'y').parse_args([]))\n"
+            "bad = [m for m in ('torch', 'torchvision', 'pybullet', 'cv2') if m in sys.modules]\n"
+            "assert not bad, bad\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])
