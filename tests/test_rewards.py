@@ -86,3 +86,26 @@ def test_push_packing_objects_is_penalised(env):
     assert obs.features.density == 0
     res = push_at(env, -0.61, 0.0, rotation=0)  # towards +x: left cube into the middle one
     assert (res.reward, res.info["reward_case"]) == (-0.5, "density-up"), res.info
+
+
+def test_vpg_push_reward_pays_any_change():
+    from actors.sim.rewards import VPG_PUSH_REWARD, vpg_push_reward
+
+    assert vpg_push_reward(True) == (VPG_PUSH_REWARD, "changed")
+    assert vpg_push_reward(False) == (0.0, "none")
+    with pytest.raises(ValueError, match="push_reward"):
+        EnvConfig(push_reward="other")
+
+
+def test_vpg_reward_in_the_env_pays_the_push_sag_penalises():
+    """The same packing push: SaG's R_p is -0.5 (d(G) up), VPG's reward 0.5 (the scene changed)."""
+    e = SagEnv(EnvConfig(segmenter="ground-truth", push_reward="vpg"), seed=0)
+    try:
+        e.reset(Stage.SINGULATION, cubes([(-0.55, 0.0), (-0.47, 0.0), (-0.4, 0.15)]))
+        res = push_at(e, -0.61, 0.0, rotation=0)
+        assert (res.reward, res.info["reward_case"]) == (0.5, "changed"), res.info
+        e.reset(Stage.SINGULATION, cubes([(-0.5, 0.05), (-0.5, 0.09)]))
+        res = push_at(e, -0.65, -0.15, rotation=8)
+        assert (res.reward, res.info["reward_case"]) == (0.0, "none"), res.info
+    finally:
+        e.close()

@@ -8,6 +8,7 @@ WORKSPACE = ((-0.724, -0.276), (-0.224, 0.224), (-0.0001, 0.4))
 LAYOUTS = ("random", "pile", "packed", "scattered", "auto")
 SEGMENTERS = ("components", "ground-truth", "maskrcnn")
 OBJECT_SETS = ("toy-blocks", "novel")
+PUSH_REWARDS = ("sag", "vpg")
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,8 @@ class EnvConfig:
         motion_steps: the most simulation steps of one straight-line motion.
         time_step: physics time step (s); 1/240 as in Ravens.
         moved_threshold: a displacement (m) that counts an object as moved in ``info``.
+        push_reward: ``sag`` (the paper's R_p from the clutter features) or ``vpg`` (VPG's:
+            0.5 when the push changed the scene, else 0), for the VPG push-only baseline.
     """
 
     object_set: str = "toy-blocks"
@@ -114,8 +117,11 @@ class EnvConfig:
     motion_steps: int = 480
     time_step: float = 1.0 / 240.0
     moved_threshold: float = 0.005
+    push_reward: str = "sag"
 
     def __post_init__(self) -> None:
+        if self.push_reward not in PUSH_REWARDS:
+            raise ValueError(f"push_reward must be one of {PUSH_REWARDS}, got {self.push_reward!r}")
         if self.object_set not in OBJECT_SETS:
             raise ValueError(f"object_set must be one of {OBJECT_SETS}, got {self.object_set!r}")
         if self.layout not in LAYOUTS:

@@ -61,7 +61,7 @@ def _quiet_stdout() -> Iterator[None]:
     finally:
         os.dup2(saved, fd)
         os.close(saved)
-from actors.sim.rewards import grasp_reward, passes_mask, push_reward
+from actors.sim.rewards import grasp_reward, passes_mask, push_reward, vpg_push_reward
 from actors.sim.testcases import TestCase
 from sag.clutter import clutter_features
 from sag.types import GRASP, PUSH, Action, ClutterFeatures, FramePair, Stage, State
@@ -288,6 +288,8 @@ class SagEnv:
     def _reward(self, action, before, after, res: PrimitiveResult, start) -> tuple[float, str]:
         if action.primitive == GRASP:
             return grasp_reward(bool(res.grasped)), "grasp-success" if res.grasped else "grasp-fail"
+        if self.cfg.push_reward == "vpg":
+            return vpg_push_reward(self._changed(before, after))
         a = np.array([action.row, action.col], float)
         end_px = self.observer.world_to_heightmap(res.end[:2])
         return push_reward(before.features, after.features,

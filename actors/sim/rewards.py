@@ -66,6 +66,14 @@ def push_reward(before: ClutterFeatures, after: ClutterFeatures, passes_mask: bo
     return 0.0, "none"
 
 
+VPG_PUSH_REWARD = 0.5
+
+
+def vpg_push_reward(changed: bool) -> tuple[float, str]:
+    """VPG's push reward (the VPG push-only baseline): 0.5 if the push changed the scene."""
+    return (VPG_PUSH_REWARD, "changed") if changed else (0.0, "none")
+
+
 def grasp_reward(success: bool) -> float:
     """R_g: 1.5 on success, else 0."""
     return GRASP_SUCCESS_REWARD if success else 0.0
