@@ -133,11 +133,15 @@ def train_classifier(samples: list[ClassifierSample], cfg: LabelerConfig, seed: 
 def binary_metrics(prob: np.ndarray, labels: np.ndarray, threshold: float) -> dict[str, float]:
     """Precision, recall, accuracy (at ``threshold``) and ROC AUC."""
     pred = prob >= threshold
-    tp = float((pred & (labels == 1)).sum())
+    pos = labels == 1
+    tp = float((pred & pos).sum())
     return {"precision": tp / max(float(pred.sum()), 1.0),
-            "recall": tp / max(float((labels == 1).sum()), 1.0),
-            "accuracy": float((pred == (labels == 1)).mean()),
-            "auc": roc_auc(prob, labels), "n_val": float(len(labels))}
+            "recall": tp / max(float(pos.sum()), 1.0),
+            "accuracy": float((pred == pos).mean()),
+            "auc": roc_auc(prob, labels), "n_val": float(len(labels)),
+            # the confusion matrix at ``threshold`` (positive: exactly one object moved)
+            "tp": tp, "fp": float((pred & ~pos).sum()), "tn": float((~pred & ~pos).sum()),
+            "fn": float((~pred & pos).sum())}
 
 
 def save_classifier(model: MotionClassifier, path: str) -> None:

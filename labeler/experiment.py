@@ -310,5 +310,7 @@ def labels_table(summary: dict[str, Any]) -> str:
         lines.append(f"| {v} | {st['accepted']} / {st['pairs']} | {st['masks']} | "
                      f"{st['mean_iou']:.3f} | {100 * st['iou_above_0.5']:.1f} % |")
     lines += ["", f"Classifier (OPF) on {int(c['n_val'])} held-out pairs of the training episodes: precision "
-              f"{c['precision']:.3f}, recall {c['recall']:.3f}, ROC AUC {c['auc']:.3f}."]
+              f"{c['precision']:.3f}, recall {c['recall']:.3f}, ROC AUC {c['auc']:.3f}; confusion matrix "
+              f"(positive = exactly one object moved): TP {int(c.get('tp', 0))}, FP {int(c.get('fp', 0))}, "
+              f"TN {int(c.get('tn', 0))}, FN {int(c.get('fn', 0))}."]
     return "\n".join(lines) + "\n"

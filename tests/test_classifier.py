@@ -112,3 +112,15 @@ def test_train_needs_samples():
     with pytest.raises(ValueError, match="at least 4"):
         train_classifier(_synthetic(3, 0), LabelerConfig(), seed=0)
     assert isinstance(MotionClassifier(), torch.nn.Module)
+
+
+def test_binary_metrics_confusion_matrix_by_hand():
+    import numpy as np
+
+    from labeler.classifier import binary_metrics
+
+    prob = np.array([0.9, 0.8, 0.2, 0.6, 0.1])
+    labels = np.array([1, 0, 1, 1, 0])
+    m = binary_metrics(prob, labels, threshold=0.5)
+    assert (m["tp"], m["fp"], m["tn"], m["fn"]) == (2.0, 1.0, 1.0, 1.0)
+    assert m["precision"] == 2 / 3 and m["recall"] == 2 / 3 and m["accuracy"] == 3 / 5
