@@ -91,13 +91,18 @@ def finetune(cfg: Config, out: str, init: str, sources: str, device: str, as_jso
     return 0
 
 
-def experiment(cfg: Config, out: str, device: str, quick: bool, limit: int, threads: int) -> int:
+def experiment(cfg: Config, out: str, device: str, quick: bool, limit: int, threads: int,
+               finetune_iterations: int) -> int:
+    import dataclasses
+
     import torch
 
     from labeler.experiment import QUICK, ExperimentConfig, run
 
     torch.set_num_threads(threads)
     xcfg = QUICK if quick else ExperimentConfig(seed=cfg.run.seed)
+    if finetune_iterations:
+        xcfg = dataclasses.replace(xcfg, finetune_iterations=finetune_iterations)
     steps = run(Path(out or "results/segmentation"), cfg.labeler, xcfg, device=device, limit=limit or None)
     print(Path(steps["evaluation"]["table"]).read_text())
     print(f"steps (s): {steps['seconds']}; everything under {out or 'results/segmentation'}")
@@ -119,6 +124,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="experiment: a tiny version (a smoke test, minutes)")
     p.add_argument("--limit", type=int, default=0, help="experiment: first N test scenes of each set")
     p.add_argument("--threads", type=int, default=2, help="experiment: torch threads")
+    p.add_argument("--finetune-iterations", type=int, default=0,
+                   help="experiment: fine-tuning iterations per variant (default 200; the paper: 150-250)")
     args = p.parse_args(argv)
     cfg = resolve(args)
     check_and_exit(args, "labeler")
@@ -127,5 +134,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.action == "finetune":
         return finetune(cfg, args.out, args.init, args.sources, args.device, args.json)
     if args.action == "experiment":
-        return experiment(cfg, args.out, args.device, args.quick, args.limit, args.threads)
+        return experiment(cfg, args.out, args.device, args.quick, args.limit, args.threads,
+                          args.finetune_iterations)
     return run_worker(cfg)
