@@ -115,7 +115,11 @@ def train_classifier(samples: list[ClassifierSample], cfg: LabelerConfig, seed: 
     flows, feats, labels = _tensors(train)
     model = MotionClassifier()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.clf_lr)
-    loss_fn = nn.BCEWithLogitsLoss()
+    # class-balanced: "exactly one object moved" is the rare class in cluttered piles (about 1 in 7
+    # pushes), and an unweighted loss learns to reject every pair
+    n_pos = float(labels.sum())
+    pos_weight = torch.tensor((len(train) - n_pos) / n_pos if n_pos > 0 else 1.0)
+    loss_fn = nn.BCEWithLogitsLoss(pos_weight=pos_weight)
     for _ in range(cfg.clf_epochs):
         model.train()
         perm = torch.randperm(len(train), generator=gen)

@@ -74,6 +74,9 @@ class LabelerConfig:
             test time); torchvision's default 2000 (1000). Fewer is faster on a CPU.
         maskrcnn_roi_batch: RoIs sampled per image for the box and mask heads while
             training (torchvision: 512).
+        maskrcnn_warmup: iterations of linear learning-rate warm-up from lr / 1000.
+        maskrcnn_clip_grad: gradient-norm clip; a non-finite loss skips its step (more
+            than 10 stop the training with an error).
         consumer: this worker's consumer name in the Redis group ("" = ``<hostname>-<pid>``).
         read_count: stream entries read per XREADGROUP.
         claim_idle_ms: entries pending on another consumer for longer than this are claimed
@@ -132,6 +135,8 @@ class LabelerConfig:
     maskrcnn_score_thresh: float = 0.5
     maskrcnn_proposals: int = 2000
     maskrcnn_roi_batch: int = 512
+    maskrcnn_warmup: int = 50
+    maskrcnn_clip_grad: float = 10.0
     consumer: str = ""
     read_count: int = 4
     claim_idle_ms: int = 60_000
@@ -152,7 +157,7 @@ class LabelerConfig:
             _check(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
         for name in ("move_threshold_m", "flow_scale_px", "slic_compactness", "ncut_sigma_px",
                      "max_action_dist_px", "table_tolerance_m", "depth_tolerance_m",
-                     "grasp_depth_change_m", "maskrcnn_lr", "clf_lr"):
+                     "grasp_depth_change_m", "maskrcnn_lr", "clf_lr", "maskrcnn_clip_grad"):
             _check(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("slic_flow_weight", "slic_color_weight", "ncut_threshold",
                      "motion_threshold_px", "carry_flow_threshold_px", "maskrcnn_weight_decay",

@@ -12,8 +12,9 @@ output exists is skipped, so an interrupted run resumes.
    wire-encoded :class:`sag.types.FramePair` files.  The held-out test scenes use ids 800-999.
 3. **Classifier** (``classifier.pt``): the single-object-motion classifier (OPF) trained on
    the simulator's "exactly one object moved" labels of the first ``classifier_episodes``
-   episodes (precision, recall, ROC AUC on a held-out split in ``summary.json``).
-4. **Labels**, one COCO dataset per variant, from the same pairs and the same flow:
+   episodes (precision, recall, ROC AUC and confusion matrix on a held-out split in
+   ``classifier.json``); those episodes are not labelled.
+4. **Labels**, one COCO dataset per variant, from the pairs of the other episodes and the same flow:
    ``sag`` (classifier filter on, the paper's SaG), ``sag-noopf`` (filter off),
    ``sag-carried`` (SaG plus the masks carried forward, this project's extension) and
    ``sbi`` (the frame-difference baseline).  Label quality per variant: accepted pairs,
@@ -49,12 +50,14 @@ class ExperimentConfig:
     Attributes:
         pretrain_scenes: toy-block scenes (simulator masks) for the initial segmenter.
         pretrain_iterations: its training iterations (from scratch).
-        pretrain_lr: its SGD learning rate (from scratch needs more than the paper's 0.0005).
-        episodes: novel-object push episodes whose frame pairs are labelled.
+        pretrain_lr: its SGD learning rate (from scratch needs more than the paper's 0.0005;
+            0.01 diverged with batch 2).
+        episodes: novel-object push episodes (the first ``classifier_episodes`` train the
+            classifier, the others are labelled).
         pushes_per_episode: pushes per episode.
         num_objects: novel objects per episode (the paper's default novel scene: 8).
         random_push: fraction of pushes drawn uniformly at random instead of the heuristic.
-        classifier_episodes: the first this many episodes train the classifier.
+        classifier_episodes: the first this many episodes train the classifier only.
         finetune_iterations: fine-tuning iterations per variant (paper: 150-250).
         scene_sets: the test scene sets of the evaluation.
         min_size: Mask R-CNN's input resize (shorter side); 240 halves 640 x 480.
@@ -65,8 +68,8 @@ class ExperimentConfig:
 
     pretrain_scenes: int = 80
     pretrain_iterations: int = 600
-    pretrain_lr: float = 0.01
-    episodes: int = 40
+    pretrain_lr: float = 0.005
+    episodes: int = 60
     pushes_per_episode: int = 6
     num_objects: int = 8
     random_push: float = 0.3
@@ -79,7 +82,7 @@ class ExperimentConfig:
     seed: int = 0
 
 
-QUICK = ExperimentConfig(pretrain_scenes=4, pretrain_iterations=2, episodes=3, pushes_per_episode=3,
+QUICK = ExperimentConfig(pretrain_scenes=4, pretrain_iterations=2, episodes=5, pushes_per_episode=3,
                          num_objects=4, classifier_episodes=3, finetune_iterations=1,
                          scene_sets=("novel-8",), proposals=100, roi_batch=32)
 
@@ -200,7 +203,10 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
     paths = sorted(paths, key=_episode_of)
     pairs = [decode(p.read_bytes(), FramePair) for p in paths]
     flows = [compute_flow(p.rgb_before, p.rgb_after, lcfg.flow_method) for p in pairs]
+    # the classifier's episodes train it and nothing else: the labels come from the others, so
+    # the filter never sees the simulator's answer for a pair it filters
     train = [i for i, p in enumerate(paths) if _episode_of(p)[0] < xcfg.classifier_episodes]
+    labelled = [i for i, p in enumerate(paths) if _episode_of(p)[0] >= xcfg.classifier_episodes]
     samples = []
     for i in train:
         f_small, feats = features_from_pair(pairs[i], flows[i], lcfg)
@@ -215,10 +221,10 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
         save_classifier(clf, str(clf_path))
         _write_json(out / "classifier.json", clf_metrics)
     writers = {v: CocoWriter(str(out / "datasets" / v), flush_every=10**9) for v in VARIANTS}
-    stats = {v: {"pairs": len(pairs), "accepted": 0, "masks": 0, "iou": []} for v in VARIANTS}
+    stats = {v: {"pairs": len(labelled), "accepted": 0, "masks": 0, "iou": []} for v in VARIANTS}
     carry_on = CarryState(lcfg.carry_flow_threshold_px, lcfg.carry_max_moving_fraction, lcfg.carry_max_age)
     nocarry = replace(lcfg, carry_forward=False)
-    for pair, flow in zip(pairs, flows):
+    for pair, flow in ((pairs[i], flows[i]) for i in labelled):
         info = {"episode": pair.episode, "step": pair.step, "primitive": pair.action.primitive}
         with_opf = label_pair(pair, clf, lcfg, carry_on, flow=flow)        # SaG (+ carried)
         no_opf = label_pair(pair, None, nocarry, None, flow=flow)          # SaG without OPF
@@ -243,7 +249,8 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
         st["mean_iou"] = float(np.mean(ious)) if ious else math.nan
         st["iou_above_0.5"] = float(np.mean([x > 0.5 for x in ious])) if ious else math.nan
         st["accepted_fraction"] = st["accepted"] / max(1, st["pairs"])
-    summary = {"pairs": len(pairs), "classifier": clf_metrics, "variants": stats}
+    summary = {"pairs": len(labelled), "classifier_pairs": len(train), "classifier": clf_metrics,
+               "variants": stats}
     _write_json(summary_path, summary)
     return summary
 
@@ -309,7 +316,8 @@ def labels_table(summary: dict[str, Any]) -> str:
     for v, st in summary["variants"].items():
         lines.append(f"| {v} | {st['accepted']} / {st['pairs']} | {st['masks']} | "
                      f"{st['mean_iou']:.3f} | {100 * st['iou_above_0.5']:.1f} % |")
-    lines += ["", f"Classifier (OPF) on {int(c['n_val'])} held-out pairs of the training episodes: precision "
+    lines += ["", f"Classifier (OPF) trained on {summary.get('classifier_pairs', '?')} pairs of separate "
+              f"episodes; on {int(c['n_val'])} held-out pairs of those: precision "
               f"{c['precision']:.3f}, recall {c['recall']:.3f}, ROC AUC {c['auc']:.3f}; confusion matrix "
               f"(positive = exactly one object moved): TP {int(c.get('tp', 0))}, FP {int(c.get('fp', 0))}, "
               f"TN {int(c.get('tn', 0))}, FN {int(c.get('fn', 0))}."]

@@ -14,6 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
+from torch import nn
 from pycocotools import mask as mask_util
 from torchvision.models.detection import MaskRCNN, maskrcnn_resnet50_fpn
 from torchvision.models.detection.anchor_utils import AnchorGenerator
@@ -41,8 +42,12 @@ def build_model(variant: str = "resnet50_fpn", num_classes: int = 2, min_size: i
         return maskrcnn_resnet50_fpn(weights=None, weights_backbone=None,
                                      num_classes=num_classes, **kw)
     if variant == "mobilenet_v3_fpn":
-        backbone = mobilenet_backbone(backbone_name="mobilenet_v3_large", weights=None,
-                                      fpn=True, trainable_layers=6)
+        # torchvision freezes BatchNorm by default (FrozenBatchNorm2d: identity statistics for
+        # random weights), which suits a pretrained backbone only: trained from scratch it
+        # collapsed to one constant score. Train the normalisation, as torchvision does for
+        # maskrcnn_resnet50_fpn without weights.
+        backbone = mobilenet_backbone(backbone_name="mobilenet_v3_large", weights=None, fpn=True,
+                                      trainable_layers=6, norm_layer=nn.BatchNorm2d)
         anchors = AnchorGenerator(sizes=((32, 64, 128, 256, 512),) * 3,
                                   aspect_ratios=((0.5, 1.0, 2.0),) * 3)
         return MaskRCNN(backbone, num_classes=num_classes, rpn_anchor_generator=anchors, **kw)
@@ -118,8 +123,11 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.SGD(params, lr=cfg.maskrcnn_lr, momentum=cfg.maskrcnn_momentum,
                           weight_decay=cfg.maskrcnn_weight_decay)
+    warmup = max(1, cfg.maskrcnn_warmup)  # linear warm-up from lr/1000, as torchvision's references
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda it: min(1.0, 1e-3 + (1 - 1e-3) * it / warmup))
     rng = np.random.default_rng(seed)
     losses: list[float] = []
+    skipped = 0
     t0 = time.perf_counter()
     model.train()
     for it in range(cfg.maskrcnn_iterations):
@@ -130,8 +138,17 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
         loss_dict = model(images, targets)
         loss = sum(loss_dict.values())
         opt.zero_grad()
+        if not torch.isfinite(loss):
+            skipped += 1
+            log.warning("finetune iteration %d: non-finite loss %s, step skipped", it + 1, loss.item())
+            if skipped > 10:
+                raise RuntimeError(f"Mask R-CNN training diverged ({skipped} non-finite losses); lower the lr")
+            sched.step()
+            continue
         loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, cfg.maskrcnn_clip_grad)
         opt.step()
+        sched.step()
         losses.append(loss.item())
         log.info("finetune iteration %d/%d loss %.4f %s", it + 1, cfg.maskrcnn_iterations,
                  losses[-1], {k: round(v.item(), 4) for k, v in loss_dict.items()})
@@ -141,10 +158,10 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
             "detections": int(model.roi_heads.detections_per_img), "iterations": cfg.maskrcnn_iterations,
             "proposals": int(model.rpn._post_nms_top_n["training"]),
             "roi_batch": int(model.roi_heads.fg_bg_sampler.batch_size_per_image),
-            "images": len(data), "final_loss": losses[-1]}
+            "images": len(data), "final_loss": losses[-1] if losses else float("nan")}
     save_checkpoint(model, out_path, meta)
     return {"losses": losses, "seconds": time.perf_counter() - t0, "images": len(data),
-            "checkpoint": out_path}
+            "checkpoint": out_path, "skipped_steps": skipped}
 
 
 class Segmenter:
