@@ -27,6 +27,7 @@ output exists is skipped, so an interrupted run resumes.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -85,6 +86,20 @@ class ExperimentConfig:
 QUICK = ExperimentConfig(pretrain_scenes=4, pretrain_iterations=2, episodes=5, pushes_per_episode=3,
                          num_objects=4, classifier_episodes=3, finetune_iterations=1,
                          scene_sets=("novel-8",), proposals=100, roi_batch=32)
+
+
+def parse_changes(changes: list[str]) -> dict[str, Any]:
+    """``["episodes=80", "scene_sets=novel-8,toy-10"]`` -> typed ExperimentConfig fields."""
+    fields = {f.name: f for f in dataclasses.fields(ExperimentConfig)}
+    out: dict[str, Any] = {}
+    for item in changes:
+        name, sep, value = item.partition("=")
+        if not sep or name not in fields:
+            raise ValueError(f"{item!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
+        default = getattr(ExperimentConfig(), name)
+        out[name] = (tuple(v for v in value.split(",") if v) if isinstance(default, tuple)
+                     else type(default)(value))
+    return out
 
 
 def _env(object_set: str, num_objects: int, layout: str, config: str | None):
@@ -201,16 +216,20 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
         return json.loads(summary_path.read_text())
     torch.manual_seed(xcfg.seed)
     paths = sorted(paths, key=_episode_of)
-    pairs = [decode(p.read_bytes(), FramePair) for p in paths]
-    flows = [compute_flow(p.rgb_before, p.rgb_after, lcfg.flow_method) for p in pairs]
+
+    def pairs_of(selected: list[Path]):  # one pair in memory at a time (a pair is ~6 MB)
+        for path in selected:
+            pair = decode(path.read_bytes(), FramePair)
+            yield pair, compute_flow(pair.rgb_before, pair.rgb_after, lcfg.flow_method)
+
     # the classifier's episodes train it and nothing else: the labels come from the others, so
     # the filter never sees the simulator's answer for a pair it filters
-    train = [i for i, p in enumerate(paths) if _episode_of(p)[0] < xcfg.classifier_episodes]
-    labelled = [i for i, p in enumerate(paths) if _episode_of(p)[0] >= xcfg.classifier_episodes]
+    train = [p for p in paths if _episode_of(p)[0] < xcfg.classifier_episodes]
+    labelled = [p for p in paths if _episode_of(p)[0] >= xcfg.classifier_episodes]
     samples = []
-    for i in train:
-        f_small, feats = features_from_pair(pairs[i], flows[i], lcfg)
-        samples.append(ClassifierSample(f_small, feats, label_from_pair(pairs[i], lcfg.move_threshold_m)))
+    for pair, flow in pairs_of(train):
+        f_small, feats = features_from_pair(pair, flow, lcfg)
+        samples.append(ClassifierSample(f_small, feats, label_from_pair(pair, lcfg.move_threshold_m)))
     clf_path = out / "classifier.pt"
     if clf_path.exists():
         clf, clf_metrics = load_classifier(str(clf_path)), json.loads((out / "classifier.json").read_text())
@@ -224,7 +243,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
     stats = {v: {"pairs": len(labelled), "accepted": 0, "masks": 0, "iou": []} for v in VARIANTS}
     carry_on = CarryState(lcfg.carry_flow_threshold_px, lcfg.carry_max_moving_fraction, lcfg.carry_max_age)
     nocarry = replace(lcfg, carry_forward=False)
-    for pair, flow in ((pairs[i], flows[i]) for i in labelled):
+    for pair, flow in pairs_of(labelled):
         info = {"episode": pair.episode, "step": pair.step, "primitive": pair.action.primitive}
         with_opf = label_pair(pair, clf, lcfg, carry_on, flow=flow)        # SaG (+ carried)
         no_opf = label_pair(pair, None, nocarry, None, flow=flow)          # SaG without OPF

@@ -92,17 +92,22 @@ def finetune(cfg: Config, out: str, init: str, sources: str, device: str, as_jso
 
 
 def experiment(cfg: Config, out: str, device: str, quick: bool, limit: int, threads: int,
-               finetune_iterations: int) -> int:
+               finetune_iterations: int, changes: list[str]) -> int:
     import dataclasses
 
     import torch
 
-    from labeler.experiment import QUICK, ExperimentConfig, run
+    from labeler.experiment import QUICK, ExperimentConfig, parse_changes, run
 
     torch.set_num_threads(threads)
     xcfg = QUICK if quick else ExperimentConfig(seed=cfg.run.seed)
     if finetune_iterations:
         xcfg = dataclasses.replace(xcfg, finetune_iterations=finetune_iterations)
+    try:
+        xcfg = dataclasses.replace(xcfg, **parse_changes(changes))
+    except (TypeError, ValueError) as exc:
+        print(f"sag labeler experiment: --exp: {exc}", file=sys.stderr)
+        return 2
     steps = run(Path(out or "results/segmentation"), cfg.labeler, xcfg, device=device, limit=limit or None)
     print(Path(steps["evaluation"]["table"]).read_text())
     print(f"steps (s): {steps['seconds']}; everything under {out or 'results/segmentation'}")
@@ -126,6 +131,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2, help="experiment: torch threads")
     p.add_argument("--finetune-iterations", type=int, default=0,
                    help="experiment: fine-tuning iterations per variant (default 200; the paper: 150-250)")
+    p.add_argument("--exp", action="append", default=[], metavar="FIELD=VALUE",
+                   help="experiment: override a field of labeler.experiment.ExperimentConfig (repeatable)")
     args = p.parse_args(argv)
     cfg = resolve(args)
     check_and_exit(args, "labeler")
@@ -135,5 +142,5 @@ def main(argv: Sequence[str] | None = None) -> int:
         return finetune(cfg, args.out, args.init, args.sources, args.device, args.json)
     if args.action == "experiment":
         return experiment(cfg, args.out, args.device, args.quick, args.limit, args.threads,
-                          args.finetune_iterations)
+                          args.finetune_iterations, args.exp)
     return run_worker(cfg)
