@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 FLOW_METHODS = ("dis", "farneback")
 MASKRCNN_VARIANTS = ("resnet50_fpn", "mobilenet_v3_fpn")
+MASKRCNN_TRAINABLE = ("all", "mask_head")
 
 
 @dataclass(frozen=True)
@@ -75,6 +76,10 @@ class LabelerConfig:
         maskrcnn_roi_batch: RoIs sampled per image for the box and mask heads while
             training (torchvision: 512).
         maskrcnn_warmup: iterations of linear learning-rate warm-up from lr / 1000.
+        maskrcnn_trainable: ``all`` (the paper) or ``mask_head`` (only the mask head and
+            predictor learn). Self-labels hold one or a few objects per image, so training
+            the detector on them teaches it that every other object is background;
+            ``mask_head`` keeps the initial segmenter's proposals and boxes.
         maskrcnn_clip_grad: gradient-norm clip; a non-finite loss skips its step (more
             than 10 stop the training with an error).
         consumer: this worker's consumer name in the Redis group ("" = ``<hostname>-<pid>``).
@@ -136,6 +141,7 @@ class LabelerConfig:
     maskrcnn_proposals: int = 2000
     maskrcnn_roi_batch: int = 512
     maskrcnn_warmup: int = 50
+    maskrcnn_trainable: str = "all"
     maskrcnn_clip_grad: float = 10.0
     consumer: str = ""
     read_count: int = 4
@@ -147,6 +153,8 @@ class LabelerConfig:
     def __post_init__(self) -> None:
         _check(self.flow_method in FLOW_METHODS,
                f"flow_method must be one of {FLOW_METHODS}, got {self.flow_method!r}")
+        _check(self.maskrcnn_trainable in MASKRCNN_TRAINABLE,
+               f"maskrcnn_trainable must be one of {MASKRCNN_TRAINABLE}, got {self.maskrcnn_trainable!r}")
         _check(self.maskrcnn_variant in MASKRCNN_VARIANTS,
                f"maskrcnn_variant must be one of {MASKRCNN_VARIANTS}, got {self.maskrcnn_variant!r}")
         for name in ("work_width", "work_height", "classifier_width", "classifier_height",

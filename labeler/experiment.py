@@ -64,6 +64,9 @@ class ExperimentConfig:
         min_size: Mask R-CNN's input resize (shorter side); 240 halves 640 x 480.
         proposals: RPN proposals kept while training (torchvision: 2000).
         roi_batch: RoIs per image for the heads while training (torchvision: 512).
+        finetune_trainable: what fine-tuning trains: ``mask_head`` or ``all`` (the paper's;
+            with one self-label per image it taught the detector that the other objects are
+            background, see BENCHMARKS.md).
         seed: every random choice.
     """
 
@@ -80,6 +83,7 @@ class ExperimentConfig:
     min_size: int = 240
     proposals: int = 500
     roi_batch: int = 128
+    finetune_trainable: str = "mask_head"
     seed: int = 0
 
 
@@ -288,7 +292,8 @@ def finetune_all(out: Path, lcfg, xcfg: ExperimentConfig, device: str) -> dict[s
         if len(CocoDataset(str(coco))) == 0:
             done[v] = {"checkpoint": None, "reason": "no labelled images"}
             continue
-        res = finetune(str(coco), _mrcnn_cfg(lcfg, xcfg, maskrcnn_iterations=xcfg.finetune_iterations),
+        res = finetune(str(coco), _mrcnn_cfg(lcfg, xcfg, maskrcnn_iterations=xcfg.finetune_iterations,
+                                             maskrcnn_trainable=xcfg.finetune_trainable),
                        str(out / "initial.pt"), str(ckpt), device=device, seed=xcfg.seed)
         done[v] = {"checkpoint": str(ckpt), "images": res["images"], "seconds": res["seconds"],
                    "final_loss": res["losses"][-1]}

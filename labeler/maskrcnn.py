@@ -120,6 +120,9 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
     else:
         model = build_model(cfg.maskrcnn_variant, 2, cfg.maskrcnn_min_size, cfg.maskrcnn_max_size,
                             cfg.maskrcnn_detections, cfg.maskrcnn_proposals, cfg.maskrcnn_roi_batch).to(device)
+    if cfg.maskrcnn_trainable == "mask_head":
+        for name, p in model.named_parameters():
+            p.requires_grad_(name.startswith(("roi_heads.mask_head.", "roi_heads.mask_predictor.")))
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.SGD(params, lr=cfg.maskrcnn_lr, momentum=cfg.maskrcnn_momentum,
                           weight_decay=cfg.maskrcnn_weight_decay)
@@ -130,6 +133,8 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
     skipped = 0
     t0 = time.perf_counter()
     model.train()
+    if cfg.maskrcnn_trainable == "mask_head":
+        model.backbone.eval()  # frozen: its BatchNorm statistics stay the initial segmenter's
     for it in range(cfg.maskrcnn_iterations):
         idx = rng.choice(len(data), size=min(cfg.maskrcnn_batch_size, len(data)), replace=False)
         batch = [data[int(i)] for i in idx]
@@ -156,7 +161,7 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
             "min_size": int(model.transform.min_size[0]),
             "max_size": int(model.transform.max_size),
             "detections": int(model.roi_heads.detections_per_img), "iterations": cfg.maskrcnn_iterations,
-            "proposals": int(model.rpn._post_nms_top_n["training"]),
+            "proposals": int(model.rpn._post_nms_top_n["training"]), "trainable": cfg.maskrcnn_trainable,
             "roi_batch": int(model.roi_heads.fg_bg_sampler.batch_size_per_image),
             "images": len(data), "final_loss": losses[-1] if losses else float("nan")}
     save_checkpoint(model, out_path, meta)
