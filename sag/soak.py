@@ -68,6 +68,9 @@ class SoakResult:
     replay_restored: list[int] = field(default_factory=list)
     rss_mb_per_h: dict[str, float | None] = field(default_factory=dict)
     rss_last_mb: dict[str, float] = field(default_factory=dict)
+    #: per role, every sample as (seconds since the start, pid, RSS MB): a plateau or a leak is
+    #: visible here where one slope is not
+    rss_series: dict[str, list[tuple[float, int, float]]] = field(default_factory=dict)
     up_rc: int | None = None
 
     @property
@@ -302,6 +305,8 @@ def soak(duration: float, kill_every: float, config: str, actors: int, runs_dir:
     res.replay_lost, res.replay_restored = replay_log_figures(run_dir)
     if rss:
         res.rss_mb_per_h, res.rss_last_mb = rss_growth(rss)
+        res.rss_series = {role: [(round(t - t_start, 1), pid, round(kb / 1024, 1)) for t, pid, kb in rows]
+                          for role, rows in rss.items()}
     return res
 
 
