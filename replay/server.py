@@ -187,7 +187,7 @@ class ReplayServer:
         self._track_seq(t.actor_id, t.seq)
         if not table.can_insert():
             # this insert paused the table: tell the actors now. Otherwise the flow loop's own
-            # 50 ms tick refreshes gauges and state (waking it per message cost 1/3 of ingest)
+            # 50 ms tick refreshes gauges and state (a wake-up per message slowed ingest)
             self._flow_wake.set()
 
     def _track_seq(self, actor: str, seq: int) -> int:

@@ -60,7 +60,7 @@ class WeightsServer:
 
     def publish(self, arrays: dict[str, np.ndarray], stage: int, learner_step: int) -> WeightsAnnouncement:
         """Make ``arrays`` the next version and announce it; returns the announcement."""
-        blob = encode_arrays(arrays, level=0)  # float weights barely compress (0.91x)
+        blob = encode_arrays(arrays, level=0)  # float weights barely compress
         chunks = [blob[i:i + CHUNK_BYTES] for i in range(0, len(blob), CHUNK_BYTES)] or [b""]
         with self._lock:
             version = max(self._versions, default=self._base) + 1

@@ -59,7 +59,7 @@ def test_cli_help_and_config_show():
 
 
 def test_router_and_replay_do_not_import_torch():
-    """torch and its CUDA libraries cost ~650 MB of RSS per process: the roles that do not
+    """torch and its CUDA libraries cost hundreds of MB of RSS per process: the roles that do not
     train or act (router, replay) must parse the configuration without importing them."""
     from pathlib import Path
 
