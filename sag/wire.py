@@ -240,24 +240,37 @@ def encode(msg: Any, compress: bool = False) -> bytes:
 
 
 # ---------------------------------------------------------------- decoding
+def _check_dtype(dtype: Any, where: str) -> None:
+    if not isinstance(dtype, str) or dtype not in DTYPES:
+        raise WireError("bad_dtype", f"{where}: dtype {dtype!r} not allowed")
+
+
+def _check_shape(shape: Any, where: str) -> None:
+    if not isinstance(shape, list) or not all(isinstance(s, int) and not isinstance(s, bool)
+                                              and 0 <= s for s in shape) or len(shape) > 8:
+        raise WireError("bad_shape", f"{where}: shape {shape!r}")
+
+
+def _element_count(shape: list[int], where: str) -> int:
+    count = math.prod(shape)
+    if count > MAX_ARRAY_ELEMENTS:
+        raise WireError("too_large", f"{where}: {count} elements")
+    return count
+
+
 def _dec_array(obj: Any, where: str, rule: tuple[frozenset[str], int | None] | None) -> np.ndarray:
     if not isinstance(obj, dict) or set(obj) != {"nd", "shape", "data"}:
         raise WireError("bad_array", f"{where}: not an array record")
     dtype, shape, data = obj["nd"], obj["shape"], obj["data"]
-    if not isinstance(dtype, str) or dtype not in DTYPES:
-        raise WireError("bad_dtype", f"{where}: dtype {dtype!r} not allowed")
+    _check_dtype(dtype, where)
     if rule is not None and dtype not in rule[0]:
         raise WireError("bad_dtype", f"{where}: dtype {dtype} not one of {sorted(rule[0])}")
-    if not isinstance(shape, list) or not all(isinstance(s, int) and not isinstance(s, bool)
-                                              and 0 <= s for s in shape) or len(shape) > 8:
-        raise WireError("bad_shape", f"{where}: shape {shape!r}")
+    _check_shape(shape, where)
     if rule is not None and rule[1] is not None and len(shape) != rule[1]:
         raise WireError("bad_shape", f"{where}: expected {rule[1]} dimensions, got {len(shape)}")
     if not isinstance(data, bytes):
         raise WireError("bad_array", f"{where}: data is not bytes")
-    count = math.prod(shape)
-    if count > MAX_ARRAY_ELEMENTS:
-        raise WireError("too_large", f"{where}: {count} elements")
+    count = _element_count(shape, where)
     itemsize = np.dtype(dtype).itemsize
     if count * itemsize != len(data):
         raise WireError("bad_shape", f"{where}: shape {shape} needs {count * itemsize} bytes, got {len(data)}")
@@ -498,6 +511,7 @@ def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
     if not isinstance(obj, dict) or set(obj) != {"index", "data"} or not isinstance(obj["index"], list) \
             or not isinstance(obj["data"], bytes):
         raise WireError("bad_body", "arrays: expected {index: [...], data: bytes}")
+    global _last_layout
     data, index = obj["data"], obj["index"]
     cached = _last_layout
     layout = cached[1] if cached is not None and cached[0] == index else _layout(index, len(data))
@@ -506,7 +520,7 @@ def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
     for dtype, a, n in layout[1]:  # one isfinite per contiguous run of floats (padding is zeros)
         if not np.isfinite(np.frombuffer(data, dtype=dtype, count=n, offset=a)).all():
             raise WireError("not_finite", f"arrays: {dtype} data hold NaN or infinity")
-    globals()["_last_layout"] = (index, layout)
+    _last_layout = (index, layout)
     return {name: np.frombuffer(data, dtype=dtype, count=count, offset=offset).reshape(shape)
             for name, dtype, count, offset, shape in layout[0]}
 
@@ -528,14 +542,9 @@ def _layout(index: list, nbytes: int) -> tuple[list[tuple], list[tuple[str, int,
         if name in names:
             raise WireError("bad_array", f"arrays: {name} twice")
         names.add(name)
-        if not isinstance(dtype, str) or dtype not in DTYPES:
-            raise WireError("bad_dtype", f"{name}: dtype {dtype!r} not allowed")
-        if not isinstance(shape, list) or len(shape) > 8 or not all(
-                isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape):
-            raise WireError("bad_shape", f"{name}: shape {shape!r}")
-        count, itemsize = math.prod(shape), np.dtype(dtype).itemsize
-        if count > MAX_ARRAY_ELEMENTS:
-            raise WireError("too_large", f"{name}: {count} elements")
+        _check_dtype(dtype, name)
+        _check_shape(shape, name)
+        count, itemsize = _element_count(shape, name), np.dtype(dtype).itemsize
         if not isinstance(offset, int) or isinstance(offset, bool) or offset < 0 or offset % itemsize \
                 or offset + count * itemsize > nbytes:
             raise WireError("bad_shape", f"{name}: {count} x {dtype} at offset {offset!r} "

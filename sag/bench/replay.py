@@ -82,10 +82,8 @@ class _Peer:
         self.proc.start()
 
     def call(self, *cmd: Any, timeout: float = 300.0) -> Any:
-        self.conn.send(cmd)
-        if not self.conn.poll(timeout):
-            raise RuntimeError(f"bench peer: no answer to {cmd[0]} in {timeout} s")
-        return self.conn.recv()
+        self.send(*cmd)
+        return self.recv(timeout)
 
     def send(self, *cmd: Any) -> None:
         self.conn.send(cmd)
