@@ -3,12 +3,16 @@
 ``sag up`` appends one JSON line per role process every ``history_every_s`` seconds (the
 values of :data:`HISTORY_METRICS`, summed over labels), so a finished run keeps its
 training curve.  ``sag history record runs/<id>`` does the same from outside for a run
-that is already going; ``sag history plot runs/<id>`` draws ``history.png``.
+that is already going; ``sag history plot runs/<id>`` draws ``history.png``;
+``sag history memory runs/<id>`` gives each process's resident-memory growth (MB and per
+cent per hour, after a warm-up, over the whole run and over its second half, where a
+plateau shows).
 
 Usage::
 
     sag history plot runs/stage1-cpu            # -> runs/stage1-cpu/history.png
     sag history record runs/stage1-cpu --every 30
+    sag history memory runs/stage1-cpu --warmup 600 --json memory.json
 """
 from __future__ import annotations
 
@@ -32,12 +36,15 @@ HISTORY_METRICS: dict[str, tuple[str, ...]] = {
     "replay": ("sag_replay_items", "sag_replay_inserts_total", "sag_replay_samples_total",
                "sag_replay_bytes", "sag_replay_lost_items_total"),
     "labeler": ("sag_labeler_acked_total", "sag_labeler_labels_total", "sag_labeler_rejected_total"),
+    "router": (),
 }
+#: recorded for every role (prometheus_client's process collector)
+COMMON_METRICS = ("process_resident_memory_bytes", "process_cpu_seconds_total", "process_start_time_seconds")
 
 
 def row(name: str, role: str, metrics: dict[str, float], t: float) -> dict[str, object]:
     """One history line: the process, seconds since the run started, its recorded values."""
-    values = {m: total(metrics, m) for m in HISTORY_METRICS.get(role, ()) if any(
+    values = {m: total(metrics, m) for m in HISTORY_METRICS.get(role, ()) + COMMON_METRICS if any(
         k == m or k.startswith(m + "{") for k in metrics)}
     return {"t": round(t, 2), "proc": name, "role": role, "values": values}
 
@@ -135,6 +142,54 @@ def rate_per(num: tuple[list[float], list[float]], den: tuple[list[float], list[
     return out_t, out_v
 
 
+def memory(rows: list[dict], warmup_s: float = 600.0) -> dict[str, dict[str, float | None]]:
+    """Per process: resident-memory growth from ``process_resident_memory_bytes``.
+
+    A restart (a new ``process_start_time_seconds``) begins a new life; the longest one is
+    measured, without its first ``warmup_s`` seconds (imports, model, buffers filling).
+    ``mb_per_h`` / ``pct_per_h`` are least-squares slopes over the rest (per cent of the
+    mean RSS), ``late_mb_per_h`` the slope over its second half: a process that plateaus
+    shows ``late`` near 0 whatever its early growth.
+    """
+    from sag.soak import rss_growth
+
+    lives: dict[str, list[tuple[float, int, int]]] = {}
+    for r in rows:
+        v = r.get("values", {})
+        if "process_resident_memory_bytes" not in v:
+            continue
+        life = int(v.get("process_start_time_seconds", 0.0))
+        lives.setdefault(r["proc"], []).append((float(r["t"]), life, int(v["process_resident_memory_bytes"] // 1024)))
+    out: dict[str, dict[str, float | None]] = {}
+    for proc, samples in sorted(lives.items()):
+        growth, last = rss_growth({proc: samples}, warmup_s)
+        best_life = max({s[1] for s in samples}, key=lambda k: sum(1 for s in samples if s[1] == k))
+        life = [s for s in samples if s[1] == best_life]
+        t0 = life[0][0] + warmup_s
+        measured = [s for s in life if s[0] >= t0]
+        half = [s for s in measured if s[0] >= (measured[0][0] + measured[-1][0]) / 2] if measured else []
+        late, _ = rss_growth({proc: half}, 0.0) if len(half) >= 3 else ({proc: None}, {})
+        mean_mb = sum(s[2] for s in measured) / len(measured) / 1024 if measured else None
+        g = growth[proc]
+        out[proc] = {"first_mb": life[0][2] / 1024, "last_mb": last[proc], "mean_mb": mean_mb,
+                     "mb_per_h": g, "pct_per_h": None if g is None or not mean_mb else 100.0 * g / mean_mb,
+                     "late_mb_per_h": late[proc], "measured_s": measured[-1][0] - measured[0][0] if measured else 0.0,
+                     "restarts": float(len({s[1] for s in samples}) - 1)}
+    return out
+
+
+def memory_table(mem: dict[str, dict[str, float | None]]) -> str:
+    def f(v: float | None, spec: str) -> str:
+        return "-" if v is None else format(v, spec)
+    lines = ["| process | first MB | last MB | MB/h | % per h | MB/h, 2nd half | minutes measured | restarts |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for proc, m in mem.items():
+        lines.append(f"| {proc} | {f(m['first_mb'], '.0f')} | {f(m['last_mb'], '.0f')} | {f(m['mb_per_h'], '+.1f')} | "
+                     f"{f(m['pct_per_h'], '+.1f')} | {f(m['late_mb_per_h'], '+.1f')} | "
+                     f"{f((m['measured_s'] or 0) / 60, '.0f')} | {f(m['restarts'], '.0f')} |")
+    return "\n".join(lines)
+
+
 def plot(run_dir: Path, out: Path | None = None) -> Path:
     """Draw the run's curves (learner loss and TD error, reward per push, throughput)."""
     import matplotlib
@@ -146,7 +201,7 @@ def plot(run_dir: Path, out: Path | None = None) -> Path:
     if not rows:
         raise SystemExit(f"no history in {run_dir / 'history.jsonl'}")
     out = out or run_dir / "history.png"
-    fig, ax = plt.subplots(2, 2, figsize=(11, 7))
+    fig, ax = plt.subplots(2, 3, figsize=(16, 7))
     steps = series(rows, "learner", "sag_learner_steps_total")
     trans = series(rows, "actor", "sag_actor_transitions_total")
     m = lambda t: [x / 60.0 for x in t]  # noqa: E731
@@ -169,6 +224,20 @@ def plot(run_dir: Path, out: Path | None = None) -> Path:
     ax[1, 1].plot(m(steps[0]), steps[1], label="learner steps")
     ax[1, 1].set(title="throughput (cumulative)", xlabel="minutes")
     ax[1, 1].legend()
+    procs = sorted({r["proc"] for r in rows if "process_resident_memory_bytes" in r.get("values", {})})
+    for proc in procs:
+        pts = [(float(r["t"]), r["values"]) for r in rows if r["proc"] == proc
+               and "process_resident_memory_bytes" in r.get("values", {})]
+        ax[0, 2].plot(m([t for t, _ in pts]), [v["process_resident_memory_bytes"] / 2**20 for _, v in pts],
+                      label=proc)
+        cpu = [(t, v["process_cpu_seconds_total"]) for t, v in pts if "process_cpu_seconds_total" in v]
+        ax[1, 2].plot(m([b[0] for b in cpu[1:]]), [max(0.0, (b[1] - a[1]) / max(b[0] - a[0], 1e-9))
+                                                   for a, b in zip(cpu, cpu[1:])], label=proc)
+    ax[0, 2].set(title="resident memory (MB)", xlabel="minutes")
+    ax[1, 2].set(title="CPU (cores used)", xlabel="minutes")
+    if procs:
+        ax[0, 2].legend(fontsize=7)
+        ax[1, 2].legend(fontsize=7)
     fig.suptitle(f"run {run_dir.name}")
     fig.tight_layout()
     fig.savefig(out, dpi=90)
@@ -187,7 +256,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     pp = sub.add_parser("plot", help="draw runs/<id>/history.png")
     pp.add_argument("run_dir", type=Path)
     pp.add_argument("--out", type=Path, default=None)
+    pm = sub.add_parser("memory", help="resident-memory growth of each process of a run")
+    pm.add_argument("run_dir", type=Path)
+    pm.add_argument("--warmup", type=float, default=600.0, help="seconds of each process left out")
+    pm.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = p.parse_args(list(argv or []))
+    if args.cmd == "memory":
+        mem = memory(load(args.run_dir / "history.jsonl"), args.warmup)
+        if not mem:
+            print(f"no process_resident_memory_bytes in {args.run_dir / 'history.jsonl'}")
+            return 1
+        print(memory_table(mem))
+        if args.json:
+            args.json.write_text(json.dumps(mem, indent=1))
+        return 0
     if args.cmd == "record":
         stop = threading.Event()
         if args.duration > 0:

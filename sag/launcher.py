@@ -224,6 +224,13 @@ class Cluster:
             if rc is None or p.stopping and rc is not None:
                 continue
             if p.next_start == 0.0:
+                if rc == 0 and p.role == "learner" and self.cfg.learner.max_steps > 0:
+                    # the learner stops itself at learner.max_steps: the run is done
+                    log.info("learner reached learner.max_steps = %d; stopping the run",
+                             self.cfg.learner.max_steps)
+                    p.stopping = True
+                    self.stop.set()
+                    return
                 if p.restarts >= self.max_restarts:
                     self.failed = f"{p.name} exited with code {rc} ({p.restarts} restarts used)"
                     log.error("%s", self.failed)

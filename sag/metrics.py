@@ -3,7 +3,9 @@
 Names follow the ecosystem's conventions: ``sag_<role>_<what>_total`` for
 counters, ``_seconds`` histograms, ``_bytes`` sizes.  Two metrics are common
 to every role: ``sag_bad_messages_total{role,reason}`` (inputs rejected by the
-wire format or a handler) and ``sag_role_up{role,instance}`` (1 while running).
+wire format or a handler) and ``sag_role_up{role,instance}`` (1 while running); every
+role also serves the standard ``process_*`` metrics (resident memory, CPU seconds, open
+file descriptors, start time) that Prometheus' client libraries export.
 """
 from __future__ import annotations
 
@@ -11,7 +13,8 @@ import logging
 import threading
 from typing import Iterable
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, start_http_server
+from prometheus_client import (CollectorRegistry, Counter, Gauge, Histogram, ProcessCollector, generate_latest,
+                               start_http_server)
 
 log = logging.getLogger(__name__)
 
@@ -42,6 +45,7 @@ class Metrics:
         self._up = Gauge("sag_role_up", "1 while the role is running", ["role", "instance"],
                          registry=self.registry)
         self._up.labels(role=role, instance=instance).set(1)
+        ProcessCollector(registry=self.registry)  # process_resident_memory_bytes, ... (Linux /proc)
         self._server = None
 
     def _name(self, name: str) -> str:

@@ -4,25 +4,28 @@ The learner announces each new version with a :class:`~sag.wire.WeightsAnnouncem
 Weights of at most :data:`INLINE_BYTES` (the CPU profile's small net) ride in the
 announcement itself: one publish delivers them to every actor.  Larger ones are
 served in chunks from a queryable (``weights/data?version=V;chunk=I``), which an
-actor queries all at once (in parallel) as soon as the announcement arrives;
-``version=latest`` serves a late-joining actor.  An actor's client fetches in a
+actor queries all at once (in parallel) as soon as the announcement arrives; each reply
+is the chunk's raw bytes, cut and checksummed (one CRC-32 per chunk, listed in the
+announcement) once per version, so serving a chunk copies nothing in Python and an actor
+checks each chunk against the announcement it trusts.  ``version=latest`` serves a
+late-joining actor.  An actor's client fetches in a
 background thread (Acme's VariableClient) and the actor switches between steps;
 versions only go up.  One slow actor cannot delay the others.
 """
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import logging
 import threading
 import time
+import zlib
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from sag.bus import Bus, BusError, Message
-from sag.wire import WeightsAnnouncement, WeightsChunk, WireError, decode, decode_arrays, encode, encode_arrays
+from sag.wire import WeightsAnnouncement, WireError, decode, decode_arrays, encode, encode_arrays
 
 log = logging.getLogger(__name__)
 CHUNK_BYTES = 4 * 1024 * 1024
@@ -61,11 +64,13 @@ class WeightsServer:
     def publish(self, arrays: dict[str, np.ndarray], stage: int, learner_step: int) -> WeightsAnnouncement:
         """Make ``arrays`` the next version and announce it; returns the announcement."""
         blob = encode_arrays(arrays, level=0)  # float weights barely compress
-        chunks = [blob[i:i + CHUNK_BYTES] for i in range(0, len(blob), CHUNK_BYTES)] or [b""]
+        size = CHUNK_BYTES
+        chunks = [blob[i:i + size] for i in range(0, len(blob), size)] or [b""]
         with self._lock:
             version = max(self._versions, default=self._base) + 1
             ann = WeightsAnnouncement(version=version, stage=stage, learner_step=learner_step, nbytes=len(blob),
-                                      sha256=hashlib.sha256(blob).hexdigest(), num_chunks=len(chunks))
+                                      num_chunks=len(chunks), chunk_bytes=size,
+                                      crc32=[zlib.crc32(c) for c in chunks])
             self._versions[version] = Published(ann, chunks)
             for old in sorted(self._versions)[:-self._keep]:
                 del self._versions[old]
@@ -74,7 +79,8 @@ class WeightsServer:
         return ann
 
     def _handle(self, msg: Message) -> bytes:
-        """``?version=latest`` answers the latest announcement; ``?version=V;chunk=I`` one chunk."""
+        """``?version=latest`` answers the latest announcement; ``?version=V;chunk=I`` one
+        chunk's raw bytes."""
         want = msg.params.get("version", "latest")
         with self._lock:
             if want == "latest":
@@ -94,7 +100,7 @@ class WeightsServer:
         if not 0 <= chunk < len(pub.chunks):
             self._on_bad("bad_params")
             raise BusError(f"chunk {chunk} out of range")
-        return encode(WeightsChunk(version=version, index=chunk, num_chunks=len(pub.chunks), data=pub.chunks[chunk]))
+        return pub.chunks[chunk]
 
 
 class WeightsClient:
@@ -127,12 +133,12 @@ class WeightsClient:
         if ann.version > self.latest_announced:
             if ann.data:  # inline weights: no query at all
                 try:
-                    self._install(ann, ann.data, time.monotonic())
+                    self._install(ann, [ann.data], time.monotonic())
                 except WireError as exc:
                     self._on_bad(exc.reason)
                     log.warning("bad inline weights: %s", exc)
                     return
-                except ValueError as exc:  # checksum (already counted)
+                except ValueError as exc:  # length or checksum (already counted)
                     log.warning("bad inline weights: %s", exc)
                     return
                 self.latest_announced, self.stage = ann.version, ann.stage
@@ -154,7 +160,10 @@ class WeightsClient:
                 elif not woke or self.version == 0:
                     # nothing announced lately (a late joiner, or announcements lost): ask
                     self._fetch(None)
-            except (BusError, WireError, ValueError) as exc:
+            except WireError as exc:  # a bad announcement or bad weights from the queryable
+                self._on_bad(exc.reason)
+                log.warning("bad weights: %s", exc)
+            except (BusError, ValueError) as exc:  # no reply yet, or a checksum (counted)
                 log.debug("weights fetch failed: %s", exc)
 
     def _have(self) -> int:
@@ -169,27 +178,28 @@ class WeightsClient:
             self.stage = ann.stage
         if ann.version <= self._have():
             return
-        replies = self.bus.request_many(self.bus.key("weights"), [
+        _check_layout(ann)
+        parts = self.bus.request_many(self.bus.key("weights"), [
             {"version": str(ann.version), "chunk": str(i)} for i in range(ann.num_chunks)])
-        parts = []
-        for i, raw in enumerate(replies):
-            c = decode(raw, WeightsChunk)
-            if c.version != ann.version or c.index != i:
-                raise ValueError(f"weights version {ann.version}: got chunk {c.index} of version {c.version}")
-            parts.append(c.data)
-        self._install(ann, b"".join(parts), t0)
+        self._install(ann, parts, t0)
 
-    def _install(self, ann: WeightsAnnouncement, blob: bytes, t0: float) -> None:
-        """Check and decode one version's bytes and make them ready for :meth:`poll`."""
+    def _install(self, ann: WeightsAnnouncement, parts: list[bytes], t0: float) -> None:
+        """Check one version's chunks against the announcement, decode them and make the
+        arrays ready for :meth:`poll`."""
         if ann.version <= self._have():
             return
-        if len(blob) != ann.nbytes or hashlib.sha256(blob).hexdigest() != ann.sha256:
-            self._on_bad("bad_checksum")
-            raise ValueError(f"weights version {ann.version}: sha256 mismatch")
-        arrays = decode_arrays(blob)
+        _check_layout(ann)
+        last = ann.nbytes - ann.chunk_bytes * (ann.num_chunks - 1)
+        for i, part in enumerate(parts):
+            if len(part) != (ann.chunk_bytes if i < ann.num_chunks - 1 else last) \
+                    or zlib.crc32(part) != ann.crc32[i]:
+                self._on_bad("bad_checksum")
+                raise ValueError(f"weights version {ann.version}: chunk {i} of {ann.num_chunks} "
+                                 f"fails its length or CRC-32 check")
+        arrays = decode_arrays(parts[0] if len(parts) == 1 else b"".join(parts))
         with self._lock:
             self._ready = (ann.version, ann.stage, arrays)
-        self._on_fetch(ann.version, time.monotonic() - t0, len(blob))
+        self._on_fetch(ann.version, time.monotonic() - t0, ann.nbytes)
 
     def poll(self) -> tuple[int, dict[str, np.ndarray]] | None:
         """A newer version's arrays if one was fetched since the last call (never blocks)."""
@@ -203,3 +213,12 @@ class WeightsClient:
     def close(self) -> None:
         self._stop.set()
         self._wake.set()
+
+
+def _check_layout(ann: WeightsAnnouncement) -> None:
+    """The announcement's chunk arithmetic is consistent (else a WireError, counted)."""
+    n, size = ann.num_chunks, ann.chunk_bytes
+    if not (1 <= n <= 4096 and size >= 1 and len(ann.crc32) == n
+            and size * (n - 1) < max(ann.nbytes, 1) <= size * n):
+        raise WireError("bad_params", f"weights version {ann.version}: {n} chunks of {size} bytes "
+                                      f"({len(ann.crc32)} checksums) cannot hold {ann.nbytes} bytes")

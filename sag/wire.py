@@ -137,27 +137,21 @@ class PriorityUpdate:
 class WeightsAnnouncement:
     """A new weight version exists.
 
-    Weights up to ``sag.variables.INLINE_BYTES`` ride in ``data`` (one publish delivers them);
-    larger ones are fetched with queries, ``num_chunks`` of them in parallel.
+    The version's bytes (``sag.wire.encode_arrays``) are ``num_chunks`` pieces of
+    ``chunk_bytes`` (the last one shorter), checked against ``crc32``, one CRC-32 per
+    piece.  Weights up to ``sag.variables.INLINE_BYTES`` ride in ``data`` (one publish
+    delivers them to every actor); larger ones are fetched with queries, all pieces in
+    parallel, and each reply is one piece's raw bytes.
     """
 
     version: int
     stage: int
     learner_step: int
     nbytes: int
-    sha256: str
     num_chunks: int
+    chunk_bytes: int
+    crc32: list[int]
     data: bytes = b""
-
-
-@dataclass
-class WeightsChunk:
-    """One chunk of a weight version's serialised state dict."""
-
-    version: int
-    index: int
-    num_chunks: int
-    data: bytes
 
 
 @dataclass
@@ -185,7 +179,7 @@ class FlowControl:
 
 KINDS: dict[str, type] = {cls.__name__: cls for cls in (
     TransitionMsg, SampleRequest, SampleBatch, PriorityUpdate, WeightsAnnouncement,
-    WeightsChunk, FramePair, Heartbeat, FlowControl, State, Action, PackedStates, SampledItem)}
+    FramePair, Heartbeat, FlowControl, State, Action, PackedStates, SampledItem)}
 
 #: per (class name, field): (allowed dtypes, ndim or None)
 ARRAY_RULES: dict[tuple[str, str], tuple[frozenset[str], int | None]] = {

@@ -83,8 +83,8 @@ REAL = {
     "sample": encode(SampleRequest(table="push", n=2, timeout_s=0.0)),
     "priorities": encode(PriorityUpdate(table="push", keys=np.arange(3, dtype=np.int64),
                                         priorities=np.ones(3, np.float32))),
-    "announce": encode(WeightsAnnouncement(version=1, stage=1, learner_step=0, nbytes=1, sha256="0" * 64,
-                                           num_chunks=1)),
+    "announce": encode(WeightsAnnouncement(version=1, stage=1, learner_step=0, nbytes=1, num_chunks=1,
+                                           chunk_bytes=1, crc32=[0])),
     "framepair": encode(frame_pair(), compress=True),
     "flow": encode(FlowControl(time=1.0, paused={"push": True, "grasp": False})),
 }

@@ -59,3 +59,32 @@ def test_soak_rss_growth_is_a_slope_after_the_warm_up():
     growing = [(float(t), 9, 100 * 1024 + t * 10) for t in range(0, 3600, 60)]  # 10 KB/s = 35 MB/h
     g, _ = rss_growth({"actor": growing})
     assert abs(g["actor"] - 36000 * 10 / 1024 / 10) < 0.5
+
+
+def test_memory_growth_per_process_takes_the_longest_life_and_shows_a_plateau():
+    from sag.history import memory, memory_table
+
+    rows = []
+    for t in range(0, 3600, 30):
+        # replay: +100 MB/h for the whole hour; learner: grows in the first half hour, then flat
+        rows.append(row("replay", "replay", {"process_resident_memory_bytes": (200 + 100 * t / 3600) * 2**20,
+                                             "process_start_time_seconds": 1000.0}, t))
+        lmb = 500 + min(t, 1800) * 100 / 1800
+        rows.append(row("learner", "learner", {"process_resident_memory_bytes": lmb * 2**20,
+                                               "process_start_time_seconds": 1000.0 if t < 600 else 1700.0}, t))
+    mem = memory(rows, warmup_s=0.0)
+    assert abs(mem["replay"]["mb_per_h"] - 100.0) < 1.0
+    assert abs(mem["replay"]["late_mb_per_h"] - 100.0) < 1.0
+    assert mem["learner"]["restarts"] == 1.0  # two lives; the longer (from t = 600 s) is measured
+    assert abs(mem["learner"]["late_mb_per_h"]) < 1.0 < mem["learner"]["mb_per_h"]
+    assert "| replay |" in memory_table(mem)
+
+
+def test_every_role_serves_its_resident_memory():
+    from sag.metrics import Metrics
+
+    from prometheus_client import generate_latest
+
+    text = generate_latest(Metrics("router").registry).decode()
+    rss = [ln for ln in text.splitlines() if ln.startswith("process_resident_memory_bytes ")]
+    assert rss and float(rss[0].split()[1]) > 10 * 2**20

@@ -1,8 +1,6 @@
 """Weight broadcast over a real Zenoh router: inline, chunked in parallel, late joiners, bad data."""
 from __future__ import annotations
 
-import hashlib
-
 import numpy as np
 
 from conftest import wait_for
@@ -84,6 +82,8 @@ def test_a_late_joiner_gets_the_current_version_at_once(make_bus):
 
 
 def test_inline_weights_with_a_wrong_checksum_are_refused_and_counted(make_bus):
+    import zlib
+
     from sag.variables import WeightsClient
     from sag.wire import WeightsAnnouncement, encode, encode_arrays
 
@@ -93,12 +93,39 @@ def test_inline_weights_with_a_wrong_checksum_are_refused_and_counted(make_bus):
     pub = evil.publisher(evil.key("weights_announce"))
     try:
         blob = encode_arrays({"w": np.ones(3, np.float32)})
-        good = hashlib.sha256(blob).hexdigest()
-        bad_sha = WeightsAnnouncement(version=7, stage=1, learner_step=0, nbytes=len(blob), sha256="0" * 64,
-                                      num_chunks=1, data=blob)
-        bad_blob = WeightsAnnouncement(version=8, stage=1, learner_step=0, nbytes=len(blob) + 1,
-                                       sha256=good, num_chunks=1, data=blob + b"x")
-        assert wait_for(lambda: (pub(encode(bad_sha)), pub(encode(bad_blob)), _bad(m) >= 2)[2], 10, 0.3)
+        n = len(blob)
+        bad_crc = WeightsAnnouncement(version=7, stage=1, learner_step=0, nbytes=n, num_chunks=1,
+                                      chunk_bytes=n, crc32=[zlib.crc32(blob) ^ 1], data=blob)
+        bad_len = WeightsAnnouncement(version=8, stage=1, learner_step=0, nbytes=n, num_chunks=1,
+                                      chunk_bytes=n, crc32=[zlib.crc32(blob + b"x")], data=blob + b"x")
+        bad_layout = WeightsAnnouncement(version=9, stage=1, learner_step=0, nbytes=n, num_chunks=2,
+                                         chunk_bytes=n, crc32=[zlib.crc32(blob)], data=blob)
+        assert wait_for(lambda: (pub(encode(bad_crc)), pub(encode(bad_len)), pub(encode(bad_layout)),
+                                 _bad(m) >= 3)[3], 10, 0.3)
         assert cli.poll() is None and cli.version == 0
+    finally:
+        cli.close()
+
+
+def test_a_corrupt_chunk_from_the_queryable_is_refused_and_counted(make_bus, monkeypatch):
+    """A chunk that does not match the announcement's CRC-32 is never installed; the next
+    good version is."""
+    from sag import variables
+
+    monkeypatch.setattr(variables, "CHUNK_BYTES", 4096)
+    m = Metrics("actor")
+    srv = variables.WeightsServer(make_bus("learner"))
+    srv.inline_bytes = 0
+    w = {"a": np.arange(3000, dtype=np.float32)}
+    ann = srv.publish(w, stage=1, learner_step=1)
+    pub = srv._versions[ann.version]
+    pub.chunks[1] = bytes([pub.chunks[1][0] ^ 0xFF]) + pub.chunks[1][1:]  # flipped in the server after the CRC was taken
+    cli = variables.WeightsClient(make_bus("actor", "0"), on_bad=m.bad_message)
+    try:
+        assert wait_for(lambda: _bad(m) >= 1, 10)
+        assert cli.poll() is None and cli.version == 0
+        srv.publish({"a": w["a"] + 1}, stage=1, learner_step=2)
+        v, arrays = _poll_until(cli, 2)
+        assert v == 2 and arrays["a"][0] == 1.0
     finally:
         cli.close()
