@@ -466,7 +466,7 @@ ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 _ALIGN = 8
 
 
-def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes:
+def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes | bytearray:
     """Serialise a flat {name: array} mapping (a state dict) as one packed buffer.
 
     The msgpack body is ``{"index": [[name, dtype, shape, offset], ...], "data": bytes}``:
@@ -476,20 +476,32 @@ def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes:
     (``level=0``: not compressed; network weights barely compress, so the weight broadcast
     skips the cost).
     """
+    global _last_encode
     items = [(k, a if a.flags.c_contiguous else a.copy(order="C"))
              for k, a in ((k, np.asarray(v)) for k, v in arrays.items())]  # (ascontiguousarray makes 0-d 1-d)
-    order = sorted(range(len(items)), key=lambda i: (items[i][1].dtype.kind != "f", items[i][1].dtype.name))
-    offsets, off = [0] * len(items), 0
-    for i in order:
-        offsets[i] = off
-        off += -(-items[i][1].nbytes // _ALIGN) * _ALIGN
-    data = bytearray(off)
-    dst = np.frombuffer(data, dtype=np.uint8)
-    for i in order:
-        a = items[i][1]
-        dst[offsets[i]:offsets[i] + a.nbytes] = a.reshape(-1).view(np.uint8)
-    index = [[k, a.dtype.name, list(a.shape), offsets[i]] for i, (k, a) in enumerate(items)]
-    raw = msgpack.packb({"index": index, "data": memoryview(data)}, use_bin_type=True)
+    signature = [(k, a.dtype.str, a.shape) for k, a in items]
+    if _last_encode is not None and _last_encode[0] == signature:
+        _, index, spans, total = _last_encode  # the same network as last time: the same layout
+    else:
+        order = sorted(range(len(items)), key=lambda i: (items[i][1].dtype.kind != "f", items[i][1].dtype.name))
+        offsets, off = [0] * len(items), 0
+        for i in order:
+            offsets[i] = off
+            off += -(-items[i][1].nbytes // _ALIGN) * _ALIGN
+        index = [[k, a.dtype.name, list(a.shape), offsets[i]] for i, (k, a) in enumerate(items)]
+        spans = [(i, offsets[i], items[i][1].nbytes) for i in order]
+        total = off
+        _last_encode = (signature, index, spans, total)
+    # msgpack {"index": [...], "data": <bin 32>} written by hand, so the arrays are copied once,
+    # straight into the message (msgpack.unpackb reads it as any other map)
+    head = (b"\x82" + msgpack.packb("index") + msgpack.packb(index, use_bin_type=True) + msgpack.packb("data")
+            + b"\xc6" + total.to_bytes(4, "big"))
+    out = bytearray(len(head) + total)
+    out[:len(head)] = head
+    dst = np.frombuffer(out, dtype=np.uint8, offset=len(head))
+    for i, o, n in spans:
+        dst[o:o + n] = items[i][1].reshape(-1).view(np.uint8)
+    raw = out
     return zstandard.ZstdCompressor(level=level).compress(raw) if level > 0 else raw
 
 
@@ -497,13 +509,15 @@ def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
     """Inverse of :func:`encode_arrays` (compressed or not), validating every array:
     names, dtypes, shapes, bounds of each array in the buffer, finite floats."""
     raw = _decompress(blob) if bytes(blob[:4]) == ZSTD_MAGIC else blob
-    try:
-        obj = msgpack.unpackb(raw, raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES, max_array_len=MAX_LIST,
-                              max_map_len=MAX_LIST)
-    except Exception as exc:
-        raise WireError("bad_msgpack", f"arrays: {exc}") from None
+    obj = _split_arrays(raw)
+    if obj is None:  # not laid out as encode_arrays writes it: parse the whole map
+        try:
+            obj = msgpack.unpackb(raw, raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES, max_array_len=MAX_LIST,
+                                  max_map_len=MAX_LIST)
+        except Exception as exc:
+            raise WireError("bad_msgpack", f"arrays: {exc}") from None
     if not isinstance(obj, dict) or set(obj) != {"index", "data"} or not isinstance(obj["index"], list) \
-            or not isinstance(obj["data"], bytes):
+            or not isinstance(obj["data"], (bytes, memoryview)):
         raise WireError("bad_body", "arrays: expected {index: [...], data: bytes}")
     global _last_layout
     data, index = obj["data"], obj["index"]
@@ -519,9 +533,47 @@ def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
             for name, dtype, count, offset, shape in layout[0]}
 
 
+_ARRAYS_HEAD = b"\x82\xa5index"
+
+
+def _split_arrays(raw: bytes | bytearray | memoryview) -> dict[str, Any] | None:
+    """``{"index": [...], "data": memoryview}`` without copying the data, for a buffer that
+    begins as :func:`encode_arrays` writes it (the index first, then the data as bin 32);
+    None for any other layout (then the caller parses the whole map)."""
+    view = memoryview(raw).cast("B")
+    if view[:len(_ARRAYS_HEAD)] != _ARRAYS_HEAD:
+        return None
+    unp = msgpack.Unpacker(raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES, max_array_len=MAX_LIST,
+                           max_map_len=MAX_LIST, max_buffer_size=len(view))
+    # the index is small: feed it a piece at a time rather than the whole buffer (a copy)
+    pos, step = len(_ARRAYS_HEAD), 1 << 16
+    while True:
+        unp.feed(view[pos:pos + step])
+        pos += step
+        try:
+            index = unp.unpack()
+            key = unp.unpack()
+            break
+        except msgpack.OutOfData:
+            if pos >= len(view):
+                raise WireError("bad_msgpack", "arrays: the buffer ends inside the index") from None
+            continue
+        except Exception as exc:
+            raise WireError("bad_msgpack", f"arrays: {exc}") from None
+    at = len(_ARRAYS_HEAD) + unp.tell()
+    if key != "data" or bytes(view[at:at + 1]) != b"\xc6" or len(view) < at + 5:
+        return None
+    n = int.from_bytes(view[at + 1:at + 5], "big")
+    if len(view) != at + 5 + n:
+        raise WireError("bad_shape", f"arrays: the data claims {n} bytes, the buffer holds {len(view) - at - 5}")
+    return {"index": index, "data": view[at + 5:]}
+
+
 #: the last validated index and its layout: every weight version of one network has the
 #: same index, so the per-array checks run once (equality of the index is still checked)
 _last_layout: tuple[list, tuple] | None = None
+#: (signature, index, spans, total bytes) of the last network :func:`encode_arrays` laid out
+_last_encode: tuple[list, list, list, int] | None = None
 
 
 def _layout(index: list, nbytes: int) -> tuple[list[tuple], list[tuple[str, int, int]], int]:

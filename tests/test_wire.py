@@ -196,6 +196,19 @@ def test_arrays_nan_and_short_buffer_refused_even_with_a_cached_layout():
         wire.decode_arrays(msgpack.packb({"w": 1}))
 
 
+def test_arrays_read_without_copying_the_data_and_any_other_msgpack_layout_still_decodes():
+    a = _arrays()
+    blob = bytes(wire.encode_arrays(a, level=0))
+    out = wire.decode_arrays(blob)
+    assert out["w"].base is not None and not out["w"].flags.writeable  # a view of the message
+    obj = msgpack.unpackb(blob)
+    other = msgpack.packb({"data": obj["data"], "index": obj["index"]}, use_bin_type=True)  # data first
+    np.testing.assert_array_equal(wire.decode_arrays(other)["t"], a["t"])
+    with pytest.raises(WireError) as e:
+        wire.decode_arrays(blob[:-3])  # the bin 32 header claims 3 bytes more than the buffer holds
+    assert e.value.reason in ("bad_shape", "bad_msgpack")
+
+
 @settings(max_examples=200, deadline=None)
 @given(data=st.data())
 def test_arrays_random_corruption_raises_wire_error_only(data):
