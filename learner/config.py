@@ -42,7 +42,11 @@ class LearnerConfig:
         weights_every_steps: broadcast the online network's weights every this many
             train steps.
         prefetch_batches: batches sampled and collated ahead of the training loop.
-        max_steps: stop after this many train steps (0 = run until stopped).
+        max_steps: stop after this many train steps (0 = run until stopped); ``sag up``
+            ends the run when the learner stops there.
+        init_from: a checkpoint to start from when the run has none of its own (Stage II
+            from a Stage I checkpoint: the network is kept, the optimiser is new); a
+            restarted learner resumes from the run's latest checkpoint instead.
         torch_threads: CPU threads torch may use in the learner process.
     """
 
@@ -67,6 +71,7 @@ class LearnerConfig:
     weights_every_steps: int = 10
     prefetch_batches: int = 2
     max_steps: int = 0
+    init_from: str = ""
     torch_threads: int = 1
 
     def __post_init__(self) -> None:

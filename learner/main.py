@@ -128,26 +128,30 @@ class Learner:
         threading.Thread(target=self._send_priorities, name="priorities", daemon=True).start()
 
     def _resume(self, resume_from: str) -> None:
-        if resume_from:
-            state = ckpt.load(resume_from)
-            want = self.cfg.learner.stage
-            if int(state["stage"]) != want:
-                # a new stage continues from the previous one's network, with a fresh optimiser
-                self.trainer.net.load_state_dict(state["model"])
-                self.trainer.sync_target()
-                self.trainer.set_stage(want)
-                self.trainer.step = int(state["step"])
-                log.info("stage %d starts from %s (stage %s, step %d)", want, resume_from, state["stage"],
-                         self.trainer.step)
-                return
-            self.trainer.load_state_dict(state)
-            log.info("resumed from %s at step %d", resume_from, self.trainer.step)
-            return
+        """The run's own latest checkpoint if it has one (a restart after a crash), else
+        ``resume_from`` / ``learner.init_from`` (e.g. Stage II from a Stage I checkpoint)."""
         found = ckpt.load_latest(self.ckpt_dir) if self.ckpt_dir.exists() else None
         if found and found[0] is not None:
             state, path = found[0], found[1]
             self.trainer.load_state_dict(state)
             log.info("resumed from %s at step %d (stage %d)", path, self.trainer.step, self.trainer.stage)
+            return
+        resume_from = resume_from or self.cfg.learner.init_from
+        if not resume_from:
+            return
+        state = ckpt.load(resume_from)
+        want = self.cfg.learner.stage
+        if int(state["stage"]) != want:
+            # a new stage continues from the previous one's network, with a fresh optimiser
+            self.trainer.net.load_state_dict(state["model"])
+            self.trainer.sync_target()
+            self.trainer.set_stage(want)
+            self.trainer.step = int(state["step"])
+            log.info("stage %d starts from %s (stage %s, step %d)", want, resume_from, state["stage"],
+                     self.trainer.step)
+            return
+        self.trainer.load_state_dict(state)
+        log.info("resumed from %s at step %d", resume_from, self.trainer.step)
 
     def _send_priorities(self) -> None:
         while True:
@@ -218,7 +222,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "broadcast each new weight version to the actors.")
     p.add_argument("--stage", type=int, choices=[1, 2, 3], help="override learner.stage")
     p.add_argument("--from", dest="resume_from", default="",
-                   help="start from this checkpoint (e.g. runs/<id>/checkpoints/learner-00001000.pt)")
+                   help="start from this checkpoint when the run has none of its own (e.g. a Stage I "
+                        "checkpoint for --stage 2); same as learner.init_from")
     p.add_argument("--max-steps", type=int, help="override learner.max_steps")
     p.add_argument("--device", help="override learner.device (cpu or cuda)")
     args = p.parse_args(argv)

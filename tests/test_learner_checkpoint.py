@@ -144,3 +144,32 @@ def test_chunk_join() -> None:
     with pytest.raises(ValueError, match="sha256 mismatch"):
         join(bad)
     assert join(chunk(b"", 10)) == b""
+
+
+def test_init_from_starts_a_new_stage_but_a_restart_resumes_the_runs_own_checkpoint(tmp_path: Path,
+                                                                                       make_bus) -> None:
+    """``learner.init_from`` (``--from``) seeds a run without checkpoints; once the run has
+    its own, a restarted learner continues from those, not from ``init_from`` again."""
+    from learner.main import Learner, LearnerMetrics
+    from sag.config import load_config
+    from sag.metrics import Metrics
+
+    def only(primitive: int, seed: int):
+        b = list(_batch(seed))
+        b[1] = b[1].clone()
+        b[1][:, 0] = primitive
+        return b
+
+    stage1 = Trainer(NET, LearnerConfig(stage=1, lr=1e-2))
+    stage1.train_step(*only(0, 0))
+    seed_path = checkpoint.save(tmp_path / "stage1.pt", stage1.state_dict())
+    cfg = load_config(environ={}).with_section("net", trunk="small", heightmap_size=SIZE).with_section(
+        "learner", stage=2, init_from=str(seed_path), checkpoint_dir=str(tmp_path / "run"))
+    first = Learner(cfg, make_bus("learner", "a"), LearnerMetrics(Metrics("learner")))
+    assert first.trainer.stage == 2 and first.trainer.step == 1
+    for got, want in zip(first.trainer.net.state_dict().values(), stage1.net.state_dict().values()):
+        assert torch.equal(got, want)
+    first.trainer.train_step(*only(1, 1))
+    first.save()
+    again = Learner(cfg, make_bus("learner", "b"), LearnerMetrics(Metrics("learner")))
+    assert again.trainer.stage == 2 and again.trainer.step == 2
