@@ -151,7 +151,7 @@ def memory(rows: list[dict], warmup_s: float = 600.0) -> dict[str, dict[str, flo
     mean RSS), ``late_mb_per_h`` the slope over its second half: a process that plateaus
     shows ``late`` near 0 whatever its early growth.
     """
-    from sag.soak import rss_growth
+    from sag.soak import growth_profile
 
     lives: dict[str, list[tuple[float, int, int]]] = {}
     for r in rows:
@@ -162,19 +162,11 @@ def memory(rows: list[dict], warmup_s: float = 600.0) -> dict[str, dict[str, flo
         lives.setdefault(r["proc"], []).append((float(r["t"]), life, int(v["process_resident_memory_bytes"] // 1024)))
     out: dict[str, dict[str, float | None]] = {}
     for proc, samples in sorted(lives.items()):
-        growth, last = rss_growth({proc: samples}, warmup_s)
-        best_life = max({s[1] for s in samples}, key=lambda k: sum(1 for s in samples if s[1] == k))
-        life = [s for s in samples if s[1] == best_life]
-        t0 = life[0][0] + warmup_s
-        measured = [s for s in life if s[0] >= t0]
-        half = [s for s in measured if s[0] >= (measured[0][0] + measured[-1][0]) / 2] if measured else []
-        late, _ = rss_growth({proc: half}, 0.0) if len(half) >= 3 else ({proc: None}, {})
-        mean_mb = sum(s[2] for s in measured) / len(measured) / 1024 if measured else None
-        g = growth[proc]
-        out[proc] = {"first_mb": life[0][2] / 1024, "last_mb": last[proc], "mean_mb": mean_mb,
-                     "mb_per_h": g, "pct_per_h": None if g is None or not mean_mb else 100.0 * g / mean_mb,
-                     "late_mb_per_h": late[proc], "measured_s": measured[-1][0] - measured[0][0] if measured else 0.0,
-                     "restarts": float(len({s[1] for s in samples}) - 1)}
+        prof = growth_profile(samples, warmup_s)
+        g, mean = prof["mb_per_h"], prof["mean_mb"]
+        out[proc] = {**prof, "first_mb": samples[0][2] / 1024, "last_mb": samples[-1][2] / 1024,
+                     "pct_per_h": None if g is None or not mean else 100.0 * g / mean,
+                     "restarts": (prof["lives"] or 1.0) - 1.0}
     return out
 
 

@@ -71,6 +71,9 @@ class SoakResult:
     #: per role, every sample as (seconds since the start, pid, RSS MB): a plateau or a leak is
     #: visible here where one slope is not
     rss_series: dict[str, list[tuple[float, int, float]]] = field(default_factory=dict)
+    #: per role, :func:`growth_profile` (whole and second-half slopes, mean, peak)
+    rss_profile: dict[str, dict[str, float | None]] = field(default_factory=dict)
+    warmup_s: float = 120.0
     up_rc: int | None = None
 
     @property
@@ -214,6 +217,31 @@ def rss_growth(samples: dict[str, list[tuple[float, int, int]]],
     return growth, last
 
 
+def growth_profile(rows: list[tuple[float, int, int]], warmup_s: float) -> dict[str, float | None]:
+    """One role's memory over a run, from ``(t, life, RSS KB)`` samples (``life``: a pid, or
+    any key that changes when the process restarts): of its longest life, without the first
+    ``warmup_s``, the slope (``mb_per_h``), the slope over the second half (``late_mb_per_h``:
+    near 0 for a process that has plateaued), the mean and the peak (MB)."""
+    if not rows:
+        return {"mb_per_h": None, "late_mb_per_h": None, "mean_mb": None, "peak_mb": None,
+                "measured_s": 0.0, "lives": 0.0}
+    growth, _ = rss_growth({"r": rows}, warmup_s)
+    counts: dict[int, int] = {}
+    for _, life, _ in rows:
+        counts[life] = counts.get(life, 0) + 1
+    best = max(counts, key=lambda k: counts[k])
+    life = [r for r in rows if r[1] == best]
+    measured = [r for r in life if r[0] - life[0][0] >= warmup_s]
+    late = None
+    if len(measured) >= 6:
+        mid = (measured[0][0] + measured[-1][0]) / 2
+        late = rss_growth({"r": [r for r in measured if r[0] >= mid]}, 0.0)[0]["r"]
+    return {"mb_per_h": growth["r"], "late_mb_per_h": late,
+            "mean_mb": sum(r[2] for r in measured) / len(measured) / 1024 if measured else None,
+            "peak_mb": max(r[2] for r in measured) / 1024 if measured else None,
+            "measured_s": measured[-1][0] - measured[0][0] if measured else 0.0, "lives": float(len(counts))}
+
+
 def growth_percent_per_h(res: "SoakResult") -> dict[str, float | None]:
     """MB/h as a percentage of the role's last RSS (the issue's target: under 5 % per hour)."""
     return {role: (None if g is None or not res.rss_last_mb.get(role) else 100.0 * g / res.rss_last_mb[role])
@@ -222,18 +250,20 @@ def growth_percent_per_h(res: "SoakResult") -> dict[str, float | None]:
 
 # ---------------------------------------------------------------- the soak
 def soak(duration: float, kill_every: float, config: str, actors: int, runs_dir: Path, run_id: str,
-         seed: int, roles: Sequence[str] | None = None, log=print) -> SoakResult:
+         seed: int, roles: Sequence[str] | None = None, log=print, warmup_s: float = 120.0,
+         sets: Sequence[str] = ()) -> SoakResult:
     rng = random.Random(seed)
     password = secrets.token_hex(12)
     run_dir = runs_dir / run_id
     cmd = [sys.executable, "-m", "sag.cli", "up", "--config", config, "--actors", str(actors),
            "--run-id", run_id, "--max-restarts", "1000", "--set", f"run.runs_dir={runs_dir}",
-           "--set", f"redis.password={password}", "--set", "labeler.claim_idle_ms=5000"]
+           "--set", f"redis.password={password}", "--set", "labeler.claim_idle_ms=5000",
+           *[a for kv in sets for a in ("--set", kv)]]
     runs_dir.mkdir(parents=True, exist_ok=True)
     up_log = open(runs_dir / f"{run_id}-up.log", "w")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     up = subprocess.Popen(cmd, cwd=ROOT, stdout=up_log, stderr=subprocess.STDOUT, env=env)
-    res = SoakResult(duration_s=duration)
+    res = SoakResult(duration_s=duration, warmup_s=warmup_s)
     rss: dict[str, list[tuple[float, int, int]]] = {}
     t_start = time.monotonic()
     try:
@@ -304,7 +334,8 @@ def soak(duration: float, kill_every: float, config: str, actors: int, runs_dir:
     res.pushed, res.acked, res.in_redis = offline_frame_accounting(run_dir, run_id, password)
     res.replay_lost, res.replay_restored = replay_log_figures(run_dir)
     if rss:
-        res.rss_mb_per_h, res.rss_last_mb = rss_growth(rss)
+        res.rss_mb_per_h, res.rss_last_mb = rss_growth(rss, warmup_s)
+        res.rss_profile = {role: growth_profile(rows, warmup_s) for role, rows in rss.items()}
         res.rss_series = {role: [(round(t - t_start, 1), pid, round(kb / 1024, 1)) for t, pid, kb in rows]
                           for role, rows in rss.items()}
     return res
@@ -327,12 +358,17 @@ def table(res: SoakResult) -> str:
             "", f"{'kill':<6} {'role':<10} {'t (s)':>7} {'back after (s)':>15}"]
     rows += [f"{i:<6} {k.role:<10} {k.at_s:>7.0f} {'NOT BACK' if not k.survived else f'{k.back_after_s:.1f}':>15}"
              for i, k in enumerate(res.kills, 1)]
-    rows += ["", f"{'role':<10} {'RSS (MB)':>10} {'growth MB/h (slope after 60 s)':>31} {'% per h':>8}"]
+    rows += ["", f"RSS of each role's longest-lived process, after its first {res.warmup_s:.0f} s",
+             f"{'role':<10} {'last MB':>8} {'peak MB':>8} {'MB/h':>8} {'% per h':>8} {'MB/h, 2nd half':>15}"]
     pct = growth_percent_per_h(res)
+
+    def f(v: float | None, spec: str) -> str:
+        return "n/a" if v is None else format(v, spec)
     for role in sorted(res.rss_last_mb):
-        g, p = res.rss_mb_per_h.get(role), pct.get(role)
-        rows.append(f"{role:<10} {res.rss_last_mb[role]:>10.0f} {'n/a' if g is None else f'{g:+.1f}':>31} "
-                    f"{'n/a' if p is None else f'{p:+.1f}':>8}")
+        prof = res.rss_profile.get(role, {})
+        rows.append(f"{role:<10} {res.rss_last_mb[role]:>8.0f} {f(prof.get('peak_mb'), '.0f'):>8} "
+                    f"{f(res.rss_mb_per_h.get(role), '+.1f'):>8} {f(pct.get(role), '+.1f'):>8} "
+                    f"{f(prof.get('late_mb_per_h'), '+.1f'):>15}")
     rows.append(f"\nsag up exit code {res.up_rc}; {'OK' if res.ok else 'FAILED: a role did not come back'}")
     return "\n".join(rows)
 
@@ -350,11 +386,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--runs-dir", default="", help="where the run goes (default: a temporary folder)")
     p.add_argument("--run-id", default="", help="run id (default soak-<time>)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warmup", type=float, default=120.0,
+                   help="seconds of each process's life left out of its memory growth (start-up)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="passed to sag up (repeatable)")
     args = p.parse_args(argv)
     runs_dir = Path(args.runs_dir) if args.runs_dir else Path(tempfile.mkdtemp(prefix="sag-soak-"))
     run_id = args.run_id or f"soak-{int(time.time())}"
     res = soak(args.duration, args.kill_every, args.config, args.actors, runs_dir, run_id, args.seed,
-               roles=[r for r in args.roles.split(",") if r] or None, log=lambda s: print(s, flush=True))
+               roles=[r for r in args.roles.split(",") if r] or None, log=lambda s: print(s, flush=True),
+               warmup_s=args.warmup, sets=args.sets)
     print(table(res), flush=True)
     print(f"run folder: {runs_dir / run_id}")
     if args.json:

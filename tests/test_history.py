@@ -88,3 +88,17 @@ def test_every_role_serves_its_resident_memory():
     text = generate_latest(Metrics("router").registry).decode()
     rss = [ln for ln in text.splitlines() if ln.startswith("process_resident_memory_bytes ")]
     assert rss and float(rss[0].split()[1]) > 10 * 2**20
+
+
+def test_soak_profile_separates_a_plateau_from_growth_and_the_table_prints_it():
+    from sag.soak import Kill, SoakResult, growth_profile, table
+
+    plateau = [(float(t), 1, int((400 + min(t, 600) / 6) * 1024)) for t in range(0, 1800, 10)]
+    prof = growth_profile(plateau, warmup_s=60.0)
+    assert prof["late_mb_per_h"] is not None and abs(prof["late_mb_per_h"]) < 1.0 < prof["mb_per_h"]
+    assert abs(prof["peak_mb"] - 500.0) < 0.1 and prof["lives"] == 1.0
+    res = SoakResult(duration_s=1800, kills=[Kill("replay", 5, 120.0, 3.0)],
+                     rss_mb_per_h={"replay": prof["mb_per_h"]}, rss_last_mb={"replay": 500.0},
+                     rss_profile={"replay": prof}, warmup_s=60.0)
+    text = table(res)
+    assert "after its first 60 s" in text and "replay" in text and "0.0\n" in text
