@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from sag.config import Config
+from sag.config import Config, dump_yaml
 from sag.metrics import Metrics, scrape, total
 from sag.ports import free_port, wait_port
 from sag.topology import TOPOLOGY
@@ -98,6 +98,9 @@ class Cluster:
         self.base_env = self._base_env(config_path, sets)
         self.counts = {"router": 1, "replay": 1, "learner": 1, "actor": actors, "labeler": labelers}
         self._lock = threading.Lock()
+        # the effective configuration of the run (secrets redacted), for whoever repeats it
+        (self.run_dir / "config.yaml").write_text(
+            f"# sag up {' '.join(sys.argv[1:])}\n" + dump_yaml(cfg, redact=True))
         self.scale_file = self.run_dir / "control" / "actors"
         self.scale_file.write_text(str(actors))
         self.metrics = Metrics("launcher")

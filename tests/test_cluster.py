@@ -139,3 +139,11 @@ def test_sag_up_moves_every_data_path(tmp_path):
     hist = load(run_dir / "history.jsonl")  # written by the launcher every 30 s
     assert {"learner", "replay", "actor"} <= {r["role"] for r in hist}
     assert series(hist, "learner", "sag_learner_steps_total")[1][-1] > 0
+    for role in ("router", "replay", "learner", "actor"):  # every role's memory is in the history
+        assert max(r["values"].get("process_resident_memory_bytes", 0) for r in hist if r["role"] == role) > 2**24
+    effective = (run_dir / "config.yaml").read_text()  # the run's effective config, secrets redacted
+    assert effective.startswith("# sag up ") and "learner:" in effective
+    from sag.config import load_config
+
+    assert load_config(run_dir / "config.yaml", environ={}).learner.stage == load_config(
+        str(ROOT / "tests" / "data" / "cluster.yaml"), environ={}).learner.stage
