@@ -178,24 +178,24 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[s
     try:
         collect("ready", 0)
         time.sleep(1.0)  # their first "latest" fetch fails (nothing published) and they go idle
-        deliver, publish = [], []
-        for _ in range(rounds + 1):
+        deliver, publish, fanout = [], [], []
+        blob = bytearray(os.urandom(nbytes))
+        put = lbus.publisher(lbus.key("control", role="rawfanout"))
+        # alternate a weight version and a raw put of the same bytes, so both see the same
+        # state of the processes (warm-up, page cache, other load)
+        for seq in range(rounds + 1):
             t0 = _now()
             ann = server.publish(arrays, stage=1, learner_step=0)
             publish.append(_now() - t0)
             deliver.append(max(collect("weights", ann.version)) - t0)
             time.sleep(0.3)
-        deliver = deliver[1:]  # the first round warms the sessions
-        blob = bytearray(os.urandom(nbytes))
-        put = lbus.publisher(lbus.key("control", role="rawfanout"))
-        fanout = []
-        for seq in range(rounds + 1):
             blob[:4] = seq.to_bytes(4, "little")
+            raw_bytes = bytes(blob)
             t0 = _now()
-            put(bytes(blob))
+            put(raw_bytes)
             fanout.append(max(collect("raw", seq)) - t0)
             time.sleep(0.3)
-        fanout = fanout[1:]
+        deliver, fanout = deliver[1:], fanout[1:]  # the first round warms the sessions
     finally:
         stop.set()
         for pr in procs:
@@ -249,7 +249,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if "feed" in parts:
             feed = bench_feed(bcfg, steps=1 if q else 4, n_items=8 if q else 24)
         if "weights" in parts:
-            weights = [bench_weights(bcfg, t, rounds=1 if q else 5)
+            weights = [bench_weights(bcfg, t, rounds=1 if q else 9)
                        for t in (["small"] if q else ["small", "resnet18"])]
     torch.set_num_threads(1)
     nets = []
