@@ -33,8 +33,8 @@ KEYS = {
     "priorities": "replay/priorities/{table}",  # learner publishes PriorityUpdate
     "replay_info": "replay/info",               # replay answers with a Heartbeat of its counters
     "flow": "replay/flow",                      # replay publishes FlowControl (tables refusing inserts)
-    "weights_announce": "weights/announce",     # learner publishes WeightsAnnouncement
-    "weights": "weights/data",                  # learner answers ?version=V&chunk=I with WeightsChunk
+    "weights_announce": "weights/announce",     # learner publishes WeightsAnnouncement, then its chunk frames
+    "weights": "weights/data",                  # learner answers ?version=V&chunk=I with a chunk frame
     "heartbeat": "heartbeat/{role}/{instance}",  # every role publishes Heartbeat
     "alive": "alive/{role}/{instance}",         # liveliness tokens
     "control": "control/{role}",                # launcher -> role commands (JSON)

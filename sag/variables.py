@@ -2,15 +2,18 @@
 
 The learner announces each new version with a :class:`~sag.wire.WeightsAnnouncement`.
 Weights of at most :data:`INLINE_BYTES` (the CPU profile's small net) ride in the
-announcement itself: one publish delivers them to every actor.  Larger ones are
-served in chunks from a queryable (``weights/data?version=V;chunk=I``), which an
-actor queries all at once (in parallel) as soon as the announcement arrives; each reply
-is the chunk's raw bytes, cut and checksummed (one CRC-32 per chunk, listed in the
-announcement) once per version, so serving a chunk copies nothing in Python and an actor
-checks each chunk against the announcement it trusts.  ``version=latest`` serves a
-late-joining actor.  An actor's client fetches in a
-background thread (Acme's VariableClient) and the actor switches between steps;
-versions only go up.  One slow actor cannot delay the others.
+announcement itself: one publish delivers them to every actor.  Larger ones are cut
+once per version into chunks of :data:`CHUNK_BYTES`, each framed as :func:`chunk_frame`
+(magic, version, index, then the raw bytes) and checked by the CRC-32 that the
+announcement lists for it.  Right after the announcement the learner *pushes* the
+chunks on the same key (one put each, which the router fans out to every actor, with
+DROP congestion control so a slow actor loses chunks rather than holding the learner or
+the other actors back); the same frames are served by a queryable
+(``weights/data?version=V;chunk=I``).  An actor assembles the pushed chunks of the
+version it was announced, and queries, all at once and in parallel, whichever did not
+arrive within :func:`push_wait_s`; ``version=latest`` serves a late-joining actor.  An
+actor's client installs in the background (Acme's VariableClient) and the actor
+switches between steps; versions only go up.
 """
 from __future__ import annotations
 
@@ -31,6 +34,22 @@ log = logging.getLogger(__name__)
 CHUNK_BYTES = 4 * 1024 * 1024
 #: weights up to this size are sent inside the announcement
 INLINE_BYTES = 1024 * 1024
+#: the first bytes of a chunk frame (a wire message begins with b"SG" and a codec letter)
+CHUNK_MAGIC = b"SGWC"
+_HEAD = 16  # magic, version (8 bytes), index (4 bytes), little-endian
+
+
+def chunk_frame(version: int, index: int, data: bytes | memoryview) -> bytes:
+    """One chunk as it is pushed and served: 16 bytes of header, then the raw bytes."""
+    out = bytearray(_HEAD + len(data))
+    out[:_HEAD] = CHUNK_MAGIC + version.to_bytes(8, "little") + index.to_bytes(4, "little")
+    out[_HEAD:] = data
+    return bytes(out)
+
+
+def push_wait_s(nbytes: int) -> float:
+    """How long an actor waits for pushed chunks before querying the missing ones."""
+    return 0.25 + nbytes / 200e6
 
 
 @dataclass
@@ -54,6 +73,8 @@ class WeightsServer:
         self.inline_bytes = INLINE_BYTES
         self._on_bad = on_bad
         self._announce = bus.publisher(bus.key("weights_announce"))
+        self._push = bus.publisher(bus.key("weights_announce"), reliable=False)  # DROP, never blocks
+        self.push_chunks = True
         bus.serve(bus.key("weights"), self._handle, workers=2)
 
     @property
@@ -64,23 +85,31 @@ class WeightsServer:
     def publish(self, arrays: dict[str, np.ndarray], stage: int, learner_step: int) -> WeightsAnnouncement:
         """Make ``arrays`` the next version and announce it; returns the announcement."""
         blob = encode_arrays(arrays, level=0)  # float weights barely compress
-        size = CHUNK_BYTES
-        chunks = [blob[i:i + size] for i in range(0, len(blob), size)] or [b""]
+        size, view = CHUNK_BYTES, memoryview(blob)
+        pieces = [view[i:i + size] for i in range(0, len(blob), size)] or [view[:0]]
         with self._lock:
             version = max(self._versions, default=self._base) + 1
             ann = WeightsAnnouncement(version=version, stage=stage, learner_step=learner_step, nbytes=len(blob),
-                                      num_chunks=len(chunks), chunk_bytes=size,
-                                      crc32=[zlib.crc32(c) for c in chunks])
-            self._versions[version] = Published(ann, chunks)
+                                      num_chunks=len(pieces), chunk_bytes=size,
+                                      crc32=[zlib.crc32(c) for c in pieces])
+            inline = len(blob) <= self.inline_bytes
+            # kept for queries (a late joiner asks for "latest", then its chunks: inline ones too)
+            frames = [chunk_frame(version, i, c) for i, c in enumerate(pieces)]
+            self._versions[version] = Published(ann, frames)
             for old in sorted(self._versions)[:-self._keep]:
                 del self._versions[old]
-        inline = len(blob) <= self.inline_bytes
-        self._announce(encode(dataclasses.replace(ann, data=blob) if inline else ann))
+        if inline:
+            self._announce(encode(dataclasses.replace(ann, data=blob)))
+            return ann
+        self._announce(encode(ann))
+        if self.push_chunks:
+            for frame in frames:
+                self._push(frame)
         return ann
 
     def _handle(self, msg: Message) -> bytes:
         """``?version=latest`` answers the latest announcement; ``?version=V;chunk=I`` one
-        chunk's raw bytes."""
+        chunk's frame."""
         want = msg.params.get("version", "latest")
         with self._lock:
             if want == "latest":
@@ -103,6 +132,15 @@ class WeightsServer:
         return pub.chunks[chunk]
 
 
+class _Assembly:
+    """The pushed chunks of one announced version, as they arrive."""
+
+    def __init__(self, ann: WeightsAnnouncement) -> None:
+        self.ann = ann
+        self.parts: dict[int, memoryview] = {}
+        self.done = threading.Event()
+
+
 class WeightsClient:
     """Fetch new versions in the background; ``poll()`` between steps returns one if ready."""
 
@@ -112,16 +150,26 @@ class WeightsClient:
         self.version = 0          # the version the actor acts with
         self.stage = 0            # the stage the learner announced
         self.latest_announced = 0
+        self.queried_chunks = 0   # chunks that had to be queried (not pushed, or lost)
         self._pending: WeightsAnnouncement | None = None  # the newest announcement not yet fetched
+        self._assembly: _Assembly | None = None
         self._ready: tuple[int, int, dict[str, np.ndarray]] | None = None
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._on_bad, self._on_fetch = on_bad, on_fetch
-        bus.subscribe(bus.key("weights_announce"), self._on_announce, queue_size=16)
+        # announcements and the chunks pushed after them share one key, so one subscriber
+        # thread sees a version's announcement before its chunks
+        bus.subscribe(bus.key("weights_announce"), self._on_message, queue_size=64)
         self._thread = threading.Thread(target=self._run, name="weights-client", daemon=True)
         self._thread.start()
         self._wake.set()  # fetch "latest" at once: a late joiner gets the current weights
+
+    def _on_message(self, msg: Message) -> None:
+        if bytes(msg.payload[:len(CHUNK_MAGIC)]) == CHUNK_MAGIC:
+            self._on_chunk(msg.payload)
+        else:
+            self._on_announce(msg)
 
     def _on_announce(self, msg: Message) -> None:
         try:
@@ -143,10 +191,40 @@ class WeightsClient:
                     return
                 self.latest_announced, self.stage = ann.version, ann.stage
                 return
+            try:
+                _check_layout(ann)
+            except WireError as exc:
+                self._on_bad(exc.reason)
+                log.warning("bad weights announcement: %s", exc)
+                return
             self.latest_announced, self.stage = ann.version, ann.stage
             with self._lock:
                 self._pending = ann
+                self._assembly = _Assembly(ann)
             self._wake.set()
+
+    def _on_chunk(self, payload: bytes) -> None:
+        """A pushed chunk: kept if it belongs to the version being assembled and passes its
+        checks (else counted and left to the query path)."""
+        parsed = _parse_frame(payload)
+        with self._lock:
+            asm = self._assembly
+        if parsed is None:
+            self._on_bad("bad_frame")
+            return
+        version, index, data = parsed
+        if asm is None or version != asm.ann.version:
+            return  # a version this client has skipped or not been announced: not an error
+        try:
+            _check_chunk(asm.ann, index, data)
+        except ValueError as exc:
+            self._on_bad("bad_checksum")
+            log.warning("bad pushed weights chunk: %s", exc)
+            return
+        with self._lock:
+            asm.parts[index] = data
+            if len(asm.parts) == asm.ann.num_chunks:
+                asm.done.set()
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -172,30 +250,48 @@ class WeightsClient:
 
     def _fetch(self, ann: WeightsAnnouncement | None) -> None:
         t0 = time.monotonic()
+        parts: dict[int, memoryview] = {}
         if ann is None:
             ann = decode(self.bus.request(self.bus.key("weights"), params={"version": "latest"}),
                          WeightsAnnouncement)
             self.stage = ann.stage
+        else:
+            with self._lock:
+                asm = self._assembly if self._assembly and self._assembly.ann.version == ann.version else None
+            if asm is not None:  # the chunks pushed after the announcement
+                asm.done.wait(push_wait_s(ann.nbytes))
+                with self._lock:
+                    parts = dict(asm.parts)
+                    if self._assembly is asm:
+                        self._assembly = None
         if ann.version <= self._have():
             return
         _check_layout(ann)
-        parts = self.bus.request_many(self.bus.key("weights"), [
-            {"version": str(ann.version), "chunk": str(i)} for i in range(ann.num_chunks)])
-        self._install(ann, parts, t0)
+        missing = [i for i in range(ann.num_chunks) if i not in parts]
+        if missing:
+            self.queried_chunks += len(missing)
+            replies = self.bus.request_many(self.bus.key("weights"), [
+                {"version": str(ann.version), "chunk": str(i)} for i in missing])
+            for i, raw in zip(missing, replies):
+                parsed = _parse_frame(raw)
+                if parsed is None or parsed[0] != ann.version or parsed[1] != i:
+                    self._on_bad("bad_frame")
+                    raise ValueError(f"weights version {ann.version}: the reply for chunk {i} is not its frame")
+                parts[i] = parsed[2]
+        self._install(ann, [parts[i] for i in range(ann.num_chunks)], t0)
 
-    def _install(self, ann: WeightsAnnouncement, parts: list[bytes], t0: float) -> None:
+    def _install(self, ann: WeightsAnnouncement, parts: list, t0: float) -> None:
         """Check one version's chunks against the announcement, decode them and make the
         arrays ready for :meth:`poll`."""
         if ann.version <= self._have():
             return
         _check_layout(ann)
-        last = ann.nbytes - ann.chunk_bytes * (ann.num_chunks - 1)
         for i, part in enumerate(parts):
-            if len(part) != (ann.chunk_bytes if i < ann.num_chunks - 1 else last) \
-                    or zlib.crc32(part) != ann.crc32[i]:
+            try:
+                _check_chunk(ann, i, part)
+            except ValueError:
                 self._on_bad("bad_checksum")
-                raise ValueError(f"weights version {ann.version}: chunk {i} of {ann.num_chunks} "
-                                 f"fails its length or CRC-32 check")
+                raise
         arrays = decode_arrays(parts[0] if len(parts) == 1 else b"".join(parts))
         with self._lock:
             self._ready = (ann.version, ann.stage, arrays)
@@ -213,6 +309,23 @@ class WeightsClient:
     def close(self) -> None:
         self._stop.set()
         self._wake.set()
+
+
+def _parse_frame(payload: bytes) -> tuple[int, int, memoryview] | None:
+    """``(version, index, data)`` of a chunk frame (a view, not a copy), None if it is not one."""
+    if len(payload) < _HEAD or bytes(payload[:len(CHUNK_MAGIC)]) != CHUNK_MAGIC:
+        return None
+    view = memoryview(payload)
+    return (int.from_bytes(view[4:12], "little"), int.from_bytes(view[12:16], "little"), view[_HEAD:])
+
+
+def _check_chunk(ann: WeightsAnnouncement, index: int, data: bytes | memoryview) -> None:
+    """Chunk ``index`` of ``ann``: in range, of the right length, with the announced CRC-32."""
+    last = ann.nbytes - ann.chunk_bytes * (ann.num_chunks - 1)
+    if not 0 <= index < ann.num_chunks or len(data) != (ann.chunk_bytes if index < ann.num_chunks - 1 else last) \
+            or zlib.crc32(data) != ann.crc32[index]:
+        raise ValueError(f"weights version {ann.version}: chunk {index} of {ann.num_chunks} "
+                         f"fails its range, length or CRC-32 check")
 
 
 def _check_layout(ann: WeightsAnnouncement) -> None:

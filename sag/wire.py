@@ -140,8 +140,8 @@ class WeightsAnnouncement:
     The version's bytes (``sag.wire.encode_arrays``) are ``num_chunks`` pieces of
     ``chunk_bytes`` (the last one shorter), checked against ``crc32``, one CRC-32 per
     piece.  Weights up to ``sag.variables.INLINE_BYTES`` ride in ``data`` (one publish
-    delivers them to every actor); larger ones are fetched with queries, all pieces in
-    parallel, and each reply is one piece's raw bytes.
+    delivers them to every actor); larger ones are pushed right after the announcement
+    and served to queries as chunk frames (``sag.variables.chunk_frame``).
     """
 
     version: int

@@ -1,6 +1,8 @@
 """Weight broadcast over a real Zenoh router: inline, chunked in parallel, late joiners, bad data."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from conftest import wait_for
@@ -48,21 +50,55 @@ def test_small_weights_ride_in_the_announcement(make_bus, monkeypatch):
             c.close()
 
 
-def test_large_weights_are_fetched_in_parallel_chunks(make_bus, monkeypatch):
+def _large_setup(make_bus, monkeypatch):
     from sag import variables
 
     monkeypatch.setattr(variables, "CHUNK_BYTES", 4096)
     srv = variables.WeightsServer(make_bus("learner"))
     srv.inline_bytes = 0
-    cli = variables.WeightsClient(make_bus("actor", "0"))
+    m = Metrics("actor")
+    cli = variables.WeightsClient(make_bus("actor", "0"), on_bad=m.bad_message)
+    # the client's first "latest" query finds nothing; wait until its subscription is live
+    time.sleep(0.5)
+    rng = np.random.default_rng(0)
+    w = {"a": rng.random(5000).astype(np.float32), "b": rng.integers(0, 9, 300).astype(np.int64)}
+    return variables, srv, cli, m, w
+
+
+def test_large_weights_are_pushed_in_chunks_and_need_no_query(make_bus, monkeypatch):
+    _, srv, cli, m, w = _large_setup(make_bus, monkeypatch)
     try:
-        rng = np.random.default_rng(0)
-        w = {"a": rng.random(5000).astype(np.float32), "b": rng.integers(0, 9, 300).astype(np.int64)}
         ann = srv.publish(w, stage=2, learner_step=9)
         assert ann.num_chunks >= 4
         v, arrays = _poll_until(cli, 1)
         assert np.array_equal(arrays["a"], w["a"]) and np.array_equal(arrays["b"], w["b"])
-        assert cli.stage == 2
+        assert cli.stage == 2 and cli.queried_chunks == 0 and _bad(m) == 0
+    finally:
+        cli.close()
+
+
+def test_a_lost_or_corrupt_pushed_chunk_is_queried_alone(make_bus, monkeypatch):
+    """A pushed chunk that never arrives, and one that fails its CRC (counted), are fetched
+    from the queryable; the others come from the push."""
+    variables, srv, cli, m, w = _large_setup(make_bus, monkeypatch)
+    push = srv._push
+    sent = []
+
+    def lossy(frame: bytes) -> None:
+        i = len(sent)
+        sent.append(i)
+        if i == 1:
+            return  # lost
+        if i == 2:
+            frame = frame[:-1] + bytes([frame[-1] ^ 0xFF])  # corrupted on the way
+        push(frame)
+    srv._push = lossy
+    try:
+        ann = srv.publish(w, stage=1, learner_step=1)
+        v, arrays = _poll_until(cli, 1)
+        assert np.array_equal(arrays["a"], w["a"])
+        assert cli.queried_chunks == 2 and len(sent) == ann.num_chunks
+        assert _bad(m) == 1  # the corrupt one
     finally:
         cli.close()
 
@@ -119,7 +155,8 @@ def test_a_corrupt_chunk_from_the_queryable_is_refused_and_counted(make_bus, mon
     w = {"a": np.arange(3000, dtype=np.float32)}
     ann = srv.publish(w, stage=1, learner_step=1)
     pub = srv._versions[ann.version]
-    pub.chunks[1] = bytes([pub.chunks[1][0] ^ 0xFF]) + pub.chunks[1][1:]  # flipped in the server after the CRC was taken
+    frame = pub.chunks[1]
+    pub.chunks[1] = frame[:20] + bytes([frame[20] ^ 0xFF]) + frame[21:]  # flipped in the server after the CRC
     cli = variables.WeightsClient(make_bus("actor", "0"), on_bad=m.bad_message)
     try:
         assert wait_for(lambda: _bad(m) >= 1, 10)
