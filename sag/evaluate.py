@@ -4,7 +4,7 @@
     sag eval singulation --policy sag --checkpoint runs/<id>/checkpoints/ckpt-....pt --q-filter mask_all
     sag eval grasp --policy heuristic --objects 6 --attempts 100 --segmenter components
     sag eval segmentation --checkpoint SaG=runs/<id>/labels/maskrcnn.pt --baseline components
-    sag eval plot --results a.json b.json --out fig.png
+    sag eval plot --results SaG=a.json "VPG push-only=b.json" --out fig.png --table fig.md
 
 Each writes a JSON result (seeds included), a Markdown table with 95 % Wilson intervals
 and, for singulation, PNG plots (success vs pushes per threshold; mean over thresholds).
@@ -74,7 +74,8 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--json", metavar="FILE")
     m.add_argument("--out", metavar="DIR")
     pl = sub.add_parser("plot", help="Fig. bs: mean success vs pushes, one line per result")
-    pl.add_argument("--results", nargs="+", required=True, metavar="JSON")
+    pl.add_argument("--results", nargs="+", required=True, metavar="[NAME=]JSON",
+                    help="singulation results; NAME= labels one in the plot and the table")
     pl.add_argument("--out", required=True, metavar="PNG")
     pl.add_argument("--table", metavar="MD", help="also write the combined Markdown table")
     return p
@@ -131,8 +132,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _finish(result, args, "segmentation")
     from sag.evaluation.output import load_json, plot_policies, singulation_table
 
-    results = [load_json(p) for p in args.results]
-    bad = [p for p, r in zip(args.results, results) if r.get("kind") != "singulation"]
+    paths, results = [], []
+    for item in args.results:
+        name, sep, path = item.partition("=")
+        if not sep or Path(item).is_file():  # a plain path (that may hold "=")
+            name, path = "", item
+        paths.append(path)
+        results.append(dict(load_json(path), **({"policy": name} if name else {})))
+    bad = [p for p, r in zip(paths, results) if r.get("kind") != "singulation"]
     if bad:
         print(f"sag eval plot: not singulation results: {bad}", file=sys.stderr)
         return 2

@@ -100,6 +100,9 @@ def test_plot_combines_results(singulation_runs, tmp_path):
     assert png.stat().st_size > 1000
     text = md.read_text()
     assert "| random | 3 |" in text and "| heuristic | 3 |" in text
+    # NAME=JSON labels a result (e.g. the same policy name from two checkpoints)
+    assert main(["plot", "--results", f"random push={res[0]}", res[1], "--out", str(png), "--table", str(md)]) == 0
+    assert "| random push | 3 |" in md.read_text()
 
 
 def test_report_collects_eval_results(singulation_runs, tmp_path):
