@@ -173,11 +173,15 @@ def memory(rows: list[dict], warmup_s: float = 600.0) -> dict[str, dict[str, flo
 def memory_table(mem: dict[str, dict[str, float | None]]) -> str:
     def f(v: float | None, spec: str) -> str:
         return "-" if v is None else format(v, spec)
-    lines = ["| process | first MB | last MB | MB/h | % per h | MB/h, 2nd half | minutes measured | restarts |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    from sag.soak import peak_pct
+
+    lines = ["| process | first MB | last MB | peak MB | MB/h | % per h | MB/h, 2nd half | peak MB/h | peak % per h "
+             "| minutes measured | restarts |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for proc, m in mem.items():
-        lines.append(f"| {proc} | {f(m['first_mb'], '.0f')} | {f(m['last_mb'], '.0f')} | {f(m['mb_per_h'], '+.1f')} | "
-                     f"{f(m['pct_per_h'], '+.1f')} | {f(m['late_mb_per_h'], '+.1f')} | "
+        lines.append(f"| {proc} | {f(m['first_mb'], '.0f')} | {f(m['last_mb'], '.0f')} | {f(m['peak_mb'], '.0f')} | "
+                     f"{f(m['mb_per_h'], '+.1f')} | {f(m['pct_per_h'], '+.1f')} | {f(m['late_mb_per_h'], '+.1f')} | "
+                     f"{f(m['peak_mb_per_h'], '+.1f')} | {f(peak_pct(m), '+.1f')} | "
                      f"{f((m['measured_s'] or 0) / 60, '.0f')} | {f(m['restarts'], '.0f')} |")
     return "\n".join(lines)
 

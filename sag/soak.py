@@ -221,9 +221,10 @@ def growth_profile(rows: list[tuple[float, int, int]], warmup_s: float) -> dict[
     """One role's memory over a run, from ``(t, life, RSS KB)`` samples (``life``: a pid, or
     any key that changes when the process restarts): of its longest life, without the first
     ``warmup_s``, the slope (``mb_per_h``), the slope over the second half (``late_mb_per_h``:
-    near 0 for a process that has plateaued), the mean and the peak (MB)."""
+    near 0 for a process that has plateaued), the rise of the second half's peak over the
+    first half's per hour (``peak_mb_per_h``: robust to a sawtooth), the mean and the peak (MB)."""
     if not rows:
-        return {"mb_per_h": None, "late_mb_per_h": None, "mean_mb": None, "peak_mb": None,
+        return {"mb_per_h": None, "late_mb_per_h": None, "peak_mb_per_h": None, "mean_mb": None, "peak_mb": None,
                 "measured_s": 0.0, "lives": 0.0}
     growth, _ = rss_growth({"r": rows}, warmup_s)
     counts: dict[int, int] = {}
@@ -232,14 +233,25 @@ def growth_profile(rows: list[tuple[float, int, int]], warmup_s: float) -> dict[
     best = max(counts, key=lambda k: counts[k])
     life = [r for r in rows if r[1] == best]
     measured = [r for r in life if r[0] - life[0][0] >= warmup_s]
-    late = None
+    late = peak_growth = None
     if len(measured) >= 6:
         mid = (measured[0][0] + measured[-1][0]) / 2
         late = rss_growth({"r": [r for r in measured if r[0] >= mid]}, 0.0)[0]["r"]
-    return {"mb_per_h": growth["r"], "late_mb_per_h": late,
+        # a sawtooth (an allocator keeping freed blocks for a while) makes slopes noisy; its
+        # peaks are not: how much higher the second half's peak is, per hour of half
+        first, second = [r[2] for r in measured if r[0] < mid], [r[2] for r in measured if r[0] >= mid]
+        if first and second:
+            peak_growth = (max(second) - max(first)) / 1024 / ((measured[-1][0] - measured[0][0]) / 2 / 3600)
+    return {"mb_per_h": growth["r"], "late_mb_per_h": late, "peak_mb_per_h": peak_growth,
             "mean_mb": sum(r[2] for r in measured) / len(measured) / 1024 if measured else None,
             "peak_mb": max(r[2] for r in measured) / 1024 if measured else None,
             "measured_s": measured[-1][0] - measured[0][0] if measured else 0.0, "lives": float(len(counts))}
+
+
+def peak_pct(prof: dict[str, float | None]) -> float | None:
+    """``peak_mb_per_h`` as a percentage of the peak (the memory target: under 5 % per hour)."""
+    g, peak = prof.get("peak_mb_per_h"), prof.get("peak_mb")
+    return None if g is None or not peak else 100.0 * g / peak
 
 
 def growth_percent_per_h(res: "SoakResult") -> dict[str, float | None]:
@@ -359,7 +371,8 @@ def table(res: SoakResult) -> str:
     rows += [f"{i:<6} {k.role:<10} {k.at_s:>7.0f} {'NOT BACK' if not k.survived else f'{k.back_after_s:.1f}':>15}"
              for i, k in enumerate(res.kills, 1)]
     rows += ["", f"RSS of each role's longest-lived process, after its first {res.warmup_s:.0f} s",
-             f"{'role':<10} {'last MB':>8} {'peak MB':>8} {'MB/h':>8} {'% per h':>8} {'MB/h, 2nd half':>15}"]
+             f"{'role':<10} {'last MB':>8} {'peak MB':>8} {'MB/h':>8} {'% per h':>8} {'MB/h, 2nd half':>15} "
+             f"{'peak MB/h':>10} {'peak %/h':>9}"]
     pct = growth_percent_per_h(res)
 
     def f(v: float | None, spec: str) -> str:
@@ -368,7 +381,8 @@ def table(res: SoakResult) -> str:
         prof = res.rss_profile.get(role, {})
         rows.append(f"{role:<10} {res.rss_last_mb[role]:>8.0f} {f(prof.get('peak_mb'), '.0f'):>8} "
                     f"{f(res.rss_mb_per_h.get(role), '+.1f'):>8} {f(pct.get(role), '+.1f'):>8} "
-                    f"{f(prof.get('late_mb_per_h'), '+.1f'):>15}")
+                    f"{f(prof.get('late_mb_per_h'), '+.1f'):>15} {f(prof.get('peak_mb_per_h'), '+.1f'):>10} "
+                    f"{f(peak_pct(prof), '+.1f'):>9}")
     rows.append(f"\nsag up exit code {res.up_rc}; {'OK' if res.ok else 'FAILED: a role did not come back'}")
     return "\n".join(rows)
 

@@ -75,6 +75,7 @@ def test_memory_growth_per_process_takes_the_longest_life_and_shows_a_plateau():
     mem = memory(rows, warmup_s=0.0)
     assert abs(mem["replay"]["mb_per_h"] - 100.0) < 1.0
     assert abs(mem["replay"]["late_mb_per_h"] - 100.0) < 1.0
+    assert abs(mem["replay"]["peak_mb_per_h"] - 100.0) < 3.0
     assert mem["learner"]["restarts"] == 1.0  # two lives; the longer (from t = 600 s) is measured
     assert abs(mem["learner"]["late_mb_per_h"]) < 1.0 < mem["learner"]["mb_per_h"]
     assert "| replay |" in memory_table(mem)
@@ -97,6 +98,7 @@ def test_soak_profile_separates_a_plateau_from_growth_and_the_table_prints_it():
     prof = growth_profile(plateau, warmup_s=60.0)
     assert prof["late_mb_per_h"] is not None and abs(prof["late_mb_per_h"]) < 1.0 < prof["mb_per_h"]
     assert abs(prof["peak_mb"] - 500.0) < 0.1 and prof["lives"] == 1.0
+    assert abs(prof["peak_mb_per_h"]) < 1e-6  # the second half's peak is the first half's
     res = SoakResult(duration_s=1800, kills=[Kill("replay", 5, 120.0, 3.0)],
                      rss_mb_per_h={"replay": prof["mb_per_h"]}, rss_last_mb={"replay": 500.0},
                      rss_profile={"replay": prof}, warmup_s=60.0)
