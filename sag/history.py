@@ -234,6 +234,10 @@ def plot(run_dir: Path, out: Path | None = None) -> Path:
     if procs:
         ax[0, 2].legend(fontsize=7)
         ax[1, 2].legend(fontsize=7)
+    else:  # a history written before the roles exported process_* metrics
+        for a in (ax[0, 2], ax[1, 2]):
+            a.text(0.5, 0.5, "no process_* metrics\nin this history", ha="center", va="center",
+                   transform=a.transAxes, color="grey")
     fig.suptitle(f"run {run_dir.name}")
     fig.tight_layout()
     fig.savefig(out, dpi=90)
