@@ -160,7 +160,7 @@ class WeightsClient:
         self._on_bad, self._on_fetch = on_bad, on_fetch
         # announcements and the chunks pushed after them share one key, so one subscriber
         # thread sees a version's announcement before its chunks
-        bus.subscribe(bus.key("weights_announce"), self._on_message, queue_size=64)
+        bus.subscribe(bus.key("weights_announce"), self._on_message, queue_size=32)
         self._thread = threading.Thread(target=self._run, name="weights-client", daemon=True)
         self._thread.start()
         self._wake.set()  # fetch "latest" at once: a late joiner gets the current weights
