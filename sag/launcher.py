@@ -18,6 +18,7 @@ import secrets
 import shutil
 import signal
 import subprocess
+import shlex
 import sys
 import threading
 import time
@@ -99,8 +100,9 @@ class Cluster:
         self.counts = {"router": 1, "replay": 1, "learner": 1, "actor": actors, "labeler": labelers}
         self._lock = threading.Lock()
         # the effective configuration of the run (secrets redacted), for whoever repeats it
-        (self.run_dir / "config.yaml").write_text(
-            f"# sag up {' '.join(sys.argv[1:])}\n" + dump_yaml(cfg, redact=True))
+        argv = sys.argv[1:]
+        argv = argv[1:] if argv[:1] == ["up"] else argv  # run as `python -m sag.cli up ...`
+        (self.run_dir / "config.yaml").write_text(f"# sag up {shlex.join(argv)}\n" + dump_yaml(cfg, redact=True))
         self.scale_file = self.run_dir / "control" / "actors"
         self.scale_file.write_text(str(actors))
         self.metrics = Metrics("launcher")
