@@ -16,9 +16,9 @@ import logging
 import os
 import secrets
 import shutil
+import shlex
 import signal
 import subprocess
-import shlex
 import sys
 import threading
 import time
