@@ -15,8 +15,8 @@ import json
 import logging
 import os
 import secrets
-import shutil
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
