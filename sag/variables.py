@@ -34,6 +34,9 @@ log = logging.getLogger(__name__)
 CHUNK_BYTES = 4 * 1024 * 1024
 #: weights up to this size are sent inside the announcement
 INLINE_BYTES = 1024 * 1024
+#: the largest weight version and chunk a client accepts (DenseNet-121's Q-network is ~30 MB)
+MAX_WEIGHTS_BYTES = 2 << 30
+MAX_CHUNK_BYTES = 256 << 20
 #: the first bytes of a chunk frame (a wire message begins with b"SG" and a codec letter)
 CHUNK_MAGIC = b"SGWC"
 _HEAD = 16  # magic, version (8 bytes), index (4 bytes), little-endian
@@ -41,15 +44,12 @@ _HEAD = 16  # magic, version (8 bytes), index (4 bytes), little-endian
 
 def chunk_frame(version: int, index: int, data: bytes | memoryview) -> bytes:
     """One chunk as it is pushed and served: 16 bytes of header, then the raw bytes."""
-    out = bytearray(_HEAD + len(data))
-    out[:_HEAD] = CHUNK_MAGIC + version.to_bytes(8, "little") + index.to_bytes(4, "little")
-    out[_HEAD:] = data
-    return bytes(out)
+    return b"".join((CHUNK_MAGIC, version.to_bytes(8, "little"), index.to_bytes(4, "little"), data))
 
 
 def push_wait_s(nbytes: int) -> float:
     """How long an actor waits for pushed chunks before querying the missing ones."""
-    return 0.25 + nbytes / 200e6
+    return min(5.0, 0.25 + nbytes / 200e6)
 
 
 @dataclass
@@ -69,6 +69,7 @@ class WeightsServer:
         self._base = int(base_version)  # a restarted learner continues its numbering (actors only go up)
         self._lock = threading.Lock()
         self._versions: dict[int, Published] = {}
+        self._next_version = self._base
         self._keep = keep
         self.inline_bytes = INLINE_BYTES
         self._on_bad = on_bad
@@ -87,14 +88,15 @@ class WeightsServer:
         blob = encode_arrays(arrays, level=0)  # float weights barely compress
         size, view = CHUNK_BYTES, memoryview(blob)
         pieces = [view[i:i + size] for i in range(0, len(blob), size)] or [view[:0]]
+        crcs = [zlib.crc32(c) for c in pieces]
         with self._lock:
-            version = max(self._versions, default=self._base) + 1
-            ann = WeightsAnnouncement(version=version, stage=stage, learner_step=learner_step, nbytes=len(blob),
-                                      num_chunks=len(pieces), chunk_bytes=size,
-                                      crc32=[zlib.crc32(c) for c in pieces])
-            inline = len(blob) <= self.inline_bytes
-            # kept for queries (a late joiner asks for "latest", then its chunks: inline ones too)
-            frames = [chunk_frame(version, i, c) for i, c in enumerate(pieces)]
+            version = self._next_version = max(self._next_version, self._base) + 1
+        ann = WeightsAnnouncement(version=version, stage=stage, learner_step=learner_step, nbytes=len(blob),
+                                  num_chunks=len(pieces), chunk_bytes=size, crc32=crcs)
+        inline = len(blob) <= self.inline_bytes
+        # kept for queries (a late joiner asks for "latest", then its chunks: inline ones too)
+        frames = [chunk_frame(version, i, c) for i, c in enumerate(pieces)]
+        with self._lock:  # chunk queries are answered meanwhile: the lock is held for the swap only
             self._versions[version] = Published(ann, frames)
             for old in sorted(self._versions)[:-self._keep]:
                 del self._versions[old]
@@ -174,34 +176,34 @@ class WeightsClient:
     def _on_announce(self, msg: Message) -> None:
         try:
             ann = decode(msg.payload, WeightsAnnouncement)
+            _check_layout(ann)
         except WireError as exc:
             self._on_bad(exc.reason)
             log.warning("bad weights announcement: %s", exc)
             return
-        if ann.version > self.latest_announced:
-            if ann.data:  # inline weights: no query at all
-                try:
-                    self._install(ann, [ann.data], time.monotonic())
-                except WireError as exc:
-                    self._on_bad(exc.reason)
-                    log.warning("bad inline weights: %s", exc)
-                    return
-                except ValueError as exc:  # length or checksum (already counted)
-                    log.warning("bad inline weights: %s", exc)
-                    return
-                self.latest_announced, self.stage = ann.version, ann.stage
-                return
+        with self._lock:
+            pending = self._pending.version if self._pending else 0
+        if ann.version <= max(self._have(), pending):
+            return  # older than what this client has or is fetching
+        if ann.data:  # inline weights: no query at all
             try:
-                _check_layout(ann)
+                self._install(ann, _pieces(ann), time.monotonic())
             except WireError as exc:
                 self._on_bad(exc.reason)
-                log.warning("bad weights announcement: %s", exc)
+                log.warning("bad inline weights: %s", exc)
                 return
-            self.latest_announced, self.stage = ann.version, ann.stage
-            with self._lock:
-                self._pending = ann
-                self._assembly = _Assembly(ann)
-            self._wake.set()
+            except ValueError as exc:  # length or checksum (already counted)
+                log.warning("bad inline weights: %s", exc)
+                return
+            self.latest_announced = max(self.latest_announced, ann.version)
+            return
+        self.latest_announced = max(self.latest_announced, ann.version)
+        with self._lock:
+            if self._assembly is not None:
+                self._assembly.done.set()  # a waiting fetch of an older version stops waiting
+            self._pending = ann
+            self._assembly = _Assembly(ann)
+        self._wake.set()
 
     def _on_chunk(self, payload: bytes) -> None:
         """A pushed chunk: kept if it belongs to the version being assembled and passes its
@@ -243,6 +245,11 @@ class WeightsClient:
                 log.warning("bad weights: %s", exc)
             except (BusError, ValueError) as exc:  # no reply yet, or a checksum (counted)
                 log.debug("weights fetch failed: %s", exc)
+                if ann is not None and ann.version == self.latest_announced:
+                    self.latest_announced = self._have()  # never fetched: not a version to lag behind
+            except Exception:  # never let the thread die: the actor would keep old weights for good
+                self._on_bad("handler_error")
+                log.exception("weights client: unexpected error")
 
     def _have(self) -> int:
         with self._lock:
@@ -254,7 +261,6 @@ class WeightsClient:
         if ann is None:
             ann = decode(self.bus.request(self.bus.key("weights"), params={"version": "latest"}),
                          WeightsAnnouncement)
-            self.stage = ann.stage
         else:
             with self._lock:
                 asm = self._assembly if self._assembly and self._assembly.ann.version == ann.version else None
@@ -292,9 +298,15 @@ class WeightsClient:
             except ValueError:
                 self._on_bad("bad_checksum")
                 raise
+        if len(parts) != ann.num_chunks:
+            self._on_bad("bad_checksum")
+            raise ValueError(f"weights version {ann.version}: {len(parts)} chunks, announced {ann.num_chunks}")
         arrays = decode_arrays(parts[0] if len(parts) == 1 else b"".join(parts))
-        with self._lock:
+        with self._lock:  # the other thread may have installed a newer version meanwhile
+            if ann.version <= (self._ready[0] if self._ready else self.version):
+                return
             self._ready = (ann.version, ann.stage, arrays)
+            self.stage = ann.stage
         self._on_fetch(ann.version, time.monotonic() - t0, ann.nbytes)
 
     def poll(self) -> tuple[int, dict[str, np.ndarray]] | None:
@@ -309,6 +321,12 @@ class WeightsClient:
     def close(self) -> None:
         self._stop.set()
         self._wake.set()
+
+
+def _pieces(ann: WeightsAnnouncement) -> list[memoryview]:
+    """An inline announcement's data cut as its chunks were checksummed."""
+    view = memoryview(ann.data)
+    return [view[i * ann.chunk_bytes:(i + 1) * ann.chunk_bytes] for i in range(ann.num_chunks)]
 
 
 def _parse_frame(payload: bytes) -> tuple[int, int, memoryview] | None:
@@ -329,9 +347,11 @@ def _check_chunk(ann: WeightsAnnouncement, index: int, data: bytes | memoryview)
 
 
 def _check_layout(ann: WeightsAnnouncement) -> None:
-    """The announcement's chunk arithmetic is consistent (else a WireError, counted)."""
-    n, size = ann.num_chunks, ann.chunk_bytes
-    if not (1 <= n <= 4096 and size >= 1 and len(ann.crc32) == n
-            and size * (n - 1) < max(ann.nbytes, 1) <= size * n):
+    """The announcement's numbers are sane and its chunk arithmetic consistent (else a
+    WireError, counted): a forged one can neither stall a client nor make it hold much."""
+    n, size, nbytes = ann.num_chunks, ann.chunk_bytes, ann.nbytes
+    if not (0 < ann.version < 2**62 and 0 <= nbytes <= MAX_WEIGHTS_BYTES and 1 <= size <= MAX_CHUNK_BYTES
+            and 1 <= n <= 4096 and len(ann.crc32) == n and size * (n - 1) < max(nbytes, 1) <= size * n
+            and all(0 <= c < 2**32 for c in ann.crc32)):
         raise WireError("bad_params", f"weights version {ann.version}: {n} chunks of {size} bytes "
-                                      f"({len(ann.crc32)} checksums) cannot hold {ann.nbytes} bytes")
+                                      f"({len(ann.crc32)} checksums) cannot hold {nbytes} bytes")

@@ -477,11 +477,13 @@ def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes | byte
     skips the cost).
     """
     global _last_encode
-    items = [(k, a if a.flags.c_contiguous else a.copy(order="C"))
+    items = [(k, a if a.flags.c_contiguous and a.dtype.isnative else np.array(a, dtype=a.dtype.newbyteorder("="),
+                                                                               order="C"))
              for k, a in ((k, np.asarray(v)) for k, v in arrays.items())]  # (ascontiguousarray makes 0-d 1-d)
     signature = [(k, a.dtype.str, a.shape) for k, a in items]
-    if _last_encode is not None and _last_encode[0] == signature:
-        _, index, spans, total = _last_encode  # the same network as last time: the same layout
+    cached = _last_encode  # one read: another thread may encode another network
+    if cached is not None and cached[0] == signature:
+        _, index, spans, total = cached  # the same network as last time: the same layout
     else:
         order = sorted(range(len(items)), key=lambda i: (items[i][1].dtype.kind != "f", items[i][1].dtype.name))
         offsets, off = [0] * len(items), 0
@@ -492,6 +494,8 @@ def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes | byte
         spans = [(i, offsets[i], items[i][1].nbytes) for i in order]
         total = off
         _last_encode = (signature, index, spans, total)
+    if total >= 2**32:
+        raise ValueError(f"encode_arrays: {total} bytes of arrays do not fit one message (4 GiB at most)")
     # msgpack {"index": [...], "data": <bin 32>} written by hand, so the arrays are copied once,
     # straight into the message (msgpack.unpackb reads it as any other map)
     head = (b"\x82" + msgpack.packb("index") + msgpack.packb(index, use_bin_type=True) + msgpack.packb("data")
@@ -547,12 +551,14 @@ def _split_arrays(raw: bytes | bytearray | memoryview) -> dict[str, Any] | None:
                            max_map_len=MAX_LIST, max_buffer_size=len(view))
     # the index is small: feed it a piece at a time rather than the whole buffer (a copy)
     pos, step = len(_ARRAYS_HEAD), 1 << 16
+    got: list[Any] = []  # the index, then the key "data": kept across the feeds
     while True:
         unp.feed(view[pos:pos + step])
         pos += step
         try:
-            index = unp.unpack()
-            key = unp.unpack()
+            while len(got) < 2:
+                got.append(unp.unpack())
+            index, key = got
             break
         except msgpack.OutOfData:
             if pos >= len(view):

@@ -166,3 +166,33 @@ def test_a_corrupt_chunk_from_the_queryable_is_refused_and_counted(make_bus, mon
         assert v == 2 and arrays["a"][0] == 1.0
     finally:
         cli.close()
+
+
+def test_forged_announcements_are_counted_and_do_not_stop_the_real_versions(make_bus):
+    """Huge or inconsistent numbers, a version far ahead that nobody serves: each is refused
+    or given up, and the learner's next real version still reaches the client."""
+    import zlib
+
+    from sag.variables import WeightsClient, WeightsServer
+    from sag.wire import WeightsAnnouncement, encode
+
+    m = Metrics("actor")
+    srv = WeightsServer(make_bus("learner"))
+    cli = WeightsClient(make_bus("actor", "0"), on_bad=m.bad_message)
+    evil = make_bus("learner", "evil")
+    pub = evil.publisher(evil.key("weights_announce"))
+    try:
+        huge = WeightsAnnouncement(version=5, stage=1, learner_step=0, nbytes=2**64 - 1, num_chunks=1,
+                                   chunk_bytes=2**64 - 1, crc32=[0])
+        negative = WeightsAnnouncement(version=6, stage=1, learner_step=0, nbytes=-5, num_chunks=1,
+                                       chunk_bytes=4, crc32=[0])
+        assert wait_for(lambda: (pub(encode(huge)), pub(encode(negative)), _bad(m) >= 2)[2], 10, 0.3)
+        ahead = WeightsAnnouncement(version=2**61, stage=1, learner_step=0, nbytes=8, num_chunks=1,
+                                    chunk_bytes=8, crc32=[zlib.crc32(bytes(8))])
+        pub(encode(ahead))  # well formed, but no one serves it: the fetch fails and is given up
+        time.sleep(1.0)
+        srv.publish({"w": np.full(3, 7.0, np.float32)}, stage=1, learner_step=1)
+        v, arrays = _poll_until(cli, 1)
+        assert v == 1 and arrays["w"][0] == 7.0
+    finally:
+        cli.close()

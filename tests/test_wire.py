@@ -209,6 +209,15 @@ def test_arrays_read_without_copying_the_data_and_any_other_msgpack_layout_still
     assert e.value.reason in ("bad_shape", "bad_msgpack")
 
 
+def test_arrays_big_index_and_foreign_byte_order():
+    many = {f"layer{i:05d}.weight": np.full(2, i, np.float32) for i in range(3000)}  # index > 64 KiB
+    out = wire.decode_arrays(bytes(wire.encode_arrays(many, level=0)))
+    assert len(out) == 3000 and out["layer02999.weight"][1] == 2999
+    big_endian = np.arange(4, dtype=">f4")
+    out = wire.decode_arrays(wire.encode_arrays({"b": big_endian}, level=0))
+    np.testing.assert_array_equal(out["b"], np.arange(4, dtype=np.float32))
+
+
 @settings(max_examples=200, deadline=None)
 @given(data=st.data())
 def test_arrays_random_corruption_raises_wire_error_only(data):
