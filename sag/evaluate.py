@@ -5,6 +5,7 @@
     sag eval grasp --policy heuristic --objects 6 --attempts 100 --segmenter components
     sag eval segmentation --checkpoint SaG=runs/<id>/labels/maskrcnn.pt --baseline components
     sag eval plot --results SaG=a.json "VPG push-only=b.json" --out fig.png --table fig.md
+    sag eval compare SaG=a.json VPG=b.json      # successes per p, one-sided Fisher exact tests
 
 Each writes a JSON result (seeds included), a Markdown table with 95 % Wilson intervals
 and, for singulation, PNG plots (success vs pushes per threshold; mean over thresholds).
@@ -78,7 +79,43 @@ def _parser() -> argparse.ArgumentParser:
                     help="singulation results; NAME= labels one in the plot and the table")
     pl.add_argument("--out", required=True, metavar="PNG")
     pl.add_argument("--table", metavar="MD", help="also write the combined Markdown table")
+    c = sub.add_parser("compare", help="singulation successes of two results per threshold, with "
+                                       "one-sided Fisher exact p-values both ways")
+    c.add_argument("a", metavar="[NAME=]JSON")
+    c.add_argument("b", metavar="[NAME=]JSON")
+    c.add_argument("--out", metavar="MD", help="also write the Markdown table here")
     return p
+
+
+def _named(item: str) -> tuple[str, dict]:
+    """``NAME=PATH`` or ``PATH`` -> (label, singulation result)."""
+    from sag.evaluation.output import load_json
+
+    name, sep, path = item.partition("=")
+    if not sep or Path(item).is_file():
+        name, path = "", item
+    result = load_json(path)
+    return name or result.get("policy", path), result
+
+
+def compare(a: str, b: str) -> str:
+    """The Markdown table of ``sag eval compare``."""
+    from sag.evaluation.stats import fisher_greater
+
+    (na, ra), (nb, rb) = _named(a), _named(b)
+    for n, r in ((na, ra), (nb, rb)):
+        if r.get("kind") != "singulation":
+            raise SystemExit(f"sag eval compare: {n} is not a singulation result")
+    lines = [f"| p | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |", "| --- | --- | --- | --- | --- |"]
+    for p_cm, ta in ra["summary"]["thresholds"].items():
+        tb = rb["summary"]["thresholds"].get(p_cm)
+        if tb is None:
+            continue
+        fa, fb = ta["final"], tb["final"]
+        lines.append(f"| {p_cm} cm | {fa['k']}/{fa['n']} | {fb['k']}/{fb['n']} | "
+                     f"{fisher_greater(fa['k'], fa['n'], fb['k'], fb['n']):.3f} | "
+                     f"{fisher_greater(fb['k'], fb['n'], fa['k'], fa['n']):.3f} |")
+    return "\n".join(lines) + "\n"
 
 
 def _spec(args):
@@ -130,6 +167,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = evaluate(args.checkpoint, args.scenes.split(","), args.baseline, args.limit,
                           args.score_thresh, args.prf_thresh, args.config, args.device)
         return _finish(result, args, "segmentation")
+    if args.what == "compare":
+        table = compare(args.a, args.b)
+        if args.out:
+            Path(args.out).write_text(table)
+        print(table, end="")
+        return 0
     from sag.evaluation.output import load_json, plot_policies, singulation_table
 
     paths, results = [], []

@@ -172,3 +172,20 @@ def test_show_episode_writes_pngs_and_gif(tmp_path):
     assert 1 <= len(pngs) <= 2
     assert all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
     assert (tmp_path / "episode.gif").read_bytes()[:3] == b"GIF"
+
+
+def test_fisher_greater_matches_known_values_and_compare_prints_them(singulation_runs, capsys):
+    import math
+
+    from sag.evaluate import main
+    from sag.evaluation.stats import fisher_greater
+
+    # all 6 successes in the first of two groups of 200: C(200, 6) / C(400, 6)
+    assert abs(fisher_greater(6, 200, 0, 200) - math.comb(200, 6) / math.comb(400, 6)) < 1e-12
+    assert abs(fisher_greater(6, 200, 0, 200) - 0.015042) < 1e-5
+    assert abs(fisher_greater(4, 200, 0, 200) - 0.061561) < 1e-5
+    assert fisher_greater(0, 200, 0, 200) == 1.0 and fisher_greater(0, 10, 5, 10) == 1.0
+    res = [str(singulation_runs / f"singulation-{p}.json") for p in ("heuristic", "random")]
+    assert main(["compare", f"scripted={res[0]}", res[1]]) == 0
+    out = capsys.readouterr().out
+    assert "| p | scripted | random |" in out and "| 6 cm |" in out
