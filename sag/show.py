@@ -51,13 +51,17 @@ def draw_action(ax, action, k: int, res: float, push_length: float, color: str =
 
 
 def step_sheet(path: Path, obs, action, reward: float, info: dict, step: int, push_q, grasp_q,
-               k: int, res: float, push_length: float, title: str) -> Path:
-    """One PNG: c_t, h_t, m_t, push Q, grasp Q, action and reward."""
+               k: int, res: float, push_length: float, title: str,
+               inputs: tuple[bool, bool] = (True, True)) -> Path:
+    """One PNG: c_t, h_t, m_t, push Q, grasp Q, action and reward. ``inputs``: whether the
+    network reads h_t and m_t (the paper's ablations leave one out)."""
     plt = _plt()
     s = obs.state
     fig, axes = plt.subplots(1, 5, figsize=(15, 3.6), dpi=90)
-    panels = [("c_t (colour heightmap)", s.color, None), ("h_t (hypotheses)", s.mask, "gray"),
-              ("m_t (most cluttered)", s.cluttered, "gray")]
+    unused = " - not an input here"
+    panels = [("c_t (colour heightmap)", s.color, None),
+              ("h_t (hypotheses)" + ("" if inputs[0] else unused), s.mask, "gray"),
+              ("m_t (most cluttered)" + ("" if inputs[1] else unused), s.cluttered, "gray")]
     for ax, (name, img, cmap) in zip(axes, panels):
         ax.imshow(img, cmap=cmap, vmin=0 if cmap else None, vmax=1 if cmap else None)
         ax.set_title(name, fontsize=9)
@@ -132,7 +136,8 @@ def show_episode(args) -> int:
             pngs.append(step_sheet(out / f"step-{step:03d}.png", obs, acted.action, res.reward,
                                    res.info, step, acted.push_q, acted.grasp_q,
                                    cfg.num_rotations, cfg.heightmap_resolution,
-                                   cfg.push_length, title))
+                                   cfg.push_length, title,
+                                   (policy.info.get("use_mask_h", True), policy.info.get("use_mask_m", True))))
             print(pngs[-1])
             obs = res.observation
             if res.done:
