@@ -89,7 +89,7 @@ def decode_checkpoint(blob: bytes) -> dict[str, Any]:
     try:
         packed = zstandard.ZstdDecompressor().decompress(body)
         doc = msgpack.unpackb(packed, raw=False, ext_hook=_decode_ext, strict_map_key=False)
-    except (zstandard.ZstdError, ValueError, TypeError, msgpack.UnpackException) as exc:
+    except (zstandard.ZstdError, ValueError, TypeError, MemoryError, msgpack.UnpackException) as exc:
         raise CheckpointError(f"undecodable body: {exc}") from exc
     if not isinstance(doc, dict) or not isinstance(doc.get("tables"), dict):
         raise CheckpointError("body holds no 'tables' mapping")

@@ -43,6 +43,8 @@ SCHEMA_VERSION = 1
 MAGIC = b"SG"
 MAX_MESSAGE_BYTES = 256 * 1024 * 1024
 MAX_DECOMPRESSED_BYTES = 512 * 1024 * 1024
+#: zstd's own default limit for decompression (2^27 bytes); the encoders here use far less
+MAX_ZSTD_WINDOW = 1 << 27
 MAX_ARRAY_ELEMENTS = 64 * 1024 * 1024
 MAX_STR = 4096
 MAX_LIST = 1_000_000
@@ -370,10 +372,23 @@ def _unframe(data: bytes) -> bytes | memoryview:
 
 
 def _decompress(body: bytes) -> bytes:
+    """zstd-decompress at most MAX_DECOMPRESSED_BYTES; a frame header that declares more (or
+    a window beyond zstd's default limit) is refused before anything is allocated."""
     try:
-        return zstandard.ZstdDecompressor().decompress(body, max_output_size=MAX_DECOMPRESSED_BYTES)
+        params = zstandard.get_frame_parameters(body)
     except zstandard.ZstdError as exc:
         raise WireError("bad_compression", str(exc)) from None
+    declared = params.content_size
+    if declared != zstandard.CONTENTSIZE_UNKNOWN and declared > MAX_DECOMPRESSED_BYTES \
+            or params.window_size > MAX_ZSTD_WINDOW:
+        raise WireError("too_large", f"zstd frame declares {declared} bytes, window {params.window_size}")
+    try:
+        return zstandard.ZstdDecompressor(max_window_size=MAX_ZSTD_WINDOW).decompress(
+            body, max_output_size=MAX_DECOMPRESSED_BYTES)
+    except zstandard.ZstdError as exc:
+        raise WireError("bad_compression", str(exc)) from None
+    except MemoryError:
+        raise WireError("too_large", "zstd frame does not fit in memory") from None
 
 
 def decode(data: bytes, expect: type | tuple[type, ...] | None = None) -> Any:

@@ -229,3 +229,14 @@ def test_arrays_random_corruption_raises_wire_error_only(data):
         wire.decode_arrays(bytes(blob[:cut]))
     except WireError:
         pass
+
+
+def test_a_zstd_frame_that_declares_a_huge_size_is_refused_before_allocating():
+    # found by the corruption fuzzer: a header claiming ~2.3e18 bytes raised MemoryError
+    forged = b"(\xb5/\xfd\xf0\x03\x00U\x05\x00bH "
+    with pytest.raises(WireError) as e:
+        wire.decode_arrays(forged)
+    assert e.value.reason == "too_large"
+    with pytest.raises(WireError) as e:
+        wire.decode(wire.MAGIC + b"Z" + forged)
+    assert e.value.reason == "too_large"
