@@ -92,7 +92,7 @@ def _named(item: str) -> tuple[str, dict]:
     from sag.evaluation.output import load_json
 
     name, sep, path = item.partition("=")
-    if not sep or Path(item).is_file():
+    if not sep or Path(item).is_file():  # a plain path (that may hold "=")
         name, path = "", item
     result = load_json(path)
     return name or result.get("policy", path), result
@@ -173,16 +173,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             Path(args.out).write_text(table)
         print(table, end="")
         return 0
-    from sag.evaluation.output import load_json, plot_policies, singulation_table
+    from sag.evaluation.output import plot_policies, singulation_table
 
-    paths, results = [], []
-    for item in args.results:
-        name, sep, path = item.partition("=")
-        if not sep or Path(item).is_file():  # a plain path (that may hold "=")
-            name, path = "", item
-        paths.append(path)
-        results.append(dict(load_json(path), **({"policy": name} if name else {})))
-    bad = [p for p, r in zip(paths, results) if r.get("kind") != "singulation"]
+    named = [_named(item) for item in args.results]
+    results = [dict(r, policy=name) for name, r in named]
+    bad = [item for item, r in zip(args.results, results) if r.get("kind") != "singulation"]
     if bad:
         print(f"sag eval plot: not singulation results: {bad}", file=sys.stderr)
         return 2

@@ -226,13 +226,13 @@ def growth_profile(rows: list[tuple[float, int, int]], warmup_s: float) -> dict[
     if not rows:
         return {"mb_per_h": None, "late_mb_per_h": None, "peak_mb_per_h": None, "mean_mb": None, "peak_mb": None,
                 "measured_s": 0.0, "lives": 0.0}
-    growth, _ = rss_growth({"r": rows}, warmup_s)
     counts: dict[int, int] = {}
     for _, life, _ in rows:
         counts[life] = counts.get(life, 0) + 1
     best = max(counts, key=lambda k: counts[k])
     life = [r for r in rows if r[1] == best]
     measured = [r for r in life if r[0] - life[0][0] >= warmup_s]
+    growth = rss_growth({"r": measured}, 0.0)[0]["r"] if measured else None  # the same life as below
     late = peak_growth = None
     if len(measured) >= 6:
         mid = (measured[0][0] + measured[-1][0]) / 2
@@ -242,7 +242,7 @@ def growth_profile(rows: list[tuple[float, int, int]], warmup_s: float) -> dict[
         first, second = [r[2] for r in measured if r[0] < mid], [r[2] for r in measured if r[0] >= mid]
         if first and second:
             peak_growth = (max(second) - max(first)) / 1024 / ((measured[-1][0] - measured[0][0]) / 2 / 3600)
-    return {"mb_per_h": growth["r"], "late_mb_per_h": late, "peak_mb_per_h": peak_growth,
+    return {"mb_per_h": growth, "late_mb_per_h": late, "peak_mb_per_h": peak_growth,
             "mean_mb": sum(r[2] for r in measured) / len(measured) / 1024 if measured else None,
             "peak_mb": max(r[2] for r in measured) / 1024 if measured else None,
             "measured_s": measured[-1][0] - measured[0][0] if measured else 0.0, "lives": float(len(counts))}

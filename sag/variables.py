@@ -187,7 +187,10 @@ class WeightsClient:
             return  # older than what this client has or is fetching
         if ann.data:  # inline weights: no query at all
             try:
-                self._install(ann, _pieces(ann), time.monotonic())
+                pieces = _pieces(ann)
+                for i, piece in enumerate(pieces):
+                    self._verified(ann, i, piece)
+                self._install(ann, pieces, time.monotonic())
             except WireError as exc:
                 self._on_bad(exc.reason)
                 log.warning("bad inline weights: %s", exc)
@@ -218,9 +221,8 @@ class WeightsClient:
         if asm is None or version != asm.ann.version:
             return  # a version this client has skipped or not been announced: not an error
         try:
-            _check_chunk(asm.ann, index, data)
-        except ValueError as exc:
-            self._on_bad("bad_checksum")
+            self._verified(asm.ann, index, data)
+        except ValueError as exc:  # counted; the chunk is queried instead
             log.warning("bad pushed weights chunk: %s", exc)
             return
         with self._lock:
@@ -261,6 +263,7 @@ class WeightsClient:
         if ann is None:
             ann = decode(self.bus.request(self.bus.key("weights"), params={"version": "latest"}),
                          WeightsAnnouncement)
+            _check_layout(ann)  # (an announced one was checked on arrival)
         else:
             with self._lock:
                 asm = self._assembly if self._assembly and self._assembly.ann.version == ann.version else None
@@ -272,7 +275,6 @@ class WeightsClient:
                         self._assembly = None
         if ann.version <= self._have():
             return
-        _check_layout(ann)
         missing = [i for i in range(ann.num_chunks) if i not in parts]
         if missing:
             self.queried_chunks += len(missing)
@@ -283,21 +285,24 @@ class WeightsClient:
                 if parsed is None or parsed[0] != ann.version or parsed[1] != i:
                     self._on_bad("bad_frame")
                     raise ValueError(f"weights version {ann.version}: the reply for chunk {i} is not its frame")
-                parts[i] = parsed[2]
+                parts[i] = self._verified(ann, i, parsed[2])
         self._install(ann, [parts[i] for i in range(ann.num_chunks)], t0)
 
+    def _verified(self, ann: WeightsAnnouncement, index: int, data: memoryview) -> memoryview:
+        """``data`` if it is chunk ``index`` of ``ann`` by range, length and CRC-32; else the
+        failure is counted and raised as ValueError."""
+        try:
+            _check_chunk(ann, index, data)
+        except ValueError:
+            self._on_bad("bad_checksum")
+            raise
+        return data
+
     def _install(self, ann: WeightsAnnouncement, parts: list, t0: float) -> None:
-        """Check one version's chunks against the announcement, decode them and make the
-        arrays ready for :meth:`poll`."""
+        """Decode one version's chunks (each already checked against the announcement, whose
+        layout was checked) and make the arrays ready for :meth:`poll`."""
         if ann.version <= self._have():
             return
-        _check_layout(ann)
-        for i, part in enumerate(parts):
-            try:
-                _check_chunk(ann, i, part)
-            except ValueError:
-                self._on_bad("bad_checksum")
-                raise
         if len(parts) != ann.num_chunks:
             self._on_bad("bad_checksum")
             raise ValueError(f"weights version {ann.version}: {len(parts)} chunks, announced {ann.num_chunks}")
