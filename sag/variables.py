@@ -137,14 +137,19 @@ class WeightsServer:
 class _Assembly:
     """The pushed chunks of one announced version, as they arrive."""
 
-    def __init__(self, ann: WeightsAnnouncement) -> None:
+    def __init__(self, ann: WeightsAnnouncement, arrived: float) -> None:
         self.ann = ann
+        self.arrived = arrived  # time.monotonic() when the announcement arrived
         self.parts: dict[int, memoryview] = {}
         self.done = threading.Event()
 
 
 class WeightsClient:
-    """Fetch new versions in the background; ``poll()`` between steps returns one if ready."""
+    """Fetch new versions in the background; ``poll()`` between steps returns one if ready.
+
+    ``on_fetch(version, seconds, nbytes)`` is called when a version is ready: ``seconds`` from
+    the arrival of its announcement (or the start of a "latest" query) to ready.
+    """
 
     def __init__(self, bus: Bus, on_bad: Callable[[str], None] = lambda r: None,
                  on_fetch: Callable[[int, float, int], None] = lambda v, s, n: None) -> None:
@@ -171,9 +176,9 @@ class WeightsClient:
         if bytes(msg.payload[:len(CHUNK_MAGIC)]) == CHUNK_MAGIC:
             self._on_chunk(msg.payload)
         else:
-            self._on_announce(msg)
+            self._on_announce(msg, time.monotonic())
 
-    def _on_announce(self, msg: Message) -> None:
+    def _on_announce(self, msg: Message, arrived: float) -> None:
         try:
             ann = decode(msg.payload, WeightsAnnouncement)
             _check_layout(ann)
@@ -190,7 +195,7 @@ class WeightsClient:
                 pieces = _pieces(ann)
                 for i, piece in enumerate(pieces):
                     self._verified(ann, i, piece)
-                self._install(ann, pieces, time.monotonic())
+                self._install(ann, pieces, arrived)
             except WireError as exc:
                 self._on_bad(exc.reason)
                 log.warning("bad inline weights: %s", exc)
@@ -205,7 +210,7 @@ class WeightsClient:
             if self._assembly is not None:
                 self._assembly.done.set()  # a waiting fetch of an older version stops waiting
             self._pending = ann
-            self._assembly = _Assembly(ann)
+            self._assembly = _Assembly(ann, arrived)
         self._wake.set()
 
     def _on_chunk(self, payload: bytes) -> None:
@@ -268,6 +273,7 @@ class WeightsClient:
             with self._lock:
                 asm = self._assembly if self._assembly and self._assembly.ann.version == ann.version else None
             if asm is not None:  # the chunks pushed after the announcement
+                t0 = asm.arrived
                 asm.done.wait(push_wait_s(ann.nbytes))
                 with self._lock:
                     parts = dict(asm.parts)

@@ -6,7 +6,9 @@
 2. time to deliver a new weight version to 4 actor processes (spawned; each a WeightsClient
    on its own Bus session; "delivered" = decoded, checked and ready for the actor to switch)
    vs the raw transfer of the same bytes to the same 4 processes (one put, the same
-   fan-out, same router); one raw get by one client is reported too;
+   fan-out, same router); one raw get by one client is reported too. The time is broken
+   down (medians over rounds): the learner's publish call, until the last actor's handler has
+   the announcement, and the slowest actor's work from the announcement to ready;
 3. per trunk: learner.trainer.bench_net (forward at 16 orientations, a train step).
 """
 from __future__ import annotations
@@ -159,10 +161,12 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[s
     for pr in procs:
         pr.start()
 
-    work: list[float] = []  # seconds each client spent fetching, checking and decoding
+    work: list[float] = []  # per round, the slowest client's seconds from announcement to ready
+    arrive: list[float] = []  # per round, when the last client's handler got the announcement
 
     def collect(kind: str, tag: int, timeout: float = 120.0) -> list[float]:
         times: dict[int, float] = {}
+        secs_of: dict[int, float] = {}
         deadline = time.monotonic() + timeout
         while len(times) < actors:
             try:
@@ -170,9 +174,10 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[s
             except Exception:
                 raise RuntimeError(f"{kind} {tag} reached {len(times)} of {actors} actors in {timeout} s") from None
             if k == kind and t == tag:
-                times[i] = when
-                if k == "weights":
-                    work.append(secs)
+                times[i], secs_of[i] = when, secs
+        if kind == "weights":
+            work.append(max(secs_of.values()))
+            arrive.append(max(times[i] - secs_of[i] for i in times))
         return list(times.values())
 
     try:
@@ -188,6 +193,7 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[s
             ann = server.publish(arrays, stage=1, learner_step=0)
             publish.append(_now() - t0)
             deliver.append(max(collect("weights", ann.version)) - t0)
+            arrive[-1] -= t0
             time.sleep(0.3)
             blob[:4] = seq.to_bytes(4, "little")
             raw_bytes = bytes(blob)
@@ -195,7 +201,8 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[s
             put(raw_bytes)
             fanout.append(max(collect("raw", seq)) - t0)
             time.sleep(0.3)
-        deliver, fanout = deliver[1:], fanout[1:]  # the first round warms the sessions
+        # the first round warms the sessions
+        deliver, fanout, arrive, work = deliver[1:], fanout[1:], arrive[1:], work[1:]
     finally:
         stop.set()
         for pr in procs:
@@ -219,7 +226,8 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[s
     d, r, f = common.median(deliver), common.median(raw), common.median(fanout)
     return {"trunk": trunk, "bytes": nbytes, "rounds": rounds, "actors": actors, "deliver_4_ms": 1e3 * d,
             "raw_fanout_4_ms": 1e3 * f, "raw_get_ms": 1e3 * r,
-            "publish_ms": 1e3 * common.median(publish[1:]), "client_work_ms": 1e3 * common.median(work[actors:]),
+            "publish_ms": 1e3 * common.median(publish[1:]), "client_work_ms": 1e3 * common.median(work),
+            "to_handlers_ms": 1e3 * common.median(arrive),
             "deliver_rounds_ms": [1e3 * x for x in deliver], "raw_fanout_rounds_ms": [1e3 * x for x in fanout],
             "raw_rounds_ms": [1e3 * x for x in raw], "ratio": d / f, "ratio_vs_one_get": d / r}
 
@@ -262,10 +270,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                        [[feed["batch_size"], feed["steps"], feed["in_memory_steps_per_s"], feed["replay_steps_per_s"],
                          feed["ratio"], feed["replay_wait_ms_mean"], feed["replay_wait_ms_max"]]])
     common.print_table("weight delivery to 4 actors vs raw transfer of the same bytes (median)",
-                       ["net", "MB", "4 actors ms", "raw put to 4 ms", "ratio", "publish ms", "client work ms",
-                        "raw get (1) ms", "ratio vs get"],
+                       ["net", "MB", "4 actors ms", "raw put to 4 ms", "ratio", "publish ms", "to handlers ms",
+                        "client work ms", "raw get (1) ms", "ratio vs get"],
                        [[w["trunk"], w["bytes"] / 1e6, w["deliver_4_ms"], w["raw_fanout_4_ms"], w["ratio"],
-                         w["publish_ms"], w["client_work_ms"], w["raw_get_ms"], w["ratio_vs_one_get"]]
+                         w["publish_ms"], w["to_handlers_ms"], w["client_work_ms"], w["raw_get_ms"],
+                         w["ratio_vs_one_get"]]
                         for w in weights])
     common.print_table("bench_net (1 torch thread; paper NetConfig defaults per trunk)",
                        ["trunk", "size", "params M", "forward 16 ms", "train step ms", "update 1 ms"],
