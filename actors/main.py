@@ -29,7 +29,7 @@ from sag.metrics import Metrics, actor_port
 from sag.store import ConnectionErrors, FrameStream, StreamFull
 from sag.types import Stage, Transition
 from sag.variables import WeightsClient
-from sag.wire import FlowControl, Heartbeat, WireError, decode, encode, transition_to_msg
+from sag.wire import FlowControl, Heartbeat, WireError, decode, encode, encode_transition, transition_to_msg
 
 log = logging.getLogger("sag.actor")
 
@@ -194,11 +194,11 @@ class Actor:
                        actor_id=self.actor_id, episode=self.episode, step=step)
         t0 = time.perf_counter()
         self.seq += 1
-        blob = encode(transition_to_msg(t, seq=self.seq))
+        blob, header = encode_transition(transition_to_msg(t, seq=self.seq))
         self.mx.step_seconds.labels(part="encode").observe(time.perf_counter() - t0)
         t0 = time.perf_counter()
         self._await_admission(action.primitive, self._stop)
-        self.publish(blob)  # BLOCK congestion control: waits while the router lags
+        self.publish(blob, header)  # BLOCK congestion control: waits while the router lags
         self.mx.step_seconds.labels(part="publish").observe(time.perf_counter() - t0)
         self.mx.transitions.labels(primitive=action.primitive).inc()
         self.mx.reward.labels(primitive=action.primitive).inc(max(t.reward, 0.0))

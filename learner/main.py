@@ -85,7 +85,7 @@ class Prefetcher:
                 log.debug("sample failed: %s", exc)
                 time.sleep(0.5)
                 continue
-            good, keys, weights = [], [], []
+            good, keys, weights, bad = [], [], [], []
             for s in samples:
                 try:
                     good.append(s.transition())
@@ -93,6 +93,13 @@ class Prefetcher:
                     weights.append(s.info.weight)
                 except WireError as exc:
                     self.mx.m.bad_message(exc.reason)
+                    log.warning("dropped sampled item %d of %s: %s", s.info.key, table, exc)
+                    bad.append(s.info.key)
+            if bad:  # priority 0: a bad item is never sampled again (it is evicted in its turn)
+                try:
+                    self.client.update_priorities(table, sorted(set(bad)), np.zeros(len(set(bad)), np.float32))
+                except Exception as exc:
+                    log.warning("cannot zero the priority of bad items: %s", exc)
             if good:
                 batch = collate(good, self.trainer.device, weights=weights)
                 while not self.stop.is_set():

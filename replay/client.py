@@ -15,8 +15,8 @@ import numpy as np
 
 from sag.bus import Bus
 from sag.types import Transition
-from sag.wire import (PriorityUpdate, SampleBatch, SampleRequest, TransitionMsg, decode, encode, msg_to_transition,
-                      transition_to_msg)
+from sag.wire import (PriorityUpdate, SampleBatch, SampleRequest, TransitionMsg, check_sampled_transition, decode,
+                      encode, encode_transition, msg_to_transition, transition_to_msg)
 
 
 class NotReadyError(RuntimeError):
@@ -40,10 +40,15 @@ class Sample:
 
     info: SampleInfo
     raw: bytes
+    table: str = ""
 
     def transition(self) -> Transition:
-        """Decode (and decompress) the transition; raises WireError if it is bad."""
-        return msg_to_transition(decode(self.raw, TransitionMsg))
+        """Decode (and decompress) the transition and check it (replay stored it by its header
+        alone); raises WireError if it is bad or belongs to another table."""
+        m = decode(self.raw, TransitionMsg)
+        if self.table:
+            check_sampled_transition(m, self.table)
+        return msg_to_transition(m)
 
 
 class ReplayClient:
@@ -58,7 +63,7 @@ class ReplayClient:
         key = self.bus.key("transitions", actor=item.actor_id)
         if key not in self._pubs:
             self._pubs[key] = self.bus.publisher(key)
-        self._pubs[key](encode(transition_to_msg(item)))  # type: ignore[operator]
+        self._pubs[key](*encode_transition(transition_to_msg(item)))  # type: ignore[operator]
 
     def sample(self, table: str, n: int, timeout: float = 1.0) -> list[Sample]:
         req = encode(SampleRequest(table=table, n=n, timeout_s=timeout))
@@ -66,7 +71,7 @@ class ReplayClient:
                        SampleBatch)
         if not batch.ready:
             raise NotReadyError(batch.reason)
-        return [Sample(SampleInfo(i.key, i.probability, i.priority, i.times_sampled, i.weight), i.data)
+        return [Sample(SampleInfo(i.key, i.probability, i.priority, i.times_sampled, i.weight), i.data, table)
                 for i in batch.items]
 
     def update_priorities(self, table: str, keys: list[int] | np.ndarray, priorities: np.ndarray) -> None:

@@ -123,6 +123,8 @@ class ReplayConfig:
         restore: load the newest good checkpoint of ``checkpoint_dir`` at start.
         max_sample_batch: the most items one sample request may ask for.
         max_update_batch: the most keys one priority-update request may carry.
+        ingest_batch: the most transitions the ingest handler takes off the subscription at
+            once (those already waiting; one lock and one sum-tree update per table per batch).
         info_period_s: seconds between two published table infos (size, rate-limiter
             counts) for dashboards and the lead's heartbeat.
         seed: seed of the tables' random generators (table i uses seed + i).
@@ -136,6 +138,7 @@ class ReplayConfig:
     restore: bool = True
     max_sample_batch: int = 4096
     max_update_batch: int = 65_536
+    ingest_batch: int = 64
     info_period_s: float = 5.0
     seed: int = 0
 
@@ -152,7 +155,7 @@ class ReplayConfig:
                f"checkpoint_period_s must be > 0, got {self.checkpoint_period_s}")
         _check(isinstance(self.keep_checkpoints, int) and self.keep_checkpoints >= 1,
                f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
-        for fname in ("max_sample_batch", "max_update_batch"):
+        for fname in ("max_sample_batch", "max_update_batch", "ingest_batch"):
             value = getattr(self, fname)
             _check(isinstance(value, int) and value >= 1, f"{fname} must be >= 1, got {value!r}")
         _check(_finite(self.info_period_s) and self.info_period_s > 0,

@@ -40,8 +40,8 @@ from replay.ratelimiter import NotReady
 from replay.table import Table
 from sag.bus import Bus, BusError, Message
 from sag.metrics import Metrics
-from sag.wire import (FlowControl, PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg, WireError, decode,
-                      encode, validate_transition_header)
+from sag.wire import (MAGIC, FlowControl, PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg,
+                      WireError, decode, encode, parse_transition_header, validate_transition_header)
 
 log = logging.getLogger("sag.replay")
 
@@ -81,7 +81,12 @@ class ReplayServer:
         self._seq_lock = threading.Lock()
         self.tables: dict[str, Table] = self._restore()
         self._stop = threading.Event()
-        bus.subscribe(bus.key("transitions", actor="*"), self._on_transition, queue_size=64)
+        self._table_mx = {name: {"inserts": metrics.inserts.labels(table=name),
+                                 "bytes": metrics.insert_bytes.labels(table=name),
+                                 "waits": metrics.waits.labels(table=name),
+                                 "overshoot": metrics.overshoot.labels(table=name)} for name in self.tables}
+        bus.subscribe(bus.key("transitions", actor="*"), self._on_transitions, queue_size=64,
+                      batch=cfg.ingest_batch)
         for name in self.tables:
             bus.serve(bus.key("sample", table=name), self._on_sample, workers=1)
             bus.subscribe(bus.key("priorities", table=name), self._on_priorities, queue_size=256)
@@ -152,43 +157,70 @@ class ReplayServer:
                 last, last_t = now, time.monotonic()
 
     # ------------------------------------------------------------ handlers
+    def _on_transitions(self, msgs: list[Message]) -> None:
+        """Store a batch of transitions (every one already waiting on the subscription): each
+        is checked by its header alone, then each table takes its items under one lock."""
+        by_table: dict[str, list] = {}
+        seqs = []
+        for msg in msgs:
+            admitted = self._admit(msg)
+            if admitted is not None:
+                name, item, actor, seq = admitted
+                by_table.setdefault(name, []).append(item)
+                seqs.append((actor, seq))
+        for name, items in by_table.items():
+            table, mx = self.tables[name], self._table_mx[name]
+            try:
+                _, refused = table.insert_many(items)
+            except NotReady:  # the table is closed: the service is stopping
+                return
+            if refused:  # sent before the actors saw the pause: stored (never block a Zenoh handler)
+                mx["waits"].inc(refused)
+                mx["overshoot"].inc(refused)
+            mx["inserts"].inc(len(items))
+            mx["bytes"].inc(sum(len(d) for d, _, _ in items))
+            if not table.can_insert():
+                # these inserts paused the table: tell the actors now. Otherwise the flow loop's
+                # own 50 ms tick refreshes gauges and state (a wake-up per message slowed ingest)
+                self._flow_wake.set()
+        for actor, seq in seqs:
+            self._track_seq(actor, seq)
+
     def _on_transition(self, msg: Message) -> None:
+        """One transition (as :meth:`_on_transitions`)."""
+        self._on_transitions([msg])
+
+    def _admit(self, msg: Message) -> tuple[str, tuple, str, int] | None:
+        """``(table, (data, meta, priority), actor, seq)`` of an acceptable transition; None
+        (counted, logged) otherwise. With a header (the attachment) the body is stored
+        unread, its length checked against the header's; without one it is decoded whole."""
         try:
-            t = decode(msg.payload, TransitionMsg)
-            validate_transition_header(t)
+            if msg.attachment is not None:
+                h = parse_transition_header(msg.attachment)
+                if h.nbytes != len(msg.payload) or msg.payload[:2] != MAGIC:
+                    raise WireError("header_mismatch", f"header says a {h.nbytes}-byte message, "
+                                                       f"the body has {len(msg.payload)} bytes")
+                prim = h.primitive
+            else:
+                t = decode(msg.payload, TransitionMsg)
+                validate_transition_header(t)
+                h, prim = t, t.action.primitive  # h: the fields read below have the same names
         except WireError as exc:
             self.mx.m.bad_message(exc.reason)
             log.warning("rejected transition on %s: %s", msg.key, exc)
-            return
-        table = self.tables.get(t.action.primitive)
+            return None
+        table = self.tables.get(prim)
         if table is None:
             self.mx.m.bad_message("unknown_table")
-            return
-        meta = {"reward": t.reward, "actor": t.actor_id, "stage": t.stage, "version": t.weight_version,
-                "seq": t.seq}
-        try:
-            try:
-                table.insert(msg.payload, meta, priority=t.priority, timeout=0.0)
-            except NotReady as exc:
-                if exc.reason == "closed":
-                    raise
-                # sent before the actor saw the pause: store it (never block a Zenoh handler)
-                self.mx.waits.labels(table=table.cfg.name).inc()
-                self.mx.overshoot.labels(table=table.cfg.name).inc()
-                table.insert(msg.payload, meta, priority=t.priority, force=True)
-        except ValueError as exc:
+            return None
+        if len(msg.payload) > table.cfg.max_bytes:
             self.mx.m.bad_message("too_large")
-            log.warning("refused transition: %s", exc)
-            return
-        except NotReady:  # the table is closed: the service is stopping
-            return
-        self.mx.inserts.labels(table=table.cfg.name).inc()
-        self.mx.insert_bytes.labels(table=table.cfg.name).inc(len(msg.payload))
-        self._track_seq(t.actor_id, t.seq)
-        if not table.can_insert():
-            # this insert paused the table: tell the actors now. Otherwise the flow loop's own
-            # 50 ms tick refreshes gauges and state (a wake-up per message slowed ingest)
-            self._flow_wake.set()
+            log.warning("refused transition of %d bytes (table %s holds at most %d)", len(msg.payload), prim,
+                        table.cfg.max_bytes)
+            return None
+        meta = {"reward": float(h.reward), "actor": h.actor_id, "stage": h.stage, "version": h.weight_version,
+                "seq": h.seq}
+        return prim, (msg.payload, meta, h.priority), h.actor_id, h.seq
 
     def _track_seq(self, actor: str, seq: int) -> int:
         """Count the transitions of ``actor`` that never arrived (a jump in its ``seq``); return them."""

@@ -59,6 +59,14 @@ class Sample:
     meta: dict[str, Any]
 
 
+#: metadata values msgpack always packs (and ints in its range)
+_PLAIN = (str, float, bool, type(None))
+
+
+def _plain(v: Any) -> bool:
+    return type(v) in _PLAIN or (type(v) is int and -2**63 <= v < 2**64)
+
+
 def _last_wins(slots: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Deduplicate ``slots`` keeping each one's last value."""
     uniq, first = np.unique(slots[::-1], return_index=True)
@@ -143,14 +151,55 @@ class Table:
             self._limiter.on_insert(1)
         return key
 
+    def insert_many(self, items: list[tuple[bytes, dict[str, Any] | None, float | None]]) -> tuple[list[int], int]:
+        """Store ``(data, meta, priority)`` items under one lock, in order, without waiting for
+        the rate limiter (it still counts them): the replay service's ingest, which never blocks
+        a bus handler. Returns their keys and how many of them the limiter would have refused
+        (items the actors sent before they saw a pause).
+
+        Raises:
+            ValueError: an item is invalid (nothing is stored then).
+            NotReady: the table is closed (the service is stopping).
+        """
+        checked = []
+        for data, meta, priority in items:
+            data = data if isinstance(data, bytes) else bytes(data)
+            if len(data) > self.cfg.max_bytes:
+                raise ValueError(f"item of {len(data)} bytes exceeds table {self.cfg.name!r} "
+                                 f"max_bytes={self.cfg.max_bytes}")
+            meta, reward = self._check_meta(meta)
+            checked.append((data, meta, reward, None if priority is None else _check_priority(priority)))
+        keys, refused, touched = [], 0, []
+        with self._cond:
+            if self._limiter.closed:
+                raise NotReady("closed", "insert", 0.0)
+            for data, meta, reward, p in checked:
+                refused += not self._limiter.can_insert()
+                self._make_room(len(data), touched)
+                if p is None:
+                    p = self._max_priority if self._max_priority > 0 else self.cfg.initial_priority
+                key = self._next_key
+                self._store(key, data, meta, reward, p, 0)
+                self._next_key += 1
+                self._limiter.inserts += 1  # one notify for the batch, below
+                keys.append(key)
+                touched.append(key % self.cfg.max_items)
+            if keys:
+                # the slots' final priorities: 0 where evicted, p where (re)filled
+                slots = np.asarray(touched, dtype=np.int64)
+                self._tree.update_many(slots, self._scaled(self._priority[slots]))
+                self._limiter.on_insert(0)
+        return keys, refused
+
     def _check_meta(self, meta: dict[str, Any] | None) -> tuple[dict[str, Any], float]:
         meta = {} if meta is None else meta
         if not isinstance(meta, dict) or not all(isinstance(k, str) for k in meta):
             raise ValueError(f"meta must be a dict with str keys, got {meta!r}")
-        try:
-            msgpack.packb(meta)
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise ValueError(f"meta must be msgpack-serialisable: {exc}") from exc
+        if not all(map(_plain, meta.values())):  # else msgpack decides
+            try:
+                msgpack.packb(meta)
+            except (TypeError, ValueError, OverflowError) as exc:
+                raise ValueError(f"meta must be msgpack-serialisable: {exc}") from exc
         reward = meta.get("reward")
         if reward is None:
             if self.cfg.sampler == "vpg":
@@ -173,8 +222,9 @@ class Table:
         self._bytes += len(data)
         self._max_priority = max(self._max_priority, priority)
 
-    def _make_room(self, nbytes: int) -> None:
-        """Evict the oldest items until one more item of ``nbytes`` fits."""
+    def _make_room(self, nbytes: int, evicted: list[int] | None = None) -> None:
+        """Evict the oldest items until one more item of ``nbytes`` fits. With ``evicted``, their
+        slots are appended to it and the caller zeroes them in the sum tree (in one batch)."""
         while self.size >= self.cfg.max_items or self._bytes + nbytes > self.cfg.max_bytes:
             slot = self._first_key % self.cfg.max_items
             self._bytes -= int(self._sizes[slot])
@@ -185,7 +235,10 @@ class Table:
             self._times_sampled[slot] = 0
             self._reward[slot] = np.nan
             self._sizes[slot] = 0
-            self._tree.update(slot, 0.0)
+            if evicted is None:
+                self._tree.update(slot, 0.0)
+            else:
+                evicted.append(slot)
             self._first_key += 1
             self._limiter.on_delete(1)
 

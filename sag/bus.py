@@ -52,6 +52,7 @@ class Message:
     key: str
     payload: bytes
     params: dict[str, str]
+    attachment: bytes | None = None  # filled for subscribe(..., batch=N) subscribers
 
 
 def _session_config(cfg: BusConfig, mode: str, endpoints: Iterable[str], listen: bool) -> zenoh.Config:
@@ -85,9 +86,10 @@ def open_session(cfg: BusConfig, retry_s: float | None = None) -> zenoh.Session:
 class Subscription:
     """A subscriber whose handler runs on its own thread."""
 
-    def __init__(self, sub: object, handler: Callable, name: str, raw: bool = False) -> None:
+    def __init__(self, sub: object, handler: Callable, name: str, raw: bool = False, batch: int = 0) -> None:
         self._sub = sub
         self._raw = raw
+        self._batch = batch
         self._handler = handler
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._stopped = threading.Event()
@@ -100,10 +102,32 @@ class Subscription:
             except Exception:  # the channel is closed when the subscriber is undeclared
                 return
             try:
-                self._handler(sample if self._raw else
-                              Message(str(sample.key_expr), sample.payload.to_bytes(), {}))
+                if self._batch:
+                    self._handler(self._drain(sample))
+                else:
+                    self._handler(sample if self._raw else
+                                  Message(str(sample.key_expr), sample.payload.to_bytes(), {}))
             except Exception:
                 log.exception("subscriber handler failed on %s", self._thread.name)
+
+    def _drain(self, first: object) -> list[Message]:
+        """``first`` and the samples already queued behind it (at most ``batch``), as Messages
+        with their attachments."""
+        samples = [first]
+        while len(samples) < self._batch:
+            try:
+                s = self._sub.try_recv()
+            except Exception:
+                break
+            if s is None:
+                break
+            samples.append(s)
+        out = []
+        for s in samples:
+            att = s.attachment
+            out.append(Message(str(s.key_expr), s.payload.to_bytes(), {},
+                               None if att is None else att.to_bytes()))
+        return out
 
     def close(self) -> None:
         self._stopped.set()
@@ -179,21 +203,26 @@ class Bus:
         return f"sag/{self.run_id}/" + KEYS[name].format(**parts)
 
     # ------------------------------------------------------------ pub/sub
-    def publisher(self, key: str, reliable: bool = True) -> Callable[[bytes], None]:
-        """Return ``put(bytes)`` for one key (BLOCK congestion control when reliable)."""
+    def publisher(self, key: str, reliable: bool = True) -> Callable[..., None]:
+        """Return ``put(bytes, attachment=None)`` for one key (BLOCK congestion control when
+        reliable); the attachment (small bytes) travels beside the payload."""
         cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         pub = self._session.declare_publisher(key, congestion_control=cc)
         self._closables.append(pub)
-        return lambda data: pub.put(data)
+        return lambda data, attachment=None: pub.put(data, attachment=attachment)
 
     def publish(self, key: str, data: bytes, reliable: bool = True) -> None:
         cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         self._session.put(key, data, congestion_control=cc)
 
-    def subscribe(self, key: str, handler: Callable[[Message], None], queue_size: int = 256) -> Subscription:
-        """Call ``handler(Message)`` on a bus thread for every sample on ``key`` (a key expression)."""
+    def subscribe(self, key: str, handler: Callable, queue_size: int = 256, batch: int = 0) -> Subscription:
+        """Call ``handler(Message)`` on a bus thread for every sample on ``key`` (a key expression).
+
+        ``batch`` > 0: call ``handler(list[Message])`` with every sample already waiting (at most
+        ``batch``), attachments included: a busy subscriber pays its per-call costs once per batch.
+        """
         sub = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(queue_size))
-        s = Subscription(sub, handler, f"sub:{key}")
+        s = Subscription(sub, handler, f"sub:{key}", batch=batch)
         self._closables.append(s)
         return s
 

@@ -178,7 +178,8 @@ class WeightsClient:
         else:
             self._on_announce(msg, time.monotonic())
 
-    def _on_announce(self, msg: Message, arrived: float) -> None:
+    def _on_announce(self, msg: Message, arrived: float | None = None) -> None:
+        arrived = time.monotonic() if arrived is None else arrived
         try:
             ann = decode(msg.payload, WeightsAnnouncement)
             _check_layout(ann)

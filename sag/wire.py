@@ -31,7 +31,7 @@ import math
 import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import msgpack
 import numpy as np
@@ -464,16 +464,106 @@ def msg_to_transition(m: TransitionMsg) -> Transition:
 def validate_transition_header(m: TransitionMsg, num_rotations: int = 16) -> None:
     """Semantic checks replay applies before storing (beyond the types)."""
     a = m.action
-    if a.primitive not in ("push", "grasp"):
-        raise WireError("bad_value", f"action.primitive {a.primitive!r}")
-    if not (0 <= a.rotation < num_rotations) or a.row < 0 or a.col < 0:
-        raise WireError("bad_value", f"action out of range: {a}")
-    if m.stage not in (1, 2, 3):
-        raise WireError("bad_value", f"stage {m.stage}")
-    if m.priority is not None and m.priority < 0:
-        raise WireError("bad_value", f"priority {m.priority}")
-    if m.seq < 0:
-        raise WireError("bad_value", f"seq {m.seq}")
+    _check_ranges(a.primitive, a.rotation, a.row, a.col, m.stage, m.priority, m.seq, num_rotations)
+
+
+def _check_ranges(primitive: str, rotation: int, row: int, col: int, stage: int, priority: float | None,
+                  seq: int, num_rotations: int) -> None:
+    """The value checks shared by a decoded transition and a transition header."""
+    if primitive not in ("push", "grasp"):
+        raise WireError("bad_value", f"action.primitive {primitive[:40]!r}")
+    if not (0 <= rotation < num_rotations) or row < 0 or col < 0:
+        raise WireError("bad_value", f"action out of range: rotation {rotation}, row {row}, col {col}")
+    if stage not in (1, 2, 3):
+        raise WireError("bad_value", f"stage {stage}")
+    if priority is not None and priority < 0:
+        raise WireError("bad_value", f"priority {priority}")
+    if seq < 0:
+        raise WireError("bad_value", f"seq {seq}")
+
+
+# ---------------------------------------------------------------- transition headers
+#: version of the header list below (its first element)
+TRANSITION_HEADER_V = 1
+#: a header is a few dozen bytes; anything longer is not one
+MAX_HEADER_BYTES = 1024
+
+
+class TransitionHeader(NamedTuple):
+    """What replay reads of a transition: travels as the Zenoh attachment of the message
+    (:func:`encode_transition`), so that replay stores the body without decoding it. The
+    body stays the whole, self-contained :class:`TransitionMsg`; the learner decodes and
+    checks it when it samples the item (:func:`check_sampled_transition`)."""
+
+    primitive: str
+    rotation: int
+    row: int
+    col: int
+    reward: float
+    done: bool
+    stage: int
+    weight_version: int
+    actor_id: str
+    episode: int
+    step: int
+    priority: float | None
+    seq: int
+    nbytes: int  # length of the body it travels with
+
+
+def encode_transition(m: TransitionMsg) -> tuple[bytes, bytes]:
+    """``(body, header)``: the encoded message and its header (publish the header as the
+    attachment)."""
+    body = encode(m)
+    a = m.action
+    header = msgpack.packb([TRANSITION_HEADER_V, a.primitive, int(a.rotation), int(a.row), int(a.col),
+                            float(m.reward), bool(m.done), int(m.stage), int(m.weight_version), m.actor_id,
+                            int(m.episode), int(m.step), None if m.priority is None else float(m.priority),
+                            int(m.seq), len(body)])
+    return body, header
+
+
+def _is_int(v: Any) -> bool:
+    return type(v) is int
+
+
+def parse_transition_header(data: bytes, num_rotations: int = 16) -> TransitionHeader:
+    """Parse and check a header (types, ranges, the checks of :func:`validate_transition_header`);
+    WireError on anything wrong."""
+    if len(data) > MAX_HEADER_BYTES:
+        raise WireError("too_large", f"transition header of {len(data)} bytes (at most {MAX_HEADER_BYTES})")
+    try:
+        v = msgpack.unpackb(data, raw=False, max_str_len=MAX_STR, max_bin_len=0, max_array_len=32,
+                            max_map_len=0, max_ext_len=0)
+    except Exception as exc:
+        raise WireError("bad_msgpack", f"transition header: {type(exc).__name__}: {exc}") from None
+    if type(v) is not list or not v or v[0] != TRANSITION_HEADER_V:
+        got = v[0] if type(v) is list and v else type(v).__name__
+        raise WireError("bad_version", f"transition header version {str(got)[:40]}, this build reads "
+                                       f"{TRANSITION_HEADER_V}")
+    if len(v) != len(TransitionHeader._fields) + 1:
+        raise WireError("bad_body", f"transition header has {len(v) - 1} fields, "
+                                    f"expected {len(TransitionHeader._fields)}")
+    h = TransitionHeader(*v[1:])
+    ints = (h.rotation, h.row, h.col, h.stage, h.weight_version, h.episode, h.step, h.seq, h.nbytes)
+    if not (all(map(_is_int, ints)) and type(h.primitive) is str and type(h.actor_id) is str
+            and type(h.done) is bool and type(h.reward) in (float, int)
+            and (h.priority is None or type(h.priority) in (float, int))):
+        raise WireError("bad_type", "transition header: a field has the wrong type")
+    if not math.isfinite(h.reward) or (h.priority is not None and not math.isfinite(h.priority)):
+        raise WireError("not_finite", "transition header: reward or priority is NaN or infinite")
+    _check_ranges(h.primitive, h.rotation, h.row, h.col, h.stage, h.priority, h.seq, num_rotations)
+    if not 0 < h.nbytes <= MAX_MESSAGE_BYTES:
+        raise WireError("bad_value", f"nbytes {h.nbytes}")
+    return h
+
+
+def check_sampled_transition(m: TransitionMsg, table: str, num_rotations: int = 16) -> None:
+    """The learner's check of a sampled body: what replay checked of its header, and that it
+    belongs to the table it came from (replay placed it by the header alone)."""
+    validate_transition_header(m, num_rotations)
+    if m.action.primitive != table:
+        raise WireError("header_mismatch", f"a {m.action.primitive} transition sampled from table {table!r}")
 
 
 # ---------------------------------------------------------------- named arrays (weights)

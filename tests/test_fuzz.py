@@ -35,14 +35,14 @@ class FakeBus:
     def key(self, name: str, **parts: str) -> str:
         return f"sag/fuzz/{name}/" + "/".join(parts.values())
 
-    def subscribe(self, key, handler, queue_size=256):
+    def subscribe(self, key, handler, queue_size=256, batch=0):
         return None
 
     def serve(self, key, handler, workers=1, queue_size=64):
         return None
 
     def publisher(self, key, reliable=True):
-        return lambda data: None
+        return lambda data, attachment=None: None
 
     def request(self, key, payload=None, params=None, timeout=None):
         raise BusError("no router in this test")

@@ -27,22 +27,29 @@ def _peer(bcfg: Any, rid: str, role: str, conn: Any) -> None:
     from sag.bus import Bus
 
     bus = Bus(bcfg, rid, role, "bench")
-    items: list[bytes] = []
+    items: list[tuple[bytes, bytes]] = []
     client = None
     try:
         while True:
             cmd, *args = conn.recv()
             if cmd == "stop":
                 break
-            if cmd == "items":  # make the payloads before the clock starts
-                items = [common.sized_transition_bytes(args[0], seed=i) for i in range(4)]
-                conn.send(len(items[0]))
+            if cmd == "rejoin":  # the next replay server runs under another run id
+                bus.close()
+                bus, client = Bus(bcfg, args[0], role, "bench"), None
+                conn.send(True)
+            if cmd == "items":  # make the payloads (body, header) before the clock starts
+                from sag.wire import TransitionMsg, decode, encode_transition
+
+                items = [encode_transition(decode(common.sized_transition_bytes(args[0], seed=i), TransitionMsg))
+                         for i in range(4)]
+                conn.send(len(items[0][0]))
             elif cmd == "publish":
                 key, n = args
                 pub = bus.publisher(key)
                 t0 = time.perf_counter()
                 for i in range(n):
-                    pub(items[i % len(items)])
+                    pub(*items[i % len(items)])  # as an actor publishes: the header as attachment
                 conn.send(time.perf_counter() - t0)
             elif cmd == "sample":
                 from replay.client import ReplayClient
@@ -104,16 +111,17 @@ class _Peer:
 
 
 def _inserts(server: Any, actor: _Peer, key: str, n: int) -> float:
-    """Items/s from the first publish (in the actor process) until the replay table holds n more."""
+    """Items/s from the first publish (in the actor process) until the replay table has stored
+    n more (evicting or not)."""
     table = server.tables["push"]
-    before = table.size
+    before = table.info()["inserts"]
     t0 = time.perf_counter()
     actor.send("publish", key, n)
-    ok = common.wait_until(lambda: table.size >= before + n, timeout=120)
+    ok = common.wait_until(lambda: table.info()["inserts"] >= before + n, timeout=120, poll=0.002)
     dt = time.perf_counter() - t0
     actor.recv()
     if not ok:
-        raise RuntimeError(f"replay stored {table.size - before} of {n} items in 120 s")
+        raise RuntimeError(f"replay stored {table.info()['inserts'] - before} of {n} items in 120 s")
     return n / dt
 
 
@@ -135,9 +143,44 @@ def _raw(sub_bus: Any, actor: _Peer, n: int, tag: str) -> float:
     return n / dt
 
 
+def _ingest(bcfg: Any, actor: _Peer, item_bytes: int, n: int, rounds: int, budget: int, tag: str) -> dict:
+    """Rounds of raw pub/sub and of replay inserts, alternated, into a fresh ReplayServer whose
+    push table holds ``budget`` bytes; with ``budget`` below 2 n items it is first filled, so
+    the rounds insert into a full, evicting table."""
+    from replay.config import ReplayConfig, TableConfig
+    from replay.server import ReplayMetrics, ReplayServer
+    from sag.bus import Bus
+    from sag.metrics import Metrics
+
+    rid = common.run_id()  # the actor publishes on this server's key: its own run id does not matter
+    rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=budget),
+                                TableConfig(name="grasp")))
+    rbus = Bus(bcfg, rid, "replay")
+    server = ReplayServer(rcfg, rbus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+    key = rbus.key("transitions", actor="bench")
+    try:
+        time.sleep(0.5)
+        full = budget < 2 * n * item_bytes
+        if full:
+            _inserts(server, actor, key, int(1.2 * budget / item_bytes) + 1)
+        raw, svc = [], []
+        for r in range(rounds):  # alternate baseline and service: both see the same noise
+            raw.append(_raw(rbus, actor, n, f"{tag}x{r}"))
+            svc.append(_inserts(server, actor, key, n))
+        info = server.tables["push"].info()
+    finally:
+        server.stop()
+        rbus.close()
+    return {"inserts_per_s": max(svc), "raw_pubsub_per_s": max(raw), "insert_rounds_per_s": svc,
+            "raw_rounds_per_s": raw, "ratio": max(svc) / max(raw), "evictions": info["evictions"],
+            "full": full}
+
+
 def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int, rounds: int) -> list[dict]:
     """Replay (in this process) fed by an actor process and sampled by a learner process, as
-    deployed; the baselines move the same bytes between the same processes."""
+    deployed; the baselines move the same bytes between the same processes. Ingest is measured
+    twice: into an empty table with room for everything (each item is new memory) and into a
+    full table that evicts (a long run's steady state: memory is reused)."""
     from replay.config import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.bus import Bus
@@ -146,42 +189,44 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
     out = []
     with common.router() as bcfg:
         for size in sizes:
-            rid = common.run_id()
             n = n_items[size]
-            rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=4 << 30),
-                                        TableConfig(name="grasp")))
-            rbus = Bus(bcfg, rid, "replay")
-            server = ReplayServer(rcfg, rbus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
-            actor, learner = _Peer(bcfg, rid, "actor"), _Peer(bcfg, rid, "learner")
+            actor, learner = _Peer(bcfg, common.run_id(), "actor"), _Peer(bcfg, common.run_id(), "learner")
             try:
                 item_bytes = actor.call("items", size)
-                time.sleep(0.5)
-                raw_rates, svc_rates = [], []
-                key = rbus.key("transitions", actor="bench")
-                for r in range(rounds):  # alternate baseline and service: both see the same noise
-                    raw_rates.append(_raw(rbus, actor, n, f"{size}x{r}"))
-                    svc_rates.append(_inserts(server, actor, key, n))
-                lat = learner.call("sample", k_samples)
-                batch_bytes = 32 * item_bytes
-                blob = os.urandom(batch_bytes)
-                raw_key = rbus.key("control", role=f"rawget{size}")
-                rbus.serve(raw_key, lambda m: blob)
-                time.sleep(0.3)
-                raw_lat = learner.call("rawget", raw_key, batch_bytes, k_samples)
+                fill = _ingest(bcfg, actor, item_bytes, n, rounds, 4 << 30, f"{size}f")
+                full = _ingest(bcfg, actor, item_bytes, n, rounds, max(n // 2, 8) * item_bytes, f"{size}e")
+                # sampling: a table of n items
+                rid = common.run_id()
+                learner.call("rejoin", rid)  # its ReplayClient asks this server
+                rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=4 << 30),
+                                            TableConfig(name="grasp")))
+                rbus = Bus(bcfg, rid, "replay")
+                server = ReplayServer(rcfg, rbus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+                try:
+                    time.sleep(0.5)
+                    _inserts(server, actor, rbus.key("transitions", actor="bench"), n)
+                    lat = learner.call("sample", k_samples)
+                    batch_bytes = 32 * item_bytes
+                    blob = os.urandom(batch_bytes)
+                    raw_key = rbus.key("control", role=f"rawget{size}")
+                    rbus.serve(raw_key, lambda m: blob)
+                    time.sleep(0.3)
+                    raw_lat = learner.call("rawget", raw_key, batch_bytes, k_samples)
+                finally:
+                    server.stop()
+                    rbus.close()
             finally:
                 actor.close()
                 learner.close()
-                server.stop()
-                rbus.close()
             row = {"item_bytes": item_bytes, "items_per_round": n, "rounds": rounds,
-                   "inserts_per_s": max(svc_rates), "raw_pubsub_per_s": max(raw_rates),
-                   "insert_rounds_per_s": svc_rates, "raw_rounds_per_s": raw_rates,
+                   "inserts_per_s": fill["inserts_per_s"], "raw_pubsub_per_s": fill["raw_pubsub_per_s"],
+                   "insert_rounds_per_s": fill["insert_rounds_per_s"], "raw_rounds_per_s": fill["raw_rounds_per_s"],
+                   "insert_ratio": fill["ratio"], "full_table": full, "full_insert_ratio": full["ratio"],
                    "batches_per_s": len(lat) / sum(lat), "raw_gets_per_s": len(raw_lat) / sum(raw_lat),
                    "batch_p50_ms": 1e3 * common.percentile(lat, 50),
                    "batch_p99_ms": 1e3 * common.percentile(lat, 99),
                    "raw_get_p50_ms": 1e3 * common.percentile(raw_lat, 50),
                    "raw_get_p99_ms": 1e3 * common.percentile(raw_lat, 99), "samples": len(lat)}
-            row["insert_ratio"] = row["inserts_per_s"] / row["raw_pubsub_per_s"]
             row["batch_ratio"] = row["batches_per_s"] / row["raw_gets_per_s"]
             out.append(row)
     return out
@@ -219,12 +264,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     st = bench_sumtree(n=10**5 if q else 10**6, ops=20_000 if q else 200_000)
     mem = bench_memory(budget=(8 if q else 64) << 20, item=100_000)
 
-    common.print_table("replay service vs raw Zenoh (same router, same run)",
-                       ["item", "inserts/s", "raw pub/sub/s", "ratio", "batches/s (32)", "raw gets/s",
-                        "p50 ms", "p99 ms", "raw p50 ms", "raw p99 ms"],
-                       [[f"{r['item_bytes'] / 1e3:.0f} KB", r["inserts_per_s"], r["raw_pubsub_per_s"],
-                         r["insert_ratio"], r["batches_per_s"], r["raw_gets_per_s"], r["batch_p50_ms"],
-                         r["batch_p99_ms"], r["raw_get_p50_ms"], r["raw_get_p99_ms"]] for r in service])
+    common.print_table("replay ingest vs raw Zenoh pub/sub (same router, same run; best round)",
+                       ["item", "table", "inserts/s", "raw pub/sub/s", "ratio", "evictions"],
+                       [row for r in service for row in (
+                           [f"{r['item_bytes'] / 1e3:.0f} KB", "filling (new memory)", r["inserts_per_s"],
+                            r["raw_pubsub_per_s"], r["insert_ratio"], 0],
+                           [f"{r['item_bytes'] / 1e3:.0f} KB", "full (evicting)", r["full_table"]["inserts_per_s"],
+                            r["full_table"]["raw_pubsub_per_s"], r["full_insert_ratio"],
+                            r["full_table"]["evictions"]])])
+    common.print_table("replay sampling vs a raw get of the same bytes (same run)",
+                       ["item", "batches/s (32)", "raw gets/s", "p50 ms", "p99 ms", "raw p50 ms", "raw p99 ms"],
+                       [[f"{r['item_bytes'] / 1e3:.0f} KB", r["batches_per_s"], r["raw_gets_per_s"],
+                         r["batch_p50_ms"], r["batch_p99_ms"], r["raw_get_p50_ms"], r["raw_get_p99_ms"]]
+                        for r in service])
     common.print_table("sum tree", ["n", "single updates/s", "batched updates/s (256)", "samples/s"],
                        [[int(st["n"]), st["single_updates_per_s"], st["batched_updates_per_s"],
                          st["samples_per_s"]]])
@@ -232,9 +284,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                        [[mem["budget_bytes"] / 2**20, mem["inserted_bytes"] / 2**20, mem["stored_bytes"] / 2**20,
                          mem["peak_traced_bytes"] / 2**20, mem["memory_ratio"]]])
     big = service[-1]
-    worst_ratio = min(r["insert_ratio"] for r in service)
+    worst_fill = min(r["insert_ratio"] for r in service)
+    worst_full = min(r["full_insert_ratio"] for r in service)
     targets = [
-        common.target_row("insert ratio (worst size)", worst_ratio, ">= 0.8", worst_ratio >= 0.8, "x"),
+        common.target_row("insert ratio, filling table (worst size)", worst_fill, ">= 0.8", worst_fill >= 0.8, "x"),
+        common.target_row("insert ratio, full table (worst size)", worst_full, ">= 0.8", worst_full >= 0.8, "x"),
         common.target_row("p99 batch 32 x 600 KB", big["batch_p99_ms"], "< 50", big["batch_p99_ms"] < 50, "ms"),
         common.target_row("sum-tree updates/s (batched)", st["batched_updates_per_s"], ">= 200,000",
                           st["batched_updates_per_s"] >= 200_000, "/s"),

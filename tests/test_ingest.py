@@ -1,0 +1,195 @@
+"""Header-only ingest: transitions carry a small header as their Zenoh attachment, replay
+stores the body unread (batched inserts), the learner checks the body when it samples it."""
+from __future__ import annotations
+
+import math
+import time
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from conftest import wait_for
+from replay.config import TableConfig
+from replay.table import Table
+from sag.wire import (TRANSITION_HEADER_V, TransitionMsg, WireError, decode, encode_transition,
+                      parse_transition_header)
+
+
+def _msg(primitive: str = "push", seq: int = 1, nbytes: int = 5_000, seed: int = 0) -> TransitionMsg:
+    from sag.bench.common import sized_transition_bytes
+
+    m = decode(sized_transition_bytes(nbytes, seed=seed, primitive=primitive), TransitionMsg)
+    m.seq = seq
+    return m
+
+
+def _header(**change) -> bytes:
+    fields = dict(primitive="push", rotation=3, row=10, col=20, reward=0.5, done=False, stage=1, weight_version=2,
+                  actor_id="actor-0", episode=0, step=1, priority=None, seq=1, nbytes=100)
+    fields.update(change)
+    return msgpack.packb([TRANSITION_HEADER_V, *fields.values()])
+
+
+# ------------------------------------------------------------------ the header
+def test_header_round_trip_matches_the_body():
+    m = _msg("grasp", seq=7)
+    body, header = encode_transition(m)
+    h = parse_transition_header(header)
+    assert (h.primitive, h.rotation, h.row, h.col) == (m.action.primitive, m.action.rotation, m.action.row,
+                                                      m.action.col)
+    assert (h.reward, h.done, h.stage, h.actor_id, h.seq, h.nbytes) == (m.reward, m.done, m.stage, m.actor_id, 7,
+                                                                        len(body))
+    assert decode(body, TransitionMsg).seq == 7
+
+
+@pytest.mark.parametrize("change, reason", [
+    (dict(primitive="throw"), "bad_value"),
+    (dict(rotation=16), "bad_value"),
+    (dict(row=-1), "bad_value"),
+    (dict(stage=4), "bad_value"),
+    (dict(priority=-1.0), "bad_value"),
+    (dict(nbytes=0), "bad_value"),
+    (dict(reward=math.nan), "not_finite"),
+    (dict(priority=math.inf), "not_finite"),
+    (dict(rotation=True), "bad_type"),
+    (dict(seq=1.5), "bad_type"),
+    (dict(actor_id=7), "bad_type"),
+])
+def test_bad_header_fields_are_rejected(change, reason):
+    with pytest.raises(WireError) as err:
+        parse_transition_header(_header(**change))
+    assert err.value.reason == reason
+
+
+def test_wrong_header_version_and_shape():
+    with pytest.raises(WireError) as err:
+        parse_transition_header(msgpack.packb([TRANSITION_HEADER_V + 1, "push"]))
+    assert err.value.reason == "bad_version"
+    with pytest.raises(WireError) as err:
+        parse_transition_header(msgpack.packb([TRANSITION_HEADER_V, "push", 1]))
+    assert err.value.reason == "bad_body"
+    with pytest.raises(WireError) as err:
+        parse_transition_header(b"\x00" * 2000)
+    assert err.value.reason == "too_large"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=200))
+def test_random_header_bytes_only_raise_wire_errors(data):
+    try:
+        parse_transition_header(data)
+    except WireError:
+        pass
+
+
+# ------------------------------------------------------------------ batched inserts
+def _cfg(**kw) -> TableConfig:
+    return TableConfig(name="push", **kw)
+
+
+def test_insert_many_leaves_the_table_as_single_inserts_do():
+    """Same keys, priorities, sum tree and eviction (within one batch too) as one by one."""
+    rng = np.random.default_rng(0)
+    items = [(bytes(rng.integers(0, 255, int(rng.integers(10, 100)), dtype=np.uint8)), {"reward": float(i % 2)},
+              None if i % 3 else float(i)) for i in range(50)]
+    one, many = Table(_cfg(max_items=16, max_bytes=1200), rng=1), Table(_cfg(max_items=16, max_bytes=1200), rng=1)
+    for data, meta, p in items:
+        one.insert(data, meta, priority=p)
+    keys = []
+    for i in range(0, 50, 7):
+        keys += many.insert_many(items[i:i + 7])[0]
+    assert keys == list(range(50))
+    assert one.info() == many.info()
+    s1, s2 = one.state(), many.state()
+    for k in s1:
+        a, b = s1[k], s2[k]
+        assert (np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b), k
+    assert math.isclose(one._tree.total, many._tree.total)
+
+
+def test_insert_many_counts_what_the_rate_limiter_would_refuse():
+    t = Table(_cfg(min_size_to_sample=2, samples_per_insert=1.0, error_buffer=2.0), rng=0)
+    keys, refused = t.insert_many([(b"x" * 10, {"reward": 0.0}, None)] * 10)
+    assert len(keys) == 10 and t.size == 10
+    assert refused == sum(1 for i in range(10) if (i + 1) * 1.0 > 2 + 2.0) == 6
+    assert not t.can_insert()
+
+
+def test_insert_many_is_all_or_nothing_on_a_bad_item():
+    t = Table(_cfg(max_bytes=100), rng=0)
+    with pytest.raises(ValueError):
+        t.insert_many([(b"a" * 10, {}, None), (b"b" * 200, {}, None)])
+    assert t.size == 0
+
+
+# ------------------------------------------------------------------ over a real router
+def _server(make_bus):
+    from replay.config import ReplayConfig
+    from replay.server import ReplayMetrics, ReplayServer
+    from sag.metrics import Metrics
+
+    m = Metrics("replay")
+    cfg = ReplayConfig(tables=(TableConfig(name="push"), TableConfig(name="grasp")), checkpoint_period_s=3600)
+    return ReplayServer(cfg, make_bus("replay"), ReplayMetrics(m), ""), m
+
+
+def _bad(m, reason: str) -> float:
+    return m.registry.get_sample_value("sag_bad_messages_total", {"role": "replay", "reason": reason}) or 0.0
+
+
+def test_headers_place_items_without_decoding_and_the_learner_checks_bodies(make_bus):
+    from replay.client import ReplayClient
+
+    server, m = _server(make_bus)
+    try:
+        bus = make_bus("actor", "a")
+        pub = bus.publisher(bus.key("transitions", actor="a"))
+        time.sleep(0.5)
+        msgs = [_msg("push" if i % 3 else "grasp", seq=i + 1, seed=i) for i in range(30)]
+        for mm in msgs:
+            pub(*encode_transition(mm))
+        pub(encode_transition(_msg(seq=31))[0])  # no header: decoded whole, as before
+        push, grasp = server.tables["push"], server.tables["grasp"]
+        assert wait_for(lambda: push.size + grasp.size == 31, 20), (push.size, grasp.size)
+        assert (push.size, grasp.size) == (21, 10)
+        assert server.mx.lost._value.get() == 0
+        # a header that lies about the body's length, and one that is not a header
+        body, header = encode_transition(_msg(seq=32))
+        pub(body[:-10], header)
+        pub(body, b"\xc1garbage")
+        assert wait_for(lambda: _bad(m, "header_mismatch") == 1 and _bad(m, "bad_msgpack") == 1, 10)
+        # a header that says push for a grasp body: stored in push, refused by the learner
+        gbody, _ = encode_transition(_msg("grasp", seq=33))
+        pub(gbody, _header(nbytes=len(gbody), actor_id="a", seq=33))
+        assert wait_for(lambda: push.size == 22, 10)
+        client = ReplayClient(make_bus("learner"))
+        kinds = set()
+        for s in client.sample("push", 64, timeout=2.0):
+            try:
+                kinds.add(s.transition().action.primitive)
+            except WireError as exc:
+                assert exc.reason == "header_mismatch"
+                kinds.add("refused")
+        assert kinds == {"push", "refused"}
+        assert server.mx.lost._value.get() == 0  # 1..31 from "bench" (the refused 32s carry its seq too)
+    finally:
+        server.stop()
+
+
+def test_batch_subscriber_hands_over_waiting_samples_with_attachments(make_bus):
+    got: list[list] = []
+    sub_bus = make_bus("replay")
+    sub_bus.subscribe(sub_bus.key("control", role="batch"), got.append, queue_size=256, batch=16)
+    pub_bus = make_bus("actor", "b")
+    pub = pub_bus.publisher(pub_bus.key("control", role="batch"))
+    time.sleep(0.5)
+    for i in range(200):
+        pub(i.to_bytes(4, "little") * 100, b"h%d" % i)
+    assert wait_for(lambda: sum(map(len, got)) == 200, 20)
+    flat = [m for batch in got for m in batch]
+    assert all(1 <= len(b) <= 16 for b in got)
+    assert [int.from_bytes(m.payload[:4], "little") for m in flat] == list(range(200))
+    assert [m.attachment for m in flat] == [b"h%d" % i for i in range(200)]
