@@ -41,7 +41,8 @@ from replay.table import Table
 from sag.bus import Bus, BusError, Message
 from sag.metrics import Metrics
 from sag.wire import (MAGIC, FlowControl, PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg,
-                      WireError, decode, encode, parse_transition_header, validate_transition_header)
+                      WireError, decode, encode, encode_sample_batch, parse_transition_header,
+                      validate_transition_header)
 
 log = logging.getLogger("sag.replay")
 
@@ -260,7 +261,8 @@ class ReplayServer:
             return encode(SampleBatch(table=req.table, ready=False, reason=str(exc), table_size=table.size))
         items = [SampledItem(key=s.key, probability=s.probability, priority=s.priority,
                              times_sampled=s.times_sampled, weight=s.weight, data=s.data) for s in samples]
-        out = encode(SampleBatch(table=req.table, ready=True, reason="", table_size=table.size, items=items))
+        out = encode_sample_batch(SampleBatch(table=req.table, ready=True, reason="", table_size=table.size,
+                                              items=items))
         self.mx.samples.labels(table=req.table).inc(len(items))
         self.mx.batches.labels(table=req.table, ready="true").inc()
         self.mx.latency.labels(table=req.table).observe(time.perf_counter() - t0)

@@ -124,6 +124,8 @@ class SampleBatch:
     reason: str
     table_size: int
     items: list[SampledItem] = field(default_factory=list)
+    #: in the header of :func:`encode_sample_batch`: each item's length (their bytes follow it)
+    sizes: list[int] = field(default_factory=list)
 
 
 @dataclass
@@ -564,6 +566,42 @@ def check_sampled_transition(m: TransitionMsg, table: str, num_rotations: int = 
     validate_transition_header(m, num_rotations)
     if m.action.primitive != table:
         raise WireError("header_mismatch", f"a {m.action.primitive} transition sampled from table {table!r}")
+
+
+# ---------------------------------------------------------------- sample batches
+#: the first bytes of a framed batch (not a message: its third byte is no codec letter)
+SAMPLE_BATCH_MAGIC = b"SGSB"
+
+
+def encode_sample_batch(batch: SampleBatch) -> bytes:
+    """A batch as one buffer: magic, the header's length (4 bytes, little-endian), the header
+    (the batch with empty item data and the items' lengths in ``sizes``), then the items' bytes
+    back to back, so that :func:`decode_sample_batch` takes them as views, not copies."""
+    datas = [i.data for i in batch.items]
+    head = encode(dataclasses.replace(batch, items=[dataclasses.replace(i, data=b"") for i in batch.items],
+                                      sizes=[len(d) for d in datas]))
+    return b"".join([SAMPLE_BATCH_MAGIC, len(head).to_bytes(4, "little"), head, *datas])
+
+
+def decode_sample_batch(data: bytes) -> SampleBatch:
+    """Inverse of :func:`encode_sample_batch` (a plain SampleBatch message is decoded too);
+    each item's ``data`` is a memoryview into ``data``."""
+    view = memoryview(data)
+    if bytes(view[:4]) != SAMPLE_BATCH_MAGIC:
+        return decode(data, SampleBatch)
+    n = int.from_bytes(view[4:8], "little") if len(view) >= 8 else -1
+    if not 0 < n <= len(view) - 8:
+        raise WireError("bad_shape", f"sample batch: header of {n} bytes in a {len(view)}-byte buffer")
+    batch = decode(view[8:8 + n], SampleBatch)
+    sizes = batch.sizes
+    if len(sizes) != len(batch.items) or any(s < 0 for s in sizes) or 8 + n + sum(sizes) != len(view):
+        raise WireError("bad_shape", f"sample batch: {len(batch.items)} items, {len(sizes)} sizes summing to "
+                                     f"{sum(sizes)}, {len(view) - 8 - n} bytes after the header")
+    pos = 8 + n
+    for item, size in zip(batch.items, sizes):
+        item.data = view[pos:pos + size]
+        pos += size
+    return batch
 
 
 # ---------------------------------------------------------------- named arrays (weights)

@@ -193,3 +193,45 @@ def test_batch_subscriber_hands_over_waiting_samples_with_attachments(make_bus):
     assert all(1 <= len(b) <= 16 for b in got)
     assert [int.from_bytes(m.payload[:4], "little") for m in flat] == list(range(200))
     assert [m.attachment for m in flat] == [b"h%d" % i for i in range(200)]
+
+
+# ------------------------------------------------------------------ framed sample batches
+def _batch(n: int = 3):
+    from sag.wire import SampleBatch, SampledItem
+
+    items = [SampledItem(key=i, probability=0.1, priority=1.0 + i, times_sampled=i, weight=0.5,
+                         data=bytes([i]) * (10 + i)) for i in range(n)]
+    return SampleBatch(table="push", ready=True, reason="", table_size=9, items=items)
+
+
+def test_sample_batch_frame_round_trip_gives_views():
+    from sag.wire import decode_sample_batch, encode, encode_sample_batch
+
+    b = _batch()
+    got = decode_sample_batch(encode_sample_batch(b))
+    assert [bytes(i.data) for i in got.items] == [i.data for i in b.items]
+    assert all(isinstance(i.data, memoryview) for i in got.items)
+    assert [(i.key, i.priority, i.times_sampled) for i in got.items] == [(i.key, i.priority, i.times_sampled)
+                                                                          for i in b.items]
+    assert decode_sample_batch(encode(b)).items[2].data == b.items[2].data  # a plain message still reads
+
+
+@pytest.mark.parametrize("cut", [1, 5, 20])
+def test_truncated_or_padded_sample_batch_frames_are_refused(cut):
+    from sag.wire import decode_sample_batch, encode_sample_batch
+
+    frame = encode_sample_batch(_batch())
+    for bad in (frame[:-cut], frame + b"\0" * cut, frame[:6]):
+        with pytest.raises(WireError):
+            decode_sample_batch(bad)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=300))
+def test_random_bytes_after_the_batch_magic_only_raise_wire_errors(data):
+    from sag.wire import SAMPLE_BATCH_MAGIC, decode_sample_batch
+
+    try:
+        decode_sample_batch(SAMPLE_BATCH_MAGIC + data)
+    except WireError:
+        pass
