@@ -59,6 +59,7 @@ def _session_config(cfg: BusConfig, mode: str, endpoints: Iterable[str], listen:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(cfg.shared_memory)))
     conf.insert_json5("listen/endpoints" if listen else "connect/endpoints", json.dumps(list(endpoints)))
     if not listen:
         # keep trying to reach the router forever once connected (router restarts)

@@ -74,6 +74,10 @@ class BusConfig:
         password: password for that user ("" = none); prefer SAG_BUS_PASSWORD.
         request_timeout_s: default timeout of a query (sample request, weights fetch).
         connect_retry_s: how long a role keeps retrying to reach the router at start.
+        shared_memory: Zenoh's shared-memory transport between processes of one host (off:
+            each session that sends a message of 3 KB or more maps a 16 MiB pool that the router
+            keeps mapped after the session is gone, so every role restart grew the router by
+            ~20 MB; see BENCHMARKS.md "Memory").
     """
 
     mode: str = "client"
@@ -83,6 +87,7 @@ class BusConfig:
     password: str = ""
     request_timeout_s: float = 5.0
     connect_retry_s: float = 60.0
+    shared_memory: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer"):

@@ -79,3 +79,19 @@ def test_a_request_on_a_closed_session_is_a_bus_error(make_bus):
     b.close()
     with pytest.raises(BusError):
         b.request(b.key("weights"), params={"version": "latest"}, timeout=1)
+
+
+def test_shared_memory_is_off_unless_configured():
+    """Zenoh's implicit shared-memory pools (16 MiB per session that sends >= 3 KB) outlive
+    their session in the router, so every role restart grew it by ~20 MB: off by default."""
+    import json
+
+    from sag.bus import _session_config
+    from sag.config import BusConfig
+
+    for mode, listen in (("client", False), ("router", True)):
+        off = json.loads(_session_config(BusConfig(), mode, ["tcp/127.0.0.1:1"], listen).get_json(
+            "transport/shared_memory/enabled"))
+        on = json.loads(_session_config(BusConfig(shared_memory=True), mode, ["tcp/127.0.0.1:1"], listen).get_json(
+            "transport/shared_memory/enabled"))
+        assert (off, on) == (False, True)
