@@ -1,8 +1,10 @@
 """Weight broadcast: the learner's :class:`WeightsServer` and the actors' :class:`WeightsClient`.
 
 The learner announces each new version with a :class:`~sag.wire.WeightsAnnouncement`.
-Weights of at most :data:`INLINE_BYTES` (the CPU profile's small net) ride in the
-announcement itself: one publish delivers them to every actor.  Larger ones are cut
+Weights of at most :data:`INLINE_BYTES` (the CPU profile's small net) ride with the
+announcement in one frame (:func:`inline_frame`: magic, the announcement's length, the
+announcement, the raw weights, which the client reads as a view): one publish delivers
+them to every actor.  Larger ones are cut
 once per version into chunks of :data:`CHUNK_BYTES`, each framed as :func:`chunk_frame`
 (magic, version, index, then the raw bytes) and checked by the CRC-32 that the
 announcement lists for it.  Right after the announcement the learner *pushes* the
@@ -17,7 +19,6 @@ switches between steps; versions only go up.
 """
 from __future__ import annotations
 
-import dataclasses
 import logging
 import threading
 import time
@@ -39,12 +40,35 @@ MAX_WEIGHTS_BYTES = 2 << 30
 MAX_CHUNK_BYTES = 256 << 20
 #: the first bytes of a chunk frame (a wire message begins with b"SG" and a codec letter)
 CHUNK_MAGIC = b"SGWC"
+#: the first bytes of an inline frame: an announcement and the whole version
+INLINE_MAGIC = b"SGWI"
 _HEAD = 16  # magic, version (8 bytes), index (4 bytes), little-endian
 
 
 def chunk_frame(version: int, index: int, data: bytes | memoryview) -> bytes:
     """One chunk as it is pushed and served: 16 bytes of header, then the raw bytes."""
     return b"".join((CHUNK_MAGIC, version.to_bytes(8, "little"), index.to_bytes(4, "little"), data))
+
+
+def inline_frame(ann: WeightsAnnouncement, blob: bytes | bytearray) -> bytes:
+    """An announcement (without ``data``) and its whole version: magic, the encoded
+    announcement's length (4 bytes, little-endian), the announcement, the weights."""
+    head = encode(ann)
+    return b"".join((INLINE_MAGIC, len(head).to_bytes(4, "little"), head, blob))
+
+
+def _parse_inline(payload: bytes) -> tuple[WeightsAnnouncement, memoryview]:
+    """``(announcement, weights view)`` of an inline frame; WireError if it is not a good one."""
+    view = memoryview(payload)
+    n = int.from_bytes(view[4:8], "little") if len(view) >= 8 else -1
+    if not 0 < n <= len(view) - 8:
+        raise WireError("bad_frame", f"inline weights: an announcement of {n} bytes in {len(view)}")
+    ann = decode(view[8:8 + n], WeightsAnnouncement)
+    _check_layout(ann)
+    data = view[8 + n:]
+    if ann.data or len(data) != ann.nbytes:
+        raise WireError("bad_shape", f"inline weights: {len(data)} bytes after an announcement of {ann.nbytes}")
+    return ann, data
 
 
 def push_wait_s(nbytes: int) -> float:
@@ -101,7 +125,7 @@ class WeightsServer:
             for old in sorted(self._versions)[:-self._keep]:
                 del self._versions[old]
         if inline:
-            self._announce(encode(dataclasses.replace(ann, data=blob)))
+            self._announce(inline_frame(ann, blob))
             return ann
         self._announce(encode(ann))
         if self.push_chunks:
@@ -179,10 +203,16 @@ class WeightsClient:
             self._on_announce(msg, time.monotonic())
 
     def _on_announce(self, msg: Message, arrived: float | None = None) -> None:
+        """An announcement, alone or as an inline frame with its weights."""
         arrived = time.monotonic() if arrived is None else arrived
+        inline = None
         try:
-            ann = decode(msg.payload, WeightsAnnouncement)
-            _check_layout(ann)
+            if bytes(msg.payload[:len(INLINE_MAGIC)]) == INLINE_MAGIC:
+                ann, inline = _parse_inline(msg.payload)
+            else:
+                ann = decode(msg.payload, WeightsAnnouncement)
+                _check_layout(ann)
+                inline = memoryview(ann.data) if ann.data else None  # an older learner's inline form
         except WireError as exc:
             self._on_bad(exc.reason)
             log.warning("bad weights announcement: %s", exc)
@@ -191,9 +221,9 @@ class WeightsClient:
             pending = self._pending.version if self._pending else 0
         if ann.version <= max(self._have(), pending):
             return  # older than what this client has or is fetching
-        if ann.data:  # inline weights: no query at all
+        if inline is not None:  # inline weights: no query at all
             try:
-                pieces = _pieces(ann)
+                pieces = _pieces(ann, inline)
                 for i, piece in enumerate(pieces):
                     self._verified(ann, i, piece)
                 self._install(ann, pieces, arrived)
@@ -335,9 +365,8 @@ class WeightsClient:
         self._wake.set()
 
 
-def _pieces(ann: WeightsAnnouncement) -> list[memoryview]:
-    """An inline announcement's data cut as its chunks were checksummed."""
-    view = memoryview(ann.data)
+def _pieces(ann: WeightsAnnouncement, view: memoryview) -> list[memoryview]:
+    """Inline weights cut as their chunks were checksummed."""
     return [view[i * ann.chunk_bytes:(i + 1) * ann.chunk_bytes] for i in range(ann.num_chunks)]
 
 

@@ -10,6 +10,7 @@ handlers with coverage guidance (``pip install .[fuzz]``).
 """
 from __future__ import annotations
 
+import zlib
 from pathlib import Path
 
 import msgpack
@@ -312,6 +313,36 @@ def test_weights_client_announce_handler(weights, data):
     cli._on_announce(Message("sag/fuzz/weights/announce", data, {}))
     assert bad_count(m) == before + 1
     assert cli.latest_announced == latest
+
+
+@SETTINGS
+@given(data=hostile("announce"))
+def test_weights_client_inline_frame_handler(weights, data):
+    """The same bytes behind the inline frame's magic and a length (sag.variables.inline_frame)."""
+    from sag.variables import INLINE_MAGIC
+
+    _, _, cli, m = weights
+    before, latest = bad_count(m), cli.latest_announced
+    cli._on_announce(Message("sag/fuzz/weights/announce", INLINE_MAGIC + len(data).to_bytes(4, "little") + data, {}))
+    assert bad_count(m) == before + 1
+    assert cli.latest_announced == latest
+
+
+def test_weights_client_installs_an_inline_frame_and_refuses_a_cut_one(weights):
+    from sag.variables import inline_frame
+    from sag.wire import encode_arrays
+
+    _, _, cli, m = weights
+    arrays = {"w": np.arange(12, dtype=np.float32).reshape(3, 4)}
+    blob = encode_arrays(arrays, level=0)
+    ann = WeightsAnnouncement(version=cli.latest_announced + 5, stage=1, learner_step=0, nbytes=len(blob),
+                              num_chunks=1, chunk_bytes=4 << 20, crc32=[zlib.crc32(blob)])
+    before = bad_count(m)
+    cli._on_announce(Message("k", inline_frame(ann, blob)[:-1], {}))
+    assert bad_count(m) == before + 1
+    cli._on_announce(Message("k", inline_frame(ann, blob), {}))
+    got = cli.poll()
+    assert got is not None and got[0] == ann.version and np.array_equal(got[1]["w"], arrays["w"])
 
 
 @SETTINGS
