@@ -105,7 +105,8 @@ def load(path: str | os.PathLike[str], map_location: str = "cpu") -> dict[str, A
     if not sidecar.is_file():
         raise CheckpointError("no .sha256 sidecar (incomplete write)")
     data = path.read_bytes()
-    expected = sidecar.read_text().strip()
+    words = sidecar.read_text().split()
+    expected = words[0] if words else ""  # the hash alone, or `sha256sum`'s "hash  name"
     actual = hashlib.sha256(data).hexdigest()
     if actual != expected:
         raise CheckpointError(f"checksum mismatch ({len(data)} bytes, sha256 {actual[:12]}..., "

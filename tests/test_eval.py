@@ -36,6 +36,19 @@ def test_parallel_spawn_keeps_job_order():
     assert run_parallel(abs, [-3, 1, -2, 5], 2, "test") == [3, 1, 2, 5]
 
 
+def _failing_init(path: str) -> None:
+    raise FileNotFoundError(path)
+
+
+def test_parallel_initializer_error_is_raised_not_a_hang():
+    """multiprocessing.Pool respawns workers whose initializer raises, forever: the error
+    (a bad checkpoint, say) must reach the caller instead."""
+    from sag.evaluation.parallel import run_parallel
+
+    with pytest.raises(FileNotFoundError, match="no-such.pt"):
+        run_parallel(abs, [1, 2], 2, "test", initializer=_failing_init, initargs=("no-such.pt",))
+
+
 # ------------------------------------------------------------------ singulation
 PUSHES = 3  #: push budget of the test trials (the real evaluation: 8); keeps the test short
 

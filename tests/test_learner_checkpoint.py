@@ -78,6 +78,17 @@ def test_truncated_and_unsigned_checkpoints_are_skipped(tmp_path: Path) -> None:
     assert checkpoint.load_latest(tmp_path) == (None, None)
 
 
+def test_a_sha256sum_sidecar_is_read(tmp_path: Path) -> None:
+    """A checkpoint copied elsewhere and signed with ``sha256sum f > f.sha256`` loads."""
+    path = checkpoint.save_step(tmp_path, _trained(1).state_dict())
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    Path(f"{path}.sha256").write_text(f"{digest}  {path.name}\n")
+    assert checkpoint.load(path)["step"] == 1
+    Path(f"{path}.sha256").write_text(f"{'0' * 64}  {path.name}\n")
+    with pytest.raises(checkpoint.CheckpointError, match="checksum"):
+        checkpoint.load(path)
+
+
 def _write_signed(path: Path, obj: object) -> None:
     torch.save(obj, path)
     Path(f"{path}.sha256").write_text(hashlib.sha256(path.read_bytes()).hexdigest())

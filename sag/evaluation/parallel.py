@@ -50,6 +50,9 @@ def run_parallel(fn: Callable[[Any], Any], jobs: Iterable[Any], workers: int,
                 on_result(results[-1])
             bar.update(note=note(results) if note else "")
         return results
+    if initializer is not None:
+        # fail here, with its error: a Pool whose initializer raises respawns its workers forever
+        initializer(*initargs)
     ctx = mp.get_context("spawn")
     indexed: dict[int, Any] = {}
     with ctx.Pool(workers, initializer=initializer, initargs=initargs) as pool:
