@@ -19,7 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "labeler": ("labeler.main", "run a labeler worker, or train its classifier / fine-tune Mask R-CNN"),
     "up": ("sag.up", "start the whole local cluster (router, redis, replay, learner, actors, labeler)"),
     "scale": ("sag.up", "change the number of actors of a running `sag up`"),
-    "bench": ("sag.bench", "benchmarks: actor, replay, learner, labeler"),
+    "bench": ("sag.bench", "benchmarks: actor, replay, learner, labeler, churn"),
     "eval": ("sag.evaluate", "the paper's evaluations: singulation, grasp, segmentation"),
     "report": ("sag.report", "a Markdown/HTML report of a run's results"),
     "show": ("sag.show", "draw an episode or a labeled frame pair as PNG sheets"),

@@ -19,6 +19,7 @@ EXPECTED = {
     "replay": {"service", "sumtree", "memory", "targets", "machine"},
     "learner": {"feed", "weights", "nets", "targets", "machine"},
     "labeler": {"frame_pairs", "runs", "scaling_ratio", "targets", "machine"},
+    "churn": {"runs", "targets", "machine"},
 }
 
 
@@ -49,7 +50,8 @@ def test_bench_quick(name: str, tmp_path: Path) -> None:
     if name == "replay":
         assert [round(r["item_bytes"], -5) for r in data["service"]] == [100_000, 600_000]
         for r in data["service"]:
-            assert {"inserts_per_s", "raw_pubsub_per_s", "insert_ratio", "batch_p50_ms", "batch_p99_ms"} <= set(r)
+            assert {"inserts_per_s", "raw_pubsub_per_s", "insert_ratio", "full_insert_ratio", "batch_p50_ms",
+                    "batch_p99_ms"} <= set(r)
         assert {"batched_updates_per_s", "single_updates_per_s"} <= set(data["sumtree"])
         assert data["memory"]["stored_bytes"] <= data["memory"]["budget_bytes"]
     if name == "learner":
@@ -59,6 +61,10 @@ def test_bench_quick(name: str, tmp_path: Path) -> None:
     if name == "labeler":
         assert [r["processes"] for r in data["runs"]] == [1, 2]
         assert {"flow", "classifier", "cut", "post"} <= set(data["runs"][0]["stage_ms"])
+    if name == "churn":
+        assert [r["shared_memory"] for r in data["runs"]] == [False, True]
+        assert all(len(r["router_rss_mb"]) == r["sessions"] + 1 and r["received"] == r["sessions"] * r["messages"]
+                   for r in data["runs"])
 
 
 def test_bench_usage() -> None:

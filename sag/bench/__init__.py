@@ -1,4 +1,4 @@
-"""``sag bench {actor,replay,learner,labeler} [--json FILE] [--quick]``.
+"""``sag bench {actor,replay,learner,labeler,churn} [--json FILE] [--quick]``.
 
 Each benchmark lives in its own module (:mod:`sag.bench.actor`, ...), measures its
 baseline in the same run and prints a table of figures against their targets.
@@ -17,11 +17,12 @@ BENCHES = {
     "learner": "learner steps/s fed by replay vs in memory; weight delivery to 4 actors vs raw Zenoh; "
                "per-trunk forward and train step",
     "labeler": "frame pairs per second per labeler process by stage, 1 and 2 processes",
+    "churn": "the router's memory as sessions publish and die, Zenoh shared memory off and on",
 }
 
 
 def usage() -> str:
-    lines = ["usage: sag bench {actor,replay,learner,labeler} [--json FILE] [--quick] [options]", ""]
+    lines = ["usage: sag bench {actor,replay,learner,labeler,churn} [--json FILE] [--quick] [options]", ""]
     lines += [f"  {k:<8} {v}" for k, v in BENCHES.items()]
     return "\n".join(lines)
 
