@@ -175,6 +175,10 @@ class ReplayServer:
                 _, refused = table.insert_many(items)
             except NotReady:  # the table is closed: the service is stopping
                 return
+            except ValueError as exc:  # not expected after _admit's checks: counted, the others go on
+                self.mx.m.bad_message("bad_value")
+                log.warning("refused %d transitions for table %s: %s", len(items), name, exc)
+                continue
             if refused:  # sent before the actors saw the pause: stored (never block a Zenoh handler)
                 mx["waits"].inc(refused)
                 mx["overshoot"].inc(refused)
