@@ -50,11 +50,16 @@ def singulation_table(results: list[dict[str, Any]]) -> str:
 
 def grasp_table(results: list[dict[str, Any]]) -> str:
     lines = ["Grasp success over the last attempts (95 % Wilson interval)", "",
-             "| policy | segmenter | objects | n | success |", "| --- | --- | --- | --- | --- |"]
+             "| policy | checkpoint | Q filter | segmenter | objects | n | success |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in results:
-        s = r["summary"]
-        lines.append(f"| {r['policy']} | {r['segmenter_label']} | {r['objects']} | {s['n']} | "
-                     f"{_pct(s)} |")
+        s, spec = r["summary"], r.get("policy_spec") or {}
+        ckpt = Path(spec["checkpoint"]).name if spec.get("checkpoint") else "-"
+        seg = r["segmenter_label"]
+        if seg == "maskrcnn":  # which Mask R-CNN: its file
+            seg = f"maskrcnn {Path(r['segmenter']).parent.name}/{Path(r['segmenter']).name}"
+        lines.append(f"| {r['policy']} | {ckpt} | {spec.get('q_filter', 'none')} | {seg} | {r['objects']} | "
+                     f"{s['n']} | {_pct(s)} |")
     return "\n".join(lines) + "\n"
 
 
