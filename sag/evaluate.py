@@ -79,8 +79,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="singulation results; NAME= labels one in the plot and the table")
     pl.add_argument("--out", required=True, metavar="PNG")
     pl.add_argument("--table", metavar="MD", help="also write the combined Markdown table")
-    c = sub.add_parser("compare", help="singulation successes of two results per threshold, with "
-                                       "one-sided Fisher exact p-values both ways")
+    c = sub.add_parser("compare", help="successes of two singulation results (per threshold) or two grasp "
+                                       "results, with one-sided Fisher exact p-values both ways")
     c.add_argument("a", metavar="[NAME=]JSON")
     c.add_argument("b", metavar="[NAME=]JSON")
     c.add_argument("--out", metavar="MD", help="also write the Markdown table here")
@@ -103,9 +103,16 @@ def compare(a: str, b: str) -> str:
     from sag.evaluation.stats import fisher_greater
 
     (na, ra), (nb, rb) = _named(a), _named(b)
-    for n, r in ((na, ra), (nb, rb)):
-        if r.get("kind") != "singulation":
-            raise SystemExit(f"sag eval compare: {n} is not a singulation result")
+    kinds = {ra.get("kind"), rb.get("kind")}
+    if kinds == {"grasp"}:  # one rate each
+        sa, sb = ra["summary"], rb["summary"]
+        return "\n".join([
+            f"| objects | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |", "| --- | --- | --- | --- | --- |",
+            f"| {ra['objects']} / {rb['objects']} | {sa['k']}/{sa['n']} | {sb['k']}/{sb['n']} | "
+            f"{fisher_greater(sa['k'], sa['n'], sb['k'], sb['n']):.3f} | "
+            f"{fisher_greater(sb['k'], sb['n'], sa['k'], sa['n']):.3f} |"]) + "\n"
+    if kinds != {"singulation"}:
+        raise SystemExit(f"sag eval compare: {na} and {nb} must both be singulation or both grasp results")
     lines = [f"| p | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |", "| --- | --- | --- | --- | --- |"]
     for p_cm, ta in ra["summary"]["thresholds"].items():
         tb = rb["summary"]["thresholds"].get(p_cm)

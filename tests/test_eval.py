@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -202,3 +203,21 @@ def test_fisher_greater_matches_known_values_and_compare_prints_them(singulation
     assert main(["compare", f"scripted={res[0]}", res[1]]) == 0
     out = capsys.readouterr().out
     assert "| p | scripted | random |" in out and "| 6 cm |" in out
+
+
+def test_compare_two_grasp_results(tmp_path, capsys):
+    import json
+
+    from sag.evaluate import main
+    from sag.evaluation.stats import fisher_greater
+
+    for name, k in (("a", 117), ("b", 79)):
+        (tmp_path / f"{name}.json").write_text(json.dumps({"kind": "grasp", "policy": name, "objects": 6,
+                                                           "summary": {"k": k, "n": 200}}))
+    assert main(["compare", f"tuned={tmp_path / 'a.json'}", str(tmp_path / "b.json")]) == 0
+    out = capsys.readouterr().out
+    assert "| 6 / 6 | 117/200 | 79/200 |" in out
+    assert f"{fisher_greater(117, 200, 79, 200):.3f}" in out
+    with pytest.raises(SystemExit):
+        main(["compare", str(tmp_path / "a.json"),
+              str(Path(__file__).parents[1] / "results" / "singulation-random.json")])
