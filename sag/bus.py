@@ -60,6 +60,12 @@ def _session_config(cfg: BusConfig, mode: str, endpoints: Iterable[str], listen:
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(cfg.shared_memory)))
+    # DROP publishers (the pushed weight chunks) of multi-MB messages over TCP: a fragmented
+    # message waits this long for queue room before it is dropped (Zenoh's default, 50 ms, lost
+    # most pushed 4 MiB chunks on the way to 4 actors; the client then queried them)
+    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/max_wait_before_drop_fragments",
+                      json.dumps(int(cfg.drop_fragments_wait_s * 1e6)))
+    conf.insert_json5("transport/link/tx/queue/size/data", "16")  # batches of 64 KB (Zenoh's default: 2)
     conf.insert_json5("listen/endpoints" if listen else "connect/endpoints", json.dumps(list(endpoints)))
     if not listen:
         # keep trying to reach the router forever once connected (router restarts)

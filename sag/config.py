@@ -77,7 +77,10 @@ class BusConfig:
         shared_memory: Zenoh's shared-memory transport between processes of one host (off:
             each session that sends a message of 3 KB or more maps a 16 MiB pool that the router
             keeps mapped after the session is gone, so every role restart grew the router by
-            ~20 MB; see BENCHMARKS.md "Memory").
+            ~20 MB; see BENCHMARKS.md, "Fourth 20-minute soak").
+        drop_fragments_wait_s: how long a message sent with DROP congestion control (the pushed
+            weight chunks) and cut into fragments may wait for room in a full queue before it
+            is dropped (Zenoh's default: 0.05 s).
     """
 
     mode: str = "client"
@@ -88,6 +91,7 @@ class BusConfig:
     request_timeout_s: float = 5.0
     connect_retry_s: float = 60.0
     shared_memory: bool = False
+    drop_fragments_wait_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer"):

@@ -95,3 +95,17 @@ def test_shared_memory_is_off_unless_configured():
         on = json.loads(_session_config(BusConfig(shared_memory=True), mode, ["tcp/127.0.0.1:1"], listen).get_json(
             "transport/shared_memory/enabled"))
         assert (off, on) == (False, True)
+
+
+def test_pushed_chunks_may_wait_for_queue_room():
+    """DROP publishers of fragmented messages (pushed weight chunks over TCP) wait up to
+    bus.drop_fragments_wait_s for queue room (Zenoh's 50 ms dropped most 4 MiB chunks)."""
+    import json
+
+    from sag.bus import _session_config
+    from sag.config import BusConfig
+
+    conf = _session_config(BusConfig(drop_fragments_wait_s=0.25), "client", ["tcp/127.0.0.1:1"], False)
+    assert json.loads(conf.get_json("transport/link/tx/queue/congestion_control/drop/"
+                                    "max_wait_before_drop_fragments")) == 250_000
+    assert json.loads(conf.get_json("transport/link/tx/queue/size/data")) == 16
