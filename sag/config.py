@@ -96,6 +96,8 @@ class BusConfig:
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer"):
             raise ConfigError(f"bus.mode must be 'client' or 'peer', got {self.mode!r}")
+        if not (isinstance(self.drop_fragments_wait_s, (int, float)) and 0 <= self.drop_fragments_wait_s <= 60):
+            raise ConfigError(f"bus.drop_fragments_wait_s must be 0-60 s, got {self.drop_fragments_wait_s!r}")
 
 
 @dataclass(frozen=True)
