@@ -28,6 +28,9 @@ class ActorConfig:
             when full the actor waits (slows down) instead of dropping.
         flow_stale_s: a pause in replay's FlowControl older than this is ignored (replay gone
             or restarting: the actor goes on publishing, and replay counts what it lost).
+        unreachable_wait_s: once a subscriber (replay) has been seen, the actor holds its next
+            transition while none is reachable (the router or replay down), for at most this
+            long; then it publishes anyway and replay counts what was lost.
         device: torch device for the forward pass (``cpu`` or ``cuda``).
         torch_threads: CPU threads for torch in this process.
         heartbeat_s: seconds between heartbeats.
@@ -48,6 +51,7 @@ class ActorConfig:
     frame_pairs: bool = True
     outage_buffer: int = 64
     flow_stale_s: float = 3.0
+    unreachable_wait_s: float = 120.0
     device: str = "cpu"
     torch_threads: int = 1
     heartbeat_s: float = 2.0
@@ -62,6 +66,8 @@ class ActorConfig:
             raise ValueError(f"actor.q_filter must be none, mask_all or mask_one, got {self.q_filter!r}")
         if not 0 <= self.epsilon_min <= self.epsilon_start <= 1:
             raise ValueError("actor.epsilon_min <= actor.epsilon_start must hold, both in [0, 1]")
+        if not self.unreachable_wait_s >= 0:
+            raise ValueError(f"actor.unreachable_wait_s must be >= 0, got {self.unreachable_wait_s}")
         if not self.flow_stale_s > 0:
             raise ValueError("actor.flow_stale_s must be > 0")
         if not 0.0 <= self.explore_heuristic <= 1.0:

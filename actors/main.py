@@ -50,7 +50,7 @@ class ActorMetrics:
         self.fetch_seconds = m.histogram("weights_fetch_seconds", "Time to fetch one weight version")
         self.step_seconds = m.histogram("step_seconds", "Wall time of one primitive", ["part"])
         self.buffered = m.gauge("buffered_items", "Items waiting for Zenoh or Redis", ["sink"])
-        self.flow_waits = m.counter("flow_waits_total", "Transitions held because replay paused their table")
+        self.flow_waits = m.counter("flow_waits_total", "Transitions held because replay paused their table or was unreachable")
         self.flow_wait_seconds = m.counter("flow_wait_seconds_total", "Seconds spent holding for replay's pause")
         self.outages = m.counter("outages_total", "Times a sink was unreachable", ["sink"])
         self.epsilon = m.gauge("epsilon", "Exploration rate")
@@ -79,6 +79,7 @@ class Actor:
         self.bus, self.stream, self.mx = bus, stream, metrics
         self.publish = bus.publisher(bus.key("transitions", actor=self.actor_id))
         self._flow: dict[str, bool] = {}
+        self._seen_subscriber = False  # a subscriber of self.publish was reachable once
         self._flow_at = 0.0  # monotonic time of the last FlowControl
         bus.subscribe(bus.key("flow"), self._on_flow, queue_size=16)
         self.heartbeat = bus.publisher(bus.key("heartbeat", role="actor", instance=self.actor_id), reliable=False)
@@ -106,13 +107,26 @@ class Actor:
         """Replay said recently that ``table`` refuses inserts (the learner is behind)."""
         return self._flow.get(table, False) and time.monotonic() - self._flow_at < self.acfg.flow_stale_s
 
+    def _reachable(self) -> bool:
+        """False while a subscriber of our transitions that was there is not (router or replay
+        down): Zenoh drops a put without a route. True before any was ever seen."""
+        matching = getattr(self.publish, "matching", None)
+        if matching is None:
+            return True
+        now = matching()
+        self._seen_subscriber = self._seen_subscriber or now
+        return now or not self._seen_subscriber
+
     def _await_admission(self, table: str, stop: threading.Event | None = None) -> None:
-        """Hold the next transition while replay pauses its table: backpressure in the actor."""
-        if not self.paused(table):
+        """Hold the next transition while replay pauses its table (backpressure in the actor)
+        or, for at most ``actor.unreachable_wait_s``, while replay cannot be reached."""
+        if not self.paused(table) and self._reachable():
             return
         t0 = time.monotonic()
         self.mx.flow_waits.inc()
-        while self.paused(table) and not (stop is not None and stop.is_set()):
+        while (self.paused(table) or (not self._reachable()
+                                      and time.monotonic() - t0 < self.acfg.unreachable_wait_s)) \
+                and not (stop is not None and stop.is_set()):
             time.sleep(0.02)
             self._maybe_switch_weights()
             if time.monotonic() - self._last_hb > self.acfg.heartbeat_s:

@@ -144,6 +144,23 @@ class Subscription:
             pass
 
 
+class Put:
+    """``put(data, attachment=None)`` on one declared publisher; ``matching()`` says whether a
+    subscriber is reachable (False while the router is down or no one subscribes)."""
+
+    def __init__(self, pub: object) -> None:
+        self._pub = pub
+
+    def __call__(self, data: bytes, attachment: bytes | None = None) -> None:
+        self._pub.put(data, attachment=attachment)
+
+    def matching(self) -> bool:
+        try:
+            return bool(self._pub.matching_status.matching)
+        except Exception:  # unknown (closed session): do not hold anyone back
+            return True
+
+
 class Service:
     """A queryable whose handler returns the reply bytes (or raises BusError to reply an error)."""
 
@@ -210,13 +227,13 @@ class Bus:
         return f"sag/{self.run_id}/" + KEYS[name].format(**parts)
 
     # ------------------------------------------------------------ pub/sub
-    def publisher(self, key: str, reliable: bool = True) -> Callable[..., None]:
+    def publisher(self, key: str, reliable: bool = True) -> "Put":
         """Return ``put(bytes, attachment=None)`` for one key (BLOCK congestion control when
         reliable); the attachment (small bytes) travels beside the payload."""
         cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         pub = self._session.declare_publisher(key, congestion_control=cc)
         self._closables.append(pub)
-        return lambda data, attachment=None: pub.put(data, attachment=attachment)
+        return Put(pub)
 
     def publish(self, key: str, data: bytes, reliable: bool = True) -> None:
         cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP

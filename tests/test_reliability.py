@@ -64,7 +64,7 @@ def test_sigkill_each_role_recovers(tmp_path):
     cmd = [sys.executable, "-m", "sag.cli", "up", "--config", str(ROOT / "tests/data/cluster.yaml"),
            "--actors", "1", "--run-id", run_id, "--max-restarts", "20",
            "--set", f"run.runs_dir={tmp_path}", "--set", f"redis.password={password}",
-           "--set", "labeler.claim_idle_ms=3000", "--set", "replay.checkpoint_period_s=5"]
+           "--set", "labeler.claim_idle_ms=3000", "--set", "replay.checkpoint_period_s=20"]
     log = open(tmp_path / "up.log", "w")
     up = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     run_dir = tmp_path / run_id
@@ -111,7 +111,12 @@ def test_sigkill_each_role_recovers(tmp_path):
         wait_for(lambda: pending() > 0, 60, 0.2)  # best effort: kill the labeler mid-batch
         had_pending = pending() > 0
 
-        # --- replay and labeler together
+        # --- replay and labeler together, with an item in replay's crash window: the actor holds
+        # its transitions while replay is away, so only what came after the checkpoint is lost
+        ck = metric("replay", "sag_replay_checkpoints_total")
+        assert wait_for(lambda: metric("replay", "sag_replay_checkpoints_total") > ck, 60, 0.2)
+        ins = metric("replay", "sag_replay_inserts_total")
+        assert wait_for(lambda: metric("replay", "sag_replay_inserts_total") > ins, 60, 0.2)
         replay_pid, labeler_pid = kill("replay"), kill("labeler-0")
         assert wait_for(lambda: back("replay", replay_pid), 90, 1), "replay did not come back"
         assert metric("replay", "sag_replay_restored_items") > 0
