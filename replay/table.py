@@ -132,12 +132,7 @@ class Table:
             ValueError: the item is larger than ``max_bytes`` or the metadata is invalid.
             NotReady / RateLimited: the rate limiter kept the insert blocked too long.
         """
-        data = data if isinstance(data, bytes) else bytes(data)
-        if len(data) > self.cfg.max_bytes:
-            raise ValueError(f"item of {len(data)} bytes exceeds table {self.cfg.name!r} "
-                             f"max_bytes={self.cfg.max_bytes}")
-        meta, reward = self._check_meta(meta)
-        p = None if priority is None else _check_priority(priority)
+        data, meta, reward, p = self._checked(data, meta, priority)
         with self._cond:
             if not force:
                 self._limiter.await_can_insert(self._timeout(timeout))
@@ -161,14 +156,7 @@ class Table:
             ValueError: an item is invalid (nothing is stored then).
             NotReady: the table is closed (the service is stopping).
         """
-        checked = []
-        for data, meta, priority in items:
-            data = data if isinstance(data, bytes) else bytes(data)
-            if len(data) > self.cfg.max_bytes:
-                raise ValueError(f"item of {len(data)} bytes exceeds table {self.cfg.name!r} "
-                                 f"max_bytes={self.cfg.max_bytes}")
-            meta, reward = self._check_meta(meta)
-            checked.append((data, meta, reward, None if priority is None else _check_priority(priority)))
+        checked = [self._checked(data, meta, priority) for data, meta, priority in items]
         keys, refused, touched = [], 0, []
         with self._cond:
             if self._limiter.closed:
@@ -190,6 +178,17 @@ class Table:
                 self._tree.update_many(slots, self._scaled(self._priority[slots]))
                 self._limiter.on_insert(0)
         return keys, refused
+
+    def _checked(self, data: bytes, meta: dict[str, Any] | None,
+                 priority: float | None) -> tuple[bytes, dict[str, Any], float, float | None]:
+        """``(data as bytes, meta, reward, priority)`` of an item to store; ValueError if it is
+        too large or its metadata or priority is invalid."""
+        data = data if isinstance(data, bytes) else bytes(data)
+        if len(data) > self.cfg.max_bytes:
+            raise ValueError(f"item of {len(data)} bytes exceeds table {self.cfg.name!r} "
+                             f"max_bytes={self.cfg.max_bytes}")
+        meta, reward = self._check_meta(meta)
+        return data, meta, reward, None if priority is None else _check_priority(priority)
 
     def _check_meta(self, meta: dict[str, Any] | None) -> tuple[dict[str, Any], float]:
         meta = {} if meta is None else meta

@@ -16,14 +16,14 @@ from typing import Any, Sequence
 
 from sag.bench import common
 from sag.ports import free_port, wait_port
+from sag.soak import rss_kb
 
 
 def _rss_mb(pid: int) -> float:
-    with open(f"/proc/{pid}/status") as fh:
-        for line in fh:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    raise RuntimeError(f"no VmRSS for pid {pid}")
+    kb = rss_kb(pid)
+    if kb is None:
+        raise RuntimeError(f"no VmRSS for pid {pid}")
+    return kb / 1024
 
 
 def _router(cfg: Any) -> None:
