@@ -57,6 +57,23 @@ def _listening(pid: int) -> list[tuple[str, int]]:
 
 # ---------------------------------------------------------------- 1. crash recovery, one `sag up`
 @pytest.mark.slow
+def _stop_cluster(up: subprocess.Popen, doc) -> None:
+    """After a failure too: stop ``sag up`` gracefully, then kill what is left of every role
+    (each runs in its own session, so the launcher's death alone would leave them running)."""
+    if up.poll() is None:
+        up.send_signal(signal.SIGINT)
+        try:
+            up.wait(60)
+        except subprocess.TimeoutExpired:
+            up.kill()
+            up.wait()
+    for pid in doc().get("pids", {}).values():
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+
 def test_sigkill_each_role_recovers(tmp_path):
     from sag.soak import offline_frame_accounting, read_ports
 
@@ -108,16 +125,19 @@ def test_sigkill_each_role_recovers(tmp_path):
                 return int(r.xpending(stream, "labelers")["pending"])
             except redis.ResponseError:
                 return 0
-        wait_for(lambda: pending() > 0, 60, 0.2)  # best effort: kill the labeler mid-batch
+        # --- labeler: killed mid-batch (best effort); what it held pending is counted after the
+        # kill, when nothing can acknowledge it any more, so the restarted one must claim it
+        wait_for(lambda: pending() > 0, 60, 0.05)
+        labeler_pid = kill("labeler-0")
         had_pending = pending() > 0
 
-        # --- replay and labeler together, with an item in replay's crash window: the actor holds
-        # its transitions while replay is away, so only what came after the checkpoint is lost
+        # --- replay, with an item in its crash window: the actor holds its transitions while
+        # replay is away, so only what came after the checkpoint is lost
         ck = metric("replay", "sag_replay_checkpoints_total")
         assert wait_for(lambda: metric("replay", "sag_replay_checkpoints_total") > ck, 60, 0.2)
         ins = metric("replay", "sag_replay_inserts_total")
         assert wait_for(lambda: metric("replay", "sag_replay_inserts_total") > ins, 60, 0.2)
-        replay_pid, labeler_pid = kill("replay"), kill("labeler-0")
+        replay_pid = kill("replay")
         assert wait_for(lambda: back("replay", replay_pid), 90, 1), "replay did not come back"
         assert metric("replay", "sag_replay_restored_items") > 0
         assert wait_for(lambda: metric("replay", "sag_replay_inserts_total") > 0, 90, 1), "inserts did not resume"
@@ -149,8 +169,7 @@ def test_sigkill_each_role_recovers(tmp_path):
         up.send_signal(signal.SIGINT)
         assert up.wait(120) == 0, (tmp_path / "up.log").read_text()[-3000:]
     finally:
-        if up.poll() is None:
-            up.kill()
+        _stop_cluster(up, doc)
         log.close()
     # nothing acknowledged is lost: pushed = labelled and acked + still in Redis (pending or unread)
     pushed, acked, in_redis = offline_frame_accounting(run_dir, run_id, password)
