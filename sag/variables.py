@@ -42,6 +42,8 @@ MAX_CHUNK_BYTES = 256 << 20
 CHUNK_MAGIC = b"SGWC"
 #: the first bytes of an inline frame: an announcement and the whole version
 INLINE_MAGIC = b"SGWI"
+#: a client that has heard no announcement for this long asks for the latest version
+QUIET_S = 2.0
 _HEAD = 16  # magic, version (8 bytes), index (4 bytes), little-endian
 
 
@@ -81,7 +83,8 @@ class Published:
     """One version as the server holds it."""
 
     announcement: WeightsAnnouncement
-    chunks: list[bytes]
+    chunks: list[bytes]  # the chunk frames; empty for an inline version (framed when queried)
+    blob: bytes | bytearray = b""
 
 
 class WeightsServer:
@@ -118,10 +121,11 @@ class WeightsServer:
         ann = WeightsAnnouncement(version=version, stage=stage, learner_step=learner_step, nbytes=len(blob),
                                   num_chunks=len(pieces), chunk_bytes=size, crc32=crcs)
         inline = len(blob) <= self.inline_bytes
-        # kept for queries (a late joiner asks for "latest", then its chunks: inline ones too)
-        frames = [chunk_frame(version, i, c) for i, c in enumerate(pieces)]
+        # kept for queries (a late joiner asks for "latest", then its chunks: inline ones too,
+        # framed when asked for)
+        frames = [] if inline else [chunk_frame(version, i, c) for i, c in enumerate(pieces)]
         with self._lock:  # chunk queries are answered meanwhile: the lock is held for the swap only
-            self._versions[version] = Published(ann, frames)
+            self._versions[version] = Published(ann, frames, blob)
             for old in sorted(self._versions)[:-self._keep]:
                 del self._versions[old]
         if inline:
@@ -152,10 +156,14 @@ class WeightsServer:
             served = sorted(self._versions)
         if pub is None:
             raise BusError(f"version {version} is not served (have {served})")
-        if not 0 <= chunk < len(pub.chunks):
+        n = pub.announcement.num_chunks
+        if not 0 <= chunk < n:
             self._on_bad("bad_params")
             raise BusError(f"chunk {chunk} out of range")
-        return pub.chunks[chunk]
+        if pub.chunks:
+            return pub.chunks[chunk]
+        size = pub.announcement.chunk_bytes
+        return chunk_frame(version, chunk, memoryview(pub.blob)[chunk * size:(chunk + 1) * size])
 
 
 class _Assembly:
@@ -189,6 +197,7 @@ class WeightsClient:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._on_bad, self._on_fetch = on_bad, on_fetch
+        self._heard = 0.0  # time.monotonic() of the last good announcement (inline ones included)
         # announcements and the chunks pushed after them share one key, so one subscriber
         # thread sees a version's announcement before its chunks
         bus.subscribe(bus.key("weights_announce"), self._on_message, queue_size=32)
@@ -217,6 +226,7 @@ class WeightsClient:
             self._on_bad(exc.reason)
             log.warning("bad weights announcement: %s", exc)
             return
+        self._heard = arrived
         with self._lock:
             pending = self._pending.version if self._pending else 0
         if ann.version <= max(self._have(), pending):
@@ -268,14 +278,14 @@ class WeightsClient:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            woke = self._wake.wait(2.0)
+            self._wake.wait(QUIET_S)
             self._wake.clear()
             with self._lock:
                 ann, self._pending = self._pending, None
             try:
                 if ann is not None:
                     self._fetch(ann)
-                elif not woke or self.version == 0:
+                elif self.version == 0 or time.monotonic() - self._heard >= QUIET_S:
                     # nothing announced lately (a late joiner, or announcements lost): ask
                     self._fetch(None)
             except WireError as exc:  # a bad announcement or bad weights from the queryable

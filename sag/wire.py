@@ -626,7 +626,7 @@ def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes | byte
     signature = [(k, a.dtype.str, a.shape) for k, a in items]
     cached = _last_encode  # one read: another thread may encode another network
     if cached is not None and cached[0] == signature:
-        _, index, spans, total = cached  # the same network as last time: the same layout
+        _, head, spans, total = cached  # the same network as last time: the same layout
     else:
         order = sorted(range(len(items)), key=lambda i: (items[i][1].dtype.kind != "f", items[i][1].dtype.name))
         offsets, off = [0] * len(items), 0
@@ -636,48 +636,68 @@ def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes | byte
         index = [[k, a.dtype.name, list(a.shape), offsets[i]] for i, (k, a) in enumerate(items)]
         spans = [(i, offsets[i], items[i][1].nbytes) for i in order]
         total = off
-        _last_encode = (signature, index, spans, total)
-    if total >= 2**32:
-        raise ValueError(f"encode_arrays: {total} bytes of arrays do not fit one message (4 GiB at most)")
-    # msgpack {"index": [...], "data": <bin 32>} written by hand, so the arrays are copied once,
-    # straight into the message (msgpack.unpackb reads it as any other map)
-    head = (b"\x82" + msgpack.packb("index") + msgpack.packb(index, use_bin_type=True) + msgpack.packb("data")
-            + b"\xc6" + total.to_bytes(4, "big"))
+        if total >= 2**32:
+            raise ValueError(f"encode_arrays: {total} bytes of arrays do not fit one message (4 GiB at most)")
+        # msgpack {"index": [...], "data": <bin 32>} written by hand, so the arrays are copied
+        # once, straight into the message (msgpack.unpackb reads it as any other map)
+        head = (b"\x82" + msgpack.packb("index") + msgpack.packb(index, use_bin_type=True) + msgpack.packb("data")
+                + b"\xc6" + total.to_bytes(4, "big"))
+        _last_encode = (signature, head, spans, total)
     out = bytearray(len(head) + total)
     out[:len(head)] = head
-    dst = np.frombuffer(out, dtype=np.uint8, offset=len(head))
+    dst = memoryview(out)[len(head):]
     for i, o, n in spans:
-        dst[o:o + n] = items[i][1].reshape(-1).view(np.uint8)
+        dst[o:o + n] = memoryview(items[i][1].reshape(-1)).cast("B")
     raw = out
     return zstandard.ZstdCompressor(level=level).compress(raw) if level > 0 else raw
 
 
 def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
     """Inverse of :func:`encode_arrays` (compressed or not), validating every array:
-    names, dtypes, shapes, bounds of each array in the buffer, finite floats."""
-    raw = _decompress(blob) if bytes(blob[:4]) == ZSTD_MAGIC else blob
-    obj = _split_arrays(raw)
-    if obj is None:  # not laid out as encode_arrays writes it: parse the whole map
-        try:
-            obj = msgpack.unpackb(raw, raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES, max_array_len=MAX_LIST,
-                                  max_map_len=MAX_LIST)
-        except Exception as exc:
-            raise WireError("bad_msgpack", f"arrays: {exc}") from None
-    if not isinstance(obj, dict) or set(obj) != {"index", "data"} or not isinstance(obj["index"], list) \
-            or not isinstance(obj["data"], (bytes, memoryview)):
-        raise WireError("bad_body", "arrays: expected {index: [...], data: bytes}")
+    names, dtypes, shapes, bounds of each array in the buffer, finite floats.
+
+    Every weight version of one network begins with the same bytes (the index and the data's
+    length): when a buffer begins as the last one did, the index is neither parsed nor checked
+    again, only compared, and the arrays are slices of one view per dtype."""
     global _last_layout
-    data, index = obj["data"], obj["index"]
-    cached = _last_layout
-    layout = cached[1] if cached is not None and cached[0] == index else _layout(index, len(data))
-    if layout[2] > len(data):
-        raise WireError("bad_shape", f"arrays: the index needs {layout[2]} bytes, the buffer holds {len(data)}")
+    raw = _decompress(blob) if bytes(blob[:4]) == ZSTD_MAGIC else blob
+    cached = _last_layout  # one read: another thread may decode another network
+    view = memoryview(raw).cast("B")
+    if cached is not None and len(view) == len(cached[0]) + cached[1][2] and bytes(view[:len(cached[0])]) == cached[0]:
+        prefix, layout = cached
+        data = view[len(prefix):]
+    else:
+        prefix, layout, data = b"", None, None
+        obj = _split_arrays(view)
+        if obj is None:  # not laid out as encode_arrays writes it: parse the whole map
+            try:
+                obj = msgpack.unpackb(raw, raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES, max_array_len=MAX_LIST,
+                                      max_map_len=MAX_LIST)
+            except Exception as exc:
+                raise WireError("bad_msgpack", f"arrays: {exc}") from None
+        else:
+            prefix = bytes(view[:len(view) - len(obj["data"])])
+        if not isinstance(obj, dict) or set(obj) != {"index", "data"} or not isinstance(obj["index"], list) \
+                or not isinstance(obj["data"], (bytes, memoryview)):
+            raise WireError("bad_body", "arrays: expected {index: [...], data: bytes}")
+        data = obj["data"]
+        layout = _layout(obj["index"], len(data))
+        if layout[2] > len(data):
+            raise WireError("bad_shape", f"arrays: the index needs {layout[2]} bytes, the buffer holds {len(data)}")
+        layout = (layout[0], layout[1], len(data))
     for dtype, a, n in layout[1]:  # one isfinite per contiguous run of floats (padding is zeros)
         if not np.isfinite(np.frombuffer(data, dtype=dtype, count=n, offset=a)).all():
             raise WireError("not_finite", f"arrays: {dtype} data hold NaN or infinity")
-    _last_layout = (index, layout)
-    return {name: np.frombuffer(data, dtype=dtype, count=count, offset=offset).reshape(shape)
-            for name, dtype, count, offset, shape in layout[0]}
+    if prefix:
+        _last_layout = (prefix, layout)
+    bases = {dtype: np.frombuffer(data, dtype=dtype, count=len(data) // np.dtype(dtype).itemsize)
+             for dtype in {e[1] for e in layout[0]}}
+    out = {}
+    for name, dtype, count, offset, shape in layout[0]:
+        base = bases[dtype]
+        start = offset // base.itemsize  # offsets are multiples of the item size (_layout)
+        out[name] = base[start:start + count].reshape(shape)
+    return out
 
 
 _ARRAYS_HEAD = b"\x82\xa5index"
@@ -718,11 +738,13 @@ def _split_arrays(raw: bytes | bytearray | memoryview) -> dict[str, Any] | None:
     return {"index": index, "data": view[at + 5:]}
 
 
-#: the last validated index and its layout: every weight version of one network has the
-#: same index, so the per-array checks run once (equality of the index is still checked)
-_last_layout: tuple[list, tuple] | None = None
-#: (signature, index, spans, total bytes) of the last network :func:`encode_arrays` laid out
-_last_encode: tuple[list, list, list, int] | None = None
+#: the bytes before the data of the last buffer :func:`decode_arrays` validated (the index and
+#: the data's length) and its layout ``(entries, float runs, data bytes)``: every weight version
+#: of one network begins with the same bytes, so its index is checked once
+_last_layout: tuple[bytes, tuple] | None = None
+#: (signature, the bytes before the data, spans, data bytes) of the last network
+#: :func:`encode_arrays` laid out
+_last_encode: tuple[list, bytes, list, int] | None = None
 
 
 def _layout(index: list, nbytes: int) -> tuple[list[tuple], list[tuple[str, int, int]], int]:

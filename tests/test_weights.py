@@ -50,6 +50,31 @@ def test_small_weights_ride_in_the_announcement(make_bus, monkeypatch):
             c.close()
 
 
+def test_a_client_that_hears_inline_versions_does_not_ask_for_the_latest(make_bus, monkeypatch):
+    from sag import variables
+
+    monkeypatch.setattr(variables, "QUIET_S", 0.3)
+    queries = []
+    orig = variables.WeightsServer._handle
+    monkeypatch.setattr(variables.WeightsServer, "_handle", lambda self, msg: (queries.append(msg.params),
+                                                                               orig(self, msg))[1])
+    srv = variables.WeightsServer(make_bus("learner"))
+    cli = variables.WeightsClient(make_bus("actor", "0"))
+    try:
+        srv.publish({"w": np.zeros(4, np.float32)}, stage=1, learner_step=0)
+        _poll_until(cli, 1)
+        queries.clear()
+        for step in range(1, 16):  # a version every 0.1 s for 1.5 s: 5 quiet periods' worth
+            srv.publish({"w": np.full(4, step, np.float32)}, stage=1, learner_step=step)
+            time.sleep(0.1)
+        _poll_until(cli, 16)
+        assert queries == []
+        assert wait_for(lambda: queries, 5), "a quiet client asks for the latest version"
+        assert queries[0].get("version") == "latest"
+    finally:
+        cli.close()
+
+
 def _large_setup(make_bus, monkeypatch):
     from sag import variables
 

@@ -196,6 +196,20 @@ def test_arrays_nan_and_short_buffer_refused_even_with_a_cached_layout():
         wire.decode_arrays(msgpack.packb({"w": 1}))
 
 
+def test_arrays_cached_layout_reads_each_versions_own_data_and_a_changed_index_is_parsed():
+    a = {"w": np.arange(6, dtype=np.float32).reshape(2, 3), "n": np.array(1, np.int64)}
+    wire.decode_arrays(wire.encode_arrays(a, level=0))  # caches this network's layout
+    b = {"w": -np.arange(6, dtype=np.float32).reshape(2, 3), "n": np.array(7, np.int64)}
+    out = wire.decode_arrays(wire.encode_arrays(b, level=0))  # same bytes before the data
+    np.testing.assert_array_equal(out["w"], b["w"])
+    assert out["n"] == 7 and out["n"].shape == ()
+    # the same sizes under other names and shapes: the index bytes differ, so it is parsed
+    c = {"x": np.arange(6, dtype=np.float32).reshape(3, 2), "m": np.array(2, np.int64)}
+    out = wire.decode_arrays(wire.encode_arrays(c, level=0))
+    assert set(out) == {"x", "m"} and out["x"].shape == (3, 2)
+    np.testing.assert_array_equal(out["x"], c["x"])
+
+
 def test_arrays_read_without_copying_the_data_and_any_other_msgpack_layout_still_decodes():
     a = _arrays()
     blob = bytes(wire.encode_arrays(a, level=0))

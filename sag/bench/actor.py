@@ -18,7 +18,6 @@ from typing import Any, Sequence
 
 from sag.bench import common
 
-CPU_PROFILE = os.path.join(os.path.dirname(__file__), "..", "..", "deploy", "configs", "cpu.yaml")
 PARTS = ("physics", "render", "projection", "segmentation", "env_other", "forward", "encode", "publish")
 
 
@@ -26,7 +25,7 @@ def _configs(trunk: str) -> tuple[Any, Any]:
     from sag.config import load_config
     from sag.qnet import NetConfig
 
-    cfg = load_config(CPU_PROFILE, environ={})
+    cfg = load_config(common.CPU_PROFILE, environ={})
     net = cfg.net if trunk == "small" else NetConfig(trunk=trunk)
     return cfg.env, net
 

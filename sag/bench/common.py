@@ -21,6 +21,9 @@ from typing import Any, Iterator, Sequence
 from sag.config import BusConfig
 from sag.ports import free_port, wait_port
 
+#: the CPU profile the benches run with (deploy/configs/cpu.yaml)
+CPU_PROFILE = os.path.join(os.path.dirname(__file__), "..", "..", "deploy", "configs", "cpu.yaml")
+
 
 def parser(name: str, description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=f"sag bench {name}", description=description)

@@ -17,7 +17,6 @@ from typing import Any, Sequence
 
 from sag.bench import common
 
-CPU_PROFILE = os.path.join(os.path.dirname(__file__), "..", "..", "deploy", "configs", "cpu.yaml")
 STAGES = ("decode", "flow", "classifier", "cut", "post", "carry")
 
 
@@ -31,7 +30,7 @@ def make_pairs(n: int, path: str) -> dict[str, Any]:
     from sag.types import Stage
     from sag.wire import encode
 
-    cfg = load_config(CPU_PROFILE, environ={})
+    cfg = load_config(common.CPU_PROFILE, environ={})
     env, pol, rng = SagEnv(cfg.env, seed=5, actor_id="bench"), RandomPolicy(cfg.env.num_rotations), \
         np.random.default_rng(5)
     obs, blobs = env.reset(Stage.SINGULATION), []

@@ -19,7 +19,6 @@ from typing import Any, Sequence
 
 from sag.bench import common
 
-CPU_PROFILE = os.path.join(os.path.dirname(__file__), "..", "..", "deploy", "configs", "cpu.yaml")
 
 
 def _real_transitions(n: int) -> list[Any]:
@@ -31,7 +30,7 @@ def _real_transitions(n: int) -> list[Any]:
     from sag.config import load_config
     from sag.types import Stage, Transition
 
-    cfg = load_config(CPU_PROFILE, environ={})
+    cfg = load_config(common.CPU_PROFILE, environ={})
     env, pol, rng = SagEnv(cfg.env, seed=3, actor_id="bench"), RandomPolicy(cfg.env.num_rotations), \
         np.random.default_rng(3)
     obs, out, ep = env.reset(Stage.SINGULATION), [], 0
@@ -60,7 +59,7 @@ def bench_feed(bcfg: Any, steps: int, n_items: int) -> dict[str, Any]:
     from sag.metrics import Metrics
     from sag.wire import encode, transition_to_msg
 
-    cfg = load_config(CPU_PROFILE, environ={})
+    cfg = load_config(common.CPU_PROFILE, environ={})
     torch.set_num_threads(cfg.learner.torch_threads)
     bs = cfg.learner.batch_size
     trans = _real_transitions(n_items)
@@ -147,7 +146,7 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[s
     from sag.weights import state_dict_to_arrays
     from sag.wire import encode_arrays
 
-    cfg = load_config(CPU_PROFILE, environ={})
+    cfg = load_config(common.CPU_PROFILE, environ={})
     net_cfg = cfg.net if trunk == "small" else NetConfig(trunk=trunk)
     arrays = state_dict_to_arrays(SagQNet(net_cfg))
     nbytes = len(encode_arrays(arrays, level=0))  # as WeightsServer.publish sends them
