@@ -167,13 +167,38 @@ class WeightsServer:
 
 
 class _Assembly:
-    """The pushed chunks of one announced version, as they arrive."""
+    """One version's chunks (each already checked), laid into place as they arrive: the copy
+    of a pushed chunk overlaps the transfer of the next, so no join is left for the end."""
 
     def __init__(self, ann: WeightsAnnouncement, arrived: float) -> None:
         self.ann = ann
         self.arrived = arrived  # time.monotonic() when the announcement arrived
-        self.parts: dict[int, memoryview] = {}
+        self.have: set[int] = set()
+        self.closed = False  # the fetch stopped waiting for pushed chunks
         self.done = threading.Event()
+        self._buf: bytearray | None = None  # allocated with the first chunk, not the announcement
+        self._single: memoryview | None = None
+
+    def put(self, index: int, data: memoryview) -> None:
+        if index in self.have:
+            return
+        if self.ann.num_chunks == 1:
+            self._single = data  # the whole version: kept as the view it arrived as
+        else:
+            if self._buf is None:
+                self._buf = bytearray(self.ann.nbytes)
+            at = index * self.ann.chunk_bytes
+            self._buf[at:at + len(data)] = data
+        self.have.add(index)
+        if len(self.have) == self.ann.num_chunks:
+            self.done.set()
+
+    def data(self) -> memoryview:
+        """The whole version; ValueError if a chunk is missing."""
+        if len(self.have) != self.ann.num_chunks:
+            raise ValueError(f"weights version {self.ann.version}: {len(self.have)} of "
+                             f"{self.ann.num_chunks} chunks")
+        return self._single if self._single is not None else memoryview(self._buf)  # type: ignore[arg-type]
 
 
 class WeightsClient:
@@ -233,10 +258,9 @@ class WeightsClient:
             return  # older than what this client has or is fetching
         if inline is not None:  # inline weights: no query at all
             try:
-                pieces = _pieces(ann, inline)
-                for i, piece in enumerate(pieces):
+                for i, piece in enumerate(_pieces(ann, inline)):
                     self._verified(ann, i, piece)
-                self._install(ann, pieces, arrived)
+                self._install(ann, inline, arrived)
             except WireError as exc:
                 self._on_bad(exc.reason)
                 log.warning("bad inline weights: %s", exc)
@@ -271,10 +295,9 @@ class WeightsClient:
         except ValueError as exc:  # counted; the chunk is queried instead
             log.warning("bad pushed weights chunk: %s", exc)
             return
-        with self._lock:
-            asm.parts[index] = data
-            if len(asm.parts) == asm.ann.num_chunks:
-                asm.done.set()
+        with self._lock:  # (the fetch takes over the assembly once it stops waiting)
+            if not asm.closed:
+                asm.put(index, data)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -305,7 +328,7 @@ class WeightsClient:
 
     def _fetch(self, ann: WeightsAnnouncement | None) -> None:
         t0 = time.monotonic()
-        parts: dict[int, memoryview] = {}
+        asm = None
         if ann is None:
             ann = decode(self.bus.request(self.bus.key("weights"), params={"version": "latest"}),
                          WeightsAnnouncement)
@@ -317,12 +340,13 @@ class WeightsClient:
                 t0 = asm.arrived
                 asm.done.wait(push_wait_s(ann.nbytes))
                 with self._lock:
-                    parts = dict(asm.parts)
+                    asm.closed = True
                     if self._assembly is asm:
                         self._assembly = None
         if ann.version <= self._have():
             return
-        missing = [i for i in range(ann.num_chunks) if i not in parts]
+        asm = asm or _Assembly(ann, t0)
+        missing = [i for i in range(ann.num_chunks) if i not in asm.have]
         if missing:
             self.queried_chunks += len(missing)
             replies = self.bus.request_many(self.bus.key("weights"), [
@@ -332,8 +356,13 @@ class WeightsClient:
                 if parsed is None or parsed[0] != ann.version or parsed[1] != i:
                     self._on_bad("bad_frame")
                     raise ValueError(f"weights version {ann.version}: the reply for chunk {i} is not its frame")
-                parts[i] = self._verified(ann, i, parsed[2])
-        self._install(ann, [parts[i] for i in range(ann.num_chunks)], t0)
+                asm.put(i, self._verified(ann, i, parsed[2]))
+        try:
+            data = asm.data()
+        except ValueError:
+            self._on_bad("bad_checksum")
+            raise
+        self._install(ann, data, t0)
 
     def _verified(self, ann: WeightsAnnouncement, index: int, data: memoryview) -> memoryview:
         """``data`` if it is chunk ``index`` of ``ann`` by range, length and CRC-32; else the
@@ -345,15 +374,12 @@ class WeightsClient:
             raise
         return data
 
-    def _install(self, ann: WeightsAnnouncement, parts: list, t0: float) -> None:
-        """Decode one version's chunks (each already checked against the announcement, whose
+    def _install(self, ann: WeightsAnnouncement, data: memoryview, t0: float) -> None:
+        """Decode one version (its chunks each already checked against the announcement, whose
         layout was checked) and make the arrays ready for :meth:`poll`."""
         if ann.version <= self._have():
             return
-        if len(parts) != ann.num_chunks:
-            self._on_bad("bad_checksum")
-            raise ValueError(f"weights version {ann.version}: {len(parts)} chunks, announced {ann.num_chunks}")
-        arrays = decode_arrays(parts[0] if len(parts) == 1 else b"".join(parts))
+        arrays = decode_arrays(data)
         with self._lock:  # the other thread may have installed a newer version meanwhile
             if ann.version <= (self._ready[0] if self._ready else self.version):
                 return
