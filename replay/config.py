@@ -125,6 +125,9 @@ class ReplayConfig:
         max_update_batch: the most keys one priority-update request may carry.
         ingest_batch: the most transitions the ingest handler takes off the subscription at
             once (those already waiting; one lock and one sum-tree update per table per batch).
+        reply_part_bytes: a sampled batch larger than this goes back in parts of about this
+            many bytes (whole items; one Zenoh reply each), so that the router forwards one
+            part while the next arrives; 0 sends every batch as one reply.
         info_period_s: seconds between two published table infos (size, rate-limiter
             counts) for dashboards and the lead's heartbeat.
         seed: seed of the tables' random generators (table i uses seed + i).
@@ -139,6 +142,7 @@ class ReplayConfig:
     max_sample_batch: int = 4096
     max_update_batch: int = 65_536
     ingest_batch: int = 64
+    reply_part_bytes: int = 2 << 20
     info_period_s: float = 5.0
     seed: int = 0
 
@@ -158,6 +162,8 @@ class ReplayConfig:
         for fname in ("max_sample_batch", "max_update_batch", "ingest_batch"):
             value = getattr(self, fname)
             _check(isinstance(value, int) and value >= 1, f"{fname} must be >= 1, got {value!r}")
+        _check(isinstance(self.reply_part_bytes, int) and not isinstance(self.reply_part_bytes, bool)
+               and self.reply_part_bytes >= 0, f"reply_part_bytes must be an int >= 0, got {self.reply_part_bytes!r}")
         _check(_finite(self.info_period_s) and self.info_period_s > 0,
                f"info_period_s must be > 0, got {self.info_period_s}")
         _check(isinstance(self.seed, int), f"seed must be an int, got {self.seed!r}")

@@ -41,7 +41,7 @@ from replay.table import Table
 from sag.bus import Bus, BusError, Message
 from sag.metrics import Metrics
 from sag.wire import (MAGIC, FlowControl, PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg,
-                      WireError, decode, encode, encode_sample_batch, parse_transition_header,
+                      WireError, decode, encode, encode_sample_batch_parts, parse_transition_header,
                       validate_transition_header)
 
 log = logging.getLogger("sag.replay")
@@ -247,7 +247,7 @@ class ReplayServer:
                 log.warning("lost %d items (actor %s: seq %d -> %d)", gap, actor, last, seq)
         return gap
 
-    def _on_sample(self, msg: Message) -> bytes:
+    def _on_sample(self, msg: Message) -> bytes | list[bytes]:
         t0 = time.perf_counter()
         try:
             req = decode(msg.payload, SampleRequest)
@@ -265,8 +265,8 @@ class ReplayServer:
             return encode(SampleBatch(table=req.table, ready=False, reason=str(exc), table_size=table.size))
         items = [SampledItem(key=s.key, probability=s.probability, priority=s.priority,
                              times_sampled=s.times_sampled, weight=s.weight, data=s.data) for s in samples]
-        out = encode_sample_batch(SampleBatch(table=req.table, ready=True, reason="", table_size=table.size,
-                                              items=items))
+        batch = SampleBatch(table=req.table, ready=True, reason="", table_size=table.size, items=items)
+        out = encode_sample_batch_parts(batch, self.cfg.reply_part_bytes)
         self.mx.samples.labels(table=req.table).inc(len(items))
         self.mx.batches.labels(table=req.table, ready="true").inc()
         self.mx.latency.labels(table=req.table).observe(time.perf_counter() - t0)

@@ -162,9 +162,10 @@ class Put:
 
 
 class Service:
-    """A queryable whose handler returns the reply bytes (or raises BusError to reply an error)."""
+    """A queryable whose handler returns the reply bytes, or a list of them (one reply each,
+    read with :meth:`Bus.request_parts`), or raises BusError to reply an error."""
 
-    def __init__(self, qable: object, handler: Callable[[Message], bytes | None], name: str,
+    def __init__(self, qable: object, handler: Callable[[Message], bytes | list[bytes] | None], name: str,
                  workers: int = 1) -> None:
         self._q = qable
         self._handler = handler
@@ -183,8 +184,8 @@ class Service:
                 msg = Message(str(query.key_expr), payload, dict(query.parameters))
                 try:
                     out = self._handler(msg)
-                    if out is not None:
-                        query.reply(query.key_expr, out)
+                    for part in ([] if out is None else out if isinstance(out, list) else [out]):
+                        query.reply(query.key_expr, part)
                 except BusError as exc:
                     query.reply_err(str(exc).encode())
                 except Exception as exc:
@@ -251,7 +252,7 @@ class Bus:
         return s
 
     # ------------------------------------------------------------ query/reply
-    def serve(self, key: str, handler: Callable[[Message], bytes | None], workers: int = 1,
+    def serve(self, key: str, handler: Callable[[Message], bytes | list[bytes] | None], workers: int = 1,
               queue_size: int = 64) -> Service:
         """Answer queries on ``key``; ``handler`` returns the reply payload."""
         q = self._session.declare_queryable(key, zenoh.handlers.FifoChannel(queue_size))
@@ -279,6 +280,28 @@ class Bus:
         except zenoh.ZError as exc:  # e.g. "session closed" while the role stops
             raise BusError(f"request {selectors[0]}: {exc}") from exc
         return [self._first_ok(sel, replies, timeout) for sel, replies in zip(selectors, pending)]
+
+    def request_parts(self, key: str, payload: bytes | None = None, params: dict[str, str] | None = None,
+                      timeout: float | None = None, max_parts: int = 1024) -> list[bytes]:
+        """Send one query and return the payloads of all its replies, in arrival order (a
+        service that answers in parts). Raises BusError on an error reply, on no reply, or on
+        more than ``max_parts`` replies."""
+        timeout = self.cfg.request_timeout_s if timeout is None else timeout
+        sel = key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
+        parts: list[bytes] = []
+        try:
+            for reply in self._session.get(sel, payload=payload, timeout=timeout,
+                                           consolidation=zenoh.ConsolidationMode.NONE):
+                if reply.ok is None:
+                    raise BusError(f"request {sel}: " + reply.err.payload.to_bytes().decode(errors="replace"))
+                parts.append(reply.ok.payload.to_bytes())
+                if len(parts) > max_parts:
+                    raise BusError(f"request {sel}: more than {max_parts} replies")
+        except zenoh.ZError as exc:
+            raise BusError(f"request {sel}: {exc}") from exc
+        if not parts:
+            raise BusError(f"request {sel}: no reply in {timeout}s")
+        return parts
 
     @staticmethod
     def _first_ok(selector: str, replies: Iterable, timeout: float) -> bytes:

@@ -31,7 +31,7 @@ import math
 import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Sequence
 
 import msgpack
 import numpy as np
@@ -581,6 +581,79 @@ def encode_sample_batch(batch: SampleBatch) -> bytes:
     head = encode(dataclasses.replace(batch, items=[dataclasses.replace(i, data=b"") for i in batch.items],
                                       sizes=[len(d) for d in datas]))
     return b"".join([SAMPLE_BATCH_MAGIC, len(head).to_bytes(4, "little"), head, *datas])
+
+
+#: the first bytes of the first part of a batch sent in parts, and of each other part
+SAMPLE_PARTS_MAGIC, SAMPLE_PART_MAGIC = b"SGSM", b"SGSC"
+#: the most parts one batch may come in (a reply of 32 x 600 KB in parts of 2 MiB takes 10)
+MAX_SAMPLE_PARTS = 1024
+
+
+def encode_sample_batch_parts(batch: SampleBatch, part_bytes: int) -> list[bytes]:
+    """A batch as whole items in parts of about ``part_bytes`` (each holds at least one item):
+    one reply per part lets a big batch stream through the router, which stores and forwards
+    each reply whole.  The first part: magic, the header's length, the header (as in
+    :func:`encode_sample_batch`), the number of parts (4 bytes each, little-endian), then its
+    items' bytes; every other part: magic, its index, its items' bytes.  One part is the
+    single frame of :func:`encode_sample_batch` (so is any batch when ``part_bytes`` <= 0)."""
+    if part_bytes <= 0:
+        return [encode_sample_batch(batch)]
+    datas = [i.data for i in batch.items]
+    groups: list[list] = [[]]
+    size = 0
+    for d in datas:
+        if groups[-1] and size + len(d) > part_bytes:
+            groups.append([])
+            size = 0
+        groups[-1].append(d)
+        size += len(d)
+    if len(groups) == 1:
+        return [encode_sample_batch(batch)]
+    head = encode(dataclasses.replace(batch, items=[dataclasses.replace(i, data=b"") for i in batch.items],
+                                      sizes=[len(d) for d in datas]))
+    first = b"".join([SAMPLE_PARTS_MAGIC, len(head).to_bytes(4, "little"), head,
+                      len(groups).to_bytes(4, "little"), *groups[0]])
+    return [first] + [b"".join([SAMPLE_PART_MAGIC, i.to_bytes(4, "little"), *g]) for i, g in enumerate(groups) if i]
+
+
+def decode_sample_batch_parts(parts: Sequence[bytes]) -> SampleBatch:
+    """Inverse of :func:`encode_sample_batch_parts`, the parts in any order (one part: as
+    :func:`decode_sample_batch`); each item's ``data`` is a view into its part.  A missing,
+    repeated or extra part, or an item cut across two, is a WireError."""
+    if len(parts) == 1 and bytes(memoryview(parts[0])[:4]) != SAMPLE_PARTS_MAGIC:
+        return decode_sample_batch(parts[0])
+    views = [memoryview(p) for p in parts]
+    firsts = [v for v in views if bytes(v[:4]) == SAMPLE_PARTS_MAGIC]
+    if len(firsts) != 1 or len(views) > MAX_SAMPLE_PARTS:
+        raise WireError("bad_shape", f"sample batch: {len(firsts)} first parts among {len(views)}")
+    first = firsts[0]
+    n = int.from_bytes(first[4:8], "little") if len(first) >= 8 else -1
+    if not 0 < n <= len(first) - 12:
+        raise WireError("bad_shape", f"sample batch: header of {n} bytes in a {len(first)}-byte first part")
+    batch = decode(first[8:8 + n], SampleBatch)
+    k = int.from_bytes(first[8 + n:12 + n], "little")
+    ordered: list[memoryview | None] = [first[12 + n:]] + [None] * (k - 1) if 0 < k == len(views) else []
+    for v in views:
+        if v is first:
+            continue
+        i = int.from_bytes(v[4:8], "little") if len(v) >= 8 and bytes(v[:4]) == SAMPLE_PART_MAGIC else 0
+        if not ordered or not 0 < i < k or ordered[i] is not None:
+            raise WireError("bad_shape", f"sample batch: part {i} of {k} unexpected ({len(views)} parts)")
+        ordered[i] = v[8:]
+    sizes = batch.sizes
+    if len(sizes) != len(batch.items) or any(s < 0 for s in sizes):
+        raise WireError("bad_shape", f"sample batch: {len(batch.items)} items, {len(sizes)} sizes")
+    part, pos = 0, 0
+    for item, size in zip(batch.items, sizes):
+        while part < k - 1 and pos == len(ordered[part]) and size:  # type: ignore[arg-type]
+            part, pos = part + 1, 0
+        if pos + size > len(ordered[part]):  # type: ignore[arg-type]
+            raise WireError("bad_shape", f"sample batch: an item of {size} bytes runs past part {part}")
+        item.data = ordered[part][pos:pos + size]  # type: ignore[index]
+        pos += size
+    if part != k - 1 or pos != len(ordered[part]):  # type: ignore[arg-type]
+        raise WireError("bad_shape", f"sample batch: bytes left after the items (part {part} of {k})")
+    return batch
 
 
 def decode_sample_batch(data: bytes) -> SampleBatch:

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from conftest import wait_for
 from replay.config import TableConfig
 from replay.table import Table
+from sag.bus import BusError
 from sag.wire import (TRANSITION_HEADER_V, TransitionMsg, WireError, decode, encode_transition,
                       parse_transition_header)
 
@@ -235,3 +236,98 @@ def test_random_bytes_after_the_batch_magic_only_raise_wire_errors(data):
         decode_sample_batch(SAMPLE_BATCH_MAGIC + data)
     except WireError:
         pass
+
+
+# ------------------------------------------------------------------ batches in parts
+@pytest.mark.parametrize("part_bytes", [0, 1, 25, 60, 10**6])
+def test_sample_batch_parts_round_trip_in_any_order(part_bytes):
+    import random
+
+    from sag.wire import decode_sample_batch_parts, encode_sample_batch_parts
+
+    b = _batch(7)  # items of 10..16 bytes
+    parts = encode_sample_batch_parts(b, part_bytes)
+    # whole items, at least one a part: 25 bytes hold 10+11, 12+13, 14, 15, 16
+    assert len(parts) == {0: 1, 1: 7, 25: 5, 60: 2, 10**6: 1}[part_bytes]
+    random.Random(part_bytes).shuffle(parts)
+    got = decode_sample_batch_parts(parts)
+    assert [bytes(i.data) for i in got.items] == [i.data for i in b.items]
+    assert all(isinstance(i.data, memoryview) for i in got.items)
+    assert [i.key for i in got.items] == [i.key for i in b.items]
+
+
+def test_missing_repeated_extra_or_cut_parts_are_refused():
+    from sag.wire import SAMPLE_PART_MAGIC, decode_sample_batch_parts, encode_sample_batch_parts
+
+    parts = encode_sample_batch_parts(_batch(6), 30)  # 2 items per part: 3 parts
+    assert len(parts) == 3
+    bad_sets = {
+        "missing": parts[:2],
+        "repeated": parts + [parts[1]],
+        "extra": parts + [SAMPLE_PART_MAGIC + (3).to_bytes(4, "little") + b"x"],
+        "no first": parts[1:],
+        "two firsts": [parts[0], parts[0], parts[2]],
+        "cut": [parts[0] + parts[1][8:9], SAMPLE_PART_MAGIC + (1).to_bytes(4, "little") + parts[1][9:], parts[2]],
+        "short": [parts[0], parts[1][:-1], parts[2]],
+        "padded": [parts[0], parts[1], parts[2] + b"\0"],
+    }
+    for name, bad in bad_sets.items():
+        with pytest.raises(WireError):
+            decode_sample_batch_parts(bad)
+            pytest.fail(name)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.data())
+def test_random_corruption_of_parts_only_raises_wire_errors(data):
+    from sag.wire import decode_sample_batch_parts, encode_sample_batch_parts
+
+    parts = [bytearray(p) for p in encode_sample_batch_parts(_batch(6), 30)]
+    for _ in range(data.draw(st.integers(1, 4))):
+        p = parts[data.draw(st.integers(0, len(parts) - 1))]
+        p[data.draw(st.integers(0, len(p) - 1))] = data.draw(st.integers(0, 255))
+    try:
+        decode_sample_batch_parts([bytes(p) for p in parts])
+    except WireError:
+        pass
+
+
+def test_a_service_answers_in_parts_and_request_parts_gets_them_all(make_bus):
+    server, client = make_bus("replay"), make_bus("learner")
+    server.serve(server.key("sample", table="push"), lambda m: [b"a" * 10, b"b" * 20, b"c" * 30])
+    time.sleep(0.3)
+    assert client.request_parts(client.key("sample", table="push"), b"") == [b"a" * 10, b"b" * 20, b"c" * 30]
+    with pytest.raises(BusError, match="more than 2"):
+        client.request_parts(client.key("sample", table="push"), b"", max_parts=2)
+
+
+def test_replay_serves_a_big_batch_in_parts(make_bus):
+    import dataclasses
+
+    from replay.client import ReplayClient
+    from replay.config import ReplayConfig
+    from replay.server import ReplayMetrics, ReplayServer
+    from sag.metrics import Metrics
+
+    cfg = dataclasses.replace(ReplayConfig(tables=(TableConfig(name="push"), TableConfig(name="grasp")),
+                                           checkpoint_period_s=3600), reply_part_bytes=1)  # one item a part
+    server = ReplayServer(cfg, make_bus("replay"), ReplayMetrics(Metrics("replay")), "")
+    try:
+        bus = make_bus("actor", "a")
+        pub = bus.publisher(bus.key("transitions", actor="a"))
+        time.sleep(0.5)
+        bodies = {}
+        for i in range(12):
+            body, header = encode_transition(_msg("push", seq=i + 1, seed=i))
+            bodies[i] = body
+            pub(body, header)
+        push = server.tables["push"]
+        assert wait_for(lambda: push.size == 12, 20)
+        stored = {int(k): push._data[int(k) % push.cfg.max_items] for k in push._keys if k >= 0}
+        got = ReplayClient(make_bus("learner")).sample("push", 24, timeout=2.0)
+        assert len(got) == 24
+        for s in got:
+            assert bytes(s.raw) == stored[s.info.key]
+            assert s.transition().action.primitive == "push"
+    finally:
+        server.stop()

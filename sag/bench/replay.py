@@ -260,7 +260,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     q = args.quick
     sizes = [100_000, 600_000]
     n_items = {100_000: 40, 600_000: 20} if q else {100_000: 600, 600_000: 150}
-    service = bench_service(sizes, n_items, k_samples=5 if q else 40, rounds=1 if q else 2)
+    # 200 batches: the p99 is the second-slowest, not the slowest of 40
+    service = bench_service(sizes, n_items, k_samples=5 if q else 200, rounds=1 if q else 5)
     st = bench_sumtree(n=10**5 if q else 10**6, ops=20_000 if q else 200_000)
     mem = bench_memory(budget=(8 if q else 64) << 20, item=100_000)
 
