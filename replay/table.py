@@ -339,6 +339,11 @@ class Table:
     def size(self) -> int:
         return self._next_key - self._first_key
 
+    @property
+    def inserted(self) -> int:
+        """Items inserted so far (the next key), read without the lock: a cheap poll."""
+        return self._next_key
+
     def __len__(self) -> int:
         return self.size
 

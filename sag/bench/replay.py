@@ -114,14 +114,15 @@ def _inserts(server: Any, actor: _Peer, key: str, n: int) -> float:
     """Items/s from the first publish (in the actor process) until the replay table has stored
     n more (evicting or not)."""
     table = server.tables["push"]
-    before = table.info()["inserts"]
+    before = table.inserted
     t0 = time.perf_counter()
     actor.send("publish", key, n)
-    ok = common.wait_until(lambda: table.info()["inserts"] >= before + n, timeout=120, poll=0.002)
+    # polled as the raw subscriber's count is (without the table's lock)
+    ok = common.wait_until(lambda: table.inserted >= before + n, timeout=120)
     dt = time.perf_counter() - t0
     actor.recv()
     if not ok:
-        raise RuntimeError(f"replay stored {table.info()['inserts'] - before} of {n} items in 120 s")
+        raise RuntimeError(f"replay stored {table.inserted - before} of {n} items in 120 s")
     return n / dt
 
 
@@ -259,7 +260,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = common.parser("replay", __doc__.splitlines()[0]).parse_args(argv)
     q = args.quick
     sizes = [100_000, 600_000]
-    n_items = {100_000: 40, 600_000: 20} if q else {100_000: 600, 600_000: 150}
+    n_items = {100_000: 40, 600_000: 20} if q else {100_000: 1500, 600_000: 300}  # rounds of ~0.2 s
     # 200 batches: the p99 is the second-slowest, not the slowest of 40
     service = bench_service(sizes, n_items, k_samples=5 if q else 200, rounds=1 if q else 5)
     st = bench_sumtree(n=10**5 if q else 10**6, ops=20_000 if q else 200_000)
