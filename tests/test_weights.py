@@ -61,14 +61,16 @@ def test_a_client_that_hears_inline_versions_does_not_ask_for_the_latest(make_bu
     srv = variables.WeightsServer(make_bus("learner"))
     cli = variables.WeightsClient(make_bus("actor", "0"))
     try:
-        srv.publish({"w": np.zeros(4, np.float32)}, stage=1, learner_step=0)
-        _poll_until(cli, 1)
-        queries.clear()
-        for step in range(1, 16):  # a version every 0.1 s for 1.5 s: 5 quiet periods' worth
+        for step in range(20):  # a version every 0.1 s for 2 s
             srv.publish({"w": np.full(4, step, np.float32)}, stage=1, learner_step=step)
+            if step == 0:  # once the client acts with a version its start-up queries stop
+                _poll_until(cli, 1, timeout=5)
+            if step == 4:
+                queries.clear()
+            cli.poll()
             time.sleep(0.1)
-        _poll_until(cli, 16)
-        assert queries == []
+        assert wait_for(lambda: (cli.poll(), cli.version >= 20)[1], 10), cli.version
+        assert queries == []  # 1.5 s of versions: 5 quiet periods' worth
         assert wait_for(lambda: queries, 5), "a quiet client asks for the latest version"
         assert queries[0].get("version") == "latest"
     finally:

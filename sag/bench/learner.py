@@ -9,7 +9,9 @@
    fan-out, same router); one raw get by one client is reported too. The time is broken
    down (medians over rounds): the learner's publish call, until the last actor's handler has
    the announcement, and the slowest actor's work from the announcement to ready;
-3. per trunk: learner.trainer.bench_net (forward at 16 orientations, a train step).
+3. a weight version's CPU time in one process: encode, CRC-32, the copy out of the
+   transport, the client's decode (small net and resnet18);
+4. per trunk: learner.trainer.bench_net (forward at 16 orientations, a train step).
 """
 from __future__ import annotations
 
@@ -231,6 +233,35 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[s
             "raw_rounds_ms": [1e3 * x for x in raw], "ratio": d / f, "ratio_vs_one_get": d / r}
 
 
+def bench_codec(trunk: str, reps: int) -> dict[str, Any]:
+    """CPU time (``time.thread_time``, median of ``reps``) of each step a weight version takes
+    in this process: the learner's encode and CRC-32, the client's copy out of the transport,
+    its check and decode (the layout cached, as for every version after the first)."""
+    import zlib
+
+    from sag.config import load_config
+    from sag.qnet import NetConfig, SagQNet
+    from sag.weights import state_dict_to_arrays
+    from sag.wire import decode_arrays, encode_arrays
+
+    cfg = load_config(common.CPU_PROFILE, environ={})
+    arrays = state_dict_to_arrays(SagQNet(cfg.net if trunk == "small" else NetConfig(trunk=trunk)))
+    blob = encode_arrays(arrays, level=0)
+
+    def cpu_us(fn: Any) -> float:
+        fn()  # warm (the first decode validates the index)
+        times = []
+        for _ in range(reps):
+            t0 = time.thread_time()
+            fn()
+            times.append(time.thread_time() - t0)
+        return 1e6 * common.median(times)
+
+    return {"trunk": trunk, "bytes": len(blob), "arrays": len(arrays),
+            "encode_us": cpu_us(lambda: encode_arrays(arrays, level=0)), "crc32_us": cpu_us(lambda: zlib.crc32(blob)),
+            "copy_us": cpu_us(lambda: bytes(blob)), "decode_us": cpu_us(lambda: decode_arrays(blob))}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
@@ -239,13 +270,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(argv or [])
     p = common.parser("learner", __doc__.splitlines()[0])
     p.add_argument("--trunks", default="", help="trunks for bench_net (default small,resnet18,densenet121)")
-    p.add_argument("--parts", default="feed,weights,nets",
-                   help="which parts to run (comma-separated subset of feed,weights,nets)")
+    known = {"feed", "weights", "codec", "nets"}
+    p.add_argument("--parts", default="feed,weights,codec,nets",
+                   help="which parts to run (comma-separated subset of feed,weights,codec,nets)")
     args = p.parse_args(argv)
     q = args.quick
     parts = set(args.parts.split(","))
-    if not parts <= {"feed", "weights", "nets"}:
-        p.error(f"--parts: unknown {sorted(parts - {'feed', 'weights', 'nets'})}")
+    if not parts <= known:
+        p.error(f"--parts: unknown {sorted(parts - known)}")
     trunks = [t for t in (args.trunks or ("small" if q else "small,resnet18,densenet121")).split(",") if t]
     trunks = trunks if "nets" in parts else []
     nan = float("nan")
@@ -258,6 +290,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if "weights" in parts:
             weights = [bench_weights(bcfg, t, rounds=1 if q else 9)
                        for t in (["small"] if q else ["small", "resnet18"])]
+    codec = [bench_codec(t, reps=5 if q else 200) for t in (["small"] if q else ["small", "resnet18"])] \
+        if "codec" in parts else []
     torch.set_num_threads(1)
     nets = []
     for t in trunks:
@@ -275,6 +309,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                          w["publish_ms"], w["to_handlers_ms"], w["client_work_ms"], w["raw_get_ms"],
                          w["ratio_vs_one_get"]]
                         for w in weights])
+    common.print_table("a weight version's CPU time in one process (us, median)",
+                       ["net", "MB", "arrays", "encode", "CRC-32", "copy", "decode"],
+                       [[c["trunk"], c["bytes"] / 1e6, c["arrays"], c["encode_us"], c["crc32_us"], c["copy_us"],
+                         c["decode_us"]] for c in codec])
     common.print_table("bench_net (1 torch thread; paper NetConfig defaults per trunk)",
                        ["trunk", "size", "params M", "forward 16 ms", "train step ms", "update 1 ms"],
                        [[n["trunk"], n["size"], n["parameters_m"], n["forward_16_ms"], n["train_step_ms"],
@@ -288,6 +326,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         targets.append(common.target_row("weights to 4 actors / raw put to 4 (worst)", worst_w, "<= 1.5",
                                          worst_w <= 1.5, "x"))
     common.print_table("targets", common.TARGET_HEADER, targets)
-    return common.finish("learner", args, {"feed": feed, "weights": weights, "nets": nets,
+    return common.finish("learner", args, {"feed": feed, "weights": weights, "codec": codec, "nets": nets,
                                            "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]}
                                                        for r in targets}}, argv)
