@@ -20,6 +20,7 @@ switches between steps; versions only go up.
 from __future__ import annotations
 
 import logging
+import mmap
 import threading
 import time
 import zlib
@@ -176,7 +177,10 @@ class _Assembly:
         self.have: set[int] = set()
         self.closed = False  # the fetch stopped waiting for pushed chunks
         self.done = threading.Event()
-        self._buf: bytearray | None = None  # allocated with the first chunk, not the announcement
+        # the version's bytes, mapped with the first chunk: anonymous pages the kernel fills in
+        # as chunks are written (an announcement alone costs no memory, nor does a chunk that
+        # never comes), not zeroed up front as a bytearray would be
+        self._buf: mmap.mmap | None = None
         self._single: memoryview | None = None
 
     def put(self, index: int, data: memoryview) -> None:
@@ -186,7 +190,7 @@ class _Assembly:
             self._single = data  # the whole version: kept as the view it arrived as
         else:
             if self._buf is None:
-                self._buf = bytearray(self.ann.nbytes)
+                self._buf = mmap.mmap(-1, self.ann.nbytes)
             at = index * self.ann.chunk_bytes
             self._buf[at:at + len(data)] = data
         self.have.add(index)
