@@ -26,9 +26,9 @@ from sag.cli_common import check_and_exit, resolve, role_parser
 from sag.config import Config
 from sag.metrics import Metrics
 from sag.types import GRASP, PUSH, Stage
-from sag.variables import WeightsServer
+from sag.variables import BackgroundPublisher, WeightsServer
 from sag.weights import state_dict_to_arrays
-from sag.wire import WireError
+from sag.wire import WeightsAnnouncement, WireError
 
 log = logging.getLogger("sag.learner")
 
@@ -47,7 +47,12 @@ class LearnerMetrics:
         self.step_seconds = m.histogram("step_seconds", "Time of one gradient step")
         self.version = m.gauge("weight_version", "Latest weight version published")
         self.broadcast_bytes = m.counter("broadcast_bytes_total", "Bytes of weights published")
-        self.broadcast_seconds = m.histogram("broadcast_seconds", "Time to serialise and announce a version")
+        self.broadcast_seconds = m.histogram("broadcast_seconds", "Time to serialise and announce a version "
+                                             "(on the publisher thread)")
+        self.snapshot_seconds = m.histogram("weights_snapshot_seconds", "Time the training loop spends copying "
+                                            "the network for a new version")
+        self.superseded = m.gauge("weights_superseded", "Snapshots replaced by a newer one before they were "
+                                  "published")
         self.not_ready = m.counter("not_ready_total", "Sample requests replay answered 'not ready'")
         self.stage = m.gauge("stage", "Training stage")
         self.checkpoints = m.counter("checkpoints_total", "Checkpoints written")
@@ -124,12 +129,15 @@ class Learner:
         self._resume(resume_from)
         self.client = ReplayClient(bus)
         # a restarted learner numbers its versions on from the checkpoint's: actors only switch up
-        # (those published after the checkpoint are skipped over: at most checkpoint_every/weights_every + 1)
+        # (those published after the checkpoint are skipped over: at most checkpoint_every/weights_every
+        # + 1, and one more that the publisher thread had in hand when the checkpoint was written)
         base = int(self.trainer.extra.get("weight_version", 0) or 0)
         if base:
             lc = cfg.learner
-            base += -(-lc.checkpoint_every_steps // max(1, lc.weights_every_steps)) + 1
+            base += -(-lc.checkpoint_every_steps // max(1, lc.weights_every_steps)) + 2
         self.weights = WeightsServer(bus, on_bad=mx.m.bad_message, base_version=base)
+        # the loop takes a snapshot; encoding, checksums and puts run on the publisher's thread
+        self.publisher = BackgroundPublisher(self.weights, on_published=self._published)
         mx.step.set(self.trainer.step)
         self._prio_q: queue.Queue = queue.Queue(maxsize=64)
         threading.Thread(target=self._send_priorities, name="priorities", daemon=True).start()
@@ -169,12 +177,16 @@ class Learner:
                 log.warning("priority update failed: %s", exc)
 
     def publish_weights(self) -> None:
+        """Snapshot the network (a copy) and hand it to the publisher thread."""
         t0 = time.perf_counter()
-        arrays = state_dict_to_arrays(self.trainer.net)
-        ann = self.weights.publish(arrays, stage=int(self.trainer.stage), learner_step=self.trainer.step)
-        self.mx.broadcast_seconds.observe(time.perf_counter() - t0)
+        self.publisher.submit(state_dict_to_arrays(self.trainer.net), int(self.trainer.stage), self.trainer.step)
+        self.mx.snapshot_seconds.observe(time.perf_counter() - t0)
+
+    def _published(self, ann: WeightsAnnouncement, seconds: float) -> None:
+        self.mx.broadcast_seconds.observe(seconds)
         self.mx.broadcast_bytes.inc(ann.nbytes)
         self.mx.version.set(ann.version)
+        self.mx.superseded.set(self.publisher.superseded)
 
     def save(self) -> None:
         self.trainer.extra = {"weight_version": self.weights.version}
@@ -210,6 +222,7 @@ class Learner:
                     self.save()
         finally:
             pre.stop.set()
+            self.publisher.flush()  # the last version goes out (and is counted) before the checkpoint
             self.save()
 
     def _record(self, stats: object) -> None:

@@ -167,6 +167,67 @@ class WeightsServer:
         return chunk_frame(version, chunk, memoryview(pub.blob)[chunk * size:(chunk + 1) * size])
 
 
+class BackgroundPublisher:
+    """Publish weight versions on a thread so the training loop only pays for the snapshot.
+
+    ``submit(arrays, stage, step)`` returns at once; the thread publishes the newest
+    submission (one that waited while an older one was being published and was replaced by a
+    newer one is dropped and counted in ``superseded``: actors only ever want the latest).
+    ``on_published(announcement, seconds)`` runs on the thread after each publish.
+    """
+
+    def __init__(self, server: WeightsServer,
+                 on_published: Callable[[WeightsAnnouncement, float], None] = lambda a, s: None) -> None:
+        self.server = server
+        self.superseded = 0
+        self._on_published = on_published
+        self._slot: tuple[dict[str, np.ndarray], int, int] | None = None
+        self._cond = threading.Condition()
+        self._busy = False
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="weights-publisher", daemon=True)
+        self._thread.start()
+
+    def submit(self, arrays: dict[str, np.ndarray], stage: int, learner_step: int) -> None:
+        """Queue a snapshot (the caller must not modify ``arrays`` afterwards)."""
+        with self._cond:
+            if self._slot is not None:
+                self.superseded += 1
+            self._slot = (arrays, stage, learner_step)
+            self._cond.notify()
+
+    def flush(self, timeout: float = 30.0) -> bool:
+        """Wait until every submission is published (or dropped as superseded)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self._slot is None and not self._busy, timeout)
+
+    def close(self, timeout: float = 30.0) -> None:
+        """Publish what is queued, then stop the thread."""
+        self.flush(timeout)
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        self._thread.join(timeout)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._slot is not None or self._closed)
+                if self._slot is None:
+                    return
+                (arrays, stage, step), self._slot, self._busy = self._slot, None, True
+            t0 = time.perf_counter()
+            try:
+                ann = self.server.publish(arrays, stage=stage, learner_step=step)
+                self._on_published(ann, time.perf_counter() - t0)
+            except Exception:  # never let the thread die: the actors would keep old weights for good
+                log.exception("weights publisher: publish failed")
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
+
+
 class _Assembly:
     """One version's chunks (each already checked), laid into place as they arrive: the copy
     of a pushed chunk overlaps the transfer of the next, so no join is left for the end."""

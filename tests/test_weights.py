@@ -1,7 +1,9 @@
 """Weight broadcast over a real Zenoh router: inline, chunked in parallel, late joiners, bad data."""
 from __future__ import annotations
 
+import threading
 import time
+import types
 
 import numpy as np
 
@@ -223,3 +225,33 @@ def test_forged_announcements_are_counted_and_do_not_stop_the_real_versions(make
         assert v == 1 and arrays["w"][0] == 7.0
     finally:
         cli.close()
+
+
+def test_background_publisher_returns_at_once_and_publishes_the_newest():
+    """Logic only (a fake server): the loop hands over snapshots; a snapshot replaced while
+    an older one is being published is dropped and counted; flush waits for the last."""
+    from sag.variables import BackgroundPublisher
+
+    release, entered = threading.Event(), threading.Event()
+    published = []
+
+    class SlowServer:
+        def publish(self, arrays, stage, learner_step):
+            entered.set()
+            release.wait(10)
+            published.append(learner_step)
+            return types.SimpleNamespace(version=len(published), nbytes=0)
+
+    seen = []
+    pub = BackgroundPublisher(SlowServer(), on_published=lambda ann, secs: seen.append(ann.version))
+    t0 = time.monotonic()
+    pub.submit({"w": np.zeros(2, np.float32)}, 1, 1)
+    assert entered.wait(5)  # the thread is inside the slow publish of step 1
+    for step in range(2, 5):
+        pub.submit({"w": np.zeros(2, np.float32)}, 1, step)
+    assert time.monotonic() - t0 < 1.0  # none of the submits waited for the slow publish
+    release.set()
+    assert pub.flush(10)
+    assert published[0] == 1 and published[-1] == 4 and len(published) == 2  # 2 and 3 were superseded
+    assert pub.superseded == 2 and seen == [1, 2]
+    pub.close()
