@@ -48,7 +48,7 @@ def run_worker(cfg: Config) -> int:
         worker.run(stop)
     finally:
         worker.close()
-        m.set_down()
+        m.set_down(cfg.metrics.final_file)
     log.info("labeler %s stopped", consumer)
     return 0
 

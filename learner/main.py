@@ -265,7 +265,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         learner.run(stop)
     finally:
-        m.set_down()
+        m.set_down(cfg.metrics.final_file)
         bus.close()
     log.info("learner stopped at step %d", learner.trainer.step)
     return 0

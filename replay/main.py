@@ -36,6 +36,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     server.stop()
     path = server.checkpoint()
     log.info("checkpoint written to %s", path)
-    m.set_down()
+    m.set_down(cfg.metrics.final_file)
     bus.close()
     return 0

@@ -135,11 +135,14 @@ class MetricsConfig:
         port: the role's port; 0 = the role's default (router 9100, replay 9101,
             learner 9102, labeler 9103, actor i: 9110 + i).
         enabled: serve metrics at all.
+        final_file: where the role writes its metrics (Prometheus text) as it stops, after
+            its last work ("" = nowhere); ``sag up`` sets one per process for its summary.
     """
 
     host: str = "127.0.0.1"
     port: int = 0
     enabled: bool = True
+    final_file: str = ""
 
 
 def _section_types() -> dict[str, type]:

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import IO
 
 from sag.config import Config, dump_yaml
-from sag.metrics import Metrics, scrape, total
+from sag.metrics import Metrics, parse_metrics, scrape, total
 from sag.ports import free_port, wait_port
 from sag.topology import TOPOLOGY
 
@@ -47,6 +47,7 @@ class Proc:
     next_start: float = 0.0
     stopping: bool = False
     log_file: IO[str] | None = None
+    final_file: Path | None = None
     last_metrics: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -141,6 +142,10 @@ class Cluster:
         if role == "labeler":
             env["SAG_LABELER_CONSUMER"] = f"labeler-{index}"
         proc = Proc(role, index, env, port)
+        # where the role leaves its last metrics as it stops (read for the summary)
+        (self.run_dir / "metrics").mkdir(exist_ok=True)
+        proc.final_file = self.run_dir / "metrics" / f"{proc.name}.prom"
+        env["SAG_METRICS_FINAL_FILE"] = str(proc.final_file)
         proc.log_file = open(self.run_dir / "logs" / f"{proc.name}.log", "a")
         self._spawn(proc)
         with self._lock:
@@ -168,6 +173,8 @@ class Cluster:
         os.replace(tmp, self.run_dir / "ports.json")
 
     def _spawn(self, proc: Proc) -> None:
+        if proc.final_file is not None:
+            proc.final_file.unlink(missing_ok=True)  # a file left by an earlier life is not this one's
         proc.popen = subprocess.Popen(self._command(proc.role), env=proc.env, stdout=subprocess.PIPE,
                                       stderr=subprocess.STDOUT, text=True, bufsize=1, start_new_session=True)
         threading.Thread(target=self._pump, args=(proc, proc.popen), daemon=True).start()
@@ -294,6 +301,12 @@ class Cluster:
         for p in self.procs:
             if p.log_file:
                 p.log_file.close()
+            # a role that stopped cleanly wrote its metrics after its last work: the summary's figures
+            if p.final_file is not None and p.final_file.exists():
+                try:
+                    p.last_metrics = parse_metrics(p.final_file.read_text())
+                except (OSError, ValueError) as exc:
+                    log.warning("cannot read %s: %s", p.final_file, exc)
 
 
 SUMMARY = [

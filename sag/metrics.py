@@ -10,6 +10,7 @@ file descriptors, start time) that Prometheus' client libraries export.
 from __future__ import annotations
 
 import logging
+import os
 import threading
 from typing import Iterable
 
@@ -65,8 +66,17 @@ class Metrics:
         """Count one rejected input; ``reason`` is a short label (WireError.reason)."""
         self._bad.labels(role=self.role, reason=reason).inc()
 
-    def set_down(self) -> None:
+    def set_down(self, final_file: str = "") -> None:
+        """Mark the role down; with ``final_file``, write the final metrics there (atomically)."""
         self._up.labels(role=self.role, instance=self.instance).set(0)
+        if final_file:
+            tmp = f"{final_file}.tmp"
+            try:
+                with open(tmp, "wb") as f:
+                    f.write(self.text())
+                os.replace(tmp, final_file)
+            except OSError as exc:
+                log.warning("cannot write the final metrics to %s: %s", final_file, exc)
 
     def serve(self, host: str, port: int) -> int:
         """Serve ``/metrics`` on host:port (port 0 = the role's default); return the port."""
@@ -89,10 +99,14 @@ def scrape(url: str, timeout: float = 2.0) -> dict[str, float]:
     """Read a /metrics endpoint into {'name{labels}': value} (for tests and the launcher's summary)."""
     import urllib.request
 
+    with urllib.request.urlopen(url, timeout=timeout) as resp:  # noqa: S310 - local endpoints only
+        return parse_metrics(resp.read().decode())
+
+
+def parse_metrics(text: str) -> dict[str, float]:
+    """Prometheus text into {'name{labels}': value}, as :func:`scrape` returns it."""
     from prometheus_client.parser import text_string_to_metric_families
 
-    with urllib.request.urlopen(url, timeout=timeout) as resp:  # noqa: S310 - local endpoints only
-        text = resp.read().decode()
     out: dict[str, float] = {}
     for fam in text_string_to_metric_families(text):
         for s in fam.samples:

@@ -29,6 +29,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cfg.metrics.enabled:
         metrics.serve(cfg.metrics.host, cfg.metrics.port)
     run_router(cfg.bus, stop, auth_file=args.auth_file, acl_file=args.acl_file)
-    metrics.set_down()
+    metrics.set_down(cfg.metrics.final_file)
     log.info("router stopped")
     return 0

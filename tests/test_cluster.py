@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -132,6 +133,11 @@ def test_sag_up_moves_every_data_path(tmp_path):
         log.close()
     text = (tmp_path / "up.log").read_text()
     assert "summary of run itest" in text
+    # the summary holds each role's last counts (scraped until it reported itself down)
+    final = json.loads((run_dir / "summary.json").read_text())
+    stopped_at = re.findall(r"learner stopped at step (\d+)", text)
+    assert stopped_at and total(final["learner"]["metrics"], "sag_learner_steps_total") == int(stopped_at[-1])
+    assert all(total(final[n]["metrics"], "sag_role_up") == 0 for n in ("learner", "replay", "actor-0"))
     assert (run_dir / "replay").glob("replay-*.ckpt")
     assert list((run_dir / "checkpoints").glob("*"))
     from sag.history import load, series
