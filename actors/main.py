@@ -283,8 +283,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         actor.run(stop)
     finally:
-        actor.close()
-        m.set_down(cfg.metrics.final_file)  # after close: its last frame pairs are counted
-        bus.close()
+        try:
+            actor.close()
+        finally:
+            m.set_down(cfg.metrics.final_file)  # after close: its last frame pairs are counted
+            bus.close()
     log.info("actor %s stopped after %d steps", actor.actor_id, actor.steps)
     return 0

@@ -126,7 +126,7 @@ class WeightsServer:
         # framed when asked for)
         frames = [] if inline else [chunk_frame(version, i, c) for i, c in enumerate(pieces)]
         with self._lock:  # chunk queries are answered meanwhile: the lock is held for the swap only
-            self._versions[version] = Published(ann, frames, blob)
+            self._versions[version] = Published(ann, frames, blob if inline else b"")
             for old in sorted(self._versions)[:-self._keep]:
                 del self._versions[old]
         if inline:
@@ -287,7 +287,7 @@ class WeightsClient:
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._on_bad, self._on_fetch = on_bad, on_fetch
-        self._heard = 0.0  # time.monotonic() of the last good announcement (inline ones included)
+        self._heard = 0.0  # time.monotonic() of the last new version announced (inline ones included)
         # announcements and the chunks pushed after them share one key, so one subscriber
         # thread sees a version's announcement before its chunks
         bus.subscribe(bus.key("weights_announce"), self._on_message, queue_size=32)
@@ -316,7 +316,6 @@ class WeightsClient:
             self._on_bad(exc.reason)
             log.warning("bad weights announcement: %s", exc)
             return
-        self._heard = arrived
         with self._lock:
             pending = self._pending.version if self._pending else 0
         if ann.version <= max(self._have(), pending):
@@ -334,8 +333,10 @@ class WeightsClient:
                 log.warning("bad inline weights: %s", exc)
                 return
             self.latest_announced = max(self.latest_announced, ann.version)
+            self._heard = arrived  # a new version installed: no need to ask for the latest
             return
         self.latest_announced = max(self.latest_announced, ann.version)
+        self._heard = arrived
         with self._lock:
             if self._assembly is not None:
                 self._assembly.done.set()  # a waiting fetch of an older version stops waiting

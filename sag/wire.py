@@ -601,8 +601,11 @@ def encode_sample_batch_parts(batch: SampleBatch, part_bytes: int) -> list[bytes
     datas = [i.data for i in batch.items]
     groups: list[list] = [[]]
     size = 0
+    # parts of at least total / MAX_SAMPLE_PARTS bytes, so that no batch needs more parts than a
+    # client accepts
+    part_bytes = max(part_bytes, -(-sum(len(d) for d in datas) // MAX_SAMPLE_PARTS))
     for d in datas:
-        if groups[-1] and size + len(d) > part_bytes:
+        if groups[-1] and len(d) and size + len(d) > part_bytes:  # (an empty item joins the part)
             groups.append([])
             size = 0
         groups[-1].append(d)
@@ -632,12 +635,14 @@ def decode_sample_batch_parts(parts: Sequence[bytes]) -> SampleBatch:
         raise WireError("bad_shape", f"sample batch: header of {n} bytes in a {len(first)}-byte first part")
     batch = decode(first[8:8 + n], SampleBatch)
     k = int.from_bytes(first[8 + n:12 + n], "little")
-    ordered: list[memoryview | None] = [first[12 + n:]] + [None] * (k - 1) if 0 < k == len(views) else []
+    if not 0 < k == len(views):
+        raise WireError("bad_shape", f"sample batch: {len(views)} parts of a batch in {k}")
+    ordered: list[memoryview | None] = [first[12 + n:]] + [None] * (k - 1)
     for v in views:
         if v is first:
             continue
         i = int.from_bytes(v[4:8], "little") if len(v) >= 8 and bytes(v[:4]) == SAMPLE_PART_MAGIC else 0
-        if not ordered or not 0 < i < k or ordered[i] is not None:
+        if not 0 < i < k or ordered[i] is not None:
             raise WireError("bad_shape", f"sample batch: part {i} of {k} unexpected ({len(views)} parts)")
         ordered[i] = v[8:]
     sizes = batch.sizes

@@ -256,6 +256,22 @@ def test_sample_batch_parts_round_trip_in_any_order(part_bytes):
     assert [i.key for i in got.items] == [i.key for i in b.items]
 
 
+def test_empty_items_and_many_small_items_round_trip_in_parts():
+    from sag.wire import (MAX_SAMPLE_PARTS, SampleBatch, SampledItem, decode_sample_batch_parts,
+                          encode_sample_batch_parts)
+
+    b = _batch(2)
+    b.items[1].data = b""  # an empty item after a full part
+    got = decode_sample_batch_parts(encode_sample_batch_parts(b, 5))
+    assert [bytes(i.data) for i in got.items] == [i.data for i in b.items]
+    items = [SampledItem(key=i, probability=0.1, priority=1.0, times_sampled=0, weight=1.0, data=b"x" * 10)
+             for i in range(3 * MAX_SAMPLE_PARTS)]
+    big = SampleBatch(table="push", ready=True, reason="", table_size=1, items=items)
+    parts = encode_sample_batch_parts(big, 1)  # one item a part would be more than a client accepts
+    assert len(parts) <= MAX_SAMPLE_PARTS
+    assert len(decode_sample_batch_parts(parts).items) == 3 * MAX_SAMPLE_PARTS
+
+
 def test_missing_repeated_extra_or_cut_parts_are_refused():
     from sag.wire import SAMPLE_PART_MAGIC, decode_sample_batch_parts, encode_sample_batch_parts
 
@@ -263,6 +279,7 @@ def test_missing_repeated_extra_or_cut_parts_are_refused():
     assert len(parts) == 3
     bad_sets = {
         "missing": parts[:2],
+        "first alone": parts[:1],
         "repeated": parts + [parts[1]],
         "extra": parts + [SAMPLE_PART_MAGIC + (3).to_bytes(4, "little") + b"x"],
         "no first": parts[1:],

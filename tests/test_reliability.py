@@ -56,7 +56,6 @@ def _listening(pid: int) -> list[tuple[str, int]]:
 
 
 # ---------------------------------------------------------------- 1. crash recovery, one `sag up`
-@pytest.mark.slow
 def _stop_cluster(up: subprocess.Popen, doc) -> None:
     """After a failure too: stop ``sag up`` gracefully, then kill what is left of every role
     (each runs in its own session, so the launcher's death alone would leave them running)."""
@@ -64,6 +63,7 @@ def _stop_cluster(up: subprocess.Popen, doc) -> None:
         up.send_signal(signal.SIGINT)
         try:
             up.wait(60)
+            return  # a clean stop stops every role
         except subprocess.TimeoutExpired:
             up.kill()
             up.wait()
@@ -74,6 +74,7 @@ def _stop_cluster(up: subprocess.Popen, doc) -> None:
             pass
 
 
+@pytest.mark.slow
 def test_sigkill_each_role_recovers(tmp_path):
     from sag.soak import offline_frame_accounting, read_ports
 
