@@ -87,7 +87,14 @@ class Prefetcher:
                 self.mx.not_ready.inc()
                 continue
             except (BusError, WireError) as exc:
+                if isinstance(exc, WireError):
+                    self.mx.m.bad_message(exc.reason)
                 log.debug("sample failed: %s", exc)
+                time.sleep(0.5)
+                continue
+            except Exception:  # never let the thread die: the learner would wait for batches for good
+                self.mx.m.bad_message("handler_error")
+                log.exception("prefetch: sampling failed")
                 time.sleep(0.5)
                 continue
             good, keys, weights, bad = [], [], [], []
