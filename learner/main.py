@@ -86,9 +86,12 @@ class Prefetcher:
             except NotReadyError:
                 self.mx.not_ready.inc()
                 continue
-            except (BusError, WireError) as exc:
-                if isinstance(exc, WireError):
-                    self.mx.m.bad_message(exc.reason)
+            except WireError as exc:  # a bad batch: counted, the next one asked for
+                self.mx.m.bad_message(exc.reason)
+                log.debug("bad sample batch: %s", exc)
+                time.sleep(0.5)
+                continue
+            except BusError as exc:
                 log.debug("sample failed: %s", exc)
                 time.sleep(0.5)
                 continue

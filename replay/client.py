@@ -15,7 +15,7 @@ import numpy as np
 
 from sag.bus import Bus
 from sag.types import Transition
-from sag.wire import (PriorityUpdate, SampleRequest, TransitionMsg, check_sampled_transition, decode,
+from sag.wire import (MAX_SAMPLE_PARTS, PriorityUpdate, SampleRequest, TransitionMsg, check_sampled_transition, decode,
                       decode_sample_batch_parts, encode, encode_transition, msg_to_transition, transition_to_msg)
 
 
@@ -68,7 +68,7 @@ class ReplayClient:
     def sample(self, table: str, n: int, timeout: float = 1.0) -> list[Sample]:
         req = encode(SampleRequest(table=table, n=n, timeout_s=timeout))
         batch = decode_sample_batch_parts(self.bus.request_parts(self.bus.key("sample", table=table), payload=req,
-                                                                 timeout=timeout + 5.0))
+                                                                 timeout=timeout + 5.0, max_parts=MAX_SAMPLE_PARTS))
         if not batch.ready:
             raise NotReadyError(batch.reason)
         return [Sample(SampleInfo(i.key, i.probability, i.priority, i.times_sampled, i.weight), i.data, table)

@@ -341,7 +341,7 @@ class Table:
 
     @property
     def inserted(self) -> int:
-        """Items inserted so far (the next key), read without the lock: a cheap poll."""
+        """The next key, which rises by one per insert; read without the lock (a cheap poll)."""
         return self._next_key
 
     def __len__(self) -> int:

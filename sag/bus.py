@@ -90,6 +90,11 @@ def open_session(cfg: BusConfig, retry_s: float | None = None) -> zenoh.Session:
             delay = min(delay * 2, 5.0)
 
 
+def _selector(key: str, params: dict[str, str] | None) -> str:
+    """``key?k1=v1;k2=v2``: a Zenoh selector."""
+    return key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
+
+
 class Subscription:
     """A subscriber whose handler runs on its own thread."""
 
@@ -272,8 +277,7 @@ class Bus:
         Raises BusError if any of them gets no successful reply.
         """
         timeout = self.cfg.request_timeout_s if timeout is None else timeout
-        selectors = [key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
-                     for params in params_list]
+        selectors = [_selector(key, params) for params in params_list]
         try:
             pending = [self._session.get(sel, payload=payload, timeout=timeout,
                                          consolidation=zenoh.ConsolidationMode.NONE) for sel in selectors]
@@ -287,7 +291,7 @@ class Bus:
         service that answers in parts). Raises BusError on an error reply, on no reply, or on
         more than ``max_parts`` replies."""
         timeout = self.cfg.request_timeout_s if timeout is None else timeout
-        sel = key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
+        sel = _selector(key, params)
         parts: list[bytes] = []
         try:
             for reply in self._session.get(sel, payload=payload, timeout=timeout,

@@ -578,9 +578,14 @@ def encode_sample_batch(batch: SampleBatch) -> bytes:
     (the batch with empty item data and the items' lengths in ``sizes``), then the items' bytes
     back to back, so that :func:`decode_sample_batch` takes them as views, not copies."""
     datas = [i.data for i in batch.items]
-    head = encode(dataclasses.replace(batch, items=[dataclasses.replace(i, data=b"") for i in batch.items],
-                                      sizes=[len(d) for d in datas]))
+    head = _batch_head(batch)
     return b"".join([SAMPLE_BATCH_MAGIC, len(head).to_bytes(4, "little"), head, *datas])
+
+
+def _batch_head(batch: SampleBatch) -> bytes:
+    """The encoded batch with empty item data and the items' lengths in ``sizes``."""
+    return encode(dataclasses.replace(batch, items=[dataclasses.replace(i, data=b"") for i in batch.items],
+                                      sizes=[len(i.data) for i in batch.items]))
 
 
 #: the first bytes of the first part of a batch sent in parts, and of each other part
@@ -612,8 +617,7 @@ def encode_sample_batch_parts(batch: SampleBatch, part_bytes: int) -> list[bytes
         size += len(d)
     if len(groups) == 1:
         return [encode_sample_batch(batch)]
-    head = encode(dataclasses.replace(batch, items=[dataclasses.replace(i, data=b"") for i in batch.items],
-                                      sizes=[len(d) for d in datas]))
+    head = _batch_head(batch)
     first = b"".join([SAMPLE_PARTS_MAGIC, len(head).to_bytes(4, "little"), head,
                       len(groups).to_bytes(4, "little"), *groups[0]])
     return [first] + [b"".join([SAMPLE_PART_MAGIC, i.to_bytes(4, "little"), *g]) for i, g in enumerate(groups) if i]
