@@ -6,16 +6,19 @@ announcement in one frame (:func:`inline_frame`: magic, the announcement's lengt
 announcement, the raw weights, which the client reads as a view): one publish delivers
 them to every actor.  Larger ones are cut
 once per version into chunks of :data:`CHUNK_BYTES`, each framed as :func:`chunk_frame`
-(magic, version, index, then the raw bytes) and checked by the CRC-32 that the
-announcement lists for it.  Right after the announcement the learner *pushes* the
-chunks on the same key (one put each, which the router fans out to every actor, with
+(magic, version, index, the chunk's CRC-32, then the raw bytes).  The learner announces
+such a version as soon as it is encoded and then *pushes* the chunks on the same key, each
+checksummed and framed just before its put, so the first bytes leave while the rest are
+still being checksummed (one put each, which the router fans out to every actor, with
 DROP congestion control so a slow actor loses chunks rather than holding the learner or
 the other actors back); the same frames are served by a queryable
 (``weights/data?version=V;chunk=I``).  An actor assembles the pushed chunks of the
 version it was announced, and queries, all at once and in parallel, whichever did not
 arrive within :func:`push_wait_s`; ``version=latest`` serves a late-joining actor.  An
 actor's client installs in the background (Acme's VariableClient) and the actor
-switches between steps; versions only go up.
+switches between steps; versions only go up.  It lays a chunked version into a mapping that
+it reuses for a later version of the same size once nothing refers to the old arrays (new
+memory is faulted in page by page: for resnet18 that cost as much as the copy itself).
 """
 from __future__ import annotations
 
@@ -33,24 +36,32 @@ from sag.bus import Bus, BusError, Message
 from sag.wire import WeightsAnnouncement, WireError, decode, decode_arrays, encode, encode_arrays
 
 log = logging.getLogger(__name__)
-CHUNK_BYTES = 4 * 1024 * 1024
+#: the size of a pushed chunk: smaller ones let an actor checksum and lay one in while the next
+#: arrives (resnet18 to 4 actors: 1.49-1.57x a raw put with 4 MiB, 1.30-1.33x with 2 MiB; 1 MiB
+#: lost a chunk to DROP now and then, which costs a query)
+CHUNK_BYTES = 2 * 1024 * 1024
 #: weights up to this size are sent inside the announcement
 INLINE_BYTES = 1024 * 1024
 #: the largest weight version and chunk a client accepts (DenseNet-121's Q-network is ~30 MB)
 MAX_WEIGHTS_BYTES = 2 << 30
 MAX_CHUNK_BYTES = 256 << 20
-#: the first bytes of a chunk frame (a wire message begins with b"SG" and a codec letter)
-CHUNK_MAGIC = b"SGWC"
+#: the first bytes of a chunk frame (a wire message begins with b"SG" and a codec letter);
+#: b"SGWC" was the frame without its own CRC-32 (the announcement listed them)
+CHUNK_MAGIC = b"SGWF"
 #: the first bytes of an inline frame: an announcement and the whole version
 INLINE_MAGIC = b"SGWI"
 #: a client that has heard no announcement for this long asks for the latest version
 QUIET_S = 2.0
-_HEAD = 16  # magic, version (8 bytes), index (4 bytes), little-endian
+_HEAD = 20  # magic, version (8 bytes), index (4 bytes), CRC-32 of the data (4 bytes), little-endian
+#: spare mappings a client keeps for later versions of a chunked network
+SPARE_MAPPINGS = 2
 
 
 def chunk_frame(version: int, index: int, data: bytes | memoryview) -> bytes:
-    """One chunk as it is pushed and served: 16 bytes of header, then the raw bytes."""
-    return b"".join((CHUNK_MAGIC, version.to_bytes(8, "little"), index.to_bytes(4, "little"), data))
+    """One chunk as it is pushed and served: 20 bytes of header (with the data's CRC-32),
+    then the raw bytes."""
+    return b"".join((CHUNK_MAGIC, version.to_bytes(8, "little"), index.to_bytes(4, "little"),
+                     zlib.crc32(data).to_bytes(4, "little"), data))
 
 
 def inline_frame(ann: WeightsAnnouncement, blob: bytes | bytearray) -> bytes:
@@ -84,8 +95,8 @@ class Published:
     """One version as the server holds it."""
 
     announcement: WeightsAnnouncement
-    chunks: list[bytes]  # the chunk frames; empty for an inline version (framed when queried)
-    blob: bytes | bytearray = b""
+    chunks: list[bytes]  # the chunk frames made so far; none for an inline version
+    blob: bytes | bytearray = b""  # the version's bytes until every chunk is framed (queries frame from it)
 
 
 class WeightsServer:
@@ -116,26 +127,31 @@ class WeightsServer:
         blob = encode_arrays(arrays, level=0)  # float weights barely compress
         size, view = CHUNK_BYTES, memoryview(blob)
         pieces = [view[i:i + size] for i in range(0, len(blob), size)] or [view[:0]]
-        crcs = [zlib.crc32(c) for c in pieces]
+        inline = len(blob) <= self.inline_bytes
         with self._lock:
             version = self._next_version = max(self._next_version, self._base) + 1
+        # an inline version's CRC-32s ride in its announcement; a chunked one's in each frame,
+        # so it is announced before any is computed
         ann = WeightsAnnouncement(version=version, stage=stage, learner_step=learner_step, nbytes=len(blob),
-                                  num_chunks=len(pieces), chunk_bytes=size, crc32=crcs)
-        inline = len(blob) <= self.inline_bytes
-        # kept for queries (a late joiner asks for "latest", then its chunks: inline ones too,
-        # framed when asked for)
-        frames = [] if inline else [chunk_frame(version, i, c) for i, c in enumerate(pieces)]
+                                  num_chunks=len(pieces), chunk_bytes=size,
+                                  crc32=[zlib.crc32(c) for c in pieces] if inline else [])
+        pub = Published(ann, [], blob)  # served to queries meanwhile (a late joiner asks for "latest")
         with self._lock:  # chunk queries are answered meanwhile: the lock is held for the swap only
-            self._versions[version] = Published(ann, frames, blob if inline else b"")
+            self._versions[version] = pub
             for old in sorted(self._versions)[:-self._keep]:
                 del self._versions[old]
         if inline:
             self._announce(inline_frame(ann, blob))
             return ann
         self._announce(encode(ann))
-        if self.push_chunks:
-            for frame in frames:
+        for i, piece in enumerate(pieces):  # checksum and frame each chunk just before its put
+            frame = chunk_frame(version, i, piece)
+            with self._lock:
+                pub.chunks.append(frame)
+            if self.push_chunks:
                 self._push(frame)
+        with self._lock:
+            pub.blob = b""  # every chunk is framed: one copy of the version is kept
         return ann
 
     def _handle(self, msg: Message) -> bytes:
@@ -161,10 +177,12 @@ class WeightsServer:
         if not 0 <= chunk < n:
             self._on_bad("bad_params")
             raise BusError(f"chunk {chunk} out of range")
-        if pub.chunks:
-            return pub.chunks[chunk]
+        with self._lock:
+            if chunk < len(pub.chunks):
+                return pub.chunks[chunk]
+            blob = pub.blob  # an inline version, or a chunk the publish has not framed yet
         size = pub.announcement.chunk_bytes
-        return chunk_frame(version, chunk, memoryview(pub.blob)[chunk * size:(chunk + 1) * size])
+        return chunk_frame(version, chunk, memoryview(blob)[chunk * size:(chunk + 1) * size])
 
 
 class BackgroundPublisher:
@@ -232,15 +250,17 @@ class _Assembly:
     """One version's chunks (each already checked), laid into place as they arrive: the copy
     of a pushed chunk overlaps the transfer of the next, so no join is left for the end."""
 
-    def __init__(self, ann: WeightsAnnouncement, arrived: float) -> None:
+    def __init__(self, ann: WeightsAnnouncement, arrived: float,
+                 mapping: Callable[[int], mmap.mmap] = lambda n: mmap.mmap(-1, n)) -> None:
         self.ann = ann
         self.arrived = arrived  # time.monotonic() when the announcement arrived
+        self._mapping = mapping
         self.have: set[int] = set()
         self.closed = False  # the fetch stopped waiting for pushed chunks
         self.done = threading.Event()
-        # the version's bytes, mapped with the first chunk: anonymous pages the kernel fills in
-        # as chunks are written (an announcement alone costs no memory, nor does a chunk that
-        # never comes), not zeroed up front as a bytearray would be
+        # the version's bytes, mapped with the first chunk (an announcement alone costs no
+        # memory, nor does a chunk that never comes): a spare mapping of a version the client
+        # is done with, or anonymous pages the kernel fills in as chunks are written
         self._buf: mmap.mmap | None = None
         self._single: memoryview | None = None
 
@@ -251,7 +271,7 @@ class _Assembly:
             self._single = data  # the whole version: kept as the view it arrived as
         else:
             if self._buf is None:
-                self._buf = mmap.mmap(-1, self.ann.nbytes)
+                self._buf = self._mapping(self.ann.nbytes)
             at = index * self.ann.chunk_bytes
             self._buf[at:at + len(data)] = data
         self.have.add(index)
@@ -264,6 +284,23 @@ class _Assembly:
             raise ValueError(f"weights version {self.ann.version}: {len(self.have)} of "
                              f"{self.ann.num_chunks} chunks")
         return self._single if self._single is not None else memoryview(self._buf)  # type: ignore[arg-type]
+
+    @property
+    def mapping(self) -> mmap.mmap | None:
+        return self._buf
+
+
+def _unreferenced(buf: mmap.mmap) -> bool:
+    """Whether no buffer (a memoryview, a numpy array of a decoded version) still refers to
+    ``buf``: an mmap refuses to resize while one does, and resizing to its own size changes
+    nothing otherwise."""
+    try:
+        buf.resize(len(buf))
+    except BufferError:
+        return False
+    except (OSError, SystemError, TypeError, ValueError):  # a platform that cannot resize: never reuse
+        return False
+    return True
 
 
 class WeightsClient:
@@ -283,6 +320,10 @@ class WeightsClient:
         self._pending: WeightsAnnouncement | None = None  # the newest announcement not yet fetched
         self._assembly: _Assembly | None = None
         self._ready: tuple[int, int, dict[str, np.ndarray]] | None = None
+        self._installed_map: mmap.mmap | None = None  # the mapping of the newest installed version
+        self._spares: list[mmap.mmap] = []  # mappings of versions installed before it
+        self._spare_lock = threading.Lock()  # taken inside self._lock (a chunk is laid in under it)
+        self.reused_mappings = 0
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
@@ -341,7 +382,7 @@ class WeightsClient:
             if self._assembly is not None:
                 self._assembly.done.set()  # a waiting fetch of an older version stops waiting
             self._pending = ann
-            self._assembly = _Assembly(ann, arrived)
+            self._assembly = _Assembly(ann, arrived, self._mapping)
         self._wake.set()
 
     def _on_chunk(self, payload: bytes) -> None:
@@ -353,11 +394,11 @@ class WeightsClient:
         if parsed is None:
             self._on_bad("bad_frame")
             return
-        version, index, data = parsed
+        version, index, crc, data = parsed
         if asm is None or version != asm.ann.version:
             return  # a version this client has skipped or not been announced: not an error
         try:
-            self._verified(asm.ann, index, data)
+            self._verified(asm.ann, index, data, crc)
         except ValueError as exc:  # counted; the chunk is queried instead
             log.warning("bad pushed weights chunk: %s", exc)
             return
@@ -411,7 +452,7 @@ class WeightsClient:
                         self._assembly = None
         if ann.version <= self._have():
             return
-        asm = asm or _Assembly(ann, t0)
+        asm = asm or _Assembly(ann, t0, self._mapping)
         missing = [i for i in range(ann.num_chunks) if i not in asm.have]
         if missing:
             self.queried_chunks += len(missing)
@@ -422,27 +463,41 @@ class WeightsClient:
                 if parsed is None or parsed[0] != ann.version or parsed[1] != i:
                     self._on_bad("bad_frame")
                     raise ValueError(f"weights version {ann.version}: the reply for chunk {i} is not its frame")
-                asm.put(i, self._verified(ann, i, parsed[2]))
+                asm.put(i, self._verified(ann, i, parsed[3], parsed[2]))
         try:
             data = asm.data()
         except ValueError:
             self._on_bad("bad_checksum")
             raise
-        self._install(ann, data, t0)
+        self._install(ann, data, t0, asm.mapping)
 
-    def _verified(self, ann: WeightsAnnouncement, index: int, data: memoryview) -> memoryview:
-        """``data`` if it is chunk ``index`` of ``ann`` by range, length and CRC-32; else the
-        failure is counted and raised as ValueError."""
+    def _mapping(self, nbytes: int) -> mmap.mmap:
+        """A mapping of ``nbytes`` for a chunked version: a spare one nothing refers to any
+        more (its pages are already in memory), else a new one."""
+        with self._spare_lock:
+            for i, buf in enumerate(self._spares):
+                if len(buf) == nbytes and _unreferenced(buf):
+                    self.reused_mappings += 1
+                    return self._spares.pop(i)
+        return mmap.mmap(-1, nbytes)
+
+    def _verified(self, ann: WeightsAnnouncement, index: int, data: memoryview,
+                  crc: int | None = None) -> memoryview:
+        """``data`` if it is chunk ``index`` of ``ann`` by range, length and CRC-32 (``crc``,
+        from its frame, and the announcement's if it lists one); else the failure is counted
+        and raised as ValueError."""
         try:
-            _check_chunk(ann, index, data)
+            _check_chunk(ann, index, data, crc)
         except ValueError:
             self._on_bad("bad_checksum")
             raise
         return data
 
-    def _install(self, ann: WeightsAnnouncement, data: memoryview, t0: float) -> None:
-        """Decode one version (its chunks each already checked against the announcement, whose
-        layout was checked) and make the arrays ready for :meth:`poll`."""
+    def _install(self, ann: WeightsAnnouncement, data: memoryview, t0: float,
+                 mapping: mmap.mmap | None = None) -> None:
+        """Decode one version (its chunks each already checked, and the announcement's layout)
+        and make the arrays ready for :meth:`poll`; ``mapping`` holds ``data`` (a chunked
+        version), kept for reuse once a newer version is installed."""
         if ann.version <= self._have():
             return
         arrays = decode_arrays(data)
@@ -451,6 +506,10 @@ class WeightsClient:
                 return
             self._ready = (ann.version, ann.stage, arrays)
             self.stage = ann.stage
+            with self._spare_lock:
+                if self._installed_map is not None:  # reused once the actor lets go of its arrays
+                    self._spares = (self._spares + [self._installed_map])[-SPARE_MAPPINGS:]
+                self._installed_map = mapping
         self._on_fetch(ann.version, time.monotonic() - t0, ann.nbytes)
 
     def poll(self) -> tuple[int, dict[str, np.ndarray]] | None:
@@ -472,19 +531,25 @@ def _pieces(ann: WeightsAnnouncement, view: memoryview) -> list[memoryview]:
     return [view[i * ann.chunk_bytes:(i + 1) * ann.chunk_bytes] for i in range(ann.num_chunks)]
 
 
-def _parse_frame(payload: bytes) -> tuple[int, int, memoryview] | None:
-    """``(version, index, data)`` of a chunk frame (a view, not a copy), None if it is not one."""
+def _parse_frame(payload: bytes) -> tuple[int, int, int, memoryview] | None:
+    """``(version, index, crc32, data)`` of a chunk frame (data a view, not a copy), None if it
+    is not one."""
     if len(payload) < _HEAD or bytes(payload[:len(CHUNK_MAGIC)]) != CHUNK_MAGIC:
         return None
     view = memoryview(payload)
-    return (int.from_bytes(view[4:12], "little"), int.from_bytes(view[12:16], "little"), view[_HEAD:])
+    return (int.from_bytes(view[4:12], "little"), int.from_bytes(view[12:16], "little"),
+            int.from_bytes(view[16:20], "little"), view[_HEAD:])
 
 
-def _check_chunk(ann: WeightsAnnouncement, index: int, data: bytes | memoryview) -> None:
-    """Chunk ``index`` of ``ann``: in range, of the right length, with the announced CRC-32."""
+def _check_chunk(ann: WeightsAnnouncement, index: int, data: bytes | memoryview, crc: int | None = None) -> None:
+    """Chunk ``index`` of ``ann``: in range, of the right length, its CRC-32 equal to ``crc``
+    (its frame's) and to the announcement's (when it lists them; one of the two is needed)."""
     last = ann.nbytes - ann.chunk_bytes * (ann.num_chunks - 1)
+    expected = {crc} if crc is not None else set()
+    if ann.crc32 and 0 <= index < len(ann.crc32):
+        expected.add(ann.crc32[index])
     if not 0 <= index < ann.num_chunks or len(data) != (ann.chunk_bytes if index < ann.num_chunks - 1 else last) \
-            or zlib.crc32(data) != ann.crc32[index]:
+            or len(expected) != 1 or zlib.crc32(data) not in expected:
         raise ValueError(f"weights version {ann.version}: chunk {index} of {ann.num_chunks} "
                          f"fails its range, length or CRC-32 check")
 
@@ -494,7 +559,7 @@ def _check_layout(ann: WeightsAnnouncement) -> None:
     WireError, counted): a forged one can neither stall a client nor make it hold much."""
     n, size, nbytes = ann.num_chunks, ann.chunk_bytes, ann.nbytes
     if not (0 < ann.version < 2**62 and 0 <= nbytes <= MAX_WEIGHTS_BYTES and 1 <= size <= MAX_CHUNK_BYTES
-            and 1 <= n <= 4096 and len(ann.crc32) == n and size * (n - 1) < max(nbytes, 1) <= size * n
+            and 1 <= n <= 4096 and len(ann.crc32) in (0, n) and size * (n - 1) < max(nbytes, 1) <= size * n
             and all(0 <= c < 2**32 for c in ann.crc32)):
         raise WireError("bad_params", f"weights version {ann.version}: {n} chunks of {size} bytes "
                                       f"({len(ann.crc32)} checksums) cannot hold {nbytes} bytes")

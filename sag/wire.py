@@ -142,10 +142,11 @@ class WeightsAnnouncement:
     """A new weight version exists.
 
     The version's bytes (``sag.wire.encode_arrays``) are ``num_chunks`` pieces of
-    ``chunk_bytes`` (the last one shorter), checked against ``crc32``, one CRC-32 per
-    piece.  Weights up to ``sag.variables.INLINE_BYTES`` ride in ``data`` (one publish
-    delivers them to every actor); larger ones are pushed right after the announcement
-    and served to queries as chunk frames (``sag.variables.chunk_frame``).
+    ``chunk_bytes`` (the last one shorter).  Weights up to ``sag.variables.INLINE_BYTES`` ride
+    with the announcement (one publish delivers them to every actor), which then lists one
+    CRC-32 per piece in ``crc32``; larger ones are pushed right after it and served to
+    queries as chunk frames (``sag.variables.chunk_frame``), each holding its own CRC-32, and
+    ``crc32`` is empty.
     """
 
     version: int

@@ -132,6 +132,64 @@ def test_a_lost_or_corrupt_pushed_chunk_is_queried_alone(make_bus, monkeypatch):
         cli.close()
 
 
+def test_a_chunked_version_is_announced_without_checksums_and_each_frame_carries_its_own(make_bus, monkeypatch):
+    """The announcement goes out before any chunk is checksummed; a frame whose CRC-32 field
+    does not match its data is refused (counted) and the chunk queried; a query for a chunk
+    the publish has not framed yet is answered from the version's bytes."""
+    import zlib
+
+    from sag.bus import Message
+    from sag.wire import WeightsAnnouncement, decode
+
+    variables, srv, cli, m, w = _large_setup(make_bus, monkeypatch)
+    announced, mid_publish = [], []
+    announce, push = srv._announce, srv._push
+
+    def spy_announce(payload: bytes) -> None:
+        announced.append(decode(payload, WeightsAnnouncement))
+        announce(payload)
+
+    def bad_crc(frame: bytes) -> None:
+        if not mid_publish:  # while chunk 0 is pushed, the last chunk is not framed yet
+            last = announced[-1].num_chunks - 1
+            mid_publish.append(srv._handle(Message("k", b"", {"version": str(announced[-1].version),
+                                                             "chunk": str(last)})))
+        if frame[12:16] == (1).to_bytes(4, "little"):  # chunk 1: the CRC field is wrong, its data is not
+            frame = frame[:16] + bytes([frame[16] ^ 1]) + frame[17:]
+        push(frame)
+    srv._announce, srv._push = spy_announce, bad_crc
+    try:
+        ann = srv.publish(w, stage=1, learner_step=3)
+        v, arrays = _poll_until(cli, 1)
+        assert announced[0].crc32 == [] and ann.num_chunks >= 4
+        assert np.array_equal(arrays["a"], w["a"]) and np.array_equal(arrays["b"], w["b"])
+        assert cli.queried_chunks == 1 and _bad(m) == 1
+        version, index, crc, data = variables._parse_frame(mid_publish[0])
+        assert (version, index) == (ann.version, ann.num_chunks - 1) and zlib.crc32(data) == crc
+        assert srv._versions[ann.version].blob == b""  # framed: the version is held once
+    finally:
+        cli.close()
+
+
+def test_a_client_reuses_a_mapping_only_once_nothing_refers_to_it(make_bus, monkeypatch):
+    """Arrays an actor still holds are never overwritten by a later version; a mapping whose
+    arrays were let go is reused for the next version of the same size."""
+    variables, srv, cli, m, w = _large_setup(make_bus, monkeypatch)
+    try:
+        srv.publish(w, stage=1, learner_step=1)
+        _, held = _poll_until(cli, 1)  # the actor keeps version 1's arrays
+        kept = {k: a.copy() for k, a in held.items()}
+        for step in range(2, 7):
+            srv.publish({"a": w["a"] + step, "b": w["b"] + step}, stage=1, learner_step=step)
+            _, arrays = _poll_until(cli, step)
+            assert np.array_equal(arrays["a"], w["a"] + step)
+            del arrays  # let go, as an actor does once it loaded them
+        assert all(np.array_equal(held[k], kept[k]) for k in kept)
+        assert cli.reused_mappings >= 2 and _bad(m) == 0
+    finally:
+        cli.close()
+
+
 def test_a_late_joiner_gets_the_current_version_at_once(make_bus):
     from sag.variables import WeightsClient, WeightsServer
 

@@ -273,7 +273,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     known = {"feed", "weights", "codec", "nets"}
     p.add_argument("--parts", default="feed,weights,codec,nets",
                    help="which parts to run (comma-separated subset of feed,weights,codec,nets)")
+    p.add_argument("--chunk-mib", type=float, default=0.0,
+                   help="weights: the learner's chunk size in MiB (default: sag.variables.CHUNK_BYTES)")
     args = p.parse_args(argv)
+    if args.chunk_mib < 0:
+        p.error("--chunk-mib must be > 0")
+    if args.chunk_mib:
+        from sag import variables
+
+        variables.CHUNK_BYTES = int(args.chunk_mib * (1 << 20))  # read by WeightsServer.publish
     q = args.quick
     parts = set(args.parts.split(","))
     if not parts <= known:
@@ -290,6 +298,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if "weights" in parts:
             weights = [bench_weights(bcfg, t, rounds=1 if q else 9)
                        for t in (["small"] if q else ["small", "resnet18"])]
+            from sag import variables
+
+            for w in weights:
+                w["chunk_bytes"] = variables.CHUNK_BYTES
     codec = [bench_codec(t, reps=5 if q else 200) for t in (["small"] if q else ["small", "resnet18"])] \
         if "codec" in parts else []
     torch.set_num_threads(1)
