@@ -37,9 +37,10 @@ from sag.wire import WeightsAnnouncement, WireError, decode, decode_arrays, enco
 
 log = logging.getLogger(__name__)
 #: the size of a pushed chunk: smaller ones let an actor checksum and lay one in while the next
-#: arrives (resnet18 to 4 actors: 1.49-1.57x a raw put with 4 MiB, 1.30-1.33x with 2 MiB; 1 MiB
-#: lost a chunk to DROP now and then, which costs a query)
-CHUNK_BYTES = 2 * 1024 * 1024
+#: arrives, so less is left to do after the last one (BENCHMARKS.md, "Chunks checksummed as they
+#: are pushed": resnet18 to 4 actors 1.53-1.63x a raw put with 4 MiB chunks, 1.50-1.56x with 2,
+#: 1.27-1.35x with 1; a chunk lost to DROP now and then is queried)
+CHUNK_BYTES = 1024 * 1024
 #: weights up to this size are sent inside the announcement
 INLINE_BYTES = 1024 * 1024
 #: the largest weight version and chunk a client accepts (DenseNet-121's Q-network is ~30 MB)
