@@ -53,16 +53,23 @@ CHUNK_MAGIC = b"SGWF"
 INLINE_MAGIC = b"SGWI"
 #: a client that has heard no announcement for this long asks for the latest version
 QUIET_S = 2.0
-_HEAD = 20  # magic, version (8 bytes), index (4 bytes), CRC-32 of the data (4 bytes), little-endian
-#: spare mappings a client keeps for later versions of a chunked network
-SPARE_MAPPINGS = 2
+_HEAD = 20  # magic, version (8 bytes), index (4 bytes), CRC-32 (4 bytes), little-endian
+#: spare mappings a client keeps for later versions of a chunked network (an actor copies a
+#: version into its model and lets the arrays go, so one is enough to reuse every time)
+SPARE_MAPPINGS = 1
+
+
+def _frame_crc(version: int, index: int, data: bytes | memoryview) -> int:
+    """The CRC-32 of a chunk frame: its magic, version and index, then its data (so a chunk
+    cannot pass for another slot or version)."""
+    return zlib.crc32(data, zlib.crc32(CHUNK_MAGIC + version.to_bytes(8, "little") + index.to_bytes(4, "little")))
 
 
 def chunk_frame(version: int, index: int, data: bytes | memoryview) -> bytes:
-    """One chunk as it is pushed and served: 20 bytes of header (with the data's CRC-32),
-    then the raw bytes."""
+    """One chunk as it is pushed and served: 20 bytes of header (magic, version, index, the
+    CRC-32 of them and the data), then the raw bytes."""
     return b"".join((CHUNK_MAGIC, version.to_bytes(8, "little"), index.to_bytes(4, "little"),
-                     zlib.crc32(data).to_bytes(4, "little"), data))
+                     _frame_crc(version, index, data).to_bytes(4, "little"), data))
 
 
 def inline_frame(ann: WeightsAnnouncement, blob: bytes | bytearray) -> bytes:
@@ -543,14 +550,17 @@ def _parse_frame(payload: bytes) -> tuple[int, int, int, memoryview] | None:
 
 
 def _check_chunk(ann: WeightsAnnouncement, index: int, data: bytes | memoryview, crc: int | None = None) -> None:
-    """Chunk ``index`` of ``ann``: in range, of the right length, its CRC-32 equal to ``crc``
-    (its frame's) and to the announcement's (when it lists them; one of the two is needed)."""
+    """Chunk ``index`` of ``ann``: in range, of the right length, with the CRC-32 of its frame
+    (``crc``: over the frame's version, index and data) and the one the announcement lists
+    for it (over the data; inline versions), whichever it has; at least one is needed."""
     last = ann.nbytes - ann.chunk_bytes * (ann.num_chunks - 1)
-    expected = {crc} if crc is not None else set()
-    if ann.crc32 and 0 <= index < len(ann.crc32):
-        expected.add(ann.crc32[index])
-    if not 0 <= index < ann.num_chunks or len(data) != (ann.chunk_bytes if index < ann.num_chunks - 1 else last) \
-            or len(expected) != 1 or zlib.crc32(data) not in expected:
+    ok = 0 <= index < ann.num_chunks and len(data) == (ann.chunk_bytes if index < ann.num_chunks - 1 else last) \
+        and (crc is not None or bool(ann.crc32))
+    if ok and crc is not None:
+        ok = _frame_crc(ann.version, index, data) == crc
+    if ok and ann.crc32:
+        ok = index < len(ann.crc32) and zlib.crc32(data) == ann.crc32[index]
+    if not ok:
         raise ValueError(f"weights version {ann.version}: chunk {index} of {ann.num_chunks} "
                          f"fails its range, length or CRC-32 check")
 

@@ -1,9 +1,11 @@
 """Weight broadcast over a real Zenoh router: inline, chunked in parallel, late joiners, bad data."""
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 import types
+import zlib
 
 import numpy as np
 
@@ -136,7 +138,6 @@ def test_a_chunked_version_is_announced_without_checksums_and_each_frame_carries
     """The announcement goes out before any chunk is checksummed; a frame whose CRC-32 field
     does not match its data is refused (counted) and the chunk queried; a query for a chunk
     the publish has not framed yet is answered from the version's bytes."""
-    import zlib
 
     from sag.bus import Message
     from sag.wire import WeightsAnnouncement, decode
@@ -147,13 +148,15 @@ def test_a_chunked_version_is_announced_without_checksums_and_each_frame_carries
 
     def spy_announce(payload: bytes) -> None:
         announced.append(decode(payload, WeightsAnnouncement))
+        assert srv._versions[announced[-1].version].chunks == []  # announced before any chunk is framed
         announce(payload)
 
     def bad_crc(frame: bytes) -> None:
         if not mid_publish:  # while chunk 0 is pushed, the last chunk is not framed yet
-            last = announced[-1].num_chunks - 1
-            mid_publish.append(srv._handle(Message("k", b"", {"version": str(announced[-1].version),
-                                                             "chunk": str(last)})))
+            ann = announced[-1]
+            assert len(srv._versions[ann.version].chunks) < ann.num_chunks
+            mid_publish.append(srv._handle(Message("k", b"", {"version": str(ann.version),
+                                                             "chunk": str(ann.num_chunks - 1)})))
         if frame[12:16] == (1).to_bytes(4, "little"):  # chunk 1: the CRC field is wrong, its data is not
             frame = frame[:16] + bytes([frame[16] ^ 1]) + frame[17:]
         push(frame)
@@ -165,10 +168,36 @@ def test_a_chunked_version_is_announced_without_checksums_and_each_frame_carries
         assert np.array_equal(arrays["a"], w["a"]) and np.array_equal(arrays["b"], w["b"])
         assert cli.queried_chunks == 1 and _bad(m) == 1
         version, index, crc, data = variables._parse_frame(mid_publish[0])
-        assert (version, index) == (ann.version, ann.num_chunks - 1) and zlib.crc32(data) == crc
+        assert (version, index) == (ann.version, ann.num_chunks - 1)
+        assert variables._frame_crc(version, index, data) == crc
         assert srv._versions[ann.version].blob == b""  # framed: the version is held once
     finally:
         cli.close()
+
+
+def test_a_chunk_cannot_pass_for_another_slot_and_an_inline_version_needs_its_checksums():
+    """The frame's CRC-32 covers its version and index: a chunk relabelled as another slot (or
+    version) fails it; an inline announcement that lists no checksums is refused."""
+    import pytest
+
+    from sag import variables
+    from sag.wire import WeightsAnnouncement
+
+    ann = WeightsAnnouncement(version=3, stage=1, learner_step=0, nbytes=8, num_chunks=2, chunk_bytes=4, crc32=[])
+    frame = variables.chunk_frame(3, 0, b"abcd")
+    version, index, crc, data = variables._parse_frame(frame)
+    variables._check_chunk(ann, 0, data, crc)  # as sent
+    for v, i in ((3, 1), (4, 0)):
+        relabelled = variables._parse_frame(frame[:4] + v.to_bytes(8, "little") + i.to_bytes(4, "little") + frame[16:])
+        with pytest.raises(ValueError):
+            variables._check_chunk(dataclasses.replace(ann, version=relabelled[0]), relabelled[1], relabelled[3],
+                                   relabelled[2])
+    with pytest.raises(ValueError):  # no checksum at all
+        variables._check_chunk(ann, 0, b"abcd")
+    inline = dataclasses.replace(ann, nbytes=4, num_chunks=1, chunk_bytes=4)
+    with pytest.raises(ValueError):
+        variables._check_chunk(inline, 0, b"abcd")
+    variables._check_chunk(dataclasses.replace(inline, crc32=[zlib.crc32(b"abcd")]), 0, b"abcd")
 
 
 def test_a_client_reuses_a_mapping_only_once_nothing_refers_to_it(make_bus, monkeypatch):

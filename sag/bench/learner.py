@@ -276,8 +276,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--chunk-mib", type=float, default=0.0,
                    help="weights: the learner's chunk size in MiB (default: sag.variables.CHUNK_BYTES)")
     args = p.parse_args(argv)
-    if args.chunk_mib < 0:
-        p.error("--chunk-mib must be > 0")
+    if args.chunk_mib < 0 or (args.chunk_mib and int(args.chunk_mib * (1 << 20)) < 1):
+        p.error("--chunk-mib must be at least one byte (0: the default)")
     if args.chunk_mib:
         from sag import variables
 
