@@ -65,6 +65,10 @@ def _session_config(cfg: BusConfig, mode: str, endpoints: Iterable[str], listen:
     # most pushed 4 MiB chunks on the way to 4 actors; the client then queried them)
     conf.insert_json5("transport/link/tx/queue/congestion_control/drop/max_wait_before_drop_fragments",
                       json.dumps(int(cfg.drop_fragments_wait_s * 1e6)))
+    # ... and a message's first fragment (or a whole small one) this long (Zenoh's 1 ms lost a
+    # pushed 1 MiB chunk now and then)
+    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                      json.dumps(int(cfg.drop_wait_s * 1e6)))
     conf.insert_json5("transport/link/tx/queue/size/data", "16")  # batches of 64 KB (Zenoh's default: 2)
     conf.insert_json5("listen/endpoints" if listen else "connect/endpoints", json.dumps(list(endpoints)))
     if not listen:

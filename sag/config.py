@@ -81,6 +81,10 @@ class BusConfig:
         drop_fragments_wait_s: how long a message sent with DROP congestion control (the pushed
             weight chunks) and cut into fragments may wait for room in a full queue before it
             is dropped (Zenoh's default: 0.05 s).
+        drop_wait_s: how long a message sent with DROP congestion control waits for room in a
+            full queue before it is dropped when it is not cut into fragments, or for its first
+            fragment (Zenoh's default: 0.001 s, which lost a pushed 1 MiB weight chunk in some
+            rounds; BENCHMARKS.md, "Chunks checksummed as they are pushed").
     """
 
     mode: str = "client"
@@ -92,12 +96,16 @@ class BusConfig:
     connect_retry_s: float = 60.0
     shared_memory: bool = False
     drop_fragments_wait_s: float = 1.0
+    drop_wait_s: float = 0.02
 
     def __post_init__(self) -> None:
         if self.mode not in ("client", "peer"):
             raise ConfigError(f"bus.mode must be 'client' or 'peer', got {self.mode!r}")
         if not (isinstance(self.drop_fragments_wait_s, (int, float)) and 0 <= self.drop_fragments_wait_s <= 60):
             raise ConfigError(f"bus.drop_fragments_wait_s must be 0-60 s, got {self.drop_fragments_wait_s!r}")
+        if not (isinstance(self.drop_wait_s, (int, float)) and not isinstance(self.drop_wait_s, bool)
+                and 0 <= self.drop_wait_s <= 60):
+            raise ConfigError(f"bus.drop_wait_s must be 0-60 s, got {self.drop_wait_s!r}")
 
 
 @dataclass(frozen=True)

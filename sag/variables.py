@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 #: the size of a pushed chunk: smaller ones let an actor checksum and lay one in while the next
 #: arrives, so less is left to do after the last one (BENCHMARKS.md, "Chunks checksummed as they
 #: are pushed": resnet18 to 4 actors 1.53-1.63x a raw put with 4 MiB chunks, 1.50-1.56x with 2,
-#: 1.27-1.35x with 1; a chunk lost to DROP now and then is queried)
+#: 1.27-1.57x, median 1.39, with 1; a chunk lost to DROP is queried, see bus.drop_wait_s)
 CHUNK_BYTES = 1024 * 1024
 #: weights up to this size are sent inside the announcement
 INLINE_BYTES = 1024 * 1024

@@ -103,9 +103,13 @@ def test_pushed_chunks_may_wait_for_queue_room():
     import json
 
     from sag.bus import _session_config
-    from sag.config import BusConfig
+    from sag.config import BusConfig, ConfigError
 
-    conf = _session_config(BusConfig(drop_fragments_wait_s=0.25), "client", ["tcp/127.0.0.1:1"], False)
+    conf = _session_config(BusConfig(drop_fragments_wait_s=0.25, drop_wait_s=0.015), "client",
+                           ["tcp/127.0.0.1:1"], False)
     assert json.loads(conf.get_json("transport/link/tx/queue/congestion_control/drop/"
                                     "max_wait_before_drop_fragments")) == 250_000
+    assert json.loads(conf.get_json("transport/link/tx/queue/congestion_control/drop/wait_before_drop")) == 15_000
+    with pytest.raises(ConfigError):
+        BusConfig(drop_wait_s=-1)
     assert json.loads(conf.get_json("transport/link/tx/queue/size/data")) == 16
