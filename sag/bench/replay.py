@@ -28,6 +28,7 @@ def _peer(bcfg: Any, rid: str, role: str, conn: Any) -> None:
 
     bus = Bus(bcfg, rid, role, "bench")
     items: list[tuple[bytes, bytes]] = []
+    pubs: dict[str, Any] = {}
     client = None
     try:
         while True:
@@ -36,7 +37,7 @@ def _peer(bcfg: Any, rid: str, role: str, conn: Any) -> None:
                 break
             if cmd == "rejoin":  # the next replay server runs under another run id
                 bus.close()
-                bus, client = Bus(bcfg, args[0], role, "bench"), None
+                bus, client, pubs = Bus(bcfg, args[0], role, "bench"), None, {}
                 conn.send(True)
             if cmd == "items":  # make the payloads (body, header) before the clock starts
                 from sag.wire import TransitionMsg, decode, encode_transition
@@ -44,9 +45,14 @@ def _peer(bcfg: Any, rid: str, role: str, conn: Any) -> None:
                 items = [encode_transition(decode(common.sized_transition_bytes(args[0], seed=i), TransitionMsg))
                          for i in range(4)]
                 conn.send(len(items[0][0]))
+            elif cmd == "declare":  # a publisher that knows its subscriber is there, as an actor's
+                key = args[0]
+                pub = pubs.get(key) or pubs.setdefault(key, bus.publisher(key))
+                # a put before the router's answer to a new publisher can be dropped: wait for it
+                conn.send(common.wait_until(pub.matching, timeout=10))
             elif cmd == "publish":
                 key, n = args
-                pub = bus.publisher(key)
+                pub = pubs.get(key) or bus.publisher(key)
                 t0 = time.perf_counter()
                 for i in range(n):
                     pub(*items[i % len(items)])  # as an actor publishes: the header as attachment
@@ -114,6 +120,8 @@ def _inserts(server: Any, actor: _Peer, key: str, n: int) -> float:
     """Items/s from the first publish (in the actor process) until the replay table has stored
     n more (evicting or not)."""
     table = server.tables["push"]
+    if not actor.call("declare", key):
+        raise RuntimeError("the bench publisher never matched the replay subscriber")
     before = table.inserted
     t0 = time.perf_counter()
     actor.send("publish", key, n)
@@ -132,7 +140,8 @@ def _raw(sub_bus: Any, actor: _Peer, n: int, tag: str) -> float:
     got = [0]
     key = sub_bus.key("control", role=f"rawbench{tag}")
     sub = sub_bus.subscribe(key, lambda m: got.__setitem__(0, got[0] + 1), queue_size=64)
-    time.sleep(0.3)  # let the subscription reach the router
+    if not actor.call("declare", key):  # the subscription reached the router, which told the publisher
+        raise RuntimeError("the bench publisher never matched the raw subscriber")
     t0 = time.perf_counter()
     actor.send("publish", key, n)
     ok = common.wait_until(lambda: got[0] >= n, timeout=120)
