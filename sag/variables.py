@@ -119,6 +119,7 @@ class WeightsServer:
         self._next_version = self._base
         self._keep = keep
         self.inline_bytes = INLINE_BYTES
+        self.chunk_bytes = CHUNK_BYTES
         self._on_bad = on_bad
         self._announce = bus.publisher(bus.key("weights_announce"))
         self._push = bus.publisher(bus.key("weights_announce"), reliable=False)  # DROP, never blocks
@@ -133,7 +134,7 @@ class WeightsServer:
     def publish(self, arrays: dict[str, np.ndarray], stage: int, learner_step: int) -> WeightsAnnouncement:
         """Make ``arrays`` the next version and announce it; returns the announcement."""
         blob = encode_arrays(arrays, level=0)  # float weights barely compress
-        size, view = CHUNK_BYTES, memoryview(blob)
+        size, view = self.chunk_bytes, memoryview(blob)
         pieces = [view[i:i + size] for i in range(0, len(blob), size)] or [view[:0]]
         inline = len(blob) <= self.inline_bytes
         with self._lock:
@@ -258,8 +259,7 @@ class _Assembly:
     """One version's chunks (each already checked), laid into place as they arrive: the copy
     of a pushed chunk overlaps the transfer of the next, so no join is left for the end."""
 
-    def __init__(self, ann: WeightsAnnouncement, arrived: float,
-                 mapping: Callable[[int], mmap.mmap] = lambda n: mmap.mmap(-1, n)) -> None:
+    def __init__(self, ann: WeightsAnnouncement, arrived: float, mapping: Callable[[int], mmap.mmap]) -> None:
         self.ann = ann
         self.arrived = arrived  # time.monotonic() when the announcement arrived
         self._mapping = mapping

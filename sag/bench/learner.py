@@ -136,9 +136,10 @@ def _weights_actor(bcfg: Any, rid: str, index: int, nbytes: int, events: Any, st
     bus.close()
 
 
-def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[str, Any]:
+def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4, chunk_bytes: int = 0) -> dict[str, Any]:
     """Deliver weight versions to ``actors`` actor processes vs one raw put of the same bytes
-    to the same processes (and one raw get by one of them)."""
+    to the same processes (and one raw get by one of them); ``chunk_bytes`` > 0 sets the
+    learner's chunk size."""
     import multiprocessing as mp
 
     from sag.bus import Bus
@@ -155,6 +156,7 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[s
     rid = common.run_id()
     lbus = Bus(bcfg, rid, "learner")
     server = WeightsServer(lbus)
+    server.chunk_bytes = chunk_bytes or server.chunk_bytes
     ctx = mp.get_context("spawn")
     events, stop = ctx.Queue(), ctx.Event()
     procs = [ctx.Process(target=_weights_actor, args=(bcfg, rid, i, nbytes, events, stop), daemon=True)
@@ -225,7 +227,8 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4) -> dict[s
     for b in (abus, lbus):
         b.close()
     d, r, f = common.median(deliver), common.median(raw), common.median(fanout)
-    return {"trunk": trunk, "bytes": nbytes, "rounds": rounds, "actors": actors, "deliver_4_ms": 1e3 * d,
+    return {"trunk": trunk, "bytes": nbytes, "rounds": rounds, "actors": actors, "chunk_bytes": server.chunk_bytes,
+            "deliver_4_ms": 1e3 * d,
             "raw_fanout_4_ms": 1e3 * f, "raw_get_ms": 1e3 * r,
             "publish_ms": 1e3 * common.median(publish[1:]), "client_work_ms": 1e3 * common.median(work),
             "to_handlers_ms": 1e3 * common.median(arrive),
@@ -276,12 +279,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--chunk-mib", type=float, default=0.0,
                    help="weights: the learner's chunk size in MiB (default: sag.variables.CHUNK_BYTES)")
     args = p.parse_args(argv)
-    if args.chunk_mib < 0 or (args.chunk_mib and int(args.chunk_mib * (1 << 20)) < 1):
+    chunk_bytes = int(args.chunk_mib * (1 << 20))
+    if args.chunk_mib < 0 or (args.chunk_mib and chunk_bytes < 1):
         p.error("--chunk-mib must be at least one byte (0: the default)")
-    if args.chunk_mib:
-        from sag import variables
-
-        variables.CHUNK_BYTES = int(args.chunk_mib * (1 << 20))  # read by WeightsServer.publish
     q = args.quick
     parts = set(args.parts.split(","))
     if not parts <= known:
@@ -296,12 +296,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if "feed" in parts:
             feed = bench_feed(bcfg, steps=1 if q else 4, n_items=8 if q else 24)
         if "weights" in parts:
-            weights = [bench_weights(bcfg, t, rounds=1 if q else 9)
+            weights = [bench_weights(bcfg, t, rounds=1 if q else 9, chunk_bytes=chunk_bytes)
                        for t in (["small"] if q else ["small", "resnet18"])]
-            from sag import variables
-
-            for w in weights:
-                w["chunk_bytes"] = variables.CHUNK_BYTES
     codec = [bench_codec(t, reps=5 if q else 200) for t in (["small"] if q else ["small", "resnet18"])] \
         if "codec" in parts else []
     torch.set_num_threads(1)
