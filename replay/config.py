@@ -128,6 +128,11 @@ class ReplayConfig:
         reply_part_bytes: a sampled batch larger than this goes back in parts of about this
             many bytes (whole items; one Zenoh reply each), so that the router forwards one
             part while the next arrives; 0 sends every batch as one reply.
+        reserve_bytes: heap to fault in at start for the ingest thread (replay/heap.py: glibc then
+            keeps freed memory), at most the tables' total ``max_bytes`` and half the memory
+            available: a filling table's items then go into memory the kernel has already
+            given, as a full table's do. The process holds this much from the start and never
+            gives memory back. 0 (default): off.
         info_period_s: seconds between two published table infos (size, rate-limiter
             counts) for dashboards and the lead's heartbeat.
         seed: seed of the tables' random generators (table i uses seed + i).
@@ -143,6 +148,7 @@ class ReplayConfig:
     max_update_batch: int = 65_536
     ingest_batch: int = 64
     reply_part_bytes: int = 2 << 20
+    reserve_bytes: int = 0
     info_period_s: float = 5.0
     seed: int = 0
 
@@ -159,6 +165,8 @@ class ReplayConfig:
                f"checkpoint_period_s must be > 0, got {self.checkpoint_period_s}")
         _check(isinstance(self.keep_checkpoints, int) and self.keep_checkpoints >= 1,
                f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
+        _check(isinstance(self.reserve_bytes, int) and not isinstance(self.reserve_bytes, bool)
+               and self.reserve_bytes >= 0, f"reserve_bytes must be an int >= 0, got {self.reserve_bytes!r}")
         for fname in ("max_sample_batch", "max_update_batch", "ingest_batch"):
             value = getattr(self, fname)
             _check(isinstance(value, int) and value >= 1, f"{fname} must be >= 1, got {value!r}")

@@ -34,9 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
+from replay import heap
 from replay.checkpoint import load_latest, write_checkpoint
 from replay.config import ReplayConfig
 from replay.ratelimiter import NotReady
+from replay.heap import Reservation
 from replay.table import Table
 from sag.bus import Bus, BusError, Message
 from sag.metrics import Metrics
@@ -69,6 +71,7 @@ class ReplayMetrics:
                                    ["table"])
         self.paused = m.gauge("paused", "1 while the table refuses inserts (actors hold back)", ["table"])
         self.flow_messages = m.counter("flow_messages_total", "FlowControl messages published")
+        self.reserved = m.gauge("reserved_bytes", "Heap faulted in at start for the ingest thread (replay.reserve_bytes)")
 
 
 class ReplayServer:
@@ -86,8 +89,11 @@ class ReplayServer:
                                  "bytes": metrics.insert_bytes.labels(table=name),
                                  "waits": metrics.waits.labels(table=name),
                                  "overshoot": metrics.overshoot.labels(table=name)} for name in self.tables}
+        self.reservation: Reservation | None = None
+        reserved = threading.Event()
         bus.subscribe(bus.key("transitions", actor="*"), self._on_transitions, queue_size=64,
-                      batch=cfg.ingest_batch)
+                      batch=cfg.ingest_batch, on_start=lambda: self._reserve(reserved))
+        reserved.wait()  # transitions queue (and actors block) meanwhile: none is lost
         for name in self.tables:
             bus.serve(bus.key("sample", table=name), self._on_sample, workers=1)
             bus.subscribe(bus.key("priorities", table=name), self._on_priorities, queue_size=256)
@@ -97,6 +103,19 @@ class ReplayServer:
         self._flow_wake = threading.Event()
         self._flow_thread = threading.Thread(target=self._flow_loop, name="flow", daemon=True)
         self._flow_thread.start()
+
+    def _reserve(self, done: threading.Event) -> None:
+        """On the ingest thread (glibc gives each thread its own heap): fault in
+        ``replay.reserve_bytes``, at most the tables' byte budget (replay/heap.py)."""
+        try:
+            want = min(self.cfg.reserve_bytes, sum(t.max_bytes for t in self.cfg.tables))
+            if want > 0:
+                self.reservation = heap.reserve(want)
+                self.mx.reserved.set(self.reservation.nbytes)
+                log.info("reserved %d MiB of heap for ingest in %.2f s", self.reservation.nbytes >> 20,
+                         self.reservation.seconds)
+        finally:
+            done.set()
 
     # ------------------------------------------------------------ restore / checkpoint
     def _restore(self) -> dict[str, Table]:

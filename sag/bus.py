@@ -102,8 +102,10 @@ def _selector(key: str, params: dict[str, str] | None) -> str:
 class Subscription:
     """A subscriber whose handler runs on its own thread."""
 
-    def __init__(self, sub: object, handler: Callable, name: str, raw: bool = False, batch: int = 0) -> None:
+    def __init__(self, sub: object, handler: Callable, name: str, raw: bool = False, batch: int = 0,
+                 on_start: Callable[[], object] | None = None) -> None:
         self._sub = sub
+        self._on_start = on_start
         self._raw = raw
         self._batch = batch
         self._handler = handler
@@ -112,6 +114,11 @@ class Subscription:
         self._thread.start()
 
     def _run(self) -> None:
+        if self._on_start is not None:
+            try:
+                self._on_start()
+            except Exception:
+                log.exception("subscriber start hook failed on %s", self._thread.name)
         while not self._stopped.is_set():
             try:
                 sample = self._sub.recv()
@@ -249,14 +256,16 @@ class Bus:
         cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         self._session.put(key, data, congestion_control=cc)
 
-    def subscribe(self, key: str, handler: Callable, queue_size: int = 256, batch: int = 0) -> Subscription:
+    def subscribe(self, key: str, handler: Callable, queue_size: int = 256, batch: int = 0,
+                  on_start: Callable[[], object] | None = None) -> Subscription:
         """Call ``handler(Message)`` on a bus thread for every sample on ``key`` (a key expression).
 
         ``batch`` > 0: call ``handler(list[Message])`` with every sample already waiting (at most
         ``batch``), attachments included: a busy subscriber pays its per-call costs once per batch.
+        ``on_start()`` runs first on that thread (samples queue meanwhile, up to ``queue_size``).
         """
         sub = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(queue_size))
-        s = Subscription(sub, handler, f"sub:{key}", batch=batch)
+        s = Subscription(sub, handler, f"sub:{key}", batch=batch, on_start=on_start)
         self._closables.append(s)
         return s
 

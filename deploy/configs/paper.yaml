@@ -21,3 +21,7 @@ learner:
   weights_every_steps: 50
 actor:
   device: cpu
+replay:
+  # fault in both tables' byte budget (2 x 1 GiB) before the first transition: a filling
+  # table's ingest then runs as a full one's (replay/heap.py; `sag bench replay`)
+  reserve_bytes: 2147483648

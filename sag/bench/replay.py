@@ -153,10 +153,11 @@ def _raw(sub_bus: Any, actor: _Peer, n: int, tag: str) -> float:
     return n / dt
 
 
-def _ingest(bcfg: Any, actor: _Peer, item_bytes: int, n: int, rounds: int, budget: int, tag: str) -> dict:
+def _ingest(bcfg: Any, actor: _Peer, item_bytes: int, n: int, rounds: int, budget: int, tag: str,
+            reserve: int = 0) -> dict:
     """Rounds of raw pub/sub and of replay inserts, alternated, into a fresh ReplayServer whose
     push table holds ``budget`` bytes; with ``budget`` below 2 n items it is first filled, so
-    the rounds insert into a full, evicting table."""
+    the rounds insert into a full, evicting table. ``reserve``: its ``replay.reserve_bytes``."""
     from replay.config import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.bus import Bus
@@ -164,9 +165,10 @@ def _ingest(bcfg: Any, actor: _Peer, item_bytes: int, n: int, rounds: int, budge
 
     rid = common.run_id()  # the actor publishes on this server's key: its own run id does not matter
     rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=budget),
-                                TableConfig(name="grasp")))
+                                TableConfig(name="grasp")), reserve_bytes=reserve)
     rbus = Bus(bcfg, rid, "replay")
     server = ReplayServer(rcfg, rbus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+    reserved = server.reservation.nbytes if server.reservation else 0
     key = rbus.key("transitions", actor="bench")
     try:
         time.sleep(0.5)
@@ -183,14 +185,17 @@ def _ingest(bcfg: Any, actor: _Peer, item_bytes: int, n: int, rounds: int, budge
         rbus.close()
     return {"inserts_per_s": max(svc), "raw_pubsub_per_s": max(raw), "insert_rounds_per_s": svc,
             "raw_rounds_per_s": raw, "ratio": max(svc) / max(raw), "evictions": info["evictions"],
-            "full": full}
+            "full": full, "reserved_bytes": reserved}
 
 
 def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int, rounds: int) -> list[dict]:
     """Replay (in this process) fed by an actor process and sampled by a learner process, as
     deployed; the baselines move the same bytes between the same processes. Ingest is measured
-    twice: into an empty table with room for everything (each item is new memory) and into a
-    full table that evicts (a long run's steady state: memory is reused)."""
+    three times: into an empty table with room for everything (each item is new memory), into a
+    full table that evicts (a long run's steady state: memory is reused), and into an empty
+    table whose server reserved its heap (``replay.reserve_bytes``, replay/heap.py). The
+    reserved servers run after every other measurement: glibc keeps the tuning and the faulted
+    memory for the rest of the process."""
     from replay.config import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.bus import Bus
@@ -239,6 +244,17 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
                    "raw_get_p99_ms": 1e3 * common.percentile(raw_lat, 99), "samples": len(lat)}
             row["batch_ratio"] = row["batches_per_s"] / row["raw_gets_per_s"]
             out.append(row)
+        for row, size in zip(out, sizes):
+            n = n_items[size]
+            actor = _Peer(bcfg, common.run_id(), "actor")
+            try:
+                actor.call("items", size)
+                need = (rounds + 1) * n * row["item_bytes"]  # every round's items, and some room
+                res = _ingest(bcfg, actor, row["item_bytes"], n, rounds, 4 << 30, f"{size}r", reserve=need)
+            finally:
+                actor.close()
+            row["reserved_table"] = res
+            row["reserved_insert_ratio"] = res["ratio"]
     return out
 
 
@@ -282,7 +298,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                             r["raw_pubsub_per_s"], r["insert_ratio"], 0],
                            [f"{r['item_bytes'] / 1e3:.0f} KB", "full (evicting)", r["full_table"]["inserts_per_s"],
                             r["full_table"]["raw_pubsub_per_s"], r["full_insert_ratio"],
-                            r["full_table"]["evictions"]])])
+                            r["full_table"]["evictions"]],
+                           [f"{r['item_bytes'] / 1e3:.0f} KB",
+                            f"filling, {r['reserved_table']['reserved_bytes'] >> 20} MiB reserved",
+                            r["reserved_table"]["inserts_per_s"], r["reserved_table"]["raw_pubsub_per_s"],
+                            r["reserved_insert_ratio"], 0])])
     common.print_table("replay sampling vs a raw get of the same bytes (same run)",
                        ["item", "batches/s (32)", "raw gets/s", "p50 ms", "p99 ms", "raw p50 ms", "raw p99 ms"],
                        [[f"{r['item_bytes'] / 1e3:.0f} KB", r["batches_per_s"], r["raw_gets_per_s"],
@@ -297,8 +317,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     big = service[-1]
     worst_fill = min(r["insert_ratio"] for r in service)
     worst_full = min(r["full_insert_ratio"] for r in service)
+    worst_res = min(r["reserved_insert_ratio"] for r in service)
     targets = [
         common.target_row("insert ratio, filling table (worst size)", worst_fill, ">= 0.8", worst_fill >= 0.8, "x"),
+        common.target_row("insert ratio, filling table, heap reserved (worst size)", worst_res, ">= 0.8",
+                          worst_res >= 0.8, "x"),
         common.target_row("insert ratio, full table (worst size)", worst_full, ">= 0.8", worst_full >= 0.8, "x"),
         common.target_row("p99 batch 32 x 600 KB", big["batch_p99_ms"], "< 50", big["batch_p99_ms"] < 50, "ms"),
         common.target_row("sum-tree updates/s (batched)", st["batched_updates_per_s"], ">= 200,000",
