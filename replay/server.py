@@ -191,7 +191,7 @@ class ReplayServer:
         for name, items in by_table.items():
             table, mx = self.tables[name], self._table_mx[name]
             try:
-                _, refused = table.insert_many(items)
+                _, refused = table.insert_many(items, trusted=True)  # _admit checked what it built them from
             except NotReady:  # the table is closed: the service is stopping
                 return
             except ValueError as exc:  # not expected after _admit's checks: counted, the others go on

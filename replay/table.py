@@ -146,17 +146,23 @@ class Table:
             self._limiter.on_insert(1)
         return key
 
-    def insert_many(self, items: list[tuple[bytes, dict[str, Any] | None, float | None]]) -> tuple[list[int], int]:
+    def insert_many(self, items: list[tuple[bytes, dict[str, Any] | None, float | None]],
+                    trusted: bool = False) -> tuple[list[int], int]:
         """Store ``(data, meta, priority)`` items under one lock, in order, without waiting for
         the rate limiter (it still counts them): the replay service's ingest, which never blocks
         a bus handler. Returns their keys and how many of them the limiter would have refused
         (items the actors sent before they saw a pause).
 
+        ``trusted``: every item's data is ``bytes`` within ``max_bytes``, its meta a dict of plain
+        values with a finite float ``reward`` and its priority None or finite and >= 0, as the
+        server builds them from a checked transition header; the per-item checks are skipped.
+
         Raises:
             ValueError: an item is invalid (nothing is stored then).
             NotReady: the table is closed (the service is stopping).
         """
-        checked = [self._checked(data, meta, priority) for data, meta, priority in items]
+        checked = ([(data, meta, meta["reward"], priority) for data, meta, priority in items] if trusted
+                   else [self._checked(data, meta, priority) for data, meta, priority in items])
         keys, refused, touched = [], 0, []
         with self._cond:
             if self._limiter.closed:

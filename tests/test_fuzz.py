@@ -36,7 +36,9 @@ class FakeBus:
     def key(self, name: str, **parts: str) -> str:
         return f"sag/fuzz/{name}/" + "/".join(parts.values())
 
-    def subscribe(self, key, handler, queue_size=256, batch=0):
+    def subscribe(self, key, handler, queue_size=256, batch=0, on_start=None):
+        if on_start is not None:  # as Bus's subscription thread does before its first sample
+            on_start()
         return None
 
     def serve(self, key, handler, workers=1, queue_size=64):

@@ -91,8 +91,10 @@ def _cfg(**kw) -> TableConfig:
     return TableConfig(name="push", **kw)
 
 
-def test_insert_many_leaves_the_table_as_single_inserts_do():
-    """Same keys, priorities, sum tree and eviction (within one batch too) as one by one."""
+@pytest.mark.parametrize("trusted", [False, True])
+def test_insert_many_leaves_the_table_as_single_inserts_do(trusted):
+    """Same keys, priorities, sum tree and eviction (within one batch too) as one by one, with
+    the per-item checks or without them (the server's trusted path)."""
     rng = np.random.default_rng(0)
     items = [(bytes(rng.integers(0, 255, int(rng.integers(10, 100)), dtype=np.uint8)), {"reward": float(i % 2)},
               None if i % 3 else float(i)) for i in range(50)]
@@ -101,7 +103,7 @@ def test_insert_many_leaves_the_table_as_single_inserts_do():
         one.insert(data, meta, priority=p)
     keys = []
     for i in range(0, 50, 7):
-        keys += many.insert_many(items[i:i + 7])[0]
+        keys += many.insert_many(items[i:i + 7], trusted=trusted)[0]
     assert keys == list(range(50))
     assert one.info() == many.info()
     s1, s2 = one.state(), many.state()
