@@ -27,7 +27,7 @@ from sag.config import Config
 from sag.metrics import Metrics
 from sag.types import GRASP, PUSH, Stage
 from sag.variables import BackgroundPublisher, WeightsServer
-from sag.weights import state_dict_to_arrays
+from sag.weights import encode_state
 from sag.wire import WeightsAnnouncement, WireError
 
 log = logging.getLogger("sag.learner")
@@ -187,9 +187,10 @@ class Learner:
                 log.warning("priority update failed: %s", exc)
 
     def publish_weights(self) -> None:
-        """Snapshot the network (a copy) and hand it to the publisher thread."""
+        """Snapshot the network (a copy, written as the message's bytes) and hand it to the
+        publisher thread, which then only checksums and sends it."""
         t0 = time.perf_counter()
-        self.publisher.submit(state_dict_to_arrays(self.trainer.net), int(self.trainer.stage), self.trainer.step)
+        self.publisher.submit(encode_state(self.trainer.net), int(self.trainer.stage), self.trainer.step)
         self.mx.snapshot_seconds.observe(time.perf_counter() - t0)
 
     def _published(self, ann: WeightsAnnouncement, seconds: float) -> None:

@@ -52,7 +52,7 @@ class Message:
     key: str
     payload: bytes
     params: dict[str, str]
-    attachment: bytes | None = None  # filled for subscribe(..., batch=N) subscribers
+    attachment: bytes | None = None  # a sample's attachment (None for a query's message)
 
 
 def _session_config(cfg: BusConfig, mode: str, endpoints: Iterable[str], listen: bool) -> zenoh.Config:
@@ -127,9 +127,12 @@ class Subscription:
             try:
                 if self._batch:
                     self._handler(self._drain(sample))
+                elif self._raw:
+                    self._handler(sample)
                 else:
-                    self._handler(sample if self._raw else
-                                  Message(str(sample.key_expr), sample.payload.to_bytes(), {}))
+                    att = sample.attachment
+                    self._handler(Message(str(sample.key_expr), sample.payload.to_bytes(), {},
+                                          None if att is None else att.to_bytes()))
             except Exception:
                 log.exception("subscriber handler failed on %s", self._thread.name)
 

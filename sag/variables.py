@@ -2,9 +2,10 @@
 
 The learner announces each new version with a :class:`~sag.wire.WeightsAnnouncement`.
 Weights of at most :data:`INLINE_BYTES` (the CPU profile's small net) ride with the
-announcement in one frame (:func:`inline_frame`: magic, the announcement's length, the
-announcement, the raw weights, which the client reads as a view): one publish delivers
-them to every actor.  Larger ones are cut
+announcement in one message: the raw weights are its payload, which the client reads as a
+view, and the announcement its Zenoh attachment (:func:`inline_header`: magic, the announcement's
+fields, its CRC-32s), so the learner sends the buffer it encoded without copying it into a frame;
+one publish delivers them to every actor.  Larger ones are cut
 once per version into chunks of :data:`CHUNK_BYTES`, each framed as :func:`chunk_frame`
 (magic, version, index, the chunk's CRC-32, then the raw bytes).  The learner announces
 such a version as soon as it is encoded and then *pushes* the chunks on the same key, each
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import mmap
+import struct
 import threading
 import time
 import zlib
@@ -49,8 +51,12 @@ MAX_CHUNK_BYTES = 256 << 20
 #: the first bytes of a chunk frame (a wire message begins with b"SG" and a codec letter);
 #: b"SGWC" was the frame without its own CRC-32 (the announcement listed them)
 CHUNK_MAGIC = b"SGWF"
-#: the first bytes of an inline frame: an announcement and the whole version
-INLINE_MAGIC = b"SGWI"
+#: the first bytes of an inline version's attachment (its announcement; the payload is the
+#: version). b"SGWI" was a frame of both in the payload
+INLINE_MAGIC = b"SGWA"
+#: an inline announcement's fields after the magic: version, stage, learner step, bytes, chunks,
+#: chunk size (little-endian), then one CRC-32 per chunk
+_INLINE_HEAD = struct.Struct("<QIQQII")
 #: a client that has heard no announcement for this long asks for the latest version
 QUIET_S = 2.0
 _HEAD = 20  # magic, version (8 bytes), index (4 bytes), CRC-32 (4 bytes), little-endian
@@ -72,23 +78,29 @@ def chunk_frame(version: int, index: int, data: bytes | memoryview) -> bytes:
                      _frame_crc(version, index, data).to_bytes(4, "little"), data))
 
 
-def inline_frame(ann: WeightsAnnouncement, blob: bytes | bytearray) -> bytes:
-    """An announcement (without ``data``) and its whole version: magic, the encoded
-    announcement's length (4 bytes, little-endian), the announcement, the weights."""
-    head = encode(ann)
-    return b"".join((INLINE_MAGIC, len(head).to_bytes(4, "little"), head, blob))
+def inline_header(ann: WeightsAnnouncement) -> bytes:
+    """The attachment of an inline version: magic, then the announcement as fixed fields
+    (:data:`_INLINE_HEAD`) and its CRC-32s, 4 bytes each (the payload is the version's bytes).
+    Fixed fields, as a chunk frame's: an actor reads them with one ``unpack``."""
+    return (INLINE_MAGIC + _INLINE_HEAD.pack(ann.version, ann.stage, ann.learner_step, ann.nbytes, ann.num_chunks,
+                                             ann.chunk_bytes) + struct.pack(f"<{len(ann.crc32)}I", *ann.crc32))
 
 
-def _parse_inline(payload: bytes) -> tuple[WeightsAnnouncement, memoryview]:
-    """``(announcement, weights view)`` of an inline frame; WireError if it is not a good one."""
-    view = memoryview(payload)
-    n = int.from_bytes(view[4:8], "little") if len(view) >= 8 else -1
-    if not 0 < n <= len(view) - 8:
-        raise WireError("bad_frame", f"inline weights: an announcement of {n} bytes in {len(view)}")
-    ann = decode(view[8:8 + n], WeightsAnnouncement)
+def _parse_inline(header: bytes, payload: bytes) -> tuple[WeightsAnnouncement, memoryview]:
+    """``(announcement, weights view)`` of an inline version's attachment and payload;
+    WireError if they are not a good pair."""
+    head = memoryview(header)
+    start = len(INLINE_MAGIC) + _INLINE_HEAD.size
+    if len(head) < start:
+        raise WireError("bad_frame", f"inline weights: an attachment of {len(head)} bytes")
+    version, stage, step, nbytes, n, size = _INLINE_HEAD.unpack_from(head, len(INLINE_MAGIC))
+    if not 1 <= n <= 4096 or len(head) != start + 4 * n:
+        raise WireError("bad_shape", f"inline weights: {n} checksums in an attachment of {len(head)} bytes")
+    ann = WeightsAnnouncement(version=version, stage=stage, learner_step=step, nbytes=nbytes, num_chunks=n,
+                              chunk_bytes=size, crc32=list(struct.unpack_from(f"<{n}I", head, start)))
     _check_layout(ann)
-    data = view[8 + n:]
-    if ann.data or len(data) != ann.nbytes:
+    data = memoryview(payload)
+    if len(data) != ann.nbytes:
         raise WireError("bad_shape", f"inline weights: {len(data)} bytes after an announcement of {ann.nbytes}")
     return ann, data
 
@@ -131,9 +143,15 @@ class WeightsServer:
         with self._lock:
             return max(self._versions, default=self._base)
 
-    def publish(self, arrays: dict[str, np.ndarray], stage: int, learner_step: int) -> WeightsAnnouncement:
-        """Make ``arrays`` the next version and announce it; returns the announcement."""
-        blob = encode_arrays(arrays, level=0)  # float weights barely compress
+    def publish(self, arrays: dict[str, np.ndarray] | bytes | bytearray, stage: int,
+                learner_step: int) -> WeightsAnnouncement:
+        """Make ``arrays`` the next version and announce it; returns the announcement.
+
+        ``arrays``: ``{name: array}``, or those arrays already encoded (``encode_arrays(...,
+        level=0)``; :func:`sag.weights.encode_state` writes them from the network), which are
+        then sent as they are. The server keeps the buffer: the caller must not change it."""
+        # float weights barely compress
+        blob = arrays if isinstance(arrays, (bytes, bytearray)) else encode_arrays(arrays, level=0)
         size, view = self.chunk_bytes, memoryview(blob)
         pieces = [view[i:i + size] for i in range(0, len(blob), size)] or [view[:0]]
         inline = len(blob) <= self.inline_bytes
@@ -150,7 +168,7 @@ class WeightsServer:
             for old in sorted(self._versions)[:-self._keep]:
                 del self._versions[old]
         if inline:
-            self._announce(inline_frame(ann, blob))
+            self._announce(blob, inline_header(ann))
             return ann
         self._announce(encode(ann))
         for i, piece in enumerate(pieces):  # checksum and frame each chunk just before its put
@@ -197,7 +215,8 @@ class WeightsServer:
 class BackgroundPublisher:
     """Publish weight versions on a thread so the training loop only pays for the snapshot.
 
-    ``submit(arrays, stage, step)`` returns at once; the thread publishes the newest
+    ``submit(arrays, stage, step)`` (arrays as :meth:`WeightsServer.publish` takes them)
+    returns at once; the thread publishes the newest
     submission (one that waited while an older one was being published and was replaced by a
     newer one is dropped and counted in ``superseded``: actors only ever want the latest).
     ``on_published(announcement, seconds)`` runs on the thread after each publish.
@@ -208,14 +227,14 @@ class BackgroundPublisher:
         self.server = server
         self.superseded = 0
         self._on_published = on_published
-        self._slot: tuple[dict[str, np.ndarray], int, int] | None = None
+        self._slot: tuple[dict[str, np.ndarray] | bytes | bytearray, int, int] | None = None
         self._cond = threading.Condition()
         self._busy = False
         self._closed = False
         self._thread = threading.Thread(target=self._run, name="weights-publisher", daemon=True)
         self._thread.start()
 
-    def submit(self, arrays: dict[str, np.ndarray], stage: int, learner_step: int) -> None:
+    def submit(self, arrays: dict[str, np.ndarray] | bytes | bytearray, stage: int, learner_step: int) -> None:
         """Queue a snapshot (the caller must not modify ``arrays`` afterwards)."""
         with self._cond:
             if self._slot is not None:
@@ -345,18 +364,20 @@ class WeightsClient:
         self._wake.set()  # fetch "latest" at once: a late joiner gets the current weights
 
     def _on_message(self, msg: Message) -> None:
-        if bytes(msg.payload[:len(CHUNK_MAGIC)]) == CHUNK_MAGIC:
+        if msg.attachment is None and bytes(msg.payload[:len(CHUNK_MAGIC)]) == CHUNK_MAGIC:
             self._on_chunk(msg.payload)
         else:
             self._on_announce(msg, time.monotonic())
 
     def _on_announce(self, msg: Message, arrived: float | None = None) -> None:
-        """An announcement, alone or as an inline frame with its weights."""
+        """An announcement, alone or as the attachment of an inline version's weights."""
         arrived = time.monotonic() if arrived is None else arrived
         inline = None
         try:
-            if bytes(msg.payload[:len(INLINE_MAGIC)]) == INLINE_MAGIC:
-                ann, inline = _parse_inline(msg.payload)
+            if msg.attachment is not None:
+                if bytes(msg.attachment[:len(INLINE_MAGIC)]) != INLINE_MAGIC:
+                    raise WireError("bad_frame", "weights: an attachment that is no inline announcement")
+                ann, inline = _parse_inline(msg.attachment, msg.payload)
             else:
                 ann = decode(msg.payload, WeightsAnnouncement)
                 _check_layout(ann)

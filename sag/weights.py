@@ -19,6 +19,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from sag.wire import arrays_buffer
+
 
 @dataclass(frozen=True)
 class Chunk:
@@ -51,6 +53,46 @@ def state_dict_to_arrays(module_or_state_dict: nn.Module | Mapping[str, Tensor],
         arr = t.detach().cpu().numpy()
         out[name] = arr.astype(dtype) if t.is_floating_point() else arr.copy()
     return out
+
+
+def encode_state(module_or_state_dict: nn.Module | Mapping[str, Tensor],
+                 float_dtype: np.dtype | type = np.float32) -> bytearray:
+    """The bytes of ``encode_arrays(state_dict_to_arrays(m, float_dtype), level=0)``, written
+    straight from the tensors (one copy each, cast as it copies; off a GPU by ``copy_``): the
+    learner's weight snapshot, ready to publish without an encode."""
+    sd = module_or_state_dict.state_dict() if isinstance(module_or_state_dict, nn.Module) \
+        else module_or_state_dict
+    fdt = np.dtype(float_dtype)
+    if fdt not in (np.dtype(np.float32), np.dtype(np.float16)):
+        raise ValueError(f"float_dtype must be float32 or float16, got {fdt}")
+    names, sources, dtypes = [], [], []
+    for name, t in sd.items():
+        t = t.detach()
+        src = t.numpy() if t.device.type == "cpu" and t.dtype in _NUMPY_DTYPES else t  # NumPy copies faster
+        names.append(name)
+        sources.append(src)
+        dtypes.append(fdt if t.is_floating_point() else src.dtype if src is not t else _numpy_dtype(t.dtype))
+    out, dst, spans = arrays_buffer([(k, d, tuple(a.shape)) for k, a, d in zip(names, sources, dtypes)])
+    for i, o, n in spans:
+        a, d = sources[i], dtypes[i]
+        if not n:
+            continue
+        if a.dtype == d:  # a NumPy array of the message's dtype
+            dst[o:o + n] = memoryview(a.reshape(-1)).cast("B")
+        elif isinstance(a, np.ndarray):
+            np.frombuffer(dst, dtype=d, count=a.size, offset=o)[:] = a.reshape(-1)  # cast as it copies
+        else:  # on a GPU, or a dtype NumPy lacks (bfloat16): torch casts and moves it
+            torch.from_numpy(np.frombuffer(dst, dtype=d, count=n // d.itemsize, offset=o)).copy_(a.reshape(-1))
+    return out
+
+
+_NUMPY_DTYPES = {torch.float16, torch.float32, torch.float64, torch.int8, torch.int16, torch.int32, torch.int64,
+                 torch.uint8, torch.bool}
+
+
+def _numpy_dtype(dtype: torch.dtype) -> np.dtype:
+    """The NumPy dtype of a (non-floating) torch dtype."""
+    return torch.empty(0, dtype=dtype).numpy().dtype
 
 
 def arrays_to_state_dict(arrays: Mapping[str, np.ndarray]) -> dict[str, Tensor]:

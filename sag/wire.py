@@ -700,24 +700,38 @@ def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes | byte
     and grouped by dtype, so :func:`decode_arrays` checks finiteness in one call per dtype
     and returns zero-copy views.  ``level`` > 0 compresses with zstd at that level
     (``level=0``: not compressed; network weights barely compress, so the weight broadcast
-    skips the cost).
+    skips the cost). :func:`sag.weights.encode_state` writes the same bytes from a network's
+    tensors without the arrays in between.
     """
-    global _last_encode
     items = [(k, a if a.flags.c_contiguous and a.dtype.isnative else np.array(a, dtype=a.dtype.newbyteorder("="),
                                                                                order="C"))
              for k, a in ((k, np.asarray(v)) for k, v in arrays.items())]  # (ascontiguousarray makes 0-d 1-d)
-    signature = [(k, a.dtype.str, a.shape) for k, a in items]
+    out, dst, spans = arrays_buffer([(k, a.dtype, a.shape) for k, a in items])
+    for i, o, n in spans:
+        dst[o:o + n] = memoryview(items[i][1].reshape(-1)).cast("B")
+    return zstandard.ZstdCompressor(level=level).compress(out) if level > 0 else out
+
+
+def arrays_buffer(specs: list[tuple[str, np.dtype, tuple]]) -> tuple[bytearray, memoryview, list[tuple[int, int, int]]]:
+    """A message of :func:`encode_arrays`'s layout for arrays of ``specs`` ``[(name, dtype,
+    shape)]`` with its index written and its data not: ``(message, view of its data, spans)``,
+    where span ``(i, offset, nbytes)`` is where array ``i`` goes in the data. The layout of the
+    last network is kept: a later version of it costs no index."""
+    global _last_encode
+    signature = [(k, np.dtype(d).str, tuple(shape)) for k, d, shape in specs]
     cached = _last_encode  # one read: another thread may encode another network
     if cached is not None and cached[0] == signature:
         _, head, spans, total = cached  # the same network as last time: the same layout
     else:
-        order = sorted(range(len(items)), key=lambda i: (items[i][1].dtype.kind != "f", items[i][1].dtype.name))
-        offsets, off = [0] * len(items), 0
+        dtypes = [np.dtype(d) for _, d, _ in specs]
+        sizes = [dt.itemsize * math.prod(shape) for dt, (_, _, shape) in zip(dtypes, specs)]
+        order = sorted(range(len(specs)), key=lambda i: (dtypes[i].kind != "f", dtypes[i].name))
+        offsets, off = [0] * len(specs), 0
         for i in order:
             offsets[i] = off
-            off += -(-items[i][1].nbytes // _ALIGN) * _ALIGN
-        index = [[k, a.dtype.name, list(a.shape), offsets[i]] for i, (k, a) in enumerate(items)]
-        spans = [(i, offsets[i], items[i][1].nbytes) for i in order]
+            off += -(-sizes[i] // _ALIGN) * _ALIGN
+        index = [[k, dtypes[i].name, list(shape), offsets[i]] for i, (k, _, shape) in enumerate(specs)]
+        spans = [(i, offsets[i], sizes[i]) for i in order]
         total = off
         if total >= 2**32:
             raise ValueError(f"encode_arrays: {total} bytes of arrays do not fit one message (4 GiB at most)")
@@ -728,11 +742,7 @@ def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes | byte
         _last_encode = (signature, head, spans, total)
     out = bytearray(len(head) + total)
     out[:len(head)] = head
-    dst = memoryview(out)[len(head):]
-    for i, o, n in spans:
-        dst[o:o + n] = memoryview(items[i][1].reshape(-1)).cast("B")
-    raw = out
-    return zstandard.ZstdCompressor(level=level).compress(raw) if level > 0 else raw
+    return out, memoryview(out)[len(head):], spans
 
 
 def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:

@@ -320,18 +320,20 @@ def test_weights_client_announce_handler(weights, data):
 @SETTINGS
 @given(data=hostile("announce"))
 def test_weights_client_inline_frame_handler(weights, data):
-    """The same bytes behind the inline frame's magic and a length (sag.variables.inline_frame)."""
+    """The same bytes as an inline version's attachment, behind its magic and not
+    (sag.variables.inline_header), with some weights as the payload."""
     from sag.variables import INLINE_MAGIC
 
     _, _, cli, m = weights
     before, latest = bad_count(m), cli.latest_announced
-    cli._on_announce(Message("sag/fuzz/weights/announce", INLINE_MAGIC + len(data).to_bytes(4, "little") + data, {}))
-    assert bad_count(m) == before + 1
+    cli._on_announce(Message("sag/fuzz/weights/announce", bytes(64), {}, INLINE_MAGIC + data))
+    cli._on_announce(Message("sag/fuzz/weights/announce", bytes(64), {}, data))
+    assert bad_count(m) == before + 2
     assert cli.latest_announced == latest
 
 
-def test_weights_client_installs_an_inline_frame_and_refuses_a_cut_one(weights):
-    from sag.variables import inline_frame
+def test_weights_client_installs_an_inline_version_and_refuses_a_cut_one(weights):
+    from sag.variables import inline_header
     from sag.wire import encode_arrays
 
     _, _, cli, m = weights
@@ -340,9 +342,11 @@ def test_weights_client_installs_an_inline_frame_and_refuses_a_cut_one(weights):
     ann = WeightsAnnouncement(version=cli.latest_announced + 5, stage=1, learner_step=0, nbytes=len(blob),
                               num_chunks=1, chunk_bytes=4 << 20, crc32=[zlib.crc32(blob)])
     before = bad_count(m)
-    cli._on_announce(Message("k", inline_frame(ann, blob)[:-1], {}))
+    cli._on_announce(Message("k", bytes(blob)[:-1], {}, inline_header(ann)))
     assert bad_count(m) == before + 1
-    cli._on_announce(Message("k", inline_frame(ann, blob), {}))
+    cli._on_announce(Message("k", bytes(blob), {}, inline_header(ann)[:-1]))  # a cut announcement
+    assert bad_count(m) == before + 2
+    cli._on_announce(Message("k", bytes(blob), {}, inline_header(ann)))
     got = cli.poll()
     assert got is not None and got[0] == ann.version and np.array_equal(got[1]["w"], arrays["w"])
 

@@ -141,6 +141,31 @@ def test_arrays_round_trip_and_float16() -> None:
         assert (other(x)[1] - net(x)[1]).abs().max() < 0.05 * scale + 1e-3
 
 
+@pytest.mark.parametrize("float_dtype", [np.float32, np.float16])
+def test_encode_state_writes_the_bytes_of_encoding_the_arrays(float_dtype) -> None:
+    """The learner's snapshot (sag.weights.encode_state) is byte for byte what encoding
+    state_dict_to_arrays gives, for a network with int64 buffers and for odd shapes, and
+    decodes to the same arrays."""
+    from sag.weights import encode_state
+    from sag.wire import decode_arrays, encode_arrays
+
+    torch.manual_seed(0)
+    net = SagQNet(NET).eval()
+    want = encode_arrays(state_dict_to_arrays(net, float_dtype), level=0)
+    got = encode_state(net, float_dtype)
+    assert bytes(got) == bytes(want)
+    odd = {"a": torch.arange(3, dtype=torch.float64), "n": torch.tensor(7), "e": torch.zeros(0, 2),
+           "b": torch.tensor([True, False]), "h": torch.ones(5, 1, dtype=torch.float16)}
+    assert bytes(encode_state(odd, float_dtype)) == bytes(encode_arrays(state_dict_to_arrays(odd, float_dtype), level=0))
+    back = decode_arrays(bytes(encode_state(odd, float_dtype)))
+    assert back["n"].dtype == np.int64 and int(back["n"]) == 7 and back["e"].shape == (0, 2)
+    assert back["a"].dtype == float_dtype and np.array_equal(back["a"], [0, 1, 2])
+    bf = decode_arrays(bytes(encode_state({"bf": torch.full((3,), 1.5, dtype=torch.bfloat16)}, float_dtype)))
+    assert bf["bf"].dtype == float_dtype and np.array_equal(bf["bf"], [1.5] * 3)  # NumPy has no bfloat16
+    with pytest.raises(ValueError, match="float_dtype"):
+        encode_state(net, np.float64)
+
+
 def test_chunk_join() -> None:
     blob = bytes(random.Random(0).getrandbits(8) for _ in range(10_001))
     parts = chunk(blob, 1000)

@@ -8,6 +8,7 @@ import types
 import zlib
 
 import numpy as np
+import pytest
 
 from conftest import wait_for
 from sag.metrics import Metrics
@@ -254,6 +255,12 @@ def test_inline_weights_with_a_wrong_checksum_are_refused_and_counted(make_bus):
                                          chunk_bytes=n, crc32=[zlib.crc32(blob)], data=blob)
         assert wait_for(lambda: (pub(encode(bad_crc)), pub(encode(bad_len)), pub(encode(bad_layout)),
                                  _bad(m) >= 3)[3], 10, 0.3)
+        # the learner's form: the weights as the payload, the announcement as the attachment
+        from sag.variables import inline_header
+
+        before = _bad(m)
+        attached = inline_header(dataclasses.replace(bad_crc, version=10, data=b""))
+        assert wait_for(lambda: (pub(bytes(blob), attached), _bad(m) > before)[1], 10, 0.3)
         assert cli.poll() is None and cli.version == 0
     finally:
         cli.close()
@@ -342,3 +349,24 @@ def test_background_publisher_returns_at_once_and_publishes_the_newest():
     assert published[0] == 1 and published[-1] == 4 and len(published) == 2  # 2 and 3 were superseded
     assert pub.superseded == 2 and seen == [1, 2]
     pub.close()
+
+
+def test_an_inline_header_round_trips_and_its_lengths_are_checked():
+    """The attachment of an inline version: fixed fields and its CRC-32s, read back exactly;
+    a cut one, one whose count of checksums lies and a payload of the wrong length are refused."""
+    import struct
+
+    from sag.variables import INLINE_MAGIC, _INLINE_HEAD, _parse_inline, inline_header
+    from sag.wire import WeightsAnnouncement, WireError
+
+    blob = bytes(range(256)) * 40
+    ann = WeightsAnnouncement(version=2**40, stage=3, learner_step=12345, nbytes=len(blob), num_chunks=3,
+                              chunk_bytes=4096, crc32=[1, 2**32 - 1, zlib.crc32(blob)])
+    head = inline_header(ann)
+    got, data = _parse_inline(head, blob)
+    assert got == ann and bytes(data) == blob
+    lying = INLINE_MAGIC + _INLINE_HEAD.pack(1, 1, 0, len(blob), 4, 4096) + struct.pack("<3I", 1, 2, 3)
+    for bad, payload in ((head[:-1], blob), (head[:10], blob), (lying, blob), (head, blob[:-1]),
+                         (INLINE_MAGIC + _INLINE_HEAD.pack(1, 1, 0, 0, 0, 1), b"")):
+        with pytest.raises(WireError):
+            _parse_inline(bad, payload)

@@ -146,13 +146,12 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4, chunk_byt
     from sag.config import load_config
     from sag.qnet import NetConfig, SagQNet
     from sag.variables import WeightsServer
-    from sag.weights import state_dict_to_arrays
-    from sag.wire import encode_arrays
+    from sag.weights import encode_state
 
     cfg = load_config(common.CPU_PROFILE, environ={})
     net_cfg = cfg.net if trunk == "small" else NetConfig(trunk=trunk)
-    arrays = state_dict_to_arrays(SagQNet(net_cfg))
-    nbytes = len(encode_arrays(arrays, level=0))  # as WeightsServer.publish sends them
+    net = SagQNet(net_cfg)
+    nbytes = len(encode_state(net))  # as the learner hands a version to WeightsServer.publish
     rid = common.run_id()
     lbus = Bus(bcfg, rid, "learner")
     server = WeightsServer(lbus)
@@ -192,8 +191,9 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4, chunk_byt
         # alternate a weight version and a raw put of the same bytes, so both see the same
         # state of the processes (warm-up, page cache, other load)
         for seq in range(rounds + 1):
+            snapshot = encode_state(net)  # the learner's training loop takes it (off the clock)
             t0 = _now()
-            ann = server.publish(arrays, stage=1, learner_step=0)
+            ann = server.publish(snapshot, stage=1, learner_step=0)
             publish.append(_now() - t0)
             deliver.append(max(collect("weights", ann.version)) - t0)
             arrive[-1] -= t0
@@ -238,17 +238,20 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4, chunk_byt
 
 def bench_codec(trunk: str, reps: int) -> dict[str, Any]:
     """CPU time (``time.thread_time``, median of ``reps``) of each step a weight version takes
-    in this process: the learner's encode and CRC-32, the client's copy out of the transport,
-    its check and decode (the layout cached, as for every version after the first)."""
+    in this process: the learner's snapshot (the network's tensors as arrays, then encoded, as
+    before; or written straight into the message, as the learner does), the encode alone and
+    the CRC-32, the client's copy out of the transport, its check and decode (the layout
+    cached, as for every version after the first)."""
     import zlib
 
     from sag.config import load_config
     from sag.qnet import NetConfig, SagQNet
-    from sag.weights import state_dict_to_arrays
+    from sag.weights import encode_state, state_dict_to_arrays
     from sag.wire import decode_arrays, encode_arrays
 
     cfg = load_config(common.CPU_PROFILE, environ={})
-    arrays = state_dict_to_arrays(SagQNet(cfg.net if trunk == "small" else NetConfig(trunk=trunk)))
+    net = SagQNet(cfg.net if trunk == "small" else NetConfig(trunk=trunk))
+    arrays = state_dict_to_arrays(net)
     blob = encode_arrays(arrays, level=0)
 
     def cpu_us(fn: Any) -> float:
@@ -261,6 +264,8 @@ def bench_codec(trunk: str, reps: int) -> dict[str, Any]:
         return 1e6 * common.median(times)
 
     return {"trunk": trunk, "bytes": len(blob), "arrays": len(arrays),
+            "snapshot_then_encode_us": cpu_us(lambda: encode_arrays(state_dict_to_arrays(net), level=0)),
+            "snapshot_encoded_us": cpu_us(lambda: encode_state(net)),
             "encode_us": cpu_us(lambda: encode_arrays(arrays, level=0)), "crc32_us": cpu_us(lambda: zlib.crc32(blob)),
             "copy_us": cpu_us(lambda: bytes(blob)), "decode_us": cpu_us(lambda: decode_arrays(blob))}
 
@@ -318,8 +323,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                          w["ratio_vs_one_get"]]
                         for w in weights])
     common.print_table("a weight version's CPU time in one process (us, median)",
-                       ["net", "MB", "arrays", "encode", "CRC-32", "copy", "decode"],
-                       [[c["trunk"], c["bytes"] / 1e6, c["arrays"], c["encode_us"], c["crc32_us"], c["copy_us"],
+                       ["net", "MB", "arrays", "snapshot, then encode", "snapshot as the message", "encode",
+                        "CRC-32", "copy", "decode"],
+                       [[c["trunk"], c["bytes"] / 1e6, c["arrays"], c["snapshot_then_encode_us"],
+                         c["snapshot_encoded_us"], c["encode_us"], c["crc32_us"], c["copy_us"],
                          c["decode_us"]] for c in codec])
     common.print_table("bench_net (1 torch thread; paper NetConfig defaults per trunk)",
                        ["trunk", "size", "params M", "forward 16 ms", "train step ms", "update 1 ms"],
