@@ -137,10 +137,10 @@ class Actor:
     def _maybe_switch_weights(self) -> None:
         got = self.weights.poll()
         if got is not None:
-            from sag.weights import arrays_to_state_dict
+            from sag.weights import load_arrays
 
             version, arrays = got
-            self.net.load_state_dict(arrays_to_state_dict(arrays))
+            load_arrays(self.net, arrays)  # straight from the received message into the network
             self.mx.version.set(version)
             log.info("acting with weight version %d", version)
         self.mx.lag.set(max(0, self.weights.latest_announced - self.weights.version))

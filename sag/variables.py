@@ -35,7 +35,7 @@ from typing import Callable
 import numpy as np
 
 from sag.bus import Bus, BusError, Message
-from sag.wire import WeightsAnnouncement, WireError, decode, decode_arrays, encode, encode_arrays
+from sag.wire import ArrayViews, WeightsAnnouncement, WireError, check_arrays, decode, encode, encode_arrays
 
 log = logging.getLogger(__name__)
 #: the size of a pushed chunk: smaller ones let an actor checksum and lay one in while the next
@@ -346,7 +346,7 @@ class WeightsClient:
         self.queried_chunks = 0   # chunks that had to be queried (not pushed, or lost)
         self._pending: WeightsAnnouncement | None = None  # the newest announcement not yet fetched
         self._assembly: _Assembly | None = None
-        self._ready: tuple[int, int, dict[str, np.ndarray]] | None = None
+        self._ready: tuple[int, int, ArrayViews] | None = None
         self._installed_map: mmap.mmap | None = None  # the mapping of the newest installed version
         self._spares: list[mmap.mmap] = []  # mappings of versions installed before it
         self._spare_lock = threading.Lock()  # taken inside self._lock (a chunk is laid in under it)
@@ -529,7 +529,7 @@ class WeightsClient:
         version), kept for reuse once a newer version is installed."""
         if ann.version <= self._have():
             return
-        arrays = decode_arrays(data)
+        arrays = check_arrays(data)  # every check; the views are made as the actor copies them in
         with self._lock:  # the other thread may have installed a newer version meanwhile
             if ann.version <= (self._ready[0] if self._ready else self.version):
                 return
@@ -541,7 +541,7 @@ class WeightsClient:
                 self._installed_map = mapping
         self._on_fetch(ann.version, time.monotonic() - t0, ann.nbytes)
 
-    def poll(self) -> tuple[int, dict[str, np.ndarray]] | None:
+    def poll(self) -> tuple[int, ArrayViews] | None:
         """A newer version's arrays if one was fetched since the last call (never blocks)."""
         with self._lock:
             ready, self._ready = self._ready, None

@@ -95,6 +95,27 @@ def _numpy_dtype(dtype: torch.dtype) -> np.dtype:
     return torch.empty(0, dtype=dtype).numpy().dtype
 
 
+def load_arrays(module: nn.Module, arrays: Mapping[str, np.ndarray]) -> None:
+    """Copy ``arrays`` (a whole state dict's, as :func:`state_dict_to_arrays` makes them, or
+    a received version's views) into ``module``'s parameters and buffers in place: one copy
+    each, float16 cast back as it copies. As strict as ``load_state_dict``: a missing or
+    unexpected name or a shape that differs raises (ValueError) before anything is changed."""
+    sd = module.state_dict()
+    missing, unexpected = sorted(set(sd) - set(arrays)), sorted(set(arrays) - set(sd))
+    if missing or unexpected:
+        raise ValueError(f"load_arrays: missing {missing[:5]}, unexpected {unexpected[:5]}")
+    pairs = [(t, arrays[name]) for name, t in sd.items()]
+    bad = [name for (name, t), (_, a) in zip(sd.items(), pairs) if tuple(a.shape) != tuple(t.shape)]
+    if bad:
+        raise ValueError(f"load_arrays: shapes differ for {bad[:5]}")
+    with torch.no_grad():
+        for t, a in pairs:
+            if t.device.type == "cpu" and t.dtype in _NUMPY_DTYPES:
+                t.numpy()[...] = a  # the tensor's memory as an array (its storage is the parameter's)
+            else:
+                t.copy_(torch.from_numpy(np.array(a)))  # a GPU, or a dtype NumPy lacks
+
+
 def arrays_to_state_dict(arrays: Mapping[str, np.ndarray]) -> dict[str, Tensor]:
     """Tensors for ``load_state_dict``; float16 arrays come back as float32."""
     out = {}

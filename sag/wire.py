@@ -30,6 +30,7 @@ import functools
 import math
 import types
 import typing
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple, Sequence
 
@@ -405,7 +406,7 @@ def decode(data: bytes, expect: type | tuple[type, ...] | None = None) -> Any:
         raise WireError("bad_msgpack", f"{type(exc).__name__}: {exc}") from None
     if not isinstance(top, dict) or set(top) != {"v", "kind", "body"}:
         raise WireError("bad_envelope", "expected {v, kind, body}")
-    if top["v"] != SCHEMA_VERSION:
+    if type(top["v"]) is not int or top["v"] != SCHEMA_VERSION:  # 1.0 and True are no version
         raise WireError("bad_version", f"schema version {top['v']!r}, this build reads {SCHEMA_VERSION}")
     cls = KINDS.get(top["kind"]) if isinstance(top["kind"], str) else None
     if cls is None:
@@ -752,6 +753,43 @@ def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
     Every weight version of one network begins with the same bytes (the index and the data's
     length): when a buffer begins as the last one did, the index is neither parsed nor checked
     again, only compared, and the arrays are slices of one view per dtype."""
+    return check_arrays(blob).views()
+
+
+class ArrayViews(Mapping):
+    """The arrays of a message :func:`check_arrays` has checked: ``{name: read-only view}``,
+    the views made on first access (an actor that copies a version into its network walks
+    the arrays once, not once to make views and again to copy them)."""
+
+    def __init__(self, data: memoryview, entries: list[tuple]) -> None:
+        self._data, self._entries = data, entries
+        self._views: dict[str, np.ndarray] | None = None
+
+    def views(self) -> dict[str, np.ndarray]:
+        """Every array, as a dict of views into the message."""
+        if self._views is None:
+            bases = {dtype: np.frombuffer(self._data, dtype=dtype, count=len(self._data) // np.dtype(dtype).itemsize)
+                     for dtype in {e[1] for e in self._entries}}
+            out = {}
+            for name, dtype, count, offset, shape in self._entries:
+                base = bases[dtype]
+                start = offset // base.itemsize  # offsets are multiples of the item size (_layout)
+                out[name] = base[start:start + count].reshape(shape)
+            self._views = out
+        return self._views
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.views()[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return (e[0] for e in self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+
+def check_arrays(blob: bytes) -> ArrayViews:
+    """:func:`decode_arrays`'s checks (WireError on any failure), its arrays made on demand."""
     global _last_layout
     raw = _decompress(blob) if bytes(blob[:4]) == ZSTD_MAGIC else blob
     cached = _last_layout  # one read: another thread may decode another network
@@ -783,14 +821,7 @@ def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
             raise WireError("not_finite", f"arrays: {dtype} data hold NaN or infinity")
     if prefix:
         _last_layout = (prefix, layout)
-    bases = {dtype: np.frombuffer(data, dtype=dtype, count=len(data) // np.dtype(dtype).itemsize)
-             for dtype in {e[1] for e in layout[0]}}
-    out = {}
-    for name, dtype, count, offset, shape in layout[0]:
-        base = bases[dtype]
-        start = offset // base.itemsize  # offsets are multiples of the item size (_layout)
-        out[name] = base[start:start + count].reshape(shape)
-    return out
+    return ArrayViews(data, layout[0])
 
 
 _ARRAYS_HEAD = b"\x82\xa5index"

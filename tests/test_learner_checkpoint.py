@@ -166,6 +166,40 @@ def test_encode_state_writes_the_bytes_of_encoding_the_arrays(float_dtype) -> No
         encode_state(net, np.float64)
 
 
+def test_load_arrays_copies_a_version_into_a_network_in_place() -> None:
+    """An actor's install (sag.weights.load_arrays): the received views go straight into the
+    parameters and buffers, the same network as load_state_dict gives; float16 casts back;
+    a missing, extra or misshapen array changes nothing and raises."""
+    from sag.weights import encode_state, load_arrays
+    from sag.wire import ArrayViews, check_arrays
+
+    torch.manual_seed(0)
+    src = SagQNet(NET).eval()
+    torch.manual_seed(1)
+    dst = SagQNet(NET).eval()
+    ptr = dst.push_head.body[0].weight.data_ptr()
+    views = check_arrays(bytes(encode_state(src)))
+    assert isinstance(views, ArrayViews) and len(views) == len(src.state_dict())
+    load_arrays(dst, views)
+    assert dst.push_head.body[0].weight.data_ptr() == ptr  # in place: the tensors stay the network's
+    x = torch.rand(1, 6, SIZE, SIZE)
+    with torch.no_grad():
+        torch.testing.assert_close(dst(x)[0], src(x)[0], atol=0, rtol=0)
+        for name, t in dst.state_dict().items():
+            assert torch.equal(t, src.state_dict()[name]), name
+        load_arrays(dst, state_dict_to_arrays(src, np.float16))
+        scale = src(x)[1].abs().max()
+        assert (dst(x)[1] - src(x)[1]).abs().max() < 0.05 * scale + 1e-3
+    good = state_dict_to_arrays(src)
+    before = {k: v.clone() for k, v in dst.state_dict().items()}
+    name = next(iter(good))
+    for bad in ({k: v for k, v in good.items() if k != name}, {**good, "extra": np.zeros(1, np.float32)},
+                {**good, name: good[name].reshape(-1)[:-1]}):
+        with pytest.raises(ValueError, match="load_arrays"):
+            load_arrays(dst, bad)
+    assert all(torch.equal(before[k], v) for k, v in dst.state_dict().items())
+
+
 def test_chunk_join() -> None:
     blob = bytes(random.Random(0).getrandbits(8) for _ in range(10_001))
     parts = chunk(blob, 1000)

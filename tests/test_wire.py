@@ -56,6 +56,9 @@ def _envelope(kind: str, body) -> bytes:
     (wire.MAGIC + b"Z" + b"not zstd", "bad_compression"),
     (wire.MAGIC + b"M" + b"\xc1", "bad_msgpack"),
     (wire.MAGIC + b"M" + msgpack.packb({"v": 99, "kind": "Heartbeat", "body": {}}), "bad_version"),
+    # equal to 1 in Python, but no schema version (the fuzz tests found 1.0 accepted)
+    (wire.MAGIC + b"M" + msgpack.packb({"v": 1.0, "kind": "Heartbeat", "body": {}}), "bad_version"),
+    (wire.MAGIC + b"M" + msgpack.packb({"v": True, "kind": "Heartbeat", "body": {}}), "bad_version"),
     (_envelope("Pickle", {}), "unknown_kind"),
     (_envelope("SampleRequest", {"table": "push"}), "missing_field"),
     (_envelope("SampleRequest", {"table": "push", "n": "32"}), "bad_type"),

@@ -241,13 +241,15 @@ def bench_codec(trunk: str, reps: int) -> dict[str, Any]:
     in this process: the learner's snapshot (the network's tensors as arrays, then encoded, as
     before; or written straight into the message, as the learner does), the encode alone and
     the CRC-32, the client's copy out of the transport, its check and decode (the layout
-    cached, as for every version after the first)."""
+    cached, as for every version after the first), and the actor's install of a version into
+    its network: decoded into arrays, then ``load_state_dict`` (as before), or checked and
+    copied straight in (``load_arrays``, as the actor does)."""
     import zlib
 
     from sag.config import load_config
     from sag.qnet import NetConfig, SagQNet
-    from sag.weights import encode_state, state_dict_to_arrays
-    from sag.wire import decode_arrays, encode_arrays
+    from sag.weights import arrays_to_state_dict, encode_state, load_arrays, state_dict_to_arrays
+    from sag.wire import check_arrays, decode_arrays, encode_arrays
 
     cfg = load_config(common.CPU_PROFILE, environ={})
     net = SagQNet(cfg.net if trunk == "small" else NetConfig(trunk=trunk))
@@ -267,7 +269,10 @@ def bench_codec(trunk: str, reps: int) -> dict[str, Any]:
             "snapshot_then_encode_us": cpu_us(lambda: encode_arrays(state_dict_to_arrays(net), level=0)),
             "snapshot_encoded_us": cpu_us(lambda: encode_state(net)),
             "encode_us": cpu_us(lambda: encode_arrays(arrays, level=0)), "crc32_us": cpu_us(lambda: zlib.crc32(blob)),
-            "copy_us": cpu_us(lambda: bytes(blob)), "decode_us": cpu_us(lambda: decode_arrays(blob))}
+            "copy_us": cpu_us(lambda: bytes(blob)), "decode_us": cpu_us(lambda: decode_arrays(blob)),
+            "check_us": cpu_us(lambda: check_arrays(blob)),
+            "install_decoded_us": cpu_us(lambda: net.load_state_dict(arrays_to_state_dict(decode_arrays(blob)))),
+            "install_checked_us": cpu_us(lambda: load_arrays(net, check_arrays(blob)))}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -324,10 +329,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                         for w in weights])
     common.print_table("a weight version's CPU time in one process (us, median)",
                        ["net", "MB", "arrays", "snapshot, then encode", "snapshot as the message", "encode",
-                        "CRC-32", "copy", "decode"],
+                        "CRC-32", "copy", "decode", "check", "decode + load_state_dict", "check + load_arrays"],
                        [[c["trunk"], c["bytes"] / 1e6, c["arrays"], c["snapshot_then_encode_us"],
                          c["snapshot_encoded_us"], c["encode_us"], c["crc32_us"], c["copy_us"],
-                         c["decode_us"]] for c in codec])
+                         c["decode_us"], c["check_us"], c["install_decoded_us"], c["install_checked_us"]]
+                        for c in codec])
     common.print_table("bench_net (1 torch thread; paper NetConfig defaults per trunk)",
                        ["trunk", "size", "params M", "forward 16 ms", "train step ms", "update 1 ms"],
                        [[n["trunk"], n["size"], n["parameters_m"], n["forward_16_ms"], n["train_step_ms"],
