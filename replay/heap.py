@@ -12,7 +12,8 @@ so that freed memory stays in the heap (no trimming, no deleting a thread's heap
 ``nbytes`` in the calling thread. glibc gives a thread its own arena, so the thread that will
 copy the items out of Zenoh (the transitions subscription's) must call it. The cost: the
 process's resident memory is ``nbytes`` from the start and is never given back, which is what a
-service with a byte budget holds anyway once its tables are full.
+service with a byte budget holds anyway once its tables are full. :func:`tune` alone (which
+``sag replay`` always applies) keeps what was freed without faulting anything in ahead.
 """
 from __future__ import annotations
 
@@ -74,6 +75,24 @@ def available_bytes() -> int | None:
     return None
 
 
+def tune() -> bool:
+    """Tell glibc's malloc to keep freed memory (no trimming, no deleting a thread's heaps)
+    and to take blocks below 32 MiB from the heap: a 100 KB item freed (evicted, or a batch
+    of samples dropped) then leaves pages the next one reuses, rather than pages handed back to
+    the kernel and faulted in again. Process-wide; ``sag replay`` calls it at start. False
+    (logged) where malloc is not glibc's or refuses."""
+    libc = _libc()
+    if libc is None:
+        log.warning("malloc is not glibc's here: replay's heap is not tuned")
+        return False
+    for param, value in ((M_MMAP_THRESHOLD, MMAP_THRESHOLD), (M_TOP_PAD, TOP_PAD),
+                         (M_TRIM_THRESHOLD, TRIM_THRESHOLD)):
+        if libc.mallopt(param, value) != 1:
+            log.warning("mallopt(%d, %d) refused: replay's heap is not tuned", param, value)
+            return False
+    return True
+
+
 def reserve(nbytes: int, max_fraction: float = 0.5) -> Reservation:
     """Tune glibc's malloc to keep freed memory and fault in ``nbytes`` of the calling thread's
     heap (at most ``max_fraction`` of the memory available now). Never raises: where it cannot
@@ -89,11 +108,8 @@ def reserve(nbytes: int, max_fraction: float = 0.5) -> Reservation:
     if avail is not None and nbytes > max_fraction * avail:
         reason = f"cut to {max_fraction:.0%} of the {avail >> 20} MiB available"
         nbytes = int(max_fraction * avail)
-    for param, value in ((M_MMAP_THRESHOLD, MMAP_THRESHOLD), (M_TOP_PAD, TOP_PAD),
-                         (M_TRIM_THRESHOLD, TRIM_THRESHOLD)):
-        if libc.mallopt(param, value) != 1:
-            log.warning("replay.reserve_bytes: mallopt(%d, %d) refused; nothing reserved", param, value)
-            return Reservation(0, 0.0, "mallopt refused")
+    if not tune():
+        return Reservation(0, 0.0, "mallopt refused")
     t0 = time.perf_counter()
     blocks, total = [], 0
     try:

@@ -6,6 +6,7 @@ import signal
 import threading
 from typing import Sequence
 
+from replay import heap
 from replay.server import ReplayMetrics, ReplayServer
 from sag.bus import Bus
 from sag.cli_common import check_and_exit, resolve, role_parser
@@ -24,6 +25,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
+    if heap.tune():  # freed items' pages are reused, not given back and faulted in again
+        log.info("malloc tuned to keep freed memory (replay/heap.py)")
     m = Metrics("replay")
     if cfg.metrics.enabled:
         m.serve(cfg.metrics.host, cfg.metrics.port)

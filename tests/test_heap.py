@@ -56,6 +56,39 @@ def test_a_reserved_heap_takes_new_items_without_faults():
     assert got["faults"] < PAGES // 20, got  # the 15 MB fit in the 64 MiB faulted in before
 
 
+TUNE_SCRIPT = r"""
+import json, os, resource, sys, threading
+from replay import heap
+tuned, out = sys.argv[1] == "1", {}
+def work():
+    out["tuned"] = heap.tune() if tuned else False
+    src = memoryview(os.urandom(%(item)d))
+    keep = [bytes(src) for _ in range(%(items)d)]
+    del keep  # a batch dropped (or evicted): glibc gives the top of the heap back unless tuned
+    before = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    keep = [bytes(src) for _ in range(%(items)d)]
+    out["faults"] = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - before
+t = threading.Thread(target=work)
+t.start(); t.join()
+print(json.dumps(out))
+""" % {"item": ITEM, "items": ITEMS}
+
+
+@pytest.mark.parametrize("tuned", [False, True])
+def test_a_tuned_heap_reuses_what_was_freed(tuned):
+    """heap.tune() (which `sag replay` applies): items freed and made again cost no page faults;
+    untuned, glibc returned them to the kernel and the next ones fault in again."""
+    r = subprocess.run([sys.executable, "-c", TUNE_SCRIPT, "1" if tuned else "0"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert got["tuned"] is tuned
+    if tuned:
+        assert got["faults"] < PAGES // 20, got
+    else:  # glibc's default gave back about a quarter of them here (994 of 3,662 pages)
+        assert got["faults"] > PAGES // 10, got
+
+
 def test_the_reservation_is_cut_to_the_memory_available():
     from replay import heap
 

@@ -195,13 +195,16 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
     full table that evicts (a long run's steady state: memory is reused), and into an empty
     table whose server reserved its heap (``replay.reserve_bytes``, replay/heap.py). The
     reserved servers run after every other measurement: glibc keeps the tuning and the faulted
-    memory for the rest of the process."""
+    memory for the rest of the process. The process's malloc is first tuned as ``sag replay``
+    tunes its own (:func:`replay.heap.tune`), for the service and the raw subscriber alike."""
+    from replay import heap
     from replay.config import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.bus import Bus
     from sag.metrics import Metrics
 
     out = []
+    heap.tune()
     with common.router() as bcfg:
         for size in sizes:
             n = n_items[size]
