@@ -15,6 +15,10 @@ import time
 
 import numpy as np
 
+#: update_many walks up from each leaf in turn for at most this many leaves (its vectorised
+#: levels cost more for a few; `sag bench replay` times batches of 8 and of 256)
+LOOP_MAX = 40
+
 
 class SumTree:
     """Sums and maxima of ``capacity`` non-negative leaf values.
@@ -73,6 +77,10 @@ class SumTree:
         value = float(value)
         if not (value >= 0.0 and value < float("inf")):
             raise ValueError(f"sum-tree values must be finite and >= 0, got {value}")
+        self._set(idx, value)
+
+    def _set(self, idx: int, value: float) -> None:
+        """:meth:`update` of a checked index and value."""
         s, m = self._sum_mv, self._max_mv
         i = idx + self._size
         s[i] = value
@@ -100,6 +108,10 @@ class SumTree:
             return
         if not np.all(np.isfinite(values) & (values >= 0)):
             raise ValueError("sum-tree values must be finite and >= 0")
+        if idxs.size <= LOOP_MAX:  # a few leaves: one walk up each costs less than the vectorised levels
+            for i, v in zip(idxs.tolist(), values.tolist()):
+                self._set(i, v)  # in order: for a repeated index the last value wins
+            return
         # Keep the last occurrence of each index (fancy assignment order is unspecified).
         rev = idxs[::-1]
         uniq, first = np.unique(rev, return_index=True)
@@ -162,7 +174,8 @@ def bench_sumtree(n: int = 10**6, ops: int = 200_000, batch: int = 256,
 
     Returns:
         ``{"n", "batch", "single_updates_per_s", "batched_updates_per_s",
-        "samples_per_s"}``.
+        "batch8_updates_per_s", "batch8_vectorised_updates_per_s", "samples_per_s"}`` (batches
+        of 8 as :meth:`SumTree.update_many` takes them, and forced through its vectorised path).
     """
     rng = np.random.default_rng(seed)
     tree = SumTree(n)
@@ -181,10 +194,24 @@ def bench_sumtree(n: int = 10**6, ops: int = 200_000, batch: int = 256,
         tree.update_many(idxs[s:s + batch], vals[s:s + batch])
     batched = ops / (time.perf_counter() - t0)
 
+    small = {}  # batches of 8, as replay's ingest takes them when it keeps up: walked, and vectorised
+    global LOOP_MAX
+    keep = LOOP_MAX
+    try:
+        for name, loop_max in (("walked", keep), ("vectorised", 0)):
+            LOOP_MAX = loop_max
+            t0 = time.perf_counter()
+            for s in range(0, singles, 8):
+                tree.update_many(idxs[s:s + 8], vals[s:s + 8])
+            small[name] = singles / (time.perf_counter() - t0)
+    finally:
+        LOOP_MAX = keep
+
     draws = rng.random(ops)
     t0 = time.perf_counter()
     for s in range(0, ops, batch):
         tree.find_prefix_sums(draws[s:s + batch] * tree.total)
     samples = ops / (time.perf_counter() - t0)
     return {"n": float(n), "batch": float(batch), "single_updates_per_s": single,
-            "batched_updates_per_s": batched, "samples_per_s": samples}
+            "batched_updates_per_s": batched, "batch8_updates_per_s": small["walked"],
+            "batch8_vectorised_updates_per_s": small["vectorised"], "samples_per_s": samples}

@@ -229,7 +229,8 @@ class Table:
 
     def _make_room(self, nbytes: int, evicted: list[int] | None = None) -> None:
         """Evict the oldest items until one more item of ``nbytes`` fits. With ``evicted``, their
-        slots are appended to it and the caller zeroes them in the sum tree (in one batch)."""
+        slots are appended to it and the caller zeroes them in the sum tree and notifies the rate
+        limiter's waiters (once for its batch)."""
         while self.size >= self.cfg.max_items or self._bytes + nbytes > self.cfg.max_bytes:
             slot = self._first_key % self.cfg.max_items
             self._bytes -= int(self._sizes[slot])
@@ -242,10 +243,11 @@ class Table:
             self._sizes[slot] = 0
             if evicted is None:
                 self._tree.update(slot, 0.0)
+                self._limiter.on_delete(1)
             else:
                 evicted.append(slot)
+                self._limiter.deletes += 1  # insert_many wakes the waiters once for its batch
             self._first_key += 1
-            self._limiter.on_delete(1)
 
     # ---------------------------------------------------------------- sample
     def sample(self, n: int, timeout: float | None = None) -> list[Sample]:

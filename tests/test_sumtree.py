@@ -39,6 +39,35 @@ def test_update_many_last_value_wins_for_repeated_indices() -> None:
     assert tree.total == 7.0 and tree.max == 4.0
 
 
+@pytest.mark.parametrize("k", [1, 7, 40, 41, 300])
+def test_update_many_walked_and_vectorised_build_the_same_tree(k: int) -> None:
+    """update_many walks up from each leaf for a few (replay's ingest batches) and goes level by
+    level for many: both give exactly the nodes that update() one by one gives."""
+    from replay import sumtree
+
+    rng = np.random.default_rng(k)
+    idxs = rng.integers(0, 50, k)  # repeats: the last value wins in every path
+    vals = rng.random(k) * 3
+    trees = {}
+    for name, loop_max in (("walked", 10**6), ("vectorised", 0)):
+        trees[name] = SumTree(50)
+        trees[name].update_many(np.arange(50), np.ones(50))
+        old = sumtree.LOOP_MAX
+        sumtree.LOOP_MAX = loop_max
+        try:
+            trees[name].update_many(idxs, vals)
+        finally:
+            sumtree.LOOP_MAX = old
+    one = SumTree(50)
+    one.update_many(np.arange(50), np.ones(50))
+    for i, v in zip(idxs.tolist(), vals.tolist()):
+        one.update(i, v)
+    for t in trees.values():
+        np.testing.assert_array_equal(t._sum, one._sum)
+        np.testing.assert_array_equal(t._max, one._max)
+    assert (k <= sumtree.LOOP_MAX) == (k in (1, 7, 40))  # the default takes the walk for these
+
+
 def test_zero_and_padding_leaves_are_never_found() -> None:
     tree = SumTree(6)  # 8 leaves, 2 of them padding
     tree.update_many([0, 1, 2, 3, 4, 5], [0.0, 1e-3, 0.0, 2.0, 0.0, 1.0])

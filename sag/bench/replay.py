@@ -11,6 +11,7 @@
 """
 from __future__ import annotations
 
+import collections
 import os
 import time
 import tracemalloc
@@ -134,12 +135,20 @@ def _inserts(server: Any, actor: _Peer, key: str, n: int) -> float:
     return n / dt
 
 
-def _raw(sub_bus: Any, actor: _Peer, n: int, tag: str) -> float:
+def _raw(sub_bus: Any, actor: _Peer, n: int, tag: str, keep: int = 0) -> float:
     """Messages/s of raw pub/sub of the same payloads from the same actor process to a plain
-    subscriber in the replay's process (it copies the bytes, like Bus does)."""
+    subscriber in the replay's process (it copies the bytes, like Bus does). ``keep`` > 0: the
+    subscriber keeps the last ``keep`` payloads (a FIFO, the least any store does), so each
+    copy goes into memory that is not the one just freed, as a full table's does."""
     got = [0]
+    kept: collections.deque = collections.deque(maxlen=max(keep, 1))
+
+    def on_msg(m: Any) -> None:
+        if keep:
+            kept.append(m.payload)
+        got[0] += 1
     key = sub_bus.key("control", role=f"rawbench{tag}")
-    sub = sub_bus.subscribe(key, lambda m: got.__setitem__(0, got[0] + 1), queue_size=64)
+    sub = sub_bus.subscribe(key, on_msg, queue_size=64)
     if not actor.call("declare", key):  # the subscription reached the router, which told the publisher
         raise RuntimeError("the bench publisher never matched the raw subscriber")
     t0 = time.perf_counter()
@@ -148,6 +157,7 @@ def _raw(sub_bus: Any, actor: _Peer, n: int, tag: str) -> float:
     dt = time.perf_counter() - t0
     actor.recv()
     sub.close()
+    kept.clear()
     if not ok:
         raise RuntimeError(f"raw subscriber got {got[0]} of {n} messages in 120 s")
     return n / dt
@@ -175,17 +185,22 @@ def _ingest(bcfg: Any, actor: _Peer, item_bytes: int, n: int, rounds: int, budge
         full = budget < 2 * n * item_bytes
         if full:
             _inserts(server, actor, key, int(1.2 * budget / item_bytes) + 1)
-        raw, svc = [], []
+        raw, svc, kept = [], [], []
         for r in range(rounds):  # alternate baseline and service: both see the same noise
             raw.append(_raw(rbus, actor, n, f"{tag}x{r}"))
             svc.append(_inserts(server, actor, key, n))
+            if full:  # the same subscriber keeping as many payloads as the table holds
+                kept.append(_raw(rbus, actor, n, f"{tag}k{r}", keep=max(1, budget // item_bytes)))
         info = server.tables["push"].info()
     finally:
         server.stop()
         rbus.close()
-    return {"inserts_per_s": max(svc), "raw_pubsub_per_s": max(raw), "insert_rounds_per_s": svc,
-            "raw_rounds_per_s": raw, "ratio": max(svc) / max(raw), "evictions": info["evictions"],
-            "full": full, "reserved_bytes": reserved}
+    out = {"inserts_per_s": max(svc), "raw_pubsub_per_s": max(raw), "insert_rounds_per_s": svc,
+           "raw_rounds_per_s": raw, "ratio": max(svc) / max(raw), "evictions": info["evictions"],
+           "full": full, "reserved_bytes": reserved}
+    if kept:
+        out.update(raw_kept_per_s=max(kept), raw_kept_rounds_per_s=kept, ratio_vs_kept=max(svc) / max(kept))
+    return out
 
 
 def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int, rounds: int) -> list[dict]:
@@ -306,14 +321,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                             f"filling, {r['reserved_table']['reserved_bytes'] >> 20} MiB reserved",
                             r["reserved_table"]["inserts_per_s"], r["reserved_table"]["raw_pubsub_per_s"],
                             r["reserved_insert_ratio"], 0])])
+    common.print_table("full table vs a raw subscriber that keeps as many payloads (a FIFO; same run)",
+                       ["item", "inserts/s", "raw, kept /s", "ratio"],
+                       [[f"{r['item_bytes'] / 1e3:.0f} KB", r["full_table"]["inserts_per_s"],
+                         r["full_table"]["raw_kept_per_s"], r["full_table"]["ratio_vs_kept"]] for r in service])
     common.print_table("replay sampling vs a raw get of the same bytes (same run)",
                        ["item", "batches/s (32)", "raw gets/s", "p50 ms", "p99 ms", "raw p50 ms", "raw p99 ms"],
                        [[f"{r['item_bytes'] / 1e3:.0f} KB", r["batches_per_s"], r["raw_gets_per_s"],
                          r["batch_p50_ms"], r["batch_p99_ms"], r["raw_get_p50_ms"], r["raw_get_p99_ms"]]
                         for r in service])
-    common.print_table("sum tree", ["n", "single updates/s", "batched updates/s (256)", "samples/s"],
+    common.print_table("sum tree", ["n", "single updates/s", "batched updates/s (256)", "batches of 8 /s",
+                                    "batches of 8, vectorised /s", "samples/s"],
                        [[int(st["n"]), st["single_updates_per_s"], st["batched_updates_per_s"],
-                         st["samples_per_s"]]])
+                         st["batch8_updates_per_s"], st["batch8_vectorised_updates_per_s"], st["samples_per_s"]]])
     common.print_table("table memory", ["budget MB", "inserted MB", "stored MB", "peak traced MB", "ratio"],
                        [[mem["budget_bytes"] / 2**20, mem["inserted_bytes"] / 2**20, mem["stored_bytes"] / 2**20,
                          mem["peak_traced_bytes"] / 2**20, mem["memory_ratio"]]])
