@@ -128,11 +128,16 @@ class ReplayConfig:
         reply_part_bytes: a sampled batch larger than this goes back in parts of about this
             many bytes (whole items; one Zenoh reply each), so that the router forwards one
             part while the next arrives; 0 sends every batch as one reply.
-        reserve_bytes: heap to fault in at start for the ingest thread (replay/heap.py: glibc then
-            keeps freed memory), at most the tables' total ``max_bytes`` and half the memory
-            available: a filling table's items then go into memory the kernel has already
-            given, as a full table's do. The process holds this much from the start and never
-            gives memory back. 0 (default): off.
+        reserve_bytes: heap to fault in at start for the ingest thread (replay/heap.py), at most
+            the tables' total ``max_bytes`` less what was restored, and half the memory available
+            (the cgroup's limit counted): a filling table's items then go into memory the kernel
+            has already given, as a full table's do. The process holds this much from the start.
+            It implies ``tune_malloc``. 0 (default): off.
+        tune_malloc: ``sag replay`` tells glibc's malloc to keep freed memory (no trimming;
+            blocks under 32 MiB from the heap; replay/heap.py), so an evicted item's pages are
+            reused rather than given back and faulted in again. The process then never gives
+            memory back: its resident size stays at its peak (the tables' budget and the reply
+            buffers). False: glibc's defaults.
         info_period_s: seconds between two published table infos (size, rate-limiter
             counts) for dashboards and the lead's heartbeat.
         seed: seed of the tables' random generators (table i uses seed + i).
@@ -149,6 +154,7 @@ class ReplayConfig:
     ingest_batch: int = 64
     reply_part_bytes: int = 2 << 20
     reserve_bytes: int = 0
+    tune_malloc: bool = True
     info_period_s: float = 5.0
     seed: int = 0
 
@@ -167,6 +173,7 @@ class ReplayConfig:
                f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
         _check(isinstance(self.reserve_bytes, int) and not isinstance(self.reserve_bytes, bool)
                and self.reserve_bytes >= 0, f"reserve_bytes must be an int >= 0, got {self.reserve_bytes!r}")
+        _check(isinstance(self.tune_malloc, bool), f"tune_malloc must be a bool, got {self.tune_malloc!r}")
         for fname in ("max_sample_batch", "max_update_batch", "ingest_batch"):
             value = getattr(self, fname)
             _check(isinstance(value, int) and value >= 1, f"{fname} must be >= 1, got {value!r}")

@@ -9,8 +9,9 @@ full table's, whose evicted items' memory is reused).
 :func:`reserve` does what the JVM's ``-XX:+AlwaysPreTouch`` does for its heap: it tunes glibc
 so that freed memory stays in the heap (no trimming, no deleting a thread's heaps, items below
 32 MiB from the heap rather than their own mapping), then allocates, touches and frees
-``nbytes`` in the calling thread. glibc gives a thread its own arena, so the thread that will
-copy the items out of Zenoh (the transitions subscription's) must call it. The cost: the
+``nbytes`` in the calling thread. glibc usually gives a thread an arena of its own (up to 8 per
+core; a new thread may take over an exited one's), so the thread that will copy the items out
+of Zenoh (the transitions subscription's) calls it, and restores the tables there first. The cost: the
 process's resident memory is ``nbytes`` from the start and is never given back, which is what a
 service with a byte budget holds anyway once its tables are full. :func:`tune` alone (which
 ``sag replay`` always applies) keeps what was freed without faulting anything in ahead.
@@ -18,7 +19,7 @@ service with a byte budget holds anyway once its tables are full. :func:`tune` a
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
+import functools
 import logging
 import os
 import threading
@@ -48,10 +49,12 @@ class Reservation:
     thread: str = ""
 
 
+@functools.lru_cache(maxsize=1)
 def _libc() -> ctypes.CDLL | None:
-    """glibc, or None where malloc is not glibc's (musl, macOS): mallopt's parameters differ."""
+    """This process's C library if it is glibc, else None (musl, macOS: mallopt's parameters
+    differ). Found once, without ``ctypes.util.find_library`` (which runs ldconfig)."""
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc = ctypes.CDLL(None)
         libc.gnu_get_libc_version.restype = ctypes.c_char_p
         libc.gnu_get_libc_version()
     except (OSError, AttributeError):
@@ -64,15 +67,30 @@ def _libc() -> ctypes.CDLL | None:
 
 
 def available_bytes() -> int | None:
-    """MemAvailable of /proc/meminfo in bytes (None where there is none)."""
+    """The memory this process can still take: MemAvailable of /proc/meminfo, or less where
+    its cgroup (a container's limit) leaves less; None where neither says."""
+    out = []
     try:
         with open("/proc/meminfo") as f:
             for line in f:
                 if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
+                    out.append(int(line.split()[1]) * 1024)
     except (OSError, ValueError, IndexError):
         pass
-    return None
+    for limit, usage in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),  # cgroup v2
+                         ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
+                          "/sys/fs/cgroup/memory/memory.usage_in_bytes")):  # v1
+        try:
+            with open(limit) as f:
+                cap = f.read().strip()
+            with open(usage) as f:
+                used = int(f.read().strip())
+        except (OSError, ValueError):
+            continue
+        if cap.isdigit() and int(cap) < 1 << 60:  # "max" (v2) or a huge number (v1): no limit
+            out.append(max(0, int(cap) - used))
+        break
+    return min(out) if out else None
 
 
 def tune() -> bool:
@@ -81,16 +99,25 @@ def tune() -> bool:
     of samples dropped) then leaves pages the next one reuses, rather than pages handed back to
     the kernel and faulted in again. Process-wide; ``sag replay`` calls it at start. False
     (logged) where malloc is not glibc's or refuses."""
-    libc = _libc()
-    if libc is None:
-        log.warning("malloc is not glibc's here: replay's heap is not tuned")
-        return False
-    for param, value in ((M_MMAP_THRESHOLD, MMAP_THRESHOLD), (M_TOP_PAD, TOP_PAD),
-                         (M_TRIM_THRESHOLD, TRIM_THRESHOLD)):
-        if libc.mallopt(param, value) != 1:
-            log.warning("mallopt(%d, %d) refused: replay's heap is not tuned", param, value)
+    global _tuned
+    with _tune_lock:
+        if _tuned:  # once: mallopt is not safe to call while other threads allocate
+            return True
+        libc = _libc()
+        if libc is None:
+            log.warning("malloc is not glibc's here: replay's heap is not tuned")
             return False
-    return True
+        for param, value in ((M_MMAP_THRESHOLD, MMAP_THRESHOLD), (M_TOP_PAD, TOP_PAD),
+                             (M_TRIM_THRESHOLD, TRIM_THRESHOLD)):
+            if libc.mallopt(param, value) != 1:
+                log.warning("mallopt(%d, %d) refused: replay's heap is not tuned", param, value)
+                return False
+        _tuned = True
+        return True
+
+
+_tuned = False
+_tune_lock = threading.Lock()
 
 
 def reserve(nbytes: int, max_fraction: float = 0.5) -> Reservation:

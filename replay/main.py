@@ -25,8 +25,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    if heap.tune():  # freed items' pages are reused, not given back and faulted in again
-        log.info("malloc tuned to keep freed memory (replay/heap.py)")
+    if cfg.replay.tune_malloc and heap.tune():  # evicted items' pages are reused, not faulted in again
+        log.info("malloc tuned to keep freed memory (replay.tune_malloc; replay/heap.py)")
     m = Metrics("replay")
     if cfg.metrics.enabled:
         m.serve(cfg.metrics.host, cfg.metrics.port)

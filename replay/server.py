@@ -47,6 +47,8 @@ from sag.wire import (MAGIC, FlowControl, PriorityUpdate, SampleBatch, SampledIt
                       validate_transition_header)
 
 log = logging.getLogger("sag.replay")
+#: how long the server waits for its ingest thread to restore the tables (and reserve its heap)
+START_TIMEOUT_S = 600.0
 
 
 class ReplayMetrics:
@@ -83,39 +85,54 @@ class ReplayServer:
         self._last_seq: dict[str, int] = {}
         self._restored_seq: set[str] = set()  # actors whose last seq came from the checkpoint
         self._seq_lock = threading.Lock()
-        self.tables: dict[str, Table] = self._restore()
         self._stop = threading.Event()
-        self._table_mx = {name: {"inserts": metrics.inserts.labels(table=name),
-                                 "bytes": metrics.insert_bytes.labels(table=name),
-                                 "waits": metrics.waits.labels(table=name),
-                                 "overshoot": metrics.overshoot.labels(table=name)} for name in self.tables}
         self.reservation: Reservation | None = None
-        reserved = threading.Event()
-        bus.subscribe(bus.key("transitions", actor="*"), self._on_transitions, queue_size=64,
-                      batch=cfg.ingest_batch, on_start=lambda: self._reserve(reserved))
-        reserved.wait()  # transitions queue (and actors block) meanwhile: none is lost
-        for name in self.tables:
-            bus.serve(bus.key("sample", table=name), self._on_sample, workers=1)
-            bus.subscribe(bus.key("priorities", table=name), self._on_priorities, queue_size=256)
-        self._ckpt_thread = threading.Thread(target=self._checkpoint_loop, name="checkpoint", daemon=True)
-        self._ckpt_thread.start()
-        self._flow_pub = bus.publisher(bus.key("flow"))
-        self._flow_wake = threading.Event()
-        self._flow_thread = threading.Thread(target=self._flow_loop, name="flow", daemon=True)
-        self._flow_thread.start()
-
-    def _reserve(self, done: threading.Event) -> None:
-        """On the ingest thread (glibc gives each thread its own heap): fault in
-        ``replay.reserve_bytes``, at most the tables' byte budget (replay/heap.py)."""
+        # The tables are restored, and the heap reserved, on the ingest thread: glibc gives a
+        # thread its own heap, and items restored there are memory its later inserts reuse.
+        # That thread handles no transition until the server is built (_ready).
+        self.tables: dict[str, Table] = {}
+        self._started, self._ready = threading.Event(), threading.Event()
+        self._start_error: BaseException | None = None
         try:
-            want = min(self.cfg.reserve_bytes, sum(t.max_bytes for t in self.cfg.tables))
-            if want > 0:
+            bus.subscribe(bus.key("transitions", actor="*"), self._on_transitions, queue_size=64,
+                          batch=cfg.ingest_batch, on_start=self._start_ingest)
+            if not self._started.wait(START_TIMEOUT_S):  # transitions queue (actors block) meanwhile
+                raise RuntimeError(f"replay: the ingest thread did not restore the tables in {START_TIMEOUT_S:.0f} s")
+            if self._start_error is not None:
+                raise self._start_error
+            self._table_mx = {name: {"inserts": metrics.inserts.labels(table=name),
+                                     "bytes": metrics.insert_bytes.labels(table=name),
+                                     "waits": metrics.waits.labels(table=name),
+                                     "overshoot": metrics.overshoot.labels(table=name)} for name in self.tables}
+            self._flow_pub = bus.publisher(bus.key("flow"))
+            self._flow_wake = threading.Event()
+            for name in self.tables:
+                bus.serve(bus.key("sample", table=name), self._on_sample, workers=1)
+                bus.subscribe(bus.key("priorities", table=name), self._on_priorities, queue_size=256)
+            self._ckpt_thread = threading.Thread(target=self._checkpoint_loop, name="checkpoint", daemon=True)
+            self._ckpt_thread.start()
+            self._flow_thread = threading.Thread(target=self._flow_loop, name="flow", daemon=True)
+            self._flow_thread.start()
+        finally:
+            self._ready.set()  # (a failed start leaves a server nobody holds: its thread just ends)
+
+    def _start_ingest(self) -> None:
+        """On the ingest thread, before its first transition: restore the tables, then fault in
+        ``replay.reserve_bytes`` (at most the byte budget less what was restored; replay/heap.py).
+        Its first batch waits until the server is built (:meth:`_on_transitions`)."""
+        try:
+            self.tables = self._restore()
+            restored = sum(t.info()["bytes"] for t in self.tables.values())
+            want = min(self.cfg.reserve_bytes, sum(t.max_bytes for t in self.cfg.tables)) - restored
+            if self.cfg.reserve_bytes > 0 and want > 0:
                 self.reservation = heap.reserve(want)
                 self.mx.reserved.set(self.reservation.nbytes)
                 log.info("reserved %d MiB of heap for ingest in %.2f s", self.reservation.nbytes >> 20,
                          self.reservation.seconds)
+        except BaseException as exc:  # raised again by __init__, on its thread
+            self._start_error = exc
         finally:
-            done.set()
+            self._started.set()
 
     # ------------------------------------------------------------ restore / checkpoint
     def _restore(self) -> dict[str, Table]:
@@ -180,6 +197,8 @@ class ReplayServer:
     def _on_transitions(self, msgs: list[Message]) -> None:
         """Store a batch of transitions (every one already waiting on the subscription): each
         is checked by its header alone, then each table takes its items under one lock."""
+        if not self._ready.is_set():  # a bus that ran the start hook on the constructing thread
+            self._ready.wait()
         by_table: dict[str, list] = {}
         seqs = []
         for msg in msgs:
@@ -244,7 +263,7 @@ class ReplayServer:
             return None
         meta = {"reward": float(h.reward), "actor": h.actor_id, "stage": h.stage, "version": h.weight_version,
                 "seq": h.seq}
-        return prim, (msg.payload, meta, h.priority), h.actor_id, h.seq
+        return prim, (msg.payload, meta, None if h.priority is None else float(h.priority)), h.actor_id, h.seq
 
     def _track_seq(self, actor: str, seq: int) -> int:
         """Count the transitions of ``actor`` that never arrived (a jump in its ``seq``); return them."""

@@ -77,8 +77,8 @@ def encode_state(module_or_state_dict: nn.Module | Mapping[str, Tensor],
         a, d = sources[i], dtypes[i]
         if not n:
             continue
-        if a.dtype == d:  # a NumPy array of the message's dtype
-            dst[o:o + n] = memoryview(a.reshape(-1)).cast("B")
+        if a.dtype == d:  # a NumPy array of the message's dtype (a strided one is copied first)
+            dst[o:o + n] = memoryview(np.ascontiguousarray(a).reshape(-1)).cast("B")
         elif isinstance(a, np.ndarray):
             np.frombuffer(dst, dtype=d, count=a.size, offset=o)[:] = a.reshape(-1)  # cast as it copies
         else:  # on a GPU, or a dtype NumPy lacks (bfloat16): torch casts and moves it

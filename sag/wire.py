@@ -757,7 +757,8 @@ def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
 
 
 class ArrayViews(Mapping):
-    """The arrays of a message :func:`check_arrays` has checked: ``{name: read-only view}``,
+    """The arrays of a message :func:`check_arrays` has checked: ``{name: view}`` (read-only
+    over ``bytes``; over a client's mapping they are writable, and nothing should write them),
     the views made on first access (an actor that copies a version into its network walks
     the arrays once, not once to make views and again to copy them)."""
 

@@ -33,7 +33,23 @@ t.start(); t.join()
 print(json.dumps(out))
 """ % {"item": ITEM, "items": ITEMS}
 
-pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc and RUSAGE_THREAD are Linux's")
+def _thp_always() -> bool:
+    try:
+        return "[always]" in Path("/sys/kernel/mm/transparent_hugepage/enabled").read_text()
+    except OSError:
+        return False
+
+
+def _glibc() -> bool:
+    from replay import heap
+
+    return heap._libc() is not None
+
+
+pytestmark = [pytest.mark.skipif(not sys.platform.startswith("linux") or not _glibc(),
+                                 reason="mallopt's parameters and RUSAGE_THREAD are glibc's and Linux's"),
+              # huge pages back the heap 2 MiB at a time: far fewer faults to count either way
+              pytest.mark.skipif(_thp_always(), reason="transparent huge pages are always on")]
 
 
 def _run(want: int, max_fraction: float = 0.5) -> dict:
@@ -110,8 +126,8 @@ def test_the_replay_server_reserves_on_its_ingest_thread_and_still_stores(make_b
     from sag.metrics import Metrics
     from sag.wire import TransitionMsg, decode, encode_transition
 
-    cfg = ReplayConfig(tables=(TableConfig(name="push", max_bytes=12 << 20), TableConfig(name="grasp", max_bytes=4 << 20)),
-                       reserve_bytes=1 << 30)
+    cfg = ReplayConfig(tables=(TableConfig(name="push", max_bytes=12 << 20),
+                               TableConfig(name="grasp", max_bytes=4 << 20)), reserve_bytes=1 << 30)
     m = Metrics("replay")
     server = ReplayServer(cfg, make_bus("replay"), ReplayMetrics(m), "")
     try:
@@ -129,6 +145,31 @@ def test_the_replay_server_reserves_on_its_ingest_thread_and_still_stores(make_b
         assert wait_for(lambda: server.tables["push"].size == 5, 20)
     finally:
         server.stop()
+
+
+def test_a_restored_table_is_counted_against_the_reservation(make_bus, tmp_path):
+    """Restored items take their share of the byte budget: the reservation is what is left, and
+    the tables are restored on the ingest thread (whose heap later inserts reuse)."""
+    from replay.config import ReplayConfig, TableConfig
+    from replay.server import ReplayMetrics, ReplayServer
+    from sag.metrics import Metrics
+
+    cfg = ReplayConfig(tables=(TableConfig(name="push", max_bytes=12 << 20),
+                               TableConfig(name="grasp", max_bytes=4 << 20)), reserve_bytes=1 << 30)
+    first = ReplayServer(cfg, make_bus("replay", "a"), ReplayMetrics(Metrics("replay")), str(tmp_path))
+    try:
+        for i in range(5):
+            first.tables["push"].insert(bytes([i]) * (1 << 20), {"reward": 0.0})
+        assert first.checkpoint() is not None
+    finally:
+        first.stop()
+    second = ReplayServer(cfg, make_bus("replay", "b"), ReplayMetrics(Metrics("replay")), str(tmp_path))
+    try:
+        assert second.tables["push"].size == 5
+        r = second.reservation
+        assert r is not None and r.nbytes == (16 << 20) - (5 << 20), r  # the budget less what came back
+    finally:
+        second.stop()
 
 
 def test_no_reservation_by_default(make_bus):

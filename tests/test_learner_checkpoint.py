@@ -155,7 +155,9 @@ def test_encode_state_writes_the_bytes_of_encoding_the_arrays(float_dtype) -> No
     got = encode_state(net, float_dtype)
     assert bytes(got) == bytes(want)
     odd = {"a": torch.arange(3, dtype=torch.float64), "n": torch.tensor(7), "e": torch.zeros(0, 2),
-           "b": torch.tensor([True, False]), "h": torch.ones(5, 1, dtype=torch.float16)}
+           "b": torch.tensor([True, False]), "h": torch.ones(5, 1, dtype=torch.float16),
+           "s": torch.arange(10.)[::2], "c": torch.arange(12.).reshape(4, 3)[:, :1],  # strided views
+           "t": torch.arange(12.).reshape(3, 4).t()}
     assert bytes(encode_state(odd, float_dtype)) == bytes(encode_arrays(state_dict_to_arrays(odd, float_dtype), level=0))
     back = decode_arrays(bytes(encode_state(odd, float_dtype)))
     assert back["n"].dtype == np.int64 and int(back["n"]) == 7 and back["e"].shape == (0, 2)

@@ -258,10 +258,19 @@ def test_inline_weights_with_a_wrong_checksum_are_refused_and_counted(make_bus):
         # the learner's form: the weights as the payload, the announcement as the attachment
         from sag.variables import inline_header
 
-        before = _bad(m)
+        def checksum_failures() -> float:
+            return sum(s.value for fam in m.registry.collect() for s in fam.samples
+                       if s.name == "sag_bad_messages_total" and s.labels.get("reason") == "bad_checksum")
+
+        before = checksum_failures()
         attached = inline_header(dataclasses.replace(bad_crc, version=10, data=b""))
-        assert wait_for(lambda: (pub(bytes(blob), attached), _bad(m) > before)[1], 10, 0.3)
+        assert wait_for(lambda: (pub(bytes(blob), attached), checksum_failures() > before)[1], 10, 0.3)
         assert cli.poll() is None and cli.version == 0
+        # and the same form with the right checksum is installed (the attachment did arrive)
+        good = inline_header(dataclasses.replace(bad_crc, version=11, crc32=[zlib.crc32(blob)], data=b""))
+        pub(bytes(blob), good)
+        got = _poll_until(cli, 11)
+        assert got is not None and np.array_equal(got[1]["w"], np.ones(3, np.float32))
     finally:
         cli.close()
 
