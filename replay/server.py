@@ -73,7 +73,8 @@ class ReplayMetrics:
                                    ["table"])
         self.paused = m.gauge("paused", "1 while the table refuses inserts (actors hold back)", ["table"])
         self.flow_messages = m.counter("flow_messages_total", "FlowControl messages published")
-        self.reserved = m.gauge("reserved_bytes", "Heap faulted in at start for the ingest thread (replay.reserve_bytes)")
+        self.reserved = m.gauge("reserved_bytes",
+                                "Heap faulted in at start for the ingest thread (replay.reserve_bytes)")
 
 
 class ReplayServer:
@@ -87,8 +88,9 @@ class ReplayServer:
         self._seq_lock = threading.Lock()
         self._stop = threading.Event()
         self.reservation: Reservation | None = None
-        # The tables are restored, and the heap reserved, on the ingest thread: glibc gives a
-        # thread its own heap, and items restored there are memory its later inserts reuse.
+        # The tables are restored, and the heap reserved, on the ingest thread: glibc usually
+        # gives a thread a heap of its own, and items restored there are memory its later
+        # inserts reuse.
         # That thread handles no transition until the server is built (_ready).
         self.tables: dict[str, Table] = {}
         self._started, self._ready = threading.Event(), threading.Event()
@@ -114,7 +116,7 @@ class ReplayServer:
             self._flow_thread = threading.Thread(target=self._flow_loop, name="flow", daemon=True)
             self._flow_thread.start()
         finally:
-            self._ready.set()  # (a failed start leaves a server nobody holds: its thread just ends)
+            self._ready.set()  # after a failed start the subscription stores nothing (no tables) until the bus closes
 
     def _start_ingest(self) -> None:
         """On the ingest thread, before its first transition: restore the tables, then fault in

@@ -53,7 +53,8 @@ pytestmark = [pytest.mark.skipif(not sys.platform.startswith("linux") or not _gl
 
 
 def _run(want: int, max_fraction: float = 0.5) -> dict:
-    r = subprocess.run([sys.executable, "-c", SCRIPT, str(want), repr(max_fraction)], cwd=ROOT, capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-c", SCRIPT, str(want), repr(max_fraction)], cwd=ROOT,
+                       capture_output=True, text=True,
                        timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout.strip().splitlines()[-1])

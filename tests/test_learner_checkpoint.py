@@ -158,7 +158,8 @@ def test_encode_state_writes_the_bytes_of_encoding_the_arrays(float_dtype) -> No
            "b": torch.tensor([True, False]), "h": torch.ones(5, 1, dtype=torch.float16),
            "s": torch.arange(10.)[::2], "c": torch.arange(12.).reshape(4, 3)[:, :1],  # strided views
            "t": torch.arange(12.).reshape(3, 4).t()}
-    assert bytes(encode_state(odd, float_dtype)) == bytes(encode_arrays(state_dict_to_arrays(odd, float_dtype), level=0))
+    want_odd = encode_arrays(state_dict_to_arrays(odd, float_dtype), level=0)
+    assert bytes(encode_state(odd, float_dtype)) == bytes(want_odd)
     back = decode_arrays(bytes(encode_state(odd, float_dtype)))
     assert back["n"].dtype == np.int64 and int(back["n"]) == 7 and back["e"].shape == (0, 2)
     assert back["a"].dtype == float_dtype and np.array_equal(back["a"], [0, 1, 2])
