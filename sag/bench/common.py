@@ -48,22 +48,33 @@ def machine() -> dict[str, Any]:
 
 
 @contextmanager
-def router() -> Iterator[BusConfig]:
-    """Run a Zenoh router (sag.bus.run_router) in a thread on a free port; yield the BusConfig."""
+def router(process: bool = False) -> Iterator[BusConfig]:
+    """Run a Zenoh router (sag.bus.run_router) on a free port; yield the BusConfig. In a thread
+    of this process, or with ``process`` in a process of its own, as ``sag up`` runs it (then
+    its Zenoh runtime shares no thread with the sessions of this process)."""
     from sag.bus import run_router
 
     port = free_port()
     ep = (f"tcp/127.0.0.1:{port}",)
     cfg = BusConfig(connect=ep, listen=ep, connect_retry_s=20.0, request_timeout_s=30.0)
-    stop = threading.Event()
-    t = threading.Thread(target=run_router, args=(cfg, stop), name="bench-router", daemon=True)
+    if process:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # zenoh's runtime does not survive fork
+        stop: Any = ctx.Event()
+        t: Any = ctx.Process(target=run_router, args=(cfg, stop), name="bench-router", daemon=True)
+    else:
+        stop = threading.Event()
+        t = threading.Thread(target=run_router, args=(cfg, stop), name="bench-router", daemon=True)
     t.start()
-    wait_port(port, 20)
+    wait_port(port, 30)
     try:
         yield cfg
     finally:
         stop.set()
         t.join(timeout=5)
+        if process and t.is_alive():
+            t.kill()
 
 
 def run_id() -> str:

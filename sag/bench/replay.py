@@ -220,7 +220,7 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
 
     out = []
     heap.tune()
-    with common.router() as bcfg:
+    with common.router(process=True) as bcfg:  # as deployed: the router is a process of its own
         for size in sizes:
             n = n_items[size]
             actor, learner = _Peer(bcfg, common.run_id(), "actor"), _Peer(bcfg, common.run_id(), "learner")
