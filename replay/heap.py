@@ -21,7 +21,6 @@ from __future__ import annotations
 import ctypes
 import functools
 import logging
-import os
 import threading
 import time
 from dataclasses import dataclass
@@ -34,7 +33,6 @@ MMAP_THRESHOLD = 32 << 20  # glibc's largest (DEFAULT_MMAP_THRESHOLD_MAX on 64-b
 TOP_PAD = 64 << 20  # >= a thread heap's size (HEAP_MAX_SIZE): glibc then never deletes one
 TRIM_THRESHOLD = 2**31 - 1  # mallopt takes an int: the largest, so the heap top is kept
 BLOCK = 1 << 20  # allocate in blocks below the mmap threshold, so they come from the heap
-PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
 
 
 @dataclass(frozen=True)

@@ -90,8 +90,7 @@ class ReplayServer:
         self.reservation: Reservation | None = None
         # The tables are restored, and the heap reserved, on the ingest thread: glibc usually
         # gives a thread a heap of its own, and items restored there are memory its later
-        # inserts reuse.
-        # That thread handles no transition until the server is built (_ready).
+        # inserts reuse. That thread handles no transition until the server is built (_ready).
         self.tables: dict[str, Table] = {}
         self._started, self._ready = threading.Event(), threading.Event()
         self._start_error: BaseException | None = None

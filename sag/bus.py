@@ -99,6 +99,12 @@ def _selector(key: str, params: dict[str, str] | None) -> str:
     return key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
 
 
+def _message(sample: object) -> Message:
+    """A Zenoh sample as a Message: its bytes copied out, its attachment too."""
+    att = sample.attachment
+    return Message(str(sample.key_expr), sample.payload.to_bytes(), {}, None if att is None else att.to_bytes())
+
+
 class Subscription:
     """A subscriber whose handler runs on its own thread."""
 
@@ -130,9 +136,7 @@ class Subscription:
                 elif self._raw:
                     self._handler(sample)
                 else:
-                    att = sample.attachment
-                    self._handler(Message(str(sample.key_expr), sample.payload.to_bytes(), {},
-                                          None if att is None else att.to_bytes()))
+                    self._handler(_message(sample))
             except Exception:
                 log.exception("subscriber handler failed on %s", self._thread.name)
 
@@ -148,12 +152,7 @@ class Subscription:
             if s is None:
                 break
             samples.append(s)
-        out = []
-        for s in samples:
-            att = s.attachment
-            out.append(Message(str(s.key_expr), s.payload.to_bytes(), {},
-                               None if att is None else att.to_bytes()))
-        return out
+        return [_message(s) for s in samples]
 
     def close(self) -> None:
         self._stopped.set()
@@ -264,7 +263,8 @@ class Bus:
         """Call ``handler(Message)`` on a bus thread for every sample on ``key`` (a key expression).
 
         ``batch`` > 0: call ``handler(list[Message])`` with every sample already waiting (at most
-        ``batch``), attachments included: a busy subscriber pays its per-call costs once per batch.
+        ``batch``): a busy subscriber pays its per-call costs once per batch. Messages carry the
+        samples' attachments either way.
         ``on_start()`` runs first on that thread (samples queue meanwhile, up to ``queue_size``).
         """
         sub = self._session.declare_subscriber(key, zenoh.handlers.FifoChannel(queue_size))

@@ -52,12 +52,16 @@ pytestmark = [pytest.mark.skipif(not sys.platform.startswith("linux") or not _gl
               pytest.mark.skipif(_thp_always(), reason="transparent huge pages are always on")]
 
 
-def _run(want: int, max_fraction: float = 0.5) -> dict:
-    r = subprocess.run([sys.executable, "-c", SCRIPT, str(want), repr(max_fraction)], cwd=ROOT,
-                       capture_output=True, text=True,
+def _interpreter(script: str, *args: str) -> dict:
+    """Run ``script`` in a fresh interpreter (the malloc tuning is process-wide); its last line's JSON."""
+    r = subprocess.run([sys.executable, "-c", script, *args], cwd=ROOT, capture_output=True, text=True,
                        timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _run(want: int, max_fraction: float = 0.5) -> dict:
+    return _interpreter(SCRIPT, str(want), repr(max_fraction))
 
 
 def test_new_items_fault_without_a_reservation():
@@ -95,10 +99,7 @@ print(json.dumps(out))
 def test_a_tuned_heap_reuses_what_was_freed(tuned):
     """heap.tune() (which `sag replay` applies): items freed and made again cost no page faults;
     untuned, glibc returned them to the kernel and the next ones fault in again."""
-    r = subprocess.run([sys.executable, "-c", TUNE_SCRIPT, "1" if tuned else "0"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
-    assert r.returncode == 0, r.stderr
-    got = json.loads(r.stdout.strip().splitlines()[-1])
+    got = _interpreter(TUNE_SCRIPT, "1" if tuned else "0")
     assert got["tuned"] is tuned
     if tuned:
         assert got["faults"] < PAGES // 20, got
