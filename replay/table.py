@@ -179,9 +179,10 @@ class Table:
                 keys.append(key)
                 touched.append(key % self.cfg.max_items)
             if keys:
-                # the slots' final priorities: 0 where evicted, p where (re)filled
+                # the slots' final priorities: 0 where evicted, p where (re)filled; applied at the
+                # next sample (or read) of the tree, so a stream of small batches costs one pass
                 slots = np.asarray(touched, dtype=np.int64)
-                self._tree.update_many(slots, self._scaled(self._priority[slots]))
+                self._tree.defer(slots, self._scaled(self._priority[slots]))
                 self._limiter.on_insert(0)
         return keys, refused
 

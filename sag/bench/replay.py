@@ -2,8 +2,10 @@
 
 1. inserts/s of real encoded TransitionMsg items (100 KB, 600 KB) published from an actor
    process (spawned, its own Bus session) into a real :class:`replay.server.ReplayServer`
-   in this process, against raw publish/subscribe of the same payloads from the same
-   process to a subscriber in this process, through the same router;
+   in a process of its own, against raw publish/subscribe of the same payloads from the same
+   actor process to a plain subscriber in a process of its own, through the same router (a
+   process too); rounds alternate, and the ratio is of the median rounds (the best rounds'
+   ratio is printed beside it);
 2. sampled batches/s (32 items) by a learner process with :class:`replay.client.ReplayClient`
    and their p50/p99 latency, against a raw get of a reply of the same size by that process;
 3. sum-tree updates/s at 10^6 items (:func:`replay.sumtree.bench_sumtree`);
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import collections
 import os
+import statistics
 import time
 import tracemalloc
 from typing import Any, Sequence
@@ -85,14 +88,14 @@ def _peer(bcfg: Any, rid: str, role: str, conn: Any) -> None:
 
 
 class _Peer:
-    """Parent side of :func:`_peer`."""
+    """Parent side of a spawned :func:`_peer` or :func:`_sink`: ``target(*args, conn)``."""
 
-    def __init__(self, bcfg: Any, rid: str, role: str) -> None:
+    def __init__(self, target: Any, *args: Any) -> None:
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_peer, args=(bcfg, rid, role, child), daemon=True)
+        self.proc = ctx.Process(target=target, args=(*args, child), daemon=True)
         self.proc.start()
 
     def call(self, *cmd: Any, timeout: float = 300.0) -> Any:
@@ -117,144 +120,180 @@ class _Peer:
             self.proc.kill()
 
 
-def _inserts(server: Any, actor: _Peer, key: str, n: int) -> float:
-    """Items/s from the first publish (in the actor process) until the replay table has stored
-    n more (evicting or not)."""
-    table = server.tables["push"]
-    if not actor.call("declare", key):
-        raise RuntimeError("the bench publisher never matched the replay subscriber")
-    before = table.inserted
-    t0 = time.perf_counter()
-    actor.send("publish", key, n)
-    # polled as the raw subscriber's count is (without the table's lock)
-    ok = common.wait_until(lambda: table.inserted >= before + n, timeout=120)
-    dt = time.perf_counter() - t0
-    actor.recv()
-    if not ok:
-        raise RuntimeError(f"replay stored {table.inserted - before} of {n} items in 120 s")
-    return n / dt
+def _sink(bcfg: Any, conn: Any) -> None:
+    """A spawned process that receives what the bench's actor publishes: a raw Zenoh subscriber
+    (the baseline), or a :class:`replay.server.ReplayServer`, each as a process of its own as
+    ``sag replay`` is. Its malloc is tuned as ``sag replay`` tunes its own (replay/heap.py).
+    Commands on ``conn`` (a multiprocessing Pipe):
 
-
-def _raw(sub_bus: Any, actor: _Peer, n: int, tag: str, keep: int = 0) -> float:
-    """Messages/s of raw pub/sub of the same payloads from the same actor process to a plain
-    subscriber in the replay's process (it copies the bytes, like Bus does). ``keep`` > 0: the
-    subscriber keeps the last ``keep`` payloads (a FIFO, the least any store does), so each
-    copy goes into memory that is not the one just freed, as a full table's does."""
-    got = [0]
-    kept: collections.deque = collections.deque(maxlen=max(keep, 1))
-
-    def on_msg(m: Any) -> None:
-        if keep:
-            kept.append(m.payload)
-        got[0] += 1
-    key = sub_bus.key("control", role=f"rawbench{tag}")
-    sub = sub_bus.subscribe(key, on_msg, queue_size=64)
-    if not actor.call("declare", key):  # the subscription reached the router, which told the publisher
-        raise RuntimeError("the bench publisher never matched the raw subscriber")
-    t0 = time.perf_counter()
-    actor.send("publish", key, n)
-    ok = common.wait_until(lambda: got[0] >= n, timeout=120)
-    dt = time.perf_counter() - t0
-    actor.recv()
-    sub.close()
-    kept.clear()
-    if not ok:
-        raise RuntimeError(f"raw subscriber got {got[0]} of {n} messages in 120 s")
-    return n / dt
-
-
-def _ingest(bcfg: Any, actor: _Peer, item_bytes: int, n: int, rounds: int, budget: int, tag: str,
-            reserve: int = 0) -> dict:
-    """Rounds of raw pub/sub and of replay inserts, alternated, into a fresh ReplayServer whose
-    push table holds ``budget`` bytes; with ``budget`` below 2 n items it is first filled, so
-    the rounds insert into a full, evicting table. ``reserve``: its ``replay.reserve_bytes``."""
-    from replay.config import ReplayConfig, TableConfig
-    from replay.server import ReplayMetrics, ReplayServer
+    * ``("raw", rid, keep)``: a plain subscriber on a new key, returned. It copies each payload
+      out of Zenoh, as Bus does; with ``keep`` > 0 it keeps the last ``keep`` payloads (a FIFO,
+      the least any store does), so each copy goes into memory other than the one just freed,
+      as a full table's does. It replaces the previous one.
+    * ``("replay", rid, budget, reserve)``: a ReplayServer whose push table holds ``budget``
+      bytes (``replay.reserve_bytes`` = ``reserve``); returns its transitions key and the bytes
+      it reserved.
+    * ``("arm", n, timeout)``: answers ``"armed"``, then ``(ok, t, got)`` once ``n`` more
+      messages have arrived (or been stored), ``t`` being ``time.perf_counter()`` then (the
+      system-wide monotonic clock, as the parent's).
+    * ``("info",)``: the push table's ``info()``; ``("serve", key, nbytes)``: answer queries on
+      ``key`` with ``nbytes`` random bytes (the sampling baseline); ``("stop",)``.
+    """
+    from replay import heap
     from sag.bus import Bus
-    from sag.metrics import Metrics
 
-    rid = common.run_id()  # the actor publishes on this server's key: its own run id does not matter
-    rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=budget),
-                                TableConfig(name="grasp")), reserve_bytes=reserve)
-    rbus = Bus(bcfg, rid, "replay")
-    server = ReplayServer(rcfg, rbus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
-    reserved = server.reservation.nbytes if server.reservation else 0
-    key = rbus.key("transitions", actor="bench")
+    heap.tune()
+    bus = server = sub = None
+    count: Any = lambda: 0  # noqa: E731
+    blobs: list[bytes] = []
     try:
+        while True:
+            cmd, *args = conn.recv()
+            if cmd == "stop":
+                break
+            if cmd == "raw":
+                rid, keep = args
+                bus = bus or Bus(bcfg, rid, "rawbench")
+                if sub is not None:
+                    sub.close()
+                got = [0]
+                kept: collections.deque = collections.deque(maxlen=max(keep, 1))
+
+                def on_msg(m: Any, got: list = got, kept: collections.deque = kept, keep: int = keep) -> None:
+                    if keep:
+                        kept.append(m.payload)
+                    got[0] += 1
+                key = bus.key("control", role=f"rawbench{common.run_id()[6:]}")
+                sub = bus.subscribe(key, on_msg, queue_size=64)
+                count = lambda got=got: got[0]  # noqa: E731
+                conn.send(key)
+            elif cmd == "replay":
+                from replay.config import ReplayConfig, TableConfig
+                from replay.server import ReplayMetrics, ReplayServer
+                from sag.metrics import Metrics
+
+                rid, budget, reserve = args
+                rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=budget),
+                                            TableConfig(name="grasp")), reserve_bytes=reserve)
+                bus = Bus(bcfg, rid, "replay")
+                server = ReplayServer(rcfg, bus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+                table = server.tables["push"]
+                count = lambda: table.inserted  # noqa: E731  (polled without the table's lock)
+                conn.send((bus.key("transitions", actor="bench"),
+                           server.reservation.nbytes if server.reservation else 0))
+            elif cmd == "arm":
+                n, timeout = args
+                before = count()
+                conn.send("armed")
+                ok = common.wait_until(lambda: count() >= before + n, timeout=timeout)
+                conn.send((ok, time.perf_counter(), count() - before))
+            elif cmd == "info":
+                conn.send(server.tables["push"].info())
+            elif cmd == "serve":
+                key, nbytes = args
+                blobs.append(os.urandom(nbytes))
+                bus.serve(key, lambda m, blob=blobs[-1]: blob)
+                conn.send(True)
+    finally:
+        if server is not None:
+            server.stop()
+        if bus is not None:
+            bus.close()
+
+
+def _round(sink: _Peer, actor: _Peer, key: str, n: int, what: str) -> float:
+    """Messages/s from the actor's first publish on ``key`` until ``sink`` has received (or its
+    replay server stored) ``n`` more."""
+    if not actor.call("declare", key):  # the subscription reached the router, which told the publisher
+        raise RuntimeError(f"the bench publisher never matched the {what}")
+    if sink.call("arm", n, 120.0) != "armed":
+        raise RuntimeError(f"bench {what}: not armed")
+    t0 = time.perf_counter()
+    actor.send("publish", key, n)
+    ok, t1, got = sink.recv(150)
+    actor.recv()
+    if not ok:
+        raise RuntimeError(f"the {what} got {got} of {n} messages in 120 s")
+    return n / (t1 - t0)
+
+
+def _ingest(bcfg: Any, actor: _Peer, raw: _Peer, item_bytes: int, n: int, rounds: int, budget: int,
+            reserve: int = 0) -> dict:
+    """Rounds of raw pub/sub (the ``raw`` sink) and of replay inserts, alternated, into a fresh
+    ReplayServer in a process of its own whose push table holds ``budget`` bytes; with
+    ``budget`` below 2 n items it is first filled, so the rounds insert into a full, evicting
+    table. ``reserve``: its ``replay.reserve_bytes``. The ratio is of the median rounds (both
+    sides see the same noise, round by round); the best rounds' ratio is kept beside it."""
+    replay = _Peer(_sink, bcfg)
+    try:
+        key, reserved = replay.call("replay", common.run_id(), budget, reserve)
         time.sleep(0.5)
         full = budget < 2 * n * item_bytes
         if full:
-            _inserts(server, actor, key, int(1.2 * budget / item_bytes) + 1)
-        raw, svc, kept = [], [], []
-        for r in range(rounds):  # alternate baseline and service: both see the same noise
-            raw.append(_raw(rbus, actor, n, f"{tag}x{r}"))
-            svc.append(_inserts(server, actor, key, n))
+            _round(replay, actor, key, int(1.2 * budget / item_bytes) + 1, "replay server")
+        svc, base, kept = [], [], []
+        for _ in range(rounds):  # alternate baseline and service: both see the same noise
+            base.append(_round(raw, actor, raw.call("raw", common.run_id(), 0), n, "raw subscriber"))
+            svc.append(_round(replay, actor, key, n, "replay server"))
             if full:  # the same subscriber keeping as many payloads as the table holds
-                kept.append(_raw(rbus, actor, n, f"{tag}k{r}", keep=max(1, budget // item_bytes)))
-        info = server.tables["push"].info()
+                kept_key = raw.call("raw", common.run_id(), max(1, budget // item_bytes))
+                kept.append(_round(raw, actor, kept_key, n, "raw subscriber (kept)"))
+        info = replay.call("info")
     finally:
-        server.stop()
-        rbus.close()
-    out = {"inserts_per_s": max(svc), "raw_pubsub_per_s": max(raw), "insert_rounds_per_s": svc,
-           "raw_rounds_per_s": raw, "ratio": max(svc) / max(raw), "evictions": info["evictions"],
-           "full": full, "reserved_bytes": reserved}
+        replay.close()
+    out = {"inserts_per_s": statistics.median(svc), "raw_pubsub_per_s": statistics.median(base), "insert_rounds_per_s": svc,
+           "raw_rounds_per_s": base, "ratio": statistics.median(svc) / statistics.median(base), "best_ratio": max(svc) / max(base),
+           "evictions": info["evictions"], "full": full, "reserved_bytes": reserved}
     if kept:
-        out.update(raw_kept_per_s=max(kept), raw_kept_rounds_per_s=kept, ratio_vs_kept=max(svc) / max(kept))
+        out.update(raw_kept_per_s=statistics.median(kept), raw_kept_rounds_per_s=kept, ratio_vs_kept=statistics.median(svc) / statistics.median(kept))
     return out
 
 
 def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int, rounds: int) -> list[dict]:
-    """Replay (in this process) fed by an actor process and sampled by a learner process, as
-    deployed; the baselines move the same bytes between the same processes. Ingest is measured
-    three times: into an empty table with room for everything (each item is new memory), into a
-    full table that evicts (a long run's steady state: memory is reused), and into an empty
-    table whose server reserved its heap (``replay.reserve_bytes``, replay/heap.py). The
-    reserved servers run after every other measurement: glibc keeps the tuning and the faulted
-    memory for the rest of the process. The process's malloc is first tuned as ``sag replay``
-    tunes its own (:func:`replay.heap.tune`), for the service and the raw subscriber alike."""
-    from replay import heap
-    from replay.config import ReplayConfig, TableConfig
-    from replay.server import ReplayMetrics, ReplayServer
-    from sag.bus import Bus
-    from sag.metrics import Metrics
-
+    """Replay fed by an actor process and sampled by a learner process, each in a process of
+    its own as deployed (router, actor, replay, learner); the baselines move the same bytes
+    between the same kinds of processes (a raw subscriber process, a raw queryable). Ingest is
+    measured three times: into an empty table with room for everything (each item is new
+    memory), into a full table that evicts (a long run's steady state: memory is reused), and
+    into an empty table whose server reserved its heap (``replay.reserve_bytes``,
+    replay/heap.py). Each replay server is a fresh process."""
     out = []
-    heap.tune()
     with common.router(process=True) as bcfg:  # as deployed: the router is a process of its own
         for size in sizes:
             n = n_items[size]
-            actor, learner = _Peer(bcfg, common.run_id(), "actor"), _Peer(bcfg, common.run_id(), "learner")
+            actor, learner = _Peer(_peer, bcfg, common.run_id(), "actor"), _Peer(_peer, bcfg, common.run_id(), "learner")
+            raw = _Peer(_sink, bcfg)
             try:
                 item_bytes = actor.call("items", size)
-                fill = _ingest(bcfg, actor, item_bytes, n, rounds, 4 << 30, f"{size}f")
-                full = _ingest(bcfg, actor, item_bytes, n, rounds, max(n // 2, 8) * item_bytes, f"{size}e")
-                # sampling: a table of n items
+                fill = _ingest(bcfg, actor, raw, item_bytes, n, rounds, 4 << 30)
+                full = _ingest(bcfg, actor, raw, item_bytes, n, rounds, max(n // 2, 8) * item_bytes)
+                need = (rounds + 1) * n * item_bytes  # every round's items, and some room
+                res = _ingest(bcfg, actor, raw, item_bytes, n, rounds, 4 << 30, reserve=need)
+                # sampling: a table of n items, in a replay process of its own
                 rid = common.run_id()
                 learner.call("rejoin", rid)  # its ReplayClient asks this server
-                rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=4 << 30),
-                                            TableConfig(name="grasp")))
-                rbus = Bus(bcfg, rid, "replay")
-                server = ReplayServer(rcfg, rbus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+                replay = _Peer(_sink, bcfg)
                 try:
+                    key, _ = replay.call("replay", rid, 4 << 30, 0)
                     time.sleep(0.5)
-                    _inserts(server, actor, rbus.key("transitions", actor="bench"), n)
+                    _round(replay, actor, key, n, "replay server")
                     lat = learner.call("sample", k_samples)
-                    batch_bytes = 32 * item_bytes
-                    blob = os.urandom(batch_bytes)
-                    raw_key = rbus.key("control", role=f"rawget{size}")
-                    rbus.serve(raw_key, lambda m: blob)
-                    time.sleep(0.3)
-                    raw_lat = learner.call("rawget", raw_key, batch_bytes, k_samples)
                 finally:
-                    server.stop()
-                    rbus.close()
+                    replay.close()
+                batch_bytes = 32 * item_bytes
+                raw_key = f"sag/{rid}/control/rawget{size}"
+                raw.call("serve", raw_key, batch_bytes)
+                time.sleep(0.3)
+                raw_lat = learner.call("rawget", raw_key, batch_bytes, k_samples)
             finally:
+                raw.close()
                 actor.close()
                 learner.close()
             row = {"item_bytes": item_bytes, "items_per_round": n, "rounds": rounds,
                    "inserts_per_s": fill["inserts_per_s"], "raw_pubsub_per_s": fill["raw_pubsub_per_s"],
                    "insert_rounds_per_s": fill["insert_rounds_per_s"], "raw_rounds_per_s": fill["raw_rounds_per_s"],
-                   "insert_ratio": fill["ratio"], "full_table": full, "full_insert_ratio": full["ratio"],
+                   "insert_ratio": fill["ratio"], "filling_table": fill, "full_table": full,
+                   "full_insert_ratio": full["ratio"], "reserved_table": res, "reserved_insert_ratio": res["ratio"],
                    "batches_per_s": len(lat) / sum(lat), "raw_gets_per_s": len(raw_lat) / sum(raw_lat),
                    "batch_p50_ms": 1e3 * common.percentile(lat, 50),
                    "batch_p99_ms": 1e3 * common.percentile(lat, 99),
@@ -262,17 +301,6 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
                    "raw_get_p99_ms": 1e3 * common.percentile(raw_lat, 99), "samples": len(lat)}
             row["batch_ratio"] = row["batches_per_s"] / row["raw_gets_per_s"]
             out.append(row)
-        for row, size in zip(out, sizes):
-            n = n_items[size]
-            actor = _Peer(bcfg, common.run_id(), "actor")
-            try:
-                actor.call("items", size)
-                need = (rounds + 1) * n * row["item_bytes"]  # every round's items, and some room
-                res = _ingest(bcfg, actor, row["item_bytes"], n, rounds, 4 << 30, f"{size}r", reserve=need)
-            finally:
-                actor.close()
-            row["reserved_table"] = res
-            row["reserved_insert_ratio"] = res["ratio"]
     return out
 
 
@@ -309,19 +337,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     st = bench_sumtree(n=10**5 if q else 10**6, ops=20_000 if q else 200_000)
     mem = bench_memory(budget=(8 if q else 64) << 20, item=100_000)
 
-    common.print_table("replay ingest vs raw Zenoh pub/sub (same router, same run; best round)",
-                       ["item", "table", "inserts/s", "raw pub/sub/s", "ratio", "evictions"],
+    def ingest_row(r: dict, table: str, t: dict) -> list:
+        return [f"{r['item_bytes'] / 1e3:.0f} KB", table, t["inserts_per_s"], t["raw_pubsub_per_s"], t["ratio"],
+                t["best_ratio"], t["evictions"]]
+    common.print_table("replay ingest vs raw Zenoh pub/sub (each in a process of its own, same router, rounds "
+                       "alternated; median round)",
+                       ["item", "table", "inserts/s", "raw pub/sub/s", "ratio", "best rounds' ratio", "evictions"],
                        [row for r in service for row in (
-                           [f"{r['item_bytes'] / 1e3:.0f} KB", "filling (new memory)", r["inserts_per_s"],
-                            r["raw_pubsub_per_s"], r["insert_ratio"], 0],
-                           [f"{r['item_bytes'] / 1e3:.0f} KB", "full (evicting)", r["full_table"]["inserts_per_s"],
-                            r["full_table"]["raw_pubsub_per_s"], r["full_insert_ratio"],
-                            r["full_table"]["evictions"]],
-                           [f"{r['item_bytes'] / 1e3:.0f} KB",
-                            f"filling, {r['reserved_table']['reserved_bytes'] >> 20} MiB reserved",
-                            r["reserved_table"]["inserts_per_s"], r["reserved_table"]["raw_pubsub_per_s"],
-                            r["reserved_insert_ratio"], 0])])
-    common.print_table("full table vs a raw subscriber that keeps as many payloads (a FIFO; same run)",
+                           ingest_row(r, "filling (new memory)", r["filling_table"]),
+                           ingest_row(r, "full (evicting)", r["full_table"]),
+                           ingest_row(r, f"filling, {r['reserved_table']['reserved_bytes'] >> 20} MiB reserved",
+                                      r["reserved_table"]))])
+    common.print_table("full table vs a raw subscriber that keeps as many payloads (a FIFO; same run; median round)",
                        ["item", "inserts/s", "raw, kept /s", "ratio"],
                        [[f"{r['item_bytes'] / 1e3:.0f} KB", r["full_table"]["inserts_per_s"],
                          r["full_table"]["raw_kept_per_s"], r["full_table"]["ratio_vs_kept"]] for r in service])
@@ -342,10 +369,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     worst_full = min(r["full_insert_ratio"] for r in service)
     worst_res = min(r["reserved_insert_ratio"] for r in service)
     targets = [
-        common.target_row("insert ratio, filling table (worst size)", worst_fill, ">= 0.8", worst_fill >= 0.8, "x"),
-        common.target_row("insert ratio, filling table, heap reserved (worst size)", worst_res, ">= 0.8",
+        common.target_row("insert ratio (median rounds), filling table (worst size)", worst_fill, ">= 0.8", worst_fill >= 0.8, "x"),
+        common.target_row("insert ratio (median rounds), filling, heap reserved (worst size)", worst_res, ">= 0.8",
                           worst_res >= 0.8, "x"),
-        common.target_row("insert ratio, full table (worst size)", worst_full, ">= 0.8", worst_full >= 0.8, "x"),
+        common.target_row("insert ratio (median rounds), full table (worst size)", worst_full, ">= 0.8", worst_full >= 0.8, "x"),
         common.target_row("p99 batch 32 x 600 KB", big["batch_p99_ms"], "< 50", big["batch_p99_ms"] < 50, "ms"),
         common.target_row("sum-tree updates/s (batched)", st["batched_updates_per_s"], ">= 200,000",
                           st["batched_updates_per_s"] >= 200_000, "/s"),
