@@ -49,6 +49,8 @@ from sag.wire import (MAGIC, FlowControl, PriorityUpdate, SampleBatch, SampledIt
 log = logging.getLogger("sag.replay")
 #: how long the server waits for its ingest thread to restore the tables (and reserve its heap)
 START_TIMEOUT_S = 600.0
+#: how often the flow loop refreshes the tables' gauges (items, bytes, evictions, stale updates)
+GAUGE_PERIOD_S = 0.5
 
 
 class ReplayMetrics:
@@ -177,13 +179,15 @@ class ReplayServer:
     def _flow_loop(self) -> None:
         """Publish FlowControl on every change of :meth:`paused` and every ``flow_period_s``."""
         last: dict[str, bool] | None = None
-        last_t = 0.0
+        last_t = gauges_t = 0.0
         while not self._stop.is_set():
             self._flow_wake.wait(0.05)
             self._flow_wake.clear()
             now = self.paused()
-            for table in self.tables.values():
-                self._refresh(table)
+            if time.monotonic() - gauges_t >= GAUGE_PERIOD_S:  # info() takes the table's lock: not every tick
+                for table in self.tables.values():
+                    self._refresh(table)
+                gauges_t = time.monotonic()
             if now != last or time.monotonic() - last_t >= self.cfg.flow_period_s:
                 try:
                     self._flow_pub(encode(FlowControl(time=time.time(), paused=now)))
@@ -225,7 +229,7 @@ class ReplayServer:
             mx["bytes"].inc(sum(len(d) for d, _, _ in items))
             if not table.can_insert():
                 # these inserts paused the table: tell the actors now. Otherwise the flow loop's
-                # own 50 ms tick refreshes gauges and state (a wake-up per message slowed ingest)
+                # own 50 ms tick checks the pause state (and every 0.5 s the gauges; a wake-up per message slowed ingest)
                 self._flow_wake.set()
         for actor, seq in seqs:
             self._track_seq(actor, seq)

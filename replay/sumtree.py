@@ -18,9 +18,6 @@ import numpy as np
 #: update_many walks up from each leaf in turn for at most this many leaves (its vectorised
 #: levels cost more for a few; `sag bench replay` times batches of 8 and of 256)
 LOOP_MAX = 40
-#: leaf writes queued by :meth:`SumTree.defer` are applied at the next read or update, or as
-#: soon as this many wait (which bounds the queue's memory and the next read's delay)
-DEFER_MAX = 4096
 
 
 class SumTree:
@@ -44,8 +41,6 @@ class SumTree:
         # Python-float views of the same memory: fast scalar reads and writes.
         self._sum_mv = memoryview(self._sum)
         self._max_mv = memoryview(self._max)
-        self._pending: list[tuple[np.ndarray, np.ndarray]] = []  # defer()'s queue, in order
-        self._npending = 0
 
     @property
     def capacity(self) -> int:
@@ -54,15 +49,11 @@ class SumTree:
     @property
     def total(self) -> float:
         """Sum of all leaves."""
-        if self._pending:
-            self._flush()
         return self._sum_mv[1]
 
     @property
     def max(self) -> float:
         """Largest leaf (0 when empty)."""
-        if self._pending:
-            self._flush()
         return self._max_mv[1]
 
     def __len__(self) -> int:
@@ -71,14 +62,10 @@ class SumTree:
     def get(self, idx: int) -> float:
         """Value of leaf ``idx``."""
         self._check_index(idx)
-        if self._pending:
-            self._flush()
         return self._sum_mv[idx + self._size]
 
     def values(self, idxs: np.ndarray | list[int] | None = None) -> np.ndarray:
         """Leaf values at ``idxs`` (all leaves when None), as a new array."""
-        if self._pending:
-            self._flush()
         leaves = self._sum[self._size:self._size + self._capacity]
         if idxs is None:
             return leaves.copy()
@@ -90,8 +77,6 @@ class SumTree:
         value = float(value)
         if not (value >= 0.0 and value < float("inf")):
             raise ValueError(f"sum-tree values must be finite and >= 0, got {value}")
-        if self._pending:
-            self._flush()
         self._set(idx, value)
 
     def _set(self, idx: int, value: float) -> None:
@@ -115,44 +100,14 @@ class SumTree:
 
     def update_many(self, idxs: np.ndarray | list[int], values: np.ndarray | list[float]) -> None:
         """Set leaves ``idxs`` to ``values``; for a repeated index the last value wins."""
-        idxs, values = self._checked(idxs, values)
-        if self._pending:
-            self._flush()
-        if idxs.size:
-            self._apply(idxs, values)
-
-    def defer(self, idxs: np.ndarray | list[int], values: np.ndarray | list[float]) -> None:
-        """:meth:`update_many` later: the writes wait in a queue and are applied in order (for a
-        repeated index the last value wins) before the next read or update of the tree, or once
-        :data:`DEFER_MAX` of them wait. For a writer that updates far more often than anyone
-        reads (replay's ingest sets two leaves per item and the learner samples a few times a
-        second): many small batches then cost one vectorised pass. Checked at once."""
-        idxs, values = self._checked(idxs, values)
-        if idxs.size:
-            self._pending.append((idxs, values))
-            self._npending += idxs.size
-            if self._npending >= DEFER_MAX:
-                self._flush()
-
-    def _checked(self, idxs: np.ndarray | list[int], values: np.ndarray | list[float]) -> tuple[np.ndarray, np.ndarray]:
         idxs = self._check_indices(idxs)
         values = np.asarray(values, dtype=np.float64).reshape(-1)
         if values.shape != idxs.shape:
             raise ValueError(f"update_many: {idxs.size} indices but {values.size} values")
-        if idxs.size and not np.all(np.isfinite(values) & (values >= 0)):
+        if idxs.size == 0:
+            return
+        if not np.all(np.isfinite(values) & (values >= 0)):
             raise ValueError("sum-tree values must be finite and >= 0")
-        return idxs, values
-
-    def _flush(self) -> None:
-        """Apply :meth:`defer`'s queue."""
-        pending, self._pending, self._npending = self._pending, [], 0
-        if len(pending) == 1:
-            self._apply(*pending[0])
-        else:
-            self._apply(np.concatenate([i for i, _ in pending]), np.concatenate([v for _, v in pending]))
-
-    def _apply(self, idxs: np.ndarray, values: np.ndarray) -> None:
-        """Set checked, non-empty ``idxs`` to ``values`` (the last of a repeated index wins)."""
         if idxs.size <= LOOP_MAX:  # a few leaves: one walk up each costs less than the vectorised levels
             for i, v in zip(idxs.tolist(), values.tolist()):
                 self._set(i, v)  # in order: for a repeated index the last value wins
@@ -184,8 +139,6 @@ class SumTree:
         v = np.array(values, dtype=np.float64).reshape(-1)
         if not np.all(np.isfinite(v)):
             raise ValueError("find_prefix_sums: values must be finite")
-        if self._pending:
-            self._flush()
         idx = np.ones(v.size, dtype=np.int64)
         tree = self._sum
         for _ in range(self._depth):

@@ -34,6 +34,9 @@ from replay.ratelimiter import NotReady, RateLimiter
 from replay.sumtree import SumTree
 
 STATE_FORMAT = 1
+#: insert_many brings the sum tree up to date itself once this many slots lag (which bounds
+#: the list and the next sample's delay); otherwise the next read of the tree does
+SYNC_AFTER = 4096
 
 
 @dataclass(frozen=True)
@@ -101,6 +104,10 @@ class Table:
         self._limiter = RateLimiter(cfg.min_size_to_sample, cfg.samples_per_insert,
                                     cfg.error_buffer, self._cond)
         self._tree = SumTree(cap)
+        # slots insert_many stored or evicted whose sum-tree leaves it has not set yet: the tree
+        # is brought up to date from the priority column before it is read (_synced_tree), so
+        # a stream of small ingest batches costs one vectorised tree update, not one each
+        self._lagging: list[int] = []
         self._data: list[bytes | None] = [None] * cap
         self._meta: list[dict[str, Any] | None] = [None] * cap
         self._keys = np.full(cap, -1, dtype=np.int64)
@@ -108,6 +115,10 @@ class Table:
         self._times_sampled = np.zeros(cap, dtype=np.int64)
         self._reward = np.full(cap, np.nan, dtype=np.float64)
         self._sizes = np.zeros(cap, dtype=np.int64)
+        # Python-number views of the same memory: a scalar read or write through one costs a
+        # fraction of numpy's (ingest writes seven columns per item and per eviction)
+        self._cols = tuple(map(memoryview, (self._keys, self._priority, self._times_sampled, self._reward,
+                                            self._sizes)))
         self._first_key = 0
         self._next_key = 0
         self._bytes = 0
@@ -163,7 +174,7 @@ class Table:
         """
         checked = ([(data, meta, meta["reward"], priority) for data, meta, priority in items] if trusted
                    else [self._checked(data, meta, priority) for data, meta, priority in items])
-        keys, refused, touched = [], 0, []
+        keys, refused, touched = [], 0, self._lagging
         with self._cond:
             if self._limiter.closed:
                 raise NotReady("closed", "insert", 0.0)
@@ -179,10 +190,8 @@ class Table:
                 keys.append(key)
                 touched.append(key % self.cfg.max_items)
             if keys:
-                # the slots' final priorities: 0 where evicted, p where (re)filled; applied at the
-                # next sample (or read) of the tree, so a stream of small batches costs one pass
-                slots = np.asarray(touched, dtype=np.int64)
-                self._tree.defer(slots, self._scaled(self._priority[slots]))
+                if len(touched) >= SYNC_AFTER:
+                    self._synced_tree()
                 self._limiter.on_insert(0)
         return keys, refused
 
@@ -218,30 +227,35 @@ class Table:
     def _store(self, key: int, data: bytes, meta: dict[str, Any], reward: float,
                priority: float, times_sampled: int) -> None:
         slot = key % self.cfg.max_items
+        n = len(data)
         self._data[slot] = data
         self._meta[slot] = meta
-        self._keys[slot] = key
-        self._priority[slot] = priority
-        self._times_sampled[slot] = times_sampled
-        self._reward[slot] = reward
-        self._sizes[slot] = len(data)
-        self._bytes += len(data)
-        self._max_priority = max(self._max_priority, priority)
+        keys, prio, times, rewards, sizes = self._cols
+        keys[slot] = key
+        prio[slot] = priority
+        times[slot] = times_sampled
+        rewards[slot] = reward
+        sizes[slot] = n
+        self._bytes += n
+        if priority > self._max_priority:
+            self._max_priority = priority
 
     def _make_room(self, nbytes: int, evicted: list[int] | None = None) -> None:
         """Evict the oldest items until one more item of ``nbytes`` fits. With ``evicted``, their
         slots are appended to it and the caller zeroes them in the sum tree and notifies the rate
         limiter's waiters (once for its batch)."""
-        while self.size >= self.cfg.max_items or self._bytes + nbytes > self.cfg.max_bytes:
-            slot = self._first_key % self.cfg.max_items
-            self._bytes -= int(self._sizes[slot])
+        cap, max_bytes = self.cfg.max_items, self.cfg.max_bytes
+        while self._next_key - self._first_key >= cap or self._bytes + nbytes > max_bytes:
+            slot = self._first_key % cap
+            keys, prio, times, rewards, sizes = self._cols
+            self._bytes -= sizes[slot]
             self._data[slot] = None
             self._meta[slot] = None
-            self._keys[slot] = -1
-            self._priority[slot] = 0.0
-            self._times_sampled[slot] = 0
-            self._reward[slot] = np.nan
-            self._sizes[slot] = 0
+            keys[slot] = -1
+            prio[slot] = 0.0
+            times[slot] = 0
+            rewards[slot] = math.nan
+            sizes[slot] = 0
             if evicted is None:
                 self._tree.update(slot, 0.0)
                 self._limiter.on_delete(1)
@@ -265,7 +279,7 @@ class Table:
             self._limiter.await_can_sample(self._timeout(timeout), int(n))
             if self.cfg.sampler == "vpg":
                 slots, probs, weights = self._draw_vpg(int(n))
-            elif self.cfg.sampler == "uniform" or self._tree.total <= 0:
+            elif self.cfg.sampler == "uniform" or self._synced_tree().total <= 0:
                 slots, probs, weights = self._draw_uniform(int(n))
             else:
                 slots, probs, weights = self._draw_prioritized(int(n))
@@ -292,9 +306,10 @@ class Table:
         return slots, np.full(n, 1.0 / size), np.ones(n)
 
     def _draw_prioritized(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        total = self._tree.total
-        slots = self._tree.find_prefix_sums(self._rng.random(n) * total)
-        probs = self._tree.values(slots) / total
+        tree = self._synced_tree()
+        total = tree.total
+        slots = tree.find_prefix_sums(self._rng.random(n) * total)
+        probs = tree.values(slots) / total
         weights = (self.size * probs) ** (-self.beta())
         return slots, probs, weights / weights.max()
 
@@ -365,6 +380,17 @@ class Table:
         """Wake every blocked insert and sample with ``NotReady("closed")``."""
         self._limiter.close()
 
+    def _synced_tree(self) -> SumTree:
+        """The sum tree with the leaves of :attr:`_lagging` slots set from the priority column
+        (p^alpha for a stored item, 0 for an empty slot); call it under the lock before any read
+        of the tree. Every other write sets a leaf to that same value, so the order of the
+        writes does not matter."""
+        if self._lagging:
+            slots = np.unique(np.asarray(self._lagging, dtype=np.int64))
+            self._lagging.clear()
+            self._tree.update_many(slots, np.where(self._keys[slots] >= 0, self._scaled(self._priority[slots]), 0.0))
+        return self._tree
+
     def _scaled(self, priorities: np.ndarray) -> np.ndarray:
         """p^alpha, always through the same numpy kernel (restores are bit-exact)."""
         return np.power(priorities, self.cfg.alpha)
@@ -387,7 +413,7 @@ class Table:
                 "stale_updates": self._stale_updates, "insert_waits": lim["insert_waits"],
                 "sample_waits": lim["sample_waits"], "insert_timeouts": lim["insert_timeouts"],
                 "sample_timeouts": lim["sample_timeouts"], "rate_limiter_wait_s": lim["wait_s"],
-                "max_priority": self._max_priority, "priority_total": self._tree.total,
+                "max_priority": self._max_priority, "priority_total": self._synced_tree().total,
                 "beta": self.beta(),
                 "can_sample": self._limiter.can_sample(1),
                 "can_insert": self._limiter.can_insert(1),
@@ -407,7 +433,7 @@ class Table:
                 "data": [self._data[s] for s in slots.tolist()],
                 "meta": [self._meta[s] for s in slots.tolist()],
                 "priorities": self._priority[slots].copy(),
-                "leaves": self._tree.values(slots),
+                "leaves": self._synced_tree().values(slots),
                 "times_sampled": self._times_sampled[slots].copy(),
                 "max_priority": self._max_priority, "stale_updates": self._stale_updates,
                 "priority_updates": self._priority_updates,

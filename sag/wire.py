@@ -527,10 +527,6 @@ def encode_transition(m: TransitionMsg) -> tuple[bytes, bytes]:
     return body, header
 
 
-def _is_int(v: Any) -> bool:
-    return type(v) is int
-
-
 def parse_transition_header(data: bytes, num_rotations: int = 16) -> TransitionHeader:
     """Parse and check a header (types, ranges, the checks of :func:`validate_transition_header`);
     WireError on anything wrong."""
@@ -549,8 +545,9 @@ def parse_transition_header(data: bytes, num_rotations: int = 16) -> TransitionH
         raise WireError("bad_body", f"transition header has {len(v) - 1} fields, "
                                     f"expected {len(TransitionHeader._fields)}")
     h = TransitionHeader(*v[1:])
-    ints = (h.rotation, h.row, h.col, h.stage, h.weight_version, h.episode, h.step, h.seq, h.nbytes)
-    if not (all(map(_is_int, ints)) and type(h.primitive) is str and type(h.actor_id) is str
+    if not (type(h.rotation) is type(h.row) is type(h.col) is type(h.stage) is type(h.weight_version)
+            is type(h.episode) is type(h.step) is type(h.seq) is type(h.nbytes) is int  # bool is no int here
+            and type(h.primitive) is str and type(h.actor_id) is str
             and type(h.done) is bool and type(h.reward) in (float, int)
             and (h.priority is None or type(h.priority) in (float, int))):
         raise WireError("bad_type", "transition header: a field has the wrong type")

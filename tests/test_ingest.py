@@ -128,6 +128,40 @@ def test_insert_many_is_all_or_nothing_on_a_bad_item():
     assert t.size == 0
 
 
+@pytest.mark.parametrize("alpha", [0.0, 0.6])
+def test_insert_many_sum_tree_lags_until_read_and_then_matches_single_inserts(alpha):
+    """insert_many leaves the sum tree behind (one update for many batches); a sample, info()
+    or state() brings it up to date first. With alpha 0 (every live item weighs 1) an evicted
+    slot still weighs 0: nothing empty is ever drawn."""
+    from replay import table as table_mod
+
+    items = [(bytes(40 + i % 30), {"reward": 0.0}, float(i % 5)) for i in range(60)]  # evicts by bytes
+    one, many = (Table(_cfg(max_items=32, max_bytes=1500, alpha=alpha), rng=2) for _ in range(2))
+    for data, meta, p in items:
+        one.insert(data, meta, priority=p)
+    for i in range(0, 60, 4):
+        many.insert_many(items[i:i + 4])
+    assert many._lagging and many._tree.total != one._tree.total  # behind, as designed
+    got, want = many.sample(200), one.sample(200)
+    assert not many._lagging
+    assert [(s.key, s.probability, s.weight) for s in got] == [(s.key, s.probability, s.weight) for s in want]
+    np.testing.assert_array_equal(many._tree.values(), one._tree.values())
+    live = set(range(many.info()["first_key"], 60))
+    assert {s.key for s in got} <= live and many.info()["items"] < 32  # the byte budget evicted
+    assert table_mod.SYNC_AFTER > 60
+
+
+def test_insert_many_brings_the_tree_up_to_date_once_enough_slots_lag(monkeypatch):
+    from replay import table as table_mod
+
+    monkeypatch.setattr(table_mod, "SYNC_AFTER", 8)
+    t = Table(_cfg(max_items=100), rng=0)
+    t.insert_many([(b"x", {"reward": 0.0}, 1.0)] * 5)
+    assert len(t._lagging) == 5 and t._tree.total == 0.0
+    t.insert_many([(b"x", {"reward": 0.0}, 1.0)] * 5)
+    assert not t._lagging and t._tree.total == pytest.approx(10.0)
+
+
 # ------------------------------------------------------------------ over a real router
 def _server(make_bus):
     from replay.config import ReplayConfig

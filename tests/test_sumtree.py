@@ -68,51 +68,6 @@ def test_update_many_walked_and_vectorised_build_the_same_tree(k: int) -> None:
     assert (k <= sumtree.LOOP_MAX) == (k in (1, 7, 40))  # the default takes the walk for these
 
 
-@pytest.mark.parametrize("read", ["total", "max", "values", "get", "find", "update", "update_many"])
-def test_deferred_writes_land_in_order_before_any_read(read: str) -> None:
-    """defer() queues writes (replay's ingest); every read and every direct update applies the
-    queue first, in order, so what a reader sees is what update() one by one gives."""
-    rng = np.random.default_rng(3)
-    batches = [(rng.integers(0, 30, 9), rng.random(9) * 2) for _ in range(7)]  # repeats across batches
-    tree, one = SumTree(30), SumTree(30)
-    for idxs, vals in batches:
-        tree.defer(idxs, vals)
-        for i, v in zip(idxs.tolist(), vals.tolist()):
-            one.update(i, v)
-    assert tree._npending == 63  # nothing applied yet
-    if read == "update":
-        tree.update(int(batches[-1][0][0]), 5.0)  # the direct write comes after the queued ones
-        one.update(int(batches[-1][0][0]), 5.0)
-    elif read == "update_many":
-        tree.update_many(batches[0][0][:2], [0.0, 4.0])
-        one.update_many(batches[0][0][:2], [0.0, 4.0])
-    else:
-        got = {"total": lambda: tree.total, "max": lambda: tree.max, "values": lambda: tree.values([1, 2]),
-               "get": lambda: tree.get(1), "find": lambda: tree.find_prefix_sums([0.5])}[read]()
-        want = {"total": lambda: one.total, "max": lambda: one.max, "values": lambda: one.values([1, 2]),
-                "get": lambda: one.get(1), "find": lambda: one.find_prefix_sums([0.5])}[read]()
-        np.testing.assert_array_equal(got, want)
-    assert tree._npending == 0
-    np.testing.assert_array_equal(tree._sum, one._sum)
-    np.testing.assert_array_equal(tree._max, one._max)
-
-
-def test_deferred_writes_are_checked_at_once_and_bounded() -> None:
-    from replay import sumtree
-
-    tree = SumTree(8)
-    with pytest.raises(ValueError):
-        tree.defer([0], [float("nan")])
-    with pytest.raises(IndexError):
-        tree.defer([8], [1.0])
-    assert tree._npending == 0 and tree.total == 0.0
-    for i in range(sumtree.DEFER_MAX // 2 - 1):
-        tree.defer([i % 8, (i + 1) % 8], [1.0, 2.0])
-    assert tree._npending == sumtree.DEFER_MAX - 2
-    tree.defer([3, 4], [1.0, 1.0])  # the queue reaches DEFER_MAX: applied at once
-    assert tree._npending == 0 and tree._sum_mv[1] > 0
-
-
 def test_zero_and_padding_leaves_are_never_found() -> None:
     tree = SumTree(6)  # 8 leaves, 2 of them padding
     tree.update_many([0, 1, 2, 3, 4, 5], [0.0, 1e-3, 0.0, 2.0, 0.0, 1.0])

@@ -185,7 +185,8 @@ def _sink(bcfg: Any, conn: Any) -> None:
                 n, timeout = args
                 before = count()
                 conn.send("armed")
-                ok = common.wait_until(lambda: count() >= before + n, timeout=timeout)
+                # polled each ms: the poll takes the GIL from the thread it watches, so not more often
+                ok = common.wait_until(lambda: count() >= before + n, timeout=timeout, poll=0.001)
                 conn.send((ok, time.perf_counter(), count() - before))
             elif cmd == "info":
                 conn.send(server.tables["push"].info())
@@ -331,9 +332,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = common.parser("replay", __doc__.splitlines()[0]).parse_args(argv)
     q = args.quick
     sizes = [100_000, 600_000]
-    n_items = {100_000: 40, 600_000: 20} if q else {100_000: 1500, 600_000: 300}  # rounds of ~0.2 s
+    n_items = {100_000: 40, 600_000: 20} if q else {100_000: 3000, 600_000: 500}  # rounds of ~0.4 s
     # 200 batches: the p99 is the second-slowest, not the slowest of 40
-    service = bench_service(sizes, n_items, k_samples=5 if q else 200, rounds=1 if q else 5)
+    service = bench_service(sizes, n_items, k_samples=5 if q else 200, rounds=1 if q else 7)
     st = bench_sumtree(n=10**5 if q else 10**6, ops=20_000 if q else 200_000)
     mem = bench_memory(budget=(8 if q else 64) << 20, item=100_000)
 
