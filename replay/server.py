@@ -231,8 +231,7 @@ class ReplayServer:
                 # these inserts paused the table: tell the actors now. Otherwise the flow loop's
                 # own 50 ms tick checks the pause state (and every 0.5 s the gauges; a wake-up per message slowed ingest)
                 self._flow_wake.set()
-        for actor, seq in seqs:
-            self._track_seq(actor, seq)
+        self._track_seqs(seqs)
 
     def _on_transition(self, msg: Message) -> None:
         """One transition (as :meth:`_on_transitions`)."""
@@ -270,25 +269,29 @@ class ReplayServer:
                 "seq": h.seq}
         return prim, (msg.payload, meta, None if h.priority is None else float(h.priority)), h.actor_id, h.seq
 
-    def _track_seq(self, actor: str, seq: int) -> int:
-        """Count the transitions of ``actor`` that never arrived (a jump in its ``seq``); return them."""
-        if seq <= 0:
-            return 0
+    def _track_seqs(self, seqs: list[tuple[str, int]]) -> int:
+        """Count the transitions that never arrived (a jump in an actor's ``seq``) among
+        ``(actor, seq)`` pairs in arrival order; return them."""
+        lost = 0
+        last_seq, restored = self._last_seq, self._restored_seq
         with self._seq_lock:
-            last = self._last_seq.get(actor)
-            after_restore = actor in self._restored_seq
-            self._restored_seq.discard(actor)
-            self._last_seq[actor] = seq
-        if last is None or seq <= last:
-            return 0  # first sight of this actor, or a restarted actor (its counter begins again)
-        gap = seq - last - 1
-        if gap > 0:
-            self.mx.lost.inc(gap)
-            if after_restore:
-                log.warning("lost %d items to the crash window (actor %s: seq %d -> %d)", gap, actor, last, seq)
-            else:
-                log.warning("lost %d items (actor %s: seq %d -> %d)", gap, actor, last, seq)
-        return gap
+            for actor, seq in seqs:
+                if seq <= 0:
+                    continue
+                last = last_seq.get(actor)
+                last_seq[actor] = seq
+                if last is None or seq <= last:
+                    restored.discard(actor)
+                    continue  # first sight of this actor, or a restarted actor (its counter begins again)
+                gap = seq - last - 1
+                if gap > 0:
+                    lost += gap
+                    why = " to the crash window" if actor in restored else ""
+                    log.warning("lost %d items%s (actor %s: seq %d -> %d)", gap, why, actor, last, seq)
+                restored.discard(actor)
+        if lost:
+            self.mx.lost.inc(lost)
+        return lost
 
     def _on_sample(self, msg: Message) -> bytes | list[bytes]:
         t0 = time.perf_counter()

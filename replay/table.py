@@ -175,20 +175,22 @@ class Table:
         checked = ([(data, meta, meta["reward"], priority) for data, meta, priority in items] if trusted
                    else [self._checked(data, meta, priority) for data, meta, priority in items])
         keys, refused, touched = [], 0, self._lagging
+        limiter, cap, max_bytes, initial = self._limiter, self.cfg.max_items, self.cfg.max_bytes, self.cfg.initial_priority
         with self._cond:
-            if self._limiter.closed:
+            if limiter.closed:
                 raise NotReady("closed", "insert", 0.0)
             for data, meta, reward, p in checked:
-                refused += not self._limiter.can_insert()
-                self._make_room(len(data), touched)
+                refused += not limiter.can_insert()
+                if self._next_key - self._first_key >= cap or self._bytes + len(data) > max_bytes:
+                    self._make_room(len(data), touched)
                 if p is None:
-                    p = self._max_priority if self._max_priority > 0 else self.cfg.initial_priority
+                    p = self._max_priority if self._max_priority > 0 else initial
                 key = self._next_key
                 self._store(key, data, meta, reward, p, 0)
-                self._next_key += 1
-                self._limiter.inserts += 1  # one notify for the batch, below
+                self._next_key = key + 1
+                limiter.inserts += 1  # one notify for the batch, below
                 keys.append(key)
-                touched.append(key % self.cfg.max_items)
+                touched.append(key % cap)
             if keys:
                 if len(touched) >= SYNC_AFTER:
                     self._synced_tree()
