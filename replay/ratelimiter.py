@@ -80,6 +80,7 @@ class RateLimiter:
         self.max_diff = offset + self.error_buffer
         self.cond = condition if condition is not None else threading.Condition()
         self.closed = False
+        self.waiting = 0  # threads in cond.wait(): the counters' updates notify only when some are
         self.inserts = self.samples = self.deletes = 0
         self.insert_waits = self.sample_waits = 0
         self.insert_timeouts = self.sample_timeouts = 0
@@ -134,6 +135,7 @@ class RateLimiter:
         setattr(self, f"{side}_waits", getattr(self, f"{side}_waits") + 1)
         start = time.monotonic()
         deadline = None if timeout is None else start + max(0.0, timeout)
+        self.waiting += 1
         try:
             while not ready():
                 if self.closed:
@@ -146,19 +148,23 @@ class RateLimiter:
                     raise cls(text, side, time.monotonic() - start)
                 self.cond.wait(remaining)
         finally:
+            self.waiting -= 1
             self.wait_s += time.monotonic() - start
 
     def on_insert(self, k: int = 1) -> None:
         self.inserts += k
-        self.cond.notify_all()
+        if self.waiting:
+            self.cond.notify_all()
 
     def on_sample(self, n: int = 1) -> None:
         self.samples += n
-        self.cond.notify_all()
+        if self.waiting:
+            self.cond.notify_all()
 
     def on_delete(self, k: int = 1) -> None:
         self.deletes += k
-        self.cond.notify_all()
+        if self.waiting:
+            self.cond.notify_all()
 
     def close(self) -> None:
         """Wake every waiter with ``NotReady("closed")``; later waits fail at once."""

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 EXPECTED = {
     "actor": {"breakdown", "scaling", "scaling_ratio", "targets", "machine"},
-    "replay": {"service", "sumtree", "memory", "targets", "machine"},
+    "replay": {"service", "handler", "sumtree", "memory", "targets", "machine"},
     "learner": {"feed", "weights", "nets", "targets", "machine"},
     "labeler": {"frame_pairs", "runs", "scaling_ratio", "targets", "machine"},
     "churn": {"runs", "targets", "machine"},
@@ -52,6 +52,10 @@ def test_bench_quick(name: str, tmp_path: Path) -> None:
         for r in data["service"]:
             assert {"inserts_per_s", "raw_pubsub_per_s", "insert_ratio", "full_insert_ratio", "batch_p50_ms",
                     "batch_p99_ms"} <= set(r)
+            for t in (r["filling_table"], r["full_table"], r["reserved_table"]):  # median and best rounds
+                assert len(t["insert_rounds_per_s"]) == len(t["raw_rounds_per_s"]) == r["rounds"]
+                assert t["ratio"] == t["inserts_per_s"] / t["raw_pubsub_per_s"] and t["best_ratio"] > 0
+            assert r["full_table"]["evictions"] > 0 and r["full_table"]["ratio_vs_kept"] > 0
         assert {"batched_updates_per_s", "single_updates_per_s"} <= set(data["sumtree"])
         assert data["memory"]["stored_bytes"] <= data["memory"]["budget_bytes"]
     if name == "learner":

@@ -8,8 +8,10 @@
    ratio is printed beside it);
 2. sampled batches/s (32 items) by a learner process with :class:`replay.client.ReplayClient`
    and their p50/p99 latency, against a raw get of a reply of the same size by that process;
-3. sum-tree updates/s at 10^6 items (:func:`replay.sumtree.bench_sumtree`);
-4. peak traced memory of a :class:`replay.table.Table` with ``max_bytes = B`` fed 2B.
+3. the ingest handler's CPU per transition in-process (no Zenoh), against copying and keeping
+   the payloads alone (:func:`bench_handler`);
+4. sum-tree updates/s at 10^6 items (:func:`replay.sumtree.bench_sumtree`);
+5. peak traced memory of a :class:`replay.table.Table` with ``max_bytes = B`` fed 2B.
 """
 from __future__ import annotations
 
@@ -305,6 +307,53 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
     return out
 
 
+def bench_handler(item: int, n: int, batches: Sequence[int], repeats: int) -> list[dict]:
+    """The ingest handler's own CPU per transition, without Zenoh: thread CPU time of
+    :meth:`ReplayServer._on_transitions` (the subscription's handler) on Messages whose payloads
+    are fresh copies (as Bus makes them) of real encoded transitions, into a full table, against
+    the same copies alone (what a discarding subscriber does with them) and kept in a FIFO of
+    the table's length (the least any store does). Per batch size; the best of ``repeats``."""
+    from replay.config import ReplayConfig, TableConfig
+    from replay.server import ReplayMetrics, ReplayServer
+    from sag.bus import Bus, Message
+    from sag.metrics import Metrics
+    from sag.wire import TransitionMsg, decode, encode_transition
+
+    items = [encode_transition(decode(common.sized_transition_bytes(item, seed=i), TransitionMsg)) for i in range(4)]
+    srcs = [bytearray(body) for body, _ in items]  # bytes(bytearray) copies, as to_bytes() does
+    keep = 512
+    out = []
+    with common.router() as bcfg:
+        bus = Bus(bcfg, common.run_id(), "replay")
+        rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=keep * len(srcs[0])),
+                                    TableConfig(name="grasp")))
+        server = ReplayServer(rcfg, bus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+        try:
+            for b in batches:
+                best: dict[str, float] = {}
+                for _ in range(repeats):
+                    fifo: collections.deque = collections.deque(maxlen=keep)
+                    for mode in ("copy", "kept", "replay"):
+                        cpu = 0.0
+                        for i in range(0, n + keep, b):  # the first `keep` fill the FIFO and the table
+                            t0 = time.thread_time()  # the copies count in every mode
+                            msgs = [Message("k", bytes(srcs[(i + j) % 4]), {}, items[(i + j) % 4][1])
+                                    for j in range(b)]
+                            if mode == "kept":
+                                fifo.extend(m.payload for m in msgs)
+                            elif mode == "replay":
+                                server._on_transitions(msgs)
+                            if i >= keep:
+                                cpu += time.thread_time() - t0
+                        best[mode] = min(best.get(mode, float("inf")), 1e6 * cpu / n)
+                out.append({"batch": b, "copy_us": best["copy"], "kept_us": best["kept"],
+                            "replay_us": best["replay"], "replay_over_kept_us": best["replay"] - best["kept"]})
+        finally:
+            server.stop()
+            bus.close()
+    return out
+
+
 def bench_memory(budget: int, item: int) -> dict[str, float]:
     """Fill a Table(max_bytes=budget) with 2 x budget of random items; peak traced bytes."""
     from replay.config import TableConfig
@@ -325,61 +374,81 @@ def bench_memory(budget: int, item: int) -> dict[str, float]:
             "memory_ratio": (peak - base) / budget}
 
 
+PARTS = ("service", "handler", "sumtree", "memory")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from replay.sumtree import bench_sumtree
 
     argv = list(argv or [])
-    args = common.parser("replay", __doc__.splitlines()[0]).parse_args(argv)
+    p = common.parser("replay", __doc__.splitlines()[0])
+    p.add_argument("--parts", default=",".join(PARTS),
+                   help=f"which parts to run (comma-separated subset of {','.join(PARTS)})")
+    args = p.parse_args(argv)
+    parts = set(args.parts.split(","))
+    if not parts <= set(PARTS):
+        p.error(f"--parts: unknown {sorted(parts - set(PARTS))}")
     q = args.quick
     sizes = [100_000, 600_000]
     n_items = {100_000: 40, 600_000: 20} if q else {100_000: 3000, 600_000: 500}  # rounds of ~0.4 s
-    # 200 batches: the p99 is the second-slowest, not the slowest of 40
-    service = bench_service(sizes, n_items, k_samples=5 if q else 200, rounds=1 if q else 7)
-    st = bench_sumtree(n=10**5 if q else 10**6, ops=20_000 if q else 200_000)
-    mem = bench_memory(budget=(8 if q else 64) << 20, item=100_000)
+    result: dict = {}
+    targets = []
+    if "service" in parts:
+        # 200 batches: the p99 is the second-slowest, not the slowest of 40
+        service = result["service"] = bench_service(sizes, n_items, k_samples=5 if q else 200, rounds=1 if q else 7)
 
-    def ingest_row(r: dict, table: str, t: dict) -> list:
-        return [f"{r['item_bytes'] / 1e3:.0f} KB", table, t["inserts_per_s"], t["raw_pubsub_per_s"], t["ratio"],
-                t["best_ratio"], t["evictions"]]
-    common.print_table("replay ingest vs raw Zenoh pub/sub (each in a process of its own, same router, rounds "
-                       "alternated; median round)",
-                       ["item", "table", "inserts/s", "raw pub/sub/s", "ratio", "best rounds' ratio", "evictions"],
-                       [row for r in service for row in (
-                           ingest_row(r, "filling (new memory)", r["filling_table"]),
-                           ingest_row(r, "full (evicting)", r["full_table"]),
-                           ingest_row(r, f"filling, {r['reserved_table']['reserved_bytes'] >> 20} MiB reserved",
-                                      r["reserved_table"]))])
-    common.print_table("full table vs a raw subscriber that keeps as many payloads (a FIFO; same run; median round)",
-                       ["item", "inserts/s", "raw, kept /s", "ratio"],
-                       [[f"{r['item_bytes'] / 1e3:.0f} KB", r["full_table"]["inserts_per_s"],
-                         r["full_table"]["raw_kept_per_s"], r["full_table"]["ratio_vs_kept"]] for r in service])
-    common.print_table("replay sampling vs a raw get of the same bytes (same run)",
-                       ["item", "batches/s (32)", "raw gets/s", "p50 ms", "p99 ms", "raw p50 ms", "raw p99 ms"],
-                       [[f"{r['item_bytes'] / 1e3:.0f} KB", r["batches_per_s"], r["raw_gets_per_s"],
-                         r["batch_p50_ms"], r["batch_p99_ms"], r["raw_get_p50_ms"], r["raw_get_p99_ms"]]
-                        for r in service])
-    common.print_table("sum tree", ["n", "single updates/s", "batched updates/s (256)", "batches of 8 /s",
-                                    "batches of 8, vectorised /s", "samples/s"],
-                       [[int(st["n"]), st["single_updates_per_s"], st["batched_updates_per_s"],
-                         st["batch8_updates_per_s"], st["batch8_vectorised_updates_per_s"], st["samples_per_s"]]])
-    common.print_table("table memory", ["budget MB", "inserted MB", "stored MB", "peak traced MB", "ratio"],
-                       [[mem["budget_bytes"] / 2**20, mem["inserted_bytes"] / 2**20, mem["stored_bytes"] / 2**20,
-                         mem["peak_traced_bytes"] / 2**20, mem["memory_ratio"]]])
-    big = service[-1]
-    worst_fill = min(r["insert_ratio"] for r in service)
-    worst_full = min(r["full_insert_ratio"] for r in service)
-    worst_res = min(r["reserved_insert_ratio"] for r in service)
-    targets = [
-        common.target_row("insert ratio (median rounds), filling table (worst size)", worst_fill, ">= 0.8", worst_fill >= 0.8, "x"),
-        common.target_row("insert ratio (median rounds), filling, heap reserved (worst size)", worst_res, ">= 0.8",
-                          worst_res >= 0.8, "x"),
-        common.target_row("insert ratio (median rounds), full table (worst size)", worst_full, ">= 0.8", worst_full >= 0.8, "x"),
-        common.target_row("p99 batch 32 x 600 KB", big["batch_p99_ms"], "< 50", big["batch_p99_ms"] < 50, "ms"),
-        common.target_row("sum-tree updates/s (batched)", st["batched_updates_per_s"], ">= 200,000",
-                          st["batched_updates_per_s"] >= 200_000, "/s"),
-        common.target_row("peak memory / budget", mem["memory_ratio"], "<= 1.10", mem["memory_ratio"] <= 1.10, "x"),
-    ]
+        def ingest_row(r: dict, table: str, t: dict) -> list:
+            return [f"{r['item_bytes'] / 1e3:.0f} KB", table, t["inserts_per_s"], t["raw_pubsub_per_s"], t["ratio"],
+                    t["best_ratio"], t["evictions"]]
+        common.print_table("replay ingest vs raw Zenoh pub/sub (each in a process of its own, same router, rounds "
+                           "alternated; median round)",
+                           ["item", "table", "inserts/s", "raw pub/sub/s", "ratio", "best rounds' ratio", "evictions"],
+                           [row for r in service for row in (
+                               ingest_row(r, "filling (new memory)", r["filling_table"]),
+                               ingest_row(r, "full (evicting)", r["full_table"]),
+                               ingest_row(r, f"filling, {r['reserved_table']['reserved_bytes'] >> 20} MiB reserved",
+                                          r["reserved_table"]))])
+        common.print_table("full table vs a raw subscriber that keeps as many payloads (a FIFO; same run; median "
+                           "round)", ["item", "inserts/s", "raw, kept /s", "ratio"],
+                           [[f"{r['item_bytes'] / 1e3:.0f} KB", r["full_table"]["inserts_per_s"],
+                             r["full_table"]["raw_kept_per_s"], r["full_table"]["ratio_vs_kept"]] for r in service])
+        common.print_table("replay sampling vs a raw get of the same bytes (same run)",
+                           ["item", "batches/s (32)", "raw gets/s", "p50 ms", "p99 ms", "raw p50 ms", "raw p99 ms"],
+                           [[f"{r['item_bytes'] / 1e3:.0f} KB", r["batches_per_s"], r["raw_gets_per_s"],
+                             r["batch_p50_ms"], r["batch_p99_ms"], r["raw_get_p50_ms"], r["raw_get_p99_ms"]]
+                            for r in service])
+        big = service[-1]
+        for name, key in (("filling table", "insert_ratio"), ("filling, heap reserved", "reserved_insert_ratio"),
+                          ("full table", "full_insert_ratio")):
+            worst = min(r[key] for r in service)
+            targets.append(common.target_row(f"insert ratio (median rounds), {name} (worst size)", worst, ">= 0.8",
+                                             worst >= 0.8, "x"))
+        targets.append(common.target_row("p99 batch 32 x 600 KB", big["batch_p99_ms"], "< 50",
+                                         big["batch_p99_ms"] < 50, "ms"))
+    if "handler" in parts:
+        handler = result["handler"] = bench_handler(100_000, n=200 if q else 4000, batches=(1, 4, 16),
+                                                    repeats=1 if q else 5)
+        common.print_table("ingest handler CPU per 100 KB transition, in-process, full table (us; each with the "
+                           "payload's copy; best of repeats)",
+                           ["batch", "copy only", "copy, kept in a FIFO", "copy, replay handler",
+                            "handler beyond keeping"],
+                           [[r["batch"], r["copy_us"], r["kept_us"], r["replay_us"], r["replay_over_kept_us"]]
+                            for r in handler])
+    if "sumtree" in parts:
+        st = result["sumtree"] = bench_sumtree(n=10**5 if q else 10**6, ops=20_000 if q else 200_000)
+        common.print_table("sum tree", ["n", "single updates/s", "batched updates/s (256)", "batches of 8 /s",
+                                        "batches of 8, vectorised /s", "samples/s"],
+                           [[int(st["n"]), st["single_updates_per_s"], st["batched_updates_per_s"],
+                             st["batch8_updates_per_s"], st["batch8_vectorised_updates_per_s"], st["samples_per_s"]]])
+        targets.append(common.target_row("sum-tree updates/s (batched)", st["batched_updates_per_s"], ">= 200,000",
+                                         st["batched_updates_per_s"] >= 200_000, "/s"))
+    if "memory" in parts:
+        mem = result["memory"] = bench_memory(budget=(8 if q else 64) << 20, item=100_000)
+        common.print_table("table memory", ["budget MB", "inserted MB", "stored MB", "peak traced MB", "ratio"],
+                           [[mem["budget_bytes"] / 2**20, mem["inserted_bytes"] / 2**20, mem["stored_bytes"] / 2**20,
+                             mem["peak_traced_bytes"] / 2**20, mem["memory_ratio"]]])
+        targets.append(common.target_row("peak memory / budget", mem["memory_ratio"], "<= 1.10",
+                                         mem["memory_ratio"] <= 1.10, "x"))
     common.print_table("targets", common.TARGET_HEADER, targets)
-    return common.finish("replay", args, {"service": service, "sumtree": st, "memory": mem,
-                                          "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]}
-                                                      for r in targets}}, argv)
+    return common.finish("replay", args, {**result, "targets": {r[0]: {"measured": r[1], "target": r[3],
+                                                                       "status": r[4]} for r in targets}}, argv)
