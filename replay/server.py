@@ -273,8 +273,8 @@ class ReplayServer:
         """Count the transitions that never arrived (a jump in an actor's ``seq``) among
         ``(actor, seq)`` pairs in arrival order; return them."""
         lost = 0
-        last_seq, restored = self._last_seq, self._restored_seq
         with self._seq_lock:
+            last_seq, restored = self._last_seq, self._restored_seq
             for actor, seq in seqs:
                 if seq <= 0:
                     continue

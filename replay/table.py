@@ -34,8 +34,10 @@ from replay.ratelimiter import NotReady, RateLimiter
 from replay.sumtree import SumTree
 
 STATE_FORMAT = 1
-#: insert_many brings the sum tree up to date itself once this many slots lag (which bounds
-#: the list and the next sample's delay); otherwise the next read of the tree does
+#: insert_many brings the sum tree up to date itself, at the end of a batch, once this many
+#: slots lag (so at most this many plus two per item of one batch lag: the list and the next
+#: sample's delay stay bounded; replay's batches hold at most ``replay.ingest_batch``);
+#: otherwise the next read of the tree does
 SYNC_AFTER = 4096
 
 

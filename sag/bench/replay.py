@@ -145,7 +145,7 @@ def _sink(bcfg: Any, conn: Any) -> None:
     from sag.bus import Bus
 
     heap.tune()
-    bus = server = sub = None
+    bus = server = sub = kept = None
     count: Any = lambda: 0  # noqa: E731
     blobs: list[bytes] = []
     try:
@@ -158,8 +158,10 @@ def _sink(bcfg: Any, conn: Any) -> None:
                 bus = bus or Bus(bcfg, rid, "rawbench")
                 if sub is not None:
                     sub.close()
+                if kept is not None:  # the closed subscription's handler still holds it: free it now
+                    kept.clear()
                 got = [0]
-                kept: collections.deque = collections.deque(maxlen=max(keep, 1))
+                kept = collections.deque(maxlen=max(keep, 1))
 
                 def on_msg(m: Any, got: list = got, kept: collections.deque = kept, keep: int = keep) -> None:
                     if keep:
@@ -264,9 +266,10 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
     with common.router(process=True) as bcfg:  # as deployed: the router is a process of its own
         for size in sizes:
             n = n_items[size]
+            raw = None
             actor, learner = _Peer(_peer, bcfg, common.run_id(), "actor"), _Peer(_peer, bcfg, common.run_id(), "learner")
-            raw = _Peer(_sink, bcfg)
             try:
+                raw = _Peer(_sink, bcfg)
                 item_bytes = actor.call("items", size)
                 fill = _ingest(bcfg, actor, raw, item_bytes, n, rounds, 4 << 30)
                 full = _ingest(bcfg, actor, raw, item_bytes, n, rounds, max(n // 2, 8) * item_bytes)
@@ -289,7 +292,8 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
                 time.sleep(0.3)
                 raw_lat = learner.call("rawget", raw_key, batch_bytes, k_samples)
             finally:
-                raw.close()
+                if raw is not None:
+                    raw.close()
                 actor.close()
                 learner.close()
             row = {"item_bytes": item_bytes, "items_per_round": n, "rounds": rounds,
@@ -334,7 +338,7 @@ def bench_handler(item: int, n: int, batches: Sequence[int], repeats: int) -> li
                 for _ in range(repeats):
                     fifo: collections.deque = collections.deque(maxlen=keep)
                     for mode in ("copy", "kept", "replay"):
-                        cpu = 0.0
+                        cpu, timed = 0.0, 0
                         for i in range(0, n + keep, b):  # the first `keep` fill the FIFO and the table
                             t0 = time.thread_time()  # the copies count in every mode
                             msgs = [Message("k", bytes(srcs[(i + j) % 4]), {}, items[(i + j) % 4][1])
@@ -345,7 +349,8 @@ def bench_handler(item: int, n: int, batches: Sequence[int], repeats: int) -> li
                                 server._on_transitions(msgs)
                             if i >= keep:
                                 cpu += time.thread_time() - t0
-                        best[mode] = min(best.get(mode, float("inf")), 1e6 * cpu / n)
+                                timed += b
+                        best[mode] = min(best.get(mode, float("inf")), 1e6 * cpu / timed)
                 out.append({"batch": b, "copy_us": best["copy"], "kept_us": best["kept"],
                             "replay_us": best["replay"], "replay_over_kept_us": best["replay"] - best["kept"]})
         finally:
