@@ -38,7 +38,6 @@ from replay import heap
 from replay.checkpoint import load_latest, write_checkpoint
 from replay.config import ReplayConfig
 from replay.ratelimiter import NotReady
-from replay.heap import Reservation
 from replay.table import Table
 from sag.bus import Bus, BusError, Message
 from sag.metrics import Metrics
@@ -89,7 +88,7 @@ class ReplayServer:
         self._restored_seq: set[str] = set()  # actors whose last seq came from the checkpoint
         self._seq_lock = threading.Lock()
         self._stop = threading.Event()
-        self.reservation: Reservation | None = None
+        self.reservation: heap.Reservation | None = None
         # The tables are restored, and the heap reserved, on the ingest thread: glibc usually
         # gives a thread a heap of its own, and items restored there are memory its later
         # inserts reuse. That thread handles no transition until the server is built (_ready).
@@ -229,7 +228,8 @@ class ReplayServer:
             mx["bytes"].inc(sum(len(d) for d, _, _ in items))
             if not table.can_insert():
                 # these inserts paused the table: tell the actors now. Otherwise the flow loop's
-                # own 50 ms tick checks the pause state (and every 0.5 s the gauges; a wake-up per message slowed ingest)
+                # own 50 ms tick checks the pause state, and every 0.5 s the gauges (a wake-up per
+                # message slowed ingest)
                 self._flow_wake.set()
         self._track_seqs(seqs)
 

@@ -176,15 +176,14 @@ class Table:
         """
         checked = ([(data, meta, meta["reward"], priority) for data, meta, priority in items] if trusted
                    else [self._checked(data, meta, priority) for data, meta, priority in items])
-        keys, refused, touched = [], 0, self._lagging
-        limiter, cap, max_bytes, initial = self._limiter, self.cfg.max_items, self.cfg.max_bytes, self.cfg.initial_priority
+        keys, refused, lagging = [], 0, self._lagging
+        limiter, cap, initial = self._limiter, self.cfg.max_items, self.cfg.initial_priority
         with self._cond:
             if limiter.closed:
                 raise NotReady("closed", "insert", 0.0)
             for data, meta, reward, p in checked:
                 refused += not limiter.can_insert()
-                if self._next_key - self._first_key >= cap or self._bytes + len(data) > max_bytes:
-                    self._make_room(len(data), touched)
+                self._make_room(len(data), lagging)
                 if p is None:
                     p = self._max_priority if self._max_priority > 0 else initial
                 key = self._next_key
@@ -192,9 +191,9 @@ class Table:
                 self._next_key = key + 1
                 limiter.inserts += 1  # one notify for the batch, below
                 keys.append(key)
-                touched.append(key % cap)
+                lagging.append(key % cap)
             if keys:
-                if len(touched) >= SYNC_AFTER:
+                if len(lagging) >= SYNC_AFTER:
                     self._synced_tree()
                 self._limiter.on_insert(0)
         return keys, refused
@@ -245,9 +244,9 @@ class Table:
             self._max_priority = priority
 
     def _make_room(self, nbytes: int, evicted: list[int] | None = None) -> None:
-        """Evict the oldest items until one more item of ``nbytes`` fits. With ``evicted``, their
-        slots are appended to it and the caller zeroes them in the sum tree and notifies the rate
-        limiter's waiters (once for its batch)."""
+        """Evict the oldest items until one more item of ``nbytes`` fits. With ``evicted`` (the
+        table's lagging slots), their slots are appended to it, for :meth:`_synced_tree` to zero
+        their leaves, and the caller notifies the rate limiter's waiters (once for its batch)."""
         cap, max_bytes = self.cfg.max_items, self.cfg.max_bytes
         while self._next_key - self._first_key >= cap or self._bytes + nbytes > max_bytes:
             slot = self._first_key % cap
@@ -392,7 +391,8 @@ class Table:
         if self._lagging:
             slots = np.unique(np.asarray(self._lagging, dtype=np.int64))
             self._lagging.clear()
-            self._tree.update_many(slots, np.where(self._keys[slots] >= 0, self._scaled(self._priority[slots]), 0.0))
+            leaves = np.where(self._keys[slots] >= 0, self._scaled(self._priority[slots]), 0.0)
+            self._tree.update_many(slots, leaves)
         return self._tree
 
     def _scaled(self, priorities: np.ndarray) -> np.ndarray:

@@ -122,6 +122,18 @@ class _Peer:
             self.proc.kill()
 
 
+def _server(bus: Any, budget: int, reserve: int = 0) -> Any:
+    """A checkpoint-less ReplayServer on ``bus`` whose push table holds ``budget`` bytes
+    (``replay.reserve_bytes`` = ``reserve``), as the bench's rounds use it."""
+    from replay.config import ReplayConfig, TableConfig
+    from replay.server import ReplayMetrics, ReplayServer
+    from sag.metrics import Metrics
+
+    rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=budget),
+                                TableConfig(name="grasp")), reserve_bytes=reserve)
+    return ReplayServer(rcfg, bus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+
+
 def _sink(bcfg: Any, conn: Any) -> None:
     """A spawned process that receives what the bench's actor publishes: a raw Zenoh subscriber
     (the baseline), or a :class:`replay.server.ReplayServer`, each as a process of its own as
@@ -172,15 +184,9 @@ def _sink(bcfg: Any, conn: Any) -> None:
                 count = lambda got=got: got[0]  # noqa: E731
                 conn.send(key)
             elif cmd == "replay":
-                from replay.config import ReplayConfig, TableConfig
-                from replay.server import ReplayMetrics, ReplayServer
-                from sag.metrics import Metrics
-
                 rid, budget, reserve = args
-                rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=budget),
-                                            TableConfig(name="grasp")), reserve_bytes=reserve)
                 bus = Bus(bcfg, rid, "replay")
-                server = ReplayServer(rcfg, bus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+                server = _server(bus, budget, reserve)
                 table = server.tables["push"]
                 count = lambda: table.inserted  # noqa: E731  (polled without the table's lock)
                 conn.send((bus.key("transitions", actor="bench"),
@@ -246,11 +252,13 @@ def _ingest(bcfg: Any, actor: _Peer, raw: _Peer, item_bytes: int, n: int, rounds
         info = replay.call("info")
     finally:
         replay.close()
-    out = {"inserts_per_s": statistics.median(svc), "raw_pubsub_per_s": statistics.median(base), "insert_rounds_per_s": svc,
-           "raw_rounds_per_s": base, "ratio": statistics.median(svc) / statistics.median(base), "best_ratio": max(svc) / max(base),
+    med_svc, med_base = statistics.median(svc), statistics.median(base)
+    out = {"inserts_per_s": med_svc, "raw_pubsub_per_s": med_base, "insert_rounds_per_s": svc,
+           "raw_rounds_per_s": base, "ratio": med_svc / med_base, "best_ratio": max(svc) / max(base),
            "evictions": info["evictions"], "full": full, "reserved_bytes": reserved}
     if kept:
-        out.update(raw_kept_per_s=statistics.median(kept), raw_kept_rounds_per_s=kept, ratio_vs_kept=statistics.median(svc) / statistics.median(kept))
+        out.update(raw_kept_per_s=statistics.median(kept), raw_kept_rounds_per_s=kept,
+                   ratio_vs_kept=med_svc / statistics.median(kept))
     return out
 
 
@@ -267,7 +275,8 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
         for size in sizes:
             n = n_items[size]
             raw = None
-            actor, learner = _Peer(_peer, bcfg, common.run_id(), "actor"), _Peer(_peer, bcfg, common.run_id(), "learner")
+            actor = _Peer(_peer, bcfg, common.run_id(), "actor")
+            learner = _Peer(_peer, bcfg, common.run_id(), "learner")
             try:
                 raw = _Peer(_sink, bcfg)
                 item_bytes = actor.call("items", size)
@@ -317,10 +326,7 @@ def bench_handler(item: int, n: int, batches: Sequence[int], repeats: int) -> li
     are fresh copies (as Bus makes them) of real encoded transitions, into a full table, against
     the same copies alone (what a discarding subscriber does with them) and kept in a FIFO of
     the table's length (the least any store does). Per batch size; the best of ``repeats``."""
-    from replay.config import ReplayConfig, TableConfig
-    from replay.server import ReplayMetrics, ReplayServer
     from sag.bus import Bus, Message
-    from sag.metrics import Metrics
     from sag.wire import TransitionMsg, decode, encode_transition
 
     items = [encode_transition(decode(common.sized_transition_bytes(item, seed=i), TransitionMsg)) for i in range(4)]
@@ -329,9 +335,7 @@ def bench_handler(item: int, n: int, batches: Sequence[int], repeats: int) -> li
     out = []
     with common.router() as bcfg:
         bus = Bus(bcfg, common.run_id(), "replay")
-        rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=keep * len(srcs[0])),
-                                    TableConfig(name="grasp")))
-        server = ReplayServer(rcfg, bus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+        server = _server(bus, keep * len(srcs[0]))
         try:
             for b in batches:
                 best: dict[str, float] = {}
