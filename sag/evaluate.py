@@ -22,7 +22,10 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
     from sag.evaluation.policies import POLICIES, Q_FILTERS
 
     p.add_argument("--policy", choices=POLICIES, required=True,
-                   help="random / heuristic (scripted) or sag (a learner checkpoint, greedy)")
+                   help="random / heuristic (scripted), oracle (ground-truth lookahead planner) "
+                   "or sag (a learner checkpoint, greedy)")
+    p.add_argument("--candidates", type=int, default=16,
+                   help="pushes the oracle simulates before each of its pushes")
     p.add_argument("--checkpoint", default="", help="learner checkpoint for --policy sag")
     p.add_argument("--q-filter", choices=Q_FILTERS, default="none",
                    help="mask_all = SaG-maskall (Q kept on h_t), mask_one = SaG-maskone (on m_t)")
@@ -130,7 +133,8 @@ def _spec(args):
 
     try:
         return PolicySpec(args.policy, args.checkpoint, args.q_filter,
-                          zero_mask=getattr(args, "segmenter", "") == "none", device=args.device)
+                          zero_mask=getattr(args, "segmenter", "") == "none", device=args.device,
+                          candidates=args.candidates)
     except ValueError as e:
         print(f"sag eval: {e}", file=sys.stderr)
         raise SystemExit(2) from None

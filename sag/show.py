@@ -131,7 +131,7 @@ def show_episode(args) -> int:
     try:
         obs = env.reset(stage, tc)
         for step in range(args.max_steps):
-            acted = policy.act(obs, rng)
+            acted = policy.act(obs, rng, env)
             res = env.step(acted.action)
             pngs.append(step_sheet(out / f"step-{step:03d}.png", obs, acted.action, res.reward,
                                    res.info, step, acted.push_q, acted.grasp_q,

@@ -47,6 +47,8 @@ class EnvConfig:
             principal axis.
         drop_prob: probability that a ground-truth mask is dropped.
         cluster_threshold: p (m), the edge threshold of the clutter graph.
+        singulation_done_p: the p (m) at which a Stage I episode is singulated and done:
+            the largest p the evaluation scores (10 cm), so training and evaluation agree.
         max_pushes: pushes before Stage III must grasp (the paper: 8); also the push
             budget of a Stage I episode.
         max_steps_per_episode: step limit of an episode (not in the paper; chosen so that
@@ -54,8 +56,13 @@ class EnvConfig:
         max_no_change: VPG's reset after this many steps that changed nothing.
         min_occupied_pixels: VPG's reset when fewer heightmap pixels are above 0.02 m.
         push_length: VPG's straight push stroke (m).
-        push_tool_offset: VPG's +0.026 m: the push's tool point (the middle of the finger
-            pads) goes to local max height + this offset, the fingertip lands 0.015 m lower.
+        push_tip_clearance: height (m) of the fingertips above the highest point of the
+            push patch at the start of a push. VPG adds 0.026 m to the local maximum to put
+            the *fingertip* of its RG2 there (its tool frame sits 0.026 m above the tip), so
+            the tip lands on the local maximum; here the tool point (the middle of the finger
+            pads) is ``FINGER_TIP_BELOW`` above the tip, and the tip keeps 3 mm off the
+            surface so that a push over free table does not drag on it
+            (:mod:`actors.sim.pushes`).
         push_patch: half-size (pixels) of the patch whose maximum height sets the push
             height (VPG: finger width / 2 = 5 px).
         grasp_depth: VPG's descent below the height at the grasp pixel (m).
@@ -100,12 +107,13 @@ class EnvConfig:
     split_prob: float = 0.0
     drop_prob: float = 0.0
     cluster_threshold: float = 0.06
+    singulation_done_p: float = 0.10
     max_pushes: int = 8
     max_steps_per_episode: int = 50
     max_no_change: int = 10
     min_occupied_pixels: int = 300
     push_length: float = 0.10
-    push_tool_offset: float = 0.026
+    push_tip_clearance: float = 0.003
     push_patch: int = 5
     grasp_depth: float = 0.04
     grasp_min_height: float = 0.02

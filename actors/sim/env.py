@@ -16,10 +16,13 @@ counter restarts after every grasp), then grasps. ``Observation.primitive`` says
 primitive the next step must use; ``step`` rejects any other. One render per step: the
 after-image becomes the next before-image.
 
-Done rules: no objects left; fewer than ``min_occupied_pixels`` heightmap pixels above
-2 cm (VPG); Stage I only: singulated by the ground-truth criterion
-(:meth:`SagEnv.singulation_success`) or ``max_pushes`` pushes; the step limit;
-``max_no_change`` steps in a row that changed nothing (VPG).
+Done rules, in this order: an object left the workspace or fell off the table
+(``object-lost``: nothing else is ever removed but a grasped object; the push that lost it is
+paid :data:`~actors.sim.rewards.LOST_OBJECT_REWARD`, whatever the push reward); no objects left; fewer than
+``min_occupied_pixels`` heightmap pixels above 2 cm (VPG); Stage I only: singulated by the
+paper's test at ``singulation_done_p`` (:meth:`SagEnv.singulation_success`: every object of the
+start still on the table) or ``max_pushes`` pushes; the step limit; ``max_no_change`` steps in
+a row that changed nothing (VPG).
 """
 from __future__ import annotations
 
@@ -37,7 +40,7 @@ from pybullet_utils import bullet_client
 from actors.sim import scene
 from actors.sim.camera import Camera, Frame
 from actors.sim.config import WORKSPACE, EnvConfig
-from actors.sim.gripper import Gripper
+from actors.sim.gripper import FINGER_TIP_BELOW, Gripper
 from actors.sim.objects import ObjectSpec, sample_spec
 from actors.sim.observe import Observer
 from actors.sim.physics import Physics
@@ -106,8 +109,10 @@ class StepResult:
         done: the episode ended (see ``info['done_reason']``).
         success: a grasp lifted an object (False for pushes).
         frame_pair: the frames and ground truth before and after, for the labeler.
-        info: ``reward_case``, ``moved_ids``, ``out_of_workspace_ids``, ``grasped_ids``,
-            ``changed``, ``blocked``, ``sim_steps``, ``done_reason``, ``singulated``.
+        info: ``reward_case``, ``moved_ids``, ``out_of_workspace_ids`` (lost by this step),
+            ``grasped_ids``, ``changed``, ``blocked``, ``sim_steps``, ``done_reason``,
+            ``singulated`` (at ``singulation_done_p``), ``objects_present`` (on the table
+            after the step), ``objects_lost`` (in the episode so far).
     """
 
     observation: Observation
@@ -134,6 +139,9 @@ class SagEnv:
         self.episode = -1
         self.stage = Stage.SINGULATION
         self.bodies: list[int] = []
+        self.lost: list[int] = []  #: objects that left the workspace this episode
+        self.grasped = 0  #: objects grasped (and removed) this episode
+        self.start_count = 0  #: objects on the table after the reset
         self._obs: Observation | None = None
         self._frame: Frame | None = None
         self._specs: dict[int, ObjectSpec] = {}
@@ -165,6 +173,7 @@ class SagEnv:
                                         self.physics)
         self._specs = dict(zip(bodies, specs))
         self.bodies, _ = scene.settle_and_prune(c, self.physics, bodies)
+        self.lost, self.grasped, self.start_count = [], 0, len(self.bodies)
         self._obs = self._frame = None
         if render:
             self._render_and_observe()
@@ -213,11 +222,13 @@ class SagEnv:
         poses_before = scene.poses(self.client, self.bodies)
         start, yaw, res = self._execute(action, before)
         out_ids, last_poses = self._prune()
+        self.lost.extend(out_ids)
+        self.grasped += len(res.grasped)
         last_poses.update(res.last_poses)
         self.steps += 1
         self._render_and_observe()
         after = self._obs
-        reward, case = self._reward(action, before, after, res, start)
+        reward, case = self._reward(action, before, after, res, start, bool(out_ids))
         changed = self._changed(before, after)
         self.no_change = 0 if changed else self.no_change + 1
         poses_after = self._poses_of(ids_before, last_poses)
@@ -228,7 +239,8 @@ class SagEnv:
         info = {"reward_case": case, "moved_ids": moved, "out_of_workspace_ids": out_ids,
                 "grasped_ids": list(res.grasped), "changed": changed,
                 "blocked": res.blocked, "sim_steps": res.steps, "done_reason": why,
-                "singulated": self.singulation_success(self.cfg.cluster_threshold)}
+                "singulated": self.singulation_success(self.cfg.singulation_done_p),
+                "objects_present": len(self.bodies), "objects_lost": len(self.lost)}
         self._add("total", t0)
         return StepResult(after, reward, done, bool(res.grasped), pair, info)
 
@@ -245,7 +257,8 @@ class SagEnv:
         if action.primitive == PUSH:
             k = cfg.push_patch
             local = float(hm[max(r - k, 0):r + k + 1, max(col - k, 0):col + k + 1].max())
-            start = np.array([xy[0], xy[1], local + cfg.push_tool_offset])
+            # the tool point, so that the fingertips are push_tip_clearance above the patch
+            start = np.array([xy[0], xy[1], local + cfg.push_tip_clearance + FINGER_TIP_BELOW])
             d = np.array([np.cos(yaw), np.sin(yaw)])
             end = start.copy()
             end[:2] = np.clip(xy + cfg.push_length * d, [x0, y0], [x1, y1])
@@ -285,15 +298,17 @@ class SagEnv:
         d = np.linalg.norm(after[:, :3] - before[:, :3], axis=1)
         return [int(b) for b, v in zip(ids, d) if v > self.cfg.moved_threshold]
 
-    def _reward(self, action, before, after, res: PrimitiveResult, start) -> tuple[float, str]:
+    def _reward(self, action, before, after, res: PrimitiveResult, start,
+                lost: bool) -> tuple[float, str]:
         if action.primitive == GRASP:
             return grasp_reward(bool(res.grasped)), "grasp-success" if res.grasped else "grasp-fail"
+        changed = self._changed(before, after)
         if self.cfg.push_reward == "vpg":
-            return vpg_push_reward(self._changed(before, after))
+            return vpg_push_reward(changed, lost=lost)
         a = np.array([action.row, action.col], float)
         end_px = self.observer.world_to_heightmap(res.end[:2])
         return push_reward(before.features, after.features,
-                           passes_mask(before.state.labels, a, end_px), changed=self._changed(before, after))
+                           passes_mask(before.state.labels, a, end_px), changed=changed, lost=lost)
 
     @staticmethod
     def _changed(before: Observation, after: Observation) -> bool:
@@ -302,11 +317,13 @@ class SagEnv:
 
     def _done(self, action: Action) -> tuple[bool, str]:
         cfg = self.cfg
+        if self.lost:
+            return True, "object-lost"
         if not self.bodies:
             return True, "workspace-empty"
         if int((self._obs.state.depth > 0.02).sum()) < cfg.min_occupied_pixels:
             return True, "few-occupied-pixels"
-        if self.stage == Stage.SINGULATION and self.singulation_success(cfg.cluster_threshold):
+        if self.stage == Stage.SINGULATION and self.singulation_success(cfg.singulation_done_p):
             return True, "singulated"
         if self.stage == Stage.SINGULATION and self.pushes >= cfg.max_pushes:
             return True, "max-pushes"
@@ -336,13 +353,43 @@ class SagEnv:
 
     # -------------------------------------------------------------------- misc
     def singulation_success(self, p: float) -> bool:
-        """Ground truth: all pairwise object distances (x-y) > p and d(G) == 0."""
+        """The paper's test on the ground truth, at ``p`` (m).
+
+        Every object of the start is still on the table inside the workspace (none lost; a
+        grasped object has left by design, Stage III), every pairwise x-y centre distance is
+        above ``p`` and d(G) = 0 at ``p``. A scene with an object lost is never singulated.
+        """
+        if self.lost or len(self.bodies) + self.grasped < self.start_count:
+            return False
         xy = scene.poses(self.client, self.bodies)[:, :2]
-        f = clutter_features(xy, p)
         if len(xy) < 2:
             return True
+        f = clutter_features(xy, p)
         d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)[np.triu_indices(len(xy), 1)]
         return bool(f.density == 0 and (d > p).all())
+
+    def lookahead(self, action: Action) -> tuple[np.ndarray, np.ndarray]:
+        """Simulate the push ``action`` from the current state, then put everything back.
+
+        Returns the ``(n, 7)`` poses of the objects after it and whether each is still inside
+        the workspace (the ground-truth planner of :mod:`actors.sim.oracle`). Nothing is
+        rendered, counted or removed; the PyBullet state is saved and restored around it.
+        """
+        if self._obs is None:
+            raise RuntimeError("call reset() before lookahead()")
+        if action.primitive != PUSH:
+            raise ValueError("lookahead simulates pushes only (a grasp removes bodies)")
+        sid = self.client.saveState()
+        pushes, bodies = self.pushes, list(self.bodies)
+        try:
+            self._execute(action, self._obs)
+            poses = scene.poses(self.client, bodies)
+            inside = scene.in_workspace(poses[:, :3]) if bodies else np.zeros(0, bool)
+        finally:
+            self.client.restoreState(sid)
+            self.client.removeState(sid)
+            self.pushes, self.bodies = pushes, bodies
+        return poses, inside
 
     def object_specs(self) -> list[ObjectSpec]:
         """The objects now in the scene with their current poses (for test cases)."""

@@ -13,6 +13,7 @@ import pybullet as p
 
 PALM_HALF = (0.012, 0.055, 0.01)
 FINGER_HALF = (0.005, 0.01, 0.015)
+FINGER_TIP_BELOW = FINGER_HALF[2]  #: the fingertips are this far below the tool point
 OPEN_HALF = 0.0425 + FINGER_HALF[0]  #: finger centre offset when fully open
 CLOSED_Q = OPEN_HALF - FINGER_HALF[0]  #: joint travel at which the fingers touch
 PARK = (0.0, 1.5, 1.0)  #: out of the camera's view

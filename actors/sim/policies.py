@@ -1,83 +1,194 @@
-"""Scripted policies for the actors before a network exists (and as baselines).
+"""Scripted policies: exploration, the random baseline and the scripted heuristic.
 
-Both return an :class:`~sag.types.Action` of ``obs.primitive``.
+Both return an :class:`~sag.types.Action` of ``obs.primitive``. Pushes start on free table
+(:mod:`actors.sim.pushes`): a push that starts on a block slides over it and moves nothing.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from actors.sim.config import WORKSPACE, EnvConfig
 from actors.sim.env import Observation
-from sag.types import GRASP, Action, Stage
+from actors.sim.pushes import SWEEP_HALF_PX, free_patch, sample_push
+from sag.types import GRASP, PUSH, Action, Stage
 
-RES = 0.002  #: heightmap metres per pixel (EnvConfig.heightmap_resolution's default)
-BEHIND = 0.025  #: metres outside the mask: clear of the 1 cm height patch and the fingers
+#: the heuristic's goal distance (m): pairs farther apart than this gain nothing more
+GOAL_DIST = 0.11
+#: the heuristic never plans an object's centre closer than this (m) to the workspace edge
+EDGE_MARGIN = 0.05
+#: fraction of the finger's remaining stroke an object is assumed to travel (it slides and
+#: turns); the heuristic's motion model
+SLIDE = 0.8
+#: extra pixels tried behind an object when the first start patch is not free
+BACKOFF_PX = (0, 2, 4, 6, 8)
 
 
 def _rotation(angle: float, k: int) -> int:
     return int(np.round(angle / (2 * np.pi / k))) % k
 
 
-class RandomPolicy:
-    """A random pixel of h_t (anywhere if h_t is empty) and a random rotation."""
+def _random_mask_pixel(obs: Observation, rng: np.random.Generator) -> tuple[int, int]:
+    rows, cols = np.nonzero(obs.state.mask)
+    if len(rows):
+        i = int(rng.integers(len(rows)))
+        return int(rows[i]), int(cols[i])
+    h, w = obs.state.mask.shape
+    return int(rng.integers(h)), int(rng.integers(w))
 
-    def __init__(self, num_rotations: int = 16):
+
+class RandomPolicy:
+    """Uniform over the actions that can do something.
+
+    Push: a random rotation, then a random start pixel on free table whose stroke meets an
+    object (:func:`actors.sim.pushes.sample_push`; anywhere on h_t if none exists). Grasp: a
+    random pixel of h_t (anywhere if h_t is empty) and a random rotation.
+    """
+
+    def __init__(self, num_rotations: int = 16, cfg: EnvConfig | None = None):
         self.k = num_rotations
+        self.cfg = cfg or EnvConfig(num_rotations=num_rotations)
 
     def act(self, obs: Observation, stage: Stage, rng: np.random.Generator) -> Action:
-        rows, cols = np.nonzero(obs.state.mask)
-        if len(rows):
-            i = int(rng.integers(len(rows)))
-            r, c = int(rows[i]), int(cols[i])
-        else:
-            h, w = obs.state.mask.shape
-            r, c = int(rng.integers(h)), int(rng.integers(w))
+        if obs.primitive == PUSH:
+            pick = sample_push(obs.state.depth, self.cfg, rng)
+            if pick is not None:
+                rot, r, c = pick
+                return Action(PUSH, r, c, rot)
+        r, c = _random_mask_pixel(obs, rng)
         return Action(obs.primitive, r, c, int(rng.integers(self.k)))
 
 
-class HeuristicPolicy:
-    """Push the most cluttered mask away from the pile; grasp the most isolated object.
+@dataclass(frozen=True)
+class PushPlan:
+    """One push the heuristic considered.
 
-    Push: direction d from the centroid of all centres to the most cluttered centre (a
-    random direction when they coincide, e.g. one merged blob); the push starts just
-    outside the mask on the side facing the centroid and runs along d, through the mask.
+    Attributes:
+        action: the push.
+        score: predicted gain of the spread objective (higher is better).
+        target: index of the hypothesis it pushes.
+        predicted: the pushed centre's predicted position (m, workspace frame x, y).
+    """
+
+    action: Action
+    score: float
+    target: int
+    predicted: np.ndarray
+
+
+def spread(centers: np.ndarray, goal: float = GOAL_DIST) -> float:
+    """The heuristic's objective: sum over pairs of min(distance, goal), plus the smallest
+    pair distance (capped at goal) weighted by the number of pairs, so the closest pair
+    counts most."""
+    n = len(centers)
+    if n < 2:
+        return 0.0
+    d = np.linalg.norm(centers[:, None] - centers[None], axis=-1)[np.triu_indices(n, 1)]
+    d = np.minimum(d, goal)
+    return float(d.sum() + len(d) * d.min())
+
+
+class HeuristicPolicy:
+    """A model-based scripted singulator; grasps the most isolated object.
+
+    Push: for every hypothesis and every rotation, the start is on free table just behind the
+    object (the push patch clear of every object, backing off a few pixels if needed); the
+    object is predicted to move along the push by :data:`SLIDE` of the stroke left after
+    contact. Plans whose predicted centre comes within :data:`EDGE_MARGIN` of the workspace
+    edge, or whose path meets another object before the object's end point, are dropped
+    (it never pushes an object out on purpose, nor into another). The plan with the largest
+    gain of :func:`spread` is taken: this pushes the most cluttered object away from its
+    neighbours whenever that helps most. With no plan left, a random push that can move
+    something (:class:`RandomPolicy`).
+
     Grasp: the centre of the mask whose nearest neighbour is farthest, jaws closing along
     its short principal axis.
     """
 
-    def __init__(self, num_rotations: int = 16, resolution: float = RES):
+    def __init__(self, num_rotations: int = 16, cfg: EnvConfig | None = None):
         self.k = num_rotations
-        self.res = resolution
+        self.cfg = cfg or EnvConfig(num_rotations=num_rotations)
+        self.res = self.cfg.heightmap_resolution
+        self.fallback = RandomPolicy(num_rotations, self.cfg)
 
     def act(self, obs: Observation, stage: Stage, rng: np.random.Generator) -> Action:
         s = obs.state
         if len(s.centers) == 0:
-            return RandomPolicy(self.k).act(obs, stage, rng)
+            return self.fallback.act(obs, stage, rng)
         if obs.primitive == GRASP:
             return self._grasp(obs)
-        return self._push(obs, rng)
+        plans = self.plans(obs)
+        if plans:
+            return plans[0].action
+        return self.fallback.act(obs, stage, rng)
 
     def _pixels(self, obs: Observation, index: int) -> np.ndarray:
         rows, cols = np.nonzero(obs.state.labels == index + 1)
         return np.stack([cols, rows], 1).astype(np.float64)  # (x, y) pixel coordinates
 
-    def _push(self, obs: Observation, rng: np.random.Generator) -> Action:
-        s = obs.state
-        i = max(obs.features.most_cluttered, 0)
-        c, g = s.centers[i].astype(np.float64), s.centers.mean(0)
-        d = c - g
-        if np.linalg.norm(d) < 2 * self.res:
-            a = rng.uniform(0, 2 * np.pi)
-            d = np.array([np.cos(a), np.sin(a)])
-        rot = _rotation(np.arctan2(d[1], d[0]), self.k)
-        ang = rot * 2 * np.pi / self.k
-        d = np.array([np.cos(ang), np.sin(ang)])
-        pix = self._pixels(obs, i)
-        cpx = c / self.res - 0.5
-        back = max(float(((pix - cpx) @ -d).max()), 0.0) + BEHIND / self.res
-        x, y = cpx - back * d
-        h, w = s.mask.shape
-        return Action("push", int(np.clip(round(y), 0, h - 1)),
-                      int(np.clip(round(x), 0, w - 1)), rot)
+    def plans(self, obs: Observation) -> list[PushPlan]:
+        """Every feasible push plan, best first."""
+        s, cfg, res = obs.state, self.cfg, self.res
+        centers = s.centers.astype(np.float64)
+        n = len(centers)
+        free = free_patch(s.depth, cfg)
+        h, w = s.depth.shape
+        base = spread(centers)
+        stroke = cfg.push_length / res
+        (x0, x1), (y0, y1), _ = WORKSPACE
+        lo = np.array([EDGE_MARGIN, EDGE_MARGIN])
+        hi = np.array([x1 - x0 - EDGE_MARGIN, y1 - y0 - EDGE_MARGIN])
+        pix = [self._pixels(obs, i) for i in range(n)]
+        others = [np.concatenate([pix[j] for j in range(n) if j != i] or [np.zeros((0, 2))])
+                  for i in range(n)]
+        out: list[PushPlan] = []
+        for i in range(n):
+            if len(pix[i]) == 0:
+                continue
+            cpx = centers[i] / res - 0.5
+            rel = pix[i] - cpx
+            for rot in range(self.k):
+                ang = rot * 2 * np.pi / self.k
+                d = np.array([np.cos(ang), np.sin(ang)])
+                along = rel @ d
+                back = max(float(-along.min()), 0.0)
+                for extra in BACKOFF_PX:
+                    gap = cfg.push_patch + 1 + extra  # patch edge clear of the object
+                    x, y = cpx - (back + gap) * d
+                    col, row = int(round(x)), int(round(y))
+                    if 0 <= row < h and 0 <= col < w and free[row, col]:
+                        break
+                else:
+                    continue
+                contact = gap - 2.5  # the finger is 5 px thick along the push
+                move = SLIDE * max(stroke - contact, 0.0)
+                if move < 3:
+                    continue
+                new = centers[i] + move * res * d
+                if (new < lo).any() or (new > hi).any():
+                    continue
+                width = float(np.abs(rel @ np.array([-d[1], d[0]])).max())
+                if self._blocked(others[i], cpx, d, width, move):
+                    continue
+                moved = centers.copy()
+                moved[i] = new
+                out.append(PushPlan(Action(PUSH, row, col, rot), spread(moved) - base, i, new))
+        out.sort(key=lambda p: -p.score)
+        return [p for p in out if p.score > 0]
+
+    @staticmethod
+    def _blocked(other_pix: np.ndarray, cpx: np.ndarray, d: np.ndarray, width: float,
+                 move: float) -> bool:
+        """Another object's pixel lies ahead of the object's centre, within the corridor
+        (the object's half-width across the push, at least the finger's) it sweeps."""
+        if len(other_pix) == 0:
+            return False
+        rel = other_pix - cpx
+        along = rel @ d
+        across = np.abs(rel @ np.array([-d[1], d[0]]))
+        half = max(width, SWEEP_HALF_PX) + 2.0
+        return bool(((along > 0) & (along < width + move + 4.0) & (across < half)).any())
 
     def _grasp(self, obs: Observation) -> Action:
         s = obs.state

@@ -2,6 +2,12 @@
 
 R_p's cases overlap; the paper gives no order. Precedence used here:
 
+0. :data:`LOST_OBJECT_REWARD` (-1.0) if the push sent an object out of the workspace or off
+   the table (``object-lost``; the episode ends there). The paper does not say what a lost
+   object earns; its success test needs every object on the table, and d(G), a_d, a_var and
+   |Sigma| after the push no longer see the lost object (one object fewer can lower d(G) and
+   pay 1.0), so losing is paid below every other case, re-cluttering included. VPG's push
+   reward (the baseline) gets the same case;
 1. -0.5 if d(G) increases (checked first: a push that re-clutters is penalised whatever
    else improved);
 2. otherwise the highest applicable of 1.0 (d(G) decreases or |Sigma| increases),
@@ -29,6 +35,7 @@ import numpy as np
 from sag.types import ClutterFeatures
 
 GRASP_SUCCESS_REWARD = 1.5
+LOST_OBJECT_REWARD = -1.0  #: a push that loses an object (case 0 above)
 
 
 @dataclass(frozen=True)
@@ -49,9 +56,12 @@ class RewardTolerances:
 
 
 def push_reward(before: ClutterFeatures, after: ClutterFeatures, passes_mask: bool,
-                tol: RewardTolerances = RewardTolerances(), changed: bool = True) -> tuple[float, str]:
-    """Return (R_p, case) with case in ``density-up``, ``density-down``, ``cov-up``,
-    ``dist-up``, ``through-mask``, ``none``."""
+                tol: RewardTolerances = RewardTolerances(), changed: bool = True,
+                lost: bool = False) -> tuple[float, str]:
+    """Return (R_p, case) with case in ``object-lost``, ``density-up``, ``density-down``,
+    ``cov-up``, ``dist-up``, ``through-mask``, ``none``."""
+    if lost:
+        return LOST_OBJECT_REWARD, "object-lost"
     if after.density > before.density + tol.density:
         return -0.5, "density-up"
     if after.density < before.density - tol.density:
@@ -69,8 +79,11 @@ def push_reward(before: ClutterFeatures, after: ClutterFeatures, passes_mask: bo
 VPG_PUSH_REWARD = 0.5
 
 
-def vpg_push_reward(changed: bool) -> tuple[float, str]:
-    """VPG's push reward (the VPG push-only baseline): 0.5 if the push changed the scene."""
+def vpg_push_reward(changed: bool, lost: bool = False) -> tuple[float, str]:
+    """VPG's push reward (the VPG push-only baseline): 0.5 if the push changed the scene;
+    :data:`LOST_OBJECT_REWARD` if it lost an object (case 0 above)."""
+    if lost:
+        return LOST_OBJECT_REWARD, "object-lost"
     return (VPG_PUSH_REWARD, "changed") if changed else (0.0, "none")
 
 

@@ -10,8 +10,10 @@ A file holds one test case per line::
 Poses are those *after settling*, so a loaded scene starts at rest. :func:`generate`
 builds a scene with :class:`~actors.sim.env.SagEnv` and records it; the same arguments
 give the same scene. Committed sets (``actors/testcases/``, :data:`DEFAULT_SETS`):
-200 singulation trials with 6 toy blocks packed together, and 20 segmentation scenes for
-each of toy blocks 10 (random drop) / 18 (pile) and novel test-split objects 8 / 15.
+200 singulation trials with 6 toy blocks packed together, 100 with 6 novel objects of the test
+split packed together, and 20 segmentation scenes for each of toy blocks 10 (random drop) / 18
+(pile) and novel test-split objects 8 / 15. ``sag testcases --only NAME --seed S --count N``
+makes fresh sets like them from other seeds (trials the project has never seen).
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ DEFAULT_SETS = {
     "segmentation-toy-18": ("pile", 18, "toy-blocks", 20, 20_000),
     "segmentation-novel-8": ("random", 8, "novel", 20, 30_000),
     "segmentation-novel-15": ("pile", 15, "novel", 20, 40_000),
+    "singulation-novel-6": ("packed", 6, "novel", 100, 50_000),
 }
 
 
@@ -115,21 +118,23 @@ def generate(kind: str, n: int, seed: int, object_set: str = "toy-blocks",
     return TestCase(name or f"{kind}-{n}-{seed}", seed, kind, object_set, objs)
 
 
-def generate_set(name: str) -> list[TestCase]:
-    """Generate one of :data:`DEFAULT_SETS`."""
-    layout, n, object_set, count, seed0 = DEFAULT_SETS[name]
+def generate_set(name: str, seed: int | None = None, count: int | None = None) -> list[TestCase]:
+    """Generate one of :data:`DEFAULT_SETS` (its own first seed and size unless given)."""
+    layout, n, object_set, default_count, seed0 = DEFAULT_SETS[name]
+    seed0 = seed0 if seed is None else seed
     return [generate(layout, n, seed0 + i, object_set, f"{name}-{i:04d}")
-            for i in range(count)]
+            for i in range(default_count if count is None else count)]
 
 
 def write_default_sets(folder: str | Path = TESTCASE_DIR,
-                       names: tuple[str, ...] = tuple(DEFAULT_SETS)) -> list[Path]:
-    """(Re)generate the committed sets into ``folder``; returns the files written."""
+                       names: tuple[str, ...] = tuple(DEFAULT_SETS), seed: int | None = None,
+                       count: int | None = None) -> list[Path]:
+    """(Re)generate the sets ``names`` into ``folder``; returns the files written."""
     out = []
     Path(folder).mkdir(parents=True, exist_ok=True)
     for name in names:
         path = Path(folder) / f"{name}.jsonl"
-        save_testcases(path, generate_set(name))
+        save_testcases(path, generate_set(name, seed, count))
         out.append(path)
     return out
 
@@ -142,8 +147,17 @@ def main(argv=None) -> int:
                                 "(200 singulation trials with 6 toy blocks; the segmentation test scenes). "
                                 "The same seed always gives the same scenes.")
     p.add_argument("--out", default=str(TESTCASE_DIR), help="folder to write the .jsonl sets into")
+    p.add_argument("--only", action="append", choices=sorted(DEFAULT_SETS),
+                   help="generate only this set (repeatable; default: all)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="first seed instead of the set's own (fresh, never-seen scenes)")
+    p.add_argument("--count", type=int, default=None, help="scenes per set instead of the set's own")
     args = p.parse_args(argv)
-    written = write_default_sets(args.out)
+    if args.count is not None and args.count < 1:
+        p.error("--count must be >= 1")
+    if (args.seed is not None or args.count is not None) and Path(args.out) == TESTCASE_DIR:
+        p.error("--seed/--count make other scenes: give --out DIR so the committed sets stay")
+    written = write_default_sets(args.out, tuple(args.only or DEFAULT_SETS), args.seed, args.count)
     for path in (written if isinstance(written, (list, tuple)) else [written]):
         print(path)
     return 0

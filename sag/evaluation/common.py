@@ -39,7 +39,7 @@ def init_worker(policy_spec: dict | None, env_cfg: dict) -> None:
     from sag.evaluation.policies import PolicySpec, build
 
     _WORKER["env_cfg"] = EnvConfig(**env_cfg)
-    _WORKER["policy"] = build(PolicySpec(**policy_spec)) if policy_spec else None
+    _WORKER["policy"] = build(PolicySpec(**policy_spec), _WORKER["env_cfg"]) if policy_spec else None
 
 
 def worker() -> dict[str, Any]:

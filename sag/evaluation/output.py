@@ -37,14 +37,19 @@ def singulation_table(results: list[dict[str, Any]]) -> str:
     """Success after the last push per threshold p, 95 % Wilson interval and n."""
     ps = list(results[0]["summary"]["thresholds"])
     last = results[0]["max_pushes"]
-    head = "| policy | n | " + " | ".join(f"p = {p} cm" for p in ps) + " | mean over p |"
-    lines = [f"Singulation success within {last} pushes (95 % Wilson interval)", "", head,
-             "|" + " --- |" * (len(ps) + 3)]
+    head = ("| policy | n | " + " | ".join(f"p = {p} cm" for p in ps)
+            + " | mean over p | trials lost (object left) | pushes that changed the scene |")
+    lines = [f"Singulation success within {last} pushes, all objects on the table (95 % Wilson "
+             "interval)", "", head, "|" + " --- |" * (len(ps) + 5)]
     for r in results:
         s = r["summary"]
         cells = [_pct(s["thresholds"][p]["final"]) for p in ps]
+        lost = s.get("object_lost")
+        ch = s.get("pushes_changed")
         lines.append(f"| {r['policy']} | {s['n']} | " + " | ".join(cells)
-                     + f" | {100 * s['mean_over_p'][-1]:.1f} % |")
+                     + f" | {100 * s['mean_over_p'][-1]:.1f} % | "
+                     + ("?" if lost is None else f"{lost} of {s['n']}") + " | "
+                     + (f"{ch['k']} of {ch['n']} ({_pct(ch)})" if ch else "?") + " |")
     return "\n".join(lines) + "\n"
 
 

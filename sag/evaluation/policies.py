@@ -1,4 +1,5 @@
-"""The policies an evaluation can run: ``random``, ``heuristic`` or ``sag`` (a checkpoint).
+"""The policies an evaluation can run: ``random``, ``heuristic``, ``oracle`` (the
+ground-truth lookahead planner, :mod:`actors.sim.oracle`) or ``sag`` (a checkpoint).
 
 A :class:`PolicySpec` is plain data (it travels to spawned workers); :func:`build`
 turns it into an :class:`EvalPolicy` whose ``act(obs, rng)`` returns the action and,
@@ -11,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-POLICIES = ("random", "heuristic", "sag")
+POLICIES = ("random", "heuristic", "oracle", "sag")
 Q_FILTERS = ("none", "mask_all", "mask_one")
 
 
@@ -20,12 +21,13 @@ class PolicySpec:
     """What to act with.
 
     Attributes:
-        name: ``random``, ``heuristic`` or ``sag``.
+        name: ``random``, ``heuristic``, ``oracle`` or ``sag``.
         checkpoint: learner checkpoint (``sag`` only).
         q_filter: ``none`` (SaG), ``mask_all`` (SaG-maskall: Q kept on h_t) or
             ``mask_one`` (SaG-maskone: Q kept on m_t).
         zero_mask: feed h_t = 0 (VPG without masks) to the network.
         num_rotations: k for the scripted policies.
+        candidates: pushes the oracle simulates before each push.
         device: torch device of the network.
     """
 
@@ -35,6 +37,7 @@ class PolicySpec:
     zero_mask: bool = False
     num_rotations: int = 16
     device: str = "cpu"
+    candidates: int = 16
 
     def __post_init__(self) -> None:
         if self.name not in POLICIES:
@@ -43,6 +46,8 @@ class PolicySpec:
             raise ValueError("policy 'sag' needs --checkpoint PATH")
         if self.q_filter not in Q_FILTERS:
             raise ValueError(f"q_filter must be one of {Q_FILTERS}, got {self.q_filter!r}")
+        if self.candidates < 1:
+            raise ValueError(f"candidates must be >= 1, got {self.candidates}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -91,9 +96,12 @@ class EvalPolicy:
     network: Any = None
     info: dict = field(default_factory=dict)
 
-    def act(self, obs, rng: np.random.Generator) -> Acted:
+    def act(self, obs, rng: np.random.Generator, env=None) -> Acted:
+        """Decide on ``obs``; the oracle also needs the ``env`` to simulate in."""
         from sag.types import PUSH, Stage
 
+        if self.spec.name == "oracle":
+            return Acted(self.scripted.act(obs, Stage.SINGULATION, rng, env))
         if self.network is None:
             return Acted(self.scripted.act(obs, Stage.SINGULATION, rng))
         state = obs.state
@@ -112,14 +120,24 @@ class EvalPolicy:
         return Acted(Action(obs.primitive, int(row), int(col), int(r)), push_q, grasp_q)
 
 
-def build(spec: PolicySpec) -> EvalPolicy:
-    """Instantiate ``spec`` (loads the checkpoint for ``sag``; greedy, epsilon 0)."""
+def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
+    """Instantiate ``spec`` (loads the checkpoint for ``sag``; greedy, epsilon 0).
+
+    ``env_cfg`` (an :class:`~actors.sim.config.EnvConfig`) shapes the scripted policies'
+    pushes; its defaults otherwise.
+    """
+    from actors.sim.config import EnvConfig
+    from actors.sim.oracle import OraclePolicy
     from actors.sim.policies import HeuristicPolicy, RandomPolicy
 
+    cfg = env_cfg or EnvConfig(num_rotations=spec.num_rotations)
     if spec.name == "random":
-        return EvalPolicy(spec, scripted=RandomPolicy(spec.num_rotations))
+        return EvalPolicy(spec, scripted=RandomPolicy(spec.num_rotations, cfg))
     if spec.name == "heuristic":
-        return EvalPolicy(spec, scripted=HeuristicPolicy(spec.num_rotations))
+        return EvalPolicy(spec, scripted=HeuristicPolicy(spec.num_rotations, cfg))
+    if spec.name == "oracle":
+        return EvalPolicy(spec, scripted=OraclePolicy(cfg, spec.candidates),
+                          info={"candidates": spec.candidates})
     import torch
 
     from actors.policy import NetworkPolicy

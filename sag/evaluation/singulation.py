@@ -1,14 +1,18 @@
 """Singulation evaluation (paper section 5.2, Fig. diff_thresh / Fig. bs).
 
-Each committed trial (``actors/testcases/singulation-6.jsonl``: 6 toy blocks packed)
-is loaded into a Stage I :class:`~actors.sim.env.SagEnv`; the policy pushes up to
-``max_pushes`` (8) times.  For each threshold p a trial succeeds at push n when, after
-push n, :meth:`SagEnv.singulation_success(p)` holds (every pairwise ground-truth
-distance > p and d(G) = 0); the first such n is recorded per p.  The env's own
-"singulated" done (at its ``cluster_threshold``) does not stop a trial: pushing goes on
-until the largest p is reached or the budget is spent (other done reasons, e.g. an
-empty workspace, end it).  The success rate after n pushes is the fraction of trials
-whose first success came at a push <= n.
+Each committed trial (``actors/testcases/singulation-6.jsonl``: 6 toy blocks packed) is
+loaded into a Stage I :class:`~actors.sim.env.SagEnv`; the policy pushes up to
+``max_pushes`` (8) times. The paper's test: a trial succeeds at p when all N objects are on
+the table, every pairwise ground-truth distance is above p and d(G) = 0 within 8 pushes
+(:meth:`SagEnv.singulation_success`); the first push count n at which it holds is recorded
+per p. Pushing goes on until the largest p is reached or the budget is spent.
+
+**A lost object fails the trial at every p** (``end_reason: object-lost``), also at a p it
+had reached before the loss: the paper needs *all* objects singulated, and an object that
+left the workspace is not singulated (the stricter reading; ``reached_before_loss`` keeps
+what was reached, for the record). ``objects_per_push`` logs how many objects were on the
+table after each push. The success rate after n pushes is the fraction of trials whose
+first success came at a push <= n.
 """
 from __future__ import annotations
 
@@ -55,22 +59,34 @@ def run_trial(job: tuple[int, str, int, int]) -> dict[str, Any]:
                 if first[str(p)] is None and env.singulation_success(p / 100.0):
                     first[str(p)] = n
 
+        start = len(env.bodies)
+        present: list[int] = []
+        changed: list[bool] = []
         check(0)
         while pushes < max_pushes and any(v is None for v in first.values()):
-            acted = w["policy"].act(obs, rng)
+            acted = w["policy"].act(obs, rng, env)
             res = env.step(acted.action)
             pushes += 1
             obs = res.observation
+            present.append(int(res.info["objects_present"]))
+            changed.append(bool(res.info["changed"]))
             check(pushes)
             reason = res.info.get("done_reason", "")
             if res.done and reason not in _CONTINUE:
                 break
         objects = len(env.bodies)
+        lost = len(env.lost)
     finally:
         env.close()
+    reached = dict(first)
+    if lost:
+        first = {k: None for k in first}
     return {"index": index, "name": tc.name, "seed": seed, "first_success": first,
             "pushes": pushes, "end_reason": reason or ("all-thresholds" if pushes < max_pushes else "budget"),
-            "objects_left": objects, "seconds": round(time.perf_counter() - t0, 3)}
+            "objects_start": start, "objects_left": objects, "objects_lost": lost,
+            "objects_per_push": present, "changed_per_push": changed,
+            "reached_before_loss": reached if lost else None,
+            "seconds": round(time.perf_counter() - t0, 3)}
 
 
 def aggregate(trials: list[dict[str, Any]], max_pushes: int = MAX_PUSHES) -> dict[str, Any]:
@@ -85,8 +101,13 @@ def aggregate(trials: list[dict[str, Any]], max_pushes: int = MAX_PUSHES) -> dic
                        "initially_singulated": sum(1 for f in firsts if f == 0)}
     mean_curve = [float(np.mean([per[str(p)]["curve"][k]["rate"] for p in THRESHOLDS_CM]))
                   for k in range(max_pushes)]
+    pushes = sum(len(t.get("changed_per_push", [])) for t in trials)
+    changing = sum(sum(t.get("changed_per_push", [])) for t in trials)
     return {"n": n, "pushes": list(range(1, max_pushes + 1)), "thresholds": per,
-            "mean_over_p": mean_curve}
+            "mean_over_p": mean_curve,
+            "object_lost": sum(1 for t in trials if t.get("objects_lost", 0) > 0),
+            "pushes_executed": pushes,
+            "pushes_changed": rate(changing, pushes) if pushes else None}
 
 
 def _note(done: list) -> str:

@@ -1,0 +1,84 @@
+"""Where a push starts and what it can move: VPG's push height and free-table candidates.
+
+A push (``actors.sim.primitives.push``) comes down at its start pixel with the fingertips
+``push_tip_clearance`` above the highest point of the finger's patch (VPG's safe height:
+the maximum of a ``2 * push_patch + 1`` square around the pixel), then travels
+``push_length`` along its rotation. So a push whose patch lies on free table runs just above
+the table and moves what lies in its way, while one whose patch touches a block starts above
+that block and slides over it: VPG's no-op.
+
+:func:`push_candidates` is the set of start pixels at one rotation that can move something:
+the patch is free table, and the finger's swept path (its width included) meets an object
+pixel within the stroke. Exploration, the random baseline, the heuristic and the oracle all
+draw from it.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+from actors.sim.config import EnvConfig
+
+#: finger half-width across the push direction in heightmap pixels (the 2 cm finger at 2 mm)
+SWEEP_HALF_PX = 5
+
+
+def free_patch(height: np.ndarray, cfg: EnvConfig) -> np.ndarray:
+    """``(H, W)`` bool: the push patch around each pixel holds no object (VPG's safe start)."""
+    k = 2 * cfg.push_patch + 1
+    return ndimage.maximum_filter(height, size=k, mode="nearest") < cfg.component_height
+
+
+def direction(rotation: int, num_rotations: int) -> np.ndarray:
+    """Unit push direction ``(d_row, d_col)`` in heightmap pixels for ``rotation``.
+
+    The push travels along (cos yaw, sin yaw) in world x-y; columns follow x, rows y.
+    """
+    yaw = rotation * 2 * np.pi / num_rotations
+    return np.array([np.sin(yaw), np.cos(yaw)])
+
+
+def swept_hits(objects: np.ndarray, rotation: int, cfg: EnvConfig) -> np.ndarray:
+    """``(H, W)`` bool: a push starting here at ``rotation`` sweeps over an object pixel.
+
+    ``objects`` is a bool map of object pixels; it is widened by the finger's half-width and
+    then shifted back along the stroke, one pixel step at a time.
+    """
+    wide = ndimage.binary_dilation(objects, iterations=SWEEP_HALF_PX)
+    d = direction(rotation, cfg.num_rotations)
+    length = int(round(cfg.push_length / cfg.heightmap_resolution))
+    h, w = objects.shape
+    hit = np.zeros_like(wide)
+    for t in range(1, length + 1):
+        dr, dc = (int(round(v)) for v in t * d)
+        # hit[r, c] |= wide[r + dr, c + dc]
+        r0, r1 = max(0, -dr), min(h, h - dr)
+        c0, c1 = max(0, -dc), min(w, w - dc)
+        if r0 < r1 and c0 < c1:
+            hit[r0:r1, c0:c1] |= wide[r0 + dr:r1 + dr, c0 + dc:c1 + dc]
+    return hit
+
+
+def push_candidates(height: np.ndarray, rotation: int, cfg: EnvConfig,
+                    objects: np.ndarray | None = None) -> np.ndarray:
+    """``(H, W)`` bool: start pixels at ``rotation`` on free table whose push meets an object.
+
+    ``objects`` defaults to the heightmap pixels above ``component_height``.
+    """
+    occupied = height > cfg.component_height if objects is None else objects
+    return free_patch(height, cfg) & swept_hits(occupied, rotation, cfg)
+
+
+def sample_push(height: np.ndarray, cfg: EnvConfig, rng: np.random.Generator,
+                objects: np.ndarray | None = None, tries: int = 8) -> tuple[int, int, int] | None:
+    """A random ``(rotation, row, col)`` from :func:`push_candidates`; None if none exists.
+
+    The rotation is drawn first (uniformly), then a pixel among its candidates; a rotation
+    with no candidate is redrawn up to ``tries`` times.
+    """
+    for rot in rng.permutation(cfg.num_rotations)[:tries]:
+        rows, cols = np.nonzero(push_candidates(height, int(rot), cfg, objects))
+        if len(rows):
+            i = int(rng.integers(len(rows)))
+            return int(rot), int(rows[i]), int(cols[i])
+    return None

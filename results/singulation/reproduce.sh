@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Every figure of results/singulation/: `sag eval singulation` under the paper's test (all
+# objects on the table), on the committed trials, with deploy/configs/cpu.yaml's env.
+#   bash results/singulation/reproduce.sh [WORKERS]     (about 2 hours on 2 cores)
+# Interrupted? Run it again: --resume keeps the trials already logged.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+W=${1:-2}
+SAG=${SAG:-sag}
+TOY=actors/testcases/singulation-6.jsonl
+NOVEL=actors/testcases/singulation-novel-6.jsonl
+ev() { local out=$1; shift; $SAG eval singulation --workers "$W" --resume --out "results/singulation/$out" "$@"; }
+# toy blocks: the 200 trials (the oracle on the first 100)
+ev toy/random --policy random
+ev toy/heuristic --policy heuristic
+ev toy/sag-extended --policy sag --checkpoint results/extended/stage1-cpu-ext.pt
+ev toy/oracle --policy oracle --trials 100
+ev toy/vpg-push-only --policy sag --checkpoint results/ablations/vpg/vpg-push-only.pt
+ev toy/sag-no-mt --policy sag --checkpoint results/ablations/no-mt/sag-no-mt.pt
+ev toy/sag-no-ht --policy sag --checkpoint results/ablations/no-ht/sag-no-ht.pt
+ev toy/sag-extended-maskall --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --q-filter mask_all
+ev toy/sag-extended-maskone --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --q-filter mask_one
+ev toy/sag-stage1-cpu --policy sag --checkpoint results/checkpoints/stage1-cpu.pt
+ev toy/sag-noisy --policy sag --checkpoint results/noisy-segmenter/stage1-cpu-noisy.pt
+# novel objects of the test split: the 100 trials (the oracle on the first 50)
+ev novel/random --policy random --trials-file $NOVEL
+ev novel/heuristic --policy heuristic --trials-file $NOVEL
+ev novel/sag-extended --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --trials-file $NOVEL
+ev novel/oracle --policy oracle --trials 50 --trials-file $NOVEL
