@@ -43,6 +43,8 @@ class ActorMetrics:
         self.frame_pairs = m.counter("frame_pairs_total", "Frame pairs pushed to Redis")
         self.episodes = m.counter("episodes_total", "Episodes finished")
         self.singulated = m.counter("singulated_total", "Episodes that ended singulated (Stage I criterion)")
+        self.objects_lost = m.counter("episodes_object_lost_total",
+                                      "Episodes ended by an object leaving the workspace")
         self.reward = m.counter("reward_total", "Sum of rewards", ["primitive"])
         self.grasp_success = m.counter("grasp_success_total", "Successful grasps")
         self.version = m.gauge("weight_version", "Weight version the actor acts with")
@@ -73,7 +75,7 @@ class Actor:
         torch.manual_seed(seed)
         self.env = SagEnv(cfg.env, seed=seed, actor_id=self.actor_id)
         k = cfg.env.num_rotations
-        self.random, self.heuristic = RandomPolicy(k), HeuristicPolicy(k)
+        self.random, self.heuristic = RandomPolicy(k, cfg.env), HeuristicPolicy(k, cfg.env)
         self.net = SagQNet(cfg.net).to(self.acfg.device).eval()
         self.policy = NetworkPolicy(self.net, self.acfg.device)
         self.bus, self.stream, self.mx = bus, stream, metrics
@@ -219,6 +221,8 @@ class Actor:
         self.mx.grasp_success.inc(int(bool(result.success)))
         if result.done and result.info.get("done_reason") == "singulated":
             self.mx.singulated.inc()
+        if result.done and result.info.get("done_reason") == "object-lost":
+            self.mx.objects_lost.inc()
         self.mx.density.set(result.observation.features.density)
         if self.acfg.frame_pairs and self.stream is not None:
             fp = result.frame_pair

@@ -22,6 +22,9 @@ class LearnerConfig:
             no gradient) gives the targets, as in VPG.
         double_dqn: pick argmax_a Q(s', a) with the online network and take its value
             from the target network.
+        no_change_zero_future: VPG's rule: when a step changed nothing
+            (:func:`sag.change.scene_changed` on the height channel of s and s'), the
+            target is the reward alone, the future term is zero.
         optimizer: ``"sgd"`` (VPG) or ``"adam"``.
         lr: learning rate; 1e-4 as in VPG.
         momentum: SGD momentum (0.9, VPG); Adam's beta1 when ``optimizer == "adam"``.
@@ -55,6 +58,7 @@ class LearnerConfig:
     huber_delta: float = 1.0
     target_sync_steps: int = 100
     double_dqn: bool = False
+    no_change_zero_future: bool = True
     optimizer: str = "sgd"
     lr: float = 1e-4
     momentum: float = 0.9

@@ -2,10 +2,12 @@
 
 For a batch of transitions (s, a, r, s', done) with a = (primitive, row, col, rotation):
 
-* target ``y = r + gamma * max_a' Q_target(s', a')`` (``y = r`` when done), the max taken
-  over every pixel and orientation of the heads the stage uses: PushNet in stage 1,
-  GraspNet in stage 2, both in stage 3.  With double DQN the argmax comes from the
-  online network and the value from the target network;
+* target ``y = r + gamma * max_a' Q_target(s', a')`` (``y = r`` when done, and, with
+  ``no_change_zero_future`` as in VPG, when the step changed nothing: more than
+  ``sag.change.CHANGE_PIXELS`` height pixels of s' differ from s, or the future is 0), the
+  max taken over every pixel and orientation of the heads the stage uses: PushNet in
+  stage 1, GraspNet in stage 2, both in stage 3.  With double DQN the argmax comes from
+  the online network and the value from the target network;
 * prediction ``Q(s, a)``: the executed primitive's Q-map at (rotation, row, col); every
   other pixel has weight 0.  A grasp also counts at rotation ``r + k/2`` (VPG);
 * loss: the mean over the batch of ``w_i * huber(Q_i - y_i)`` with the replay's
@@ -22,8 +24,10 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from learner.config import LearnerConfig
+from sag.change import scene_changed
 
 PUSH_ID, GRASP_ID = 0, 1
+HEIGHT_CHANNEL = 3  #: the height map's channel in State.as_network_input
 STAGE_PRIMITIVES = {1: (PUSH_ID,), 2: (GRASP_ID,), 3: (PUSH_ID, GRASP_ID)}
 _NAMES = {PUSH_ID: "push", GRASP_ID: "grasp"}
 
@@ -112,11 +116,18 @@ def check_primitives(primitive: Tensor, stage: int) -> None:
 
 
 @torch.no_grad()
-def td_targets(target_net: nn.Module, batch: Batch, stage: int, gamma: float,
-               online_net: nn.Module | None = None) -> Tensor:
-    """``y = r + gamma * (1 - done) * max Q_target(s')`` over the stage's heads.
+def changed_mask(batch: Batch) -> Tensor:
+    """``(B,)`` float32: 1 where the step changed the scene (VPG's detector on the heights)."""
+    return scene_changed(batch.states[:, HEIGHT_CHANNEL],
+                         batch.next_states[:, HEIGHT_CHANNEL]).to(torch.float32)
 
-    With ``online_net`` given (double DQN) the argmax is the online network's.
+
+def td_targets(target_net: nn.Module, batch: Batch, stage: int, gamma: float,
+               online_net: nn.Module | None = None, no_change_zero_future: bool = False) -> Tensor:
+    """``y = r + gamma * (1 - done) * changed * max Q_target(s')`` over the stage's heads.
+
+    With ``online_net`` given (double DQN) the argmax is the online network's;
+    ``changed`` is :func:`changed_mask` with ``no_change_zero_future``, else 1.
     """
     def flat_q(net: nn.Module) -> Tensor:
         with eval_mode(net):
@@ -131,7 +142,10 @@ def td_targets(target_net: nn.Module, batch: Batch, stage: int, gamma: float,
     else:
         best = flat_q(online_net).argmax(dim=1, keepdim=True)
         future = q_target.gather(1, best).squeeze(1)
-    return batch.rewards + gamma * (1.0 - batch.dones) * future
+    keep = 1.0 - batch.dones
+    if no_change_zero_future:
+        keep = keep * changed_mask(batch)
+    return batch.rewards + gamma * keep * future
 
 
 def expand_rows(batch: Batch, num_rotations: int, opposite: bool) -> Rows:
@@ -169,7 +183,8 @@ def dqn_loss(net: nn.Module, target_net: nn.Module, batch: Batch, cfg: LearnerCo
     check_primitives(batch.primitive, stage)
     k = net.cfg.num_rotations
     online = net if cfg.double_dqn else None
-    targets = td_targets(target_net, batch, stage, cfg.gamma, online_net=online)
+    targets = td_targets(target_net, batch, stage, cfg.gamma, online_net=online,
+                         no_change_zero_future=cfg.no_change_zero_future)
     rows = expand_rows(batch, k, cfg.grasp_opposite_rotation)
     s = rows.sample
     push_maps, grasp_maps = net(batch.states.index_select(0, s), rows.rotation)

@@ -66,10 +66,10 @@ def _quiet_stdout() -> Iterator[None]:
         os.close(saved)
 from actors.sim.rewards import grasp_reward, passes_mask, push_reward, vpg_push_reward
 from actors.sim.testcases import TestCase
+from sag.change import scene_changed
 from sag.clutter import clutter_features
 from sag.types import GRASP, PUSH, Action, ClutterFeatures, FramePair, Stage, State
 
-CHANGE_PIXELS = 300  #: VPG: a step changed the scene if more height pixels changed
 APPROACH_CLEARANCE = 0.05
 
 
@@ -312,8 +312,7 @@ class SagEnv:
 
     @staticmethod
     def _changed(before: Observation, after: Observation) -> bool:
-        diff = np.abs(after.state.depth - before.state.depth)
-        return int(((diff > 0.01) & (diff < 0.3)).sum()) > CHANGE_PIXELS
+        return bool(scene_changed(before.state.depth, after.state.depth))
 
     def _done(self, action: Action) -> tuple[bool, str]:
         cfg = self.cfg

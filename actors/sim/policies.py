@@ -95,9 +95,9 @@ class HeuristicPolicy:
     Push: for every hypothesis and every rotation, the start is on free table just behind the
     object (the push patch clear of every object, backing off a few pixels if needed); the
     object is predicted to move along the push by :data:`SLIDE` of the stroke left after
-    contact. Plans whose predicted centre comes within :data:`EDGE_MARGIN` of the workspace
-    edge, or whose path meets another object before the object's end point, are dropped
-    (it never pushes an object out on purpose, nor into another). The plan with the largest
+    contact, and the objects ahead of it in its corridor by what is left when it reaches
+    them. Plans that would bring a moved centre within :data:`EDGE_MARGIN` of the workspace
+    edge are dropped (it never pushes an object out on purpose). The plan with the largest
     gain of :func:`spread` is taken: this pushes the most cluttered object away from its
     neighbours whenever that helps most. With no plan left, a random push that can move
     something (:class:`RandomPolicy`).
@@ -128,7 +128,7 @@ class HeuristicPolicy:
         return np.stack([cols, rows], 1).astype(np.float64)  # (x, y) pixel coordinates
 
     def plans(self, obs: Observation) -> list[PushPlan]:
-        """Every feasible push plan, best first."""
+        """Every feasible push plan with a positive predicted gain, best first."""
         s, cfg, res = obs.state, self.cfg, self.res
         centers = s.centers.astype(np.float64)
         n = len(centers)
@@ -137,20 +137,19 @@ class HeuristicPolicy:
         base = spread(centers)
         stroke = cfg.push_length / res
         (x0, x1), (y0, y1), _ = WORKSPACE
-        lo = np.array([EDGE_MARGIN, EDGE_MARGIN])
-        hi = np.array([x1 - x0 - EDGE_MARGIN, y1 - y0 - EDGE_MARGIN])
+        lo = np.full(2, EDGE_MARGIN)
+        hi = np.array([x1 - x0, y1 - y0]) - EDGE_MARGIN
         pix = [self._pixels(obs, i) for i in range(n)]
-        others = [np.concatenate([pix[j] for j in range(n) if j != i] or [np.zeros((0, 2))])
-                  for i in range(n)]
         out: list[PushPlan] = []
         for i in range(n):
             if len(pix[i]) == 0:
                 continue
             cpx = centers[i] / res - 0.5
-            rel = pix[i] - cpx
             for rot in range(self.k):
                 ang = rot * 2 * np.pi / self.k
                 d = np.array([np.cos(ang), np.sin(ang)])
+                perp = np.array([-d[1], d[0]])
+                rel = pix[i] - cpx
                 along = rel @ d
                 back = max(float(-along.min()), 0.0)
                 for extra in BACKOFF_PX:
@@ -165,30 +164,35 @@ class HeuristicPolicy:
                 move = SLIDE * max(stroke - contact, 0.0)
                 if move < 3:
                     continue
-                new = centers[i] + move * res * d
-                if (new < lo).any() or (new > hi).any():
-                    continue
-                width = float(np.abs(rel @ np.array([-d[1], d[0]])).max())
-                if self._blocked(others[i], cpx, d, width, move):
-                    continue
-                moved = centers.copy()
-                moved[i] = new
-                out.append(PushPlan(Action(PUSH, row, col, rot), spread(moved) - base, i, new))
+                moved = self._predict(centers, pix, i, cpx, d, perp, move, along.max(),
+                                      float(np.abs(rel @ perp).max()))
+                shifted = np.any(moved != centers, axis=1)
+                if (moved[shifted] < lo).any() or (moved[shifted] > hi).any():
+                    continue  # it would put an object at the edge: never on purpose
+                out.append(PushPlan(Action(PUSH, row, col, rot), spread(moved) - base, i,
+                                    moved[i]))
         out.sort(key=lambda p: -p.score)
         return [p for p in out if p.score > 0]
 
-    @staticmethod
-    def _blocked(other_pix: np.ndarray, cpx: np.ndarray, d: np.ndarray, width: float,
-                 move: float) -> bool:
-        """Another object's pixel lies ahead of the object's centre, within the corridor
-        (the object's half-width across the push, at least the finger's) it sweeps."""
-        if len(other_pix) == 0:
-            return False
-        rel = other_pix - cpx
-        along = rel @ d
-        across = np.abs(rel @ np.array([-d[1], d[0]]))
-        half = max(width, SWEEP_HALF_PX) + 2.0
-        return bool(((along > 0) & (along < width + move + 4.0) & (across < half)).any())
+    def _predict(self, centers: np.ndarray, pix: list[np.ndarray], i: int, cpx: np.ndarray,
+                 d: np.ndarray, perp: np.ndarray, move: float, front: float,
+                 width: float) -> np.ndarray:
+        """Centres after pushing object ``i`` by ``move`` px along ``d``: the objects in the
+        corridor it sweeps (its half-width across the push, at least the finger's) ahead of
+        it are pushed on by what is left of the motion when it reaches them."""
+        moved = centers.copy()
+        moved[i] = centers[i] + move * self.res * d
+        half = max(width, SWEEP_HALF_PX) + 1.0
+        for j, pj in enumerate(pix):
+            if j == i or len(pj) == 0:
+                continue
+            rel = pj - cpx
+            ahead = (rel @ d > 0) & (np.abs(rel @ perp) < half)
+            if ahead.any():
+                left = move - max(float((rel @ d)[ahead].min()) - front, 0.0)
+                if left > 0:
+                    moved[j] = centers[j] + left * self.res * d
+        return moved
 
     def _grasp(self, obs: Observation) -> Action:
         s = obs.state

@@ -37,6 +37,11 @@ def trial_seed(base: int, index: int) -> int:
     return int(base) * 100_003 + int(index)
 
 
+def honest_firsts(reached: dict[str, int | None], lost: int) -> dict[str, int | None]:
+    """The first successful push per p, or None at every p when an object was lost."""
+    return {k: None for k in reached} if lost else dict(reached)
+
+
 def run_trial(job: tuple[int, str, int, int]) -> dict[str, Any]:
     """One trial in this worker's env: ``(index, test case JSON, seed, max pushes)``."""
     from actors.sim.env import SagEnv
@@ -79,9 +84,8 @@ def run_trial(job: tuple[int, str, int, int]) -> dict[str, Any]:
     finally:
         env.close()
     reached = dict(first)
-    if lost:
-        first = {k: None for k in first}
-    return {"index": index, "name": tc.name, "seed": seed, "first_success": first,
+    return {"index": index, "name": tc.name, "seed": seed,
+            "first_success": honest_firsts(reached, lost),
             "pushes": pushes, "end_reason": reason or ("all-thresholds" if pushes < max_pushes else "budget"),
             "objects_start": start, "objects_left": objects, "objects_lost": lost,
             "objects_per_push": present, "changed_per_push": changed,
