@@ -115,13 +115,13 @@ def check_primitives(primitive: Tensor, stage: int) -> None:
                          f"hold other primitives")
 
 
-@torch.no_grad()
 def changed_mask(batch: Batch) -> Tensor:
     """``(B,)`` float32: 1 where the step changed the scene (VPG's detector on the heights)."""
     return scene_changed(batch.states[:, HEIGHT_CHANNEL],
                          batch.next_states[:, HEIGHT_CHANNEL]).to(torch.float32)
 
 
+@torch.no_grad()
 def td_targets(target_net: nn.Module, batch: Batch, stage: int, gamma: float,
                online_net: nn.Module | None = None, no_change_zero_future: bool = False) -> Tensor:
     """``y = r + gamma * (1 - done) * changed * max Q_target(s')`` over the stage's heads.

@@ -27,3 +27,4 @@ ev novel/random --policy random --trials-file $NOVEL
 ev novel/heuristic --policy heuristic --trials-file $NOVEL
 ev novel/sag-extended --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --trials-file $NOVEL
 ev novel/oracle --policy oracle --trials 50 --trials-file $NOVEL
+bash "$(dirname "$0")/summarize.sh"
