@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from actors.config import ActorConfig
+from sag.sections.actor import ActorConfig
 from actors.policy import NetworkPolicy, epsilon
 from sag.bus import Bus
 from sag.cli_common import check_and_exit, resolve, role_parser

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from actors.config import ActorConfig
+from sag.sections.actor import ActorConfig
 from sag.types import PUSH, Action
 
 

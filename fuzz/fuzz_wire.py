@@ -33,9 +33,9 @@ from sag.metrics import Metrics  # noqa: E402
 
 
 def _targets():
-    from labeler.config import LabelerConfig
+    from sag.sections.labeler import LabelerConfig
     from labeler.worker import LabelerMetrics, Worker
-    from replay.config import ReplayConfig, TableConfig
+    from sag.sections.replay import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.store import Entry
     from sag.variables import WeightsClient, WeightsServer

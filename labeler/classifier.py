@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from labeler.config import LabelerConfig
+from sag.sections.labeler import LabelerConfig
 from labeler.flow import flow_magnitude
 from sag.types import FramePair
 

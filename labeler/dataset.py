@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from labeler.classifier import ClassifierSample
-from labeler.coco import ANNOTATIONS, load_json
+from sag.coco import ANNOTATIONS, load_json
 
 
 def worker_dirs(labels_dir: Path) -> list[Path]:

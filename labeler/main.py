@@ -4,9 +4,9 @@
 * ``sag labeler train-classifier``: train the single-object-motion classifier on the
   samples the workers logged (simulator labels) and report precision, recall, ROC AUC;
 * ``sag labeler finetune``: merge the workers' datasets and fine-tune Mask R-CNN;
-* ``sag labeler experiment --out DIR``: the paper's segmentation comparison end to end
-  (initial segmenter, frame pairs on novel objects, classifier, four label variants, four
-  fine-tuned segmenters, ``sag eval segmentation``): see :mod:`labeler.experiment`.
+
+``sag labeler experiment`` (the segmentation comparison end to end) is a tool, not the role:
+:mod:`lab.segmentation_experiment`, which ``sag.cli`` dispatches to.
 """
 from __future__ import annotations
 
@@ -74,7 +74,7 @@ def train_classifier(cfg: Config, out: str, as_json: str) -> int:
 
 def finetune(cfg: Config, out: str, init: str, sources: str, device: str, as_json: str) -> int:
     from labeler.dataset import merge
-    from labeler.maskrcnn import finetune as run_finetune
+    from sag.maskrcnn import finetune as run_finetune
 
     merged = labels_dir(cfg) / "merged"
     n = merge(labels_dir(cfg), merged, tuple(sources.split(",")))
@@ -91,48 +91,18 @@ def finetune(cfg: Config, out: str, init: str, sources: str, device: str, as_jso
     return 0
 
 
-def experiment(cfg: Config, out: str, device: str, quick: bool, limit: int, threads: int,
-               finetune_iterations: int, changes: list[str]) -> int:
-    import dataclasses
-
-    import torch
-
-    from labeler.experiment import QUICK, ExperimentConfig, parse_changes, run
-
-    torch.set_num_threads(threads)
-    xcfg = QUICK if quick else ExperimentConfig(seed=cfg.run.seed)
-    if finetune_iterations:
-        xcfg = dataclasses.replace(xcfg, finetune_iterations=finetune_iterations)
-    try:
-        xcfg = dataclasses.replace(xcfg, **parse_changes(changes))
-    except (TypeError, ValueError) as exc:
-        print(f"sag labeler experiment: --exp: {exc}", file=sys.stderr)
-        return 2
-    steps = run(Path(out or "results/segmentation"), cfg.labeler, xcfg, device=device, limit=limit or None)
-    print(Path(steps["evaluation"]["table"]).read_text())
-    print(f"steps (s): {steps['seconds']}; everything under {out or 'results/segmentation'}")
-    return 0
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = role_parser("sag labeler", "Turn logged frame pairs into object masks (optical flow, single-object-motion "
                     "classifier, normalized cut, motion cues), a COCO dataset and a fine-tuned Mask R-CNN.")
-    p.add_argument("action", nargs="?", default="run", choices=["run", "train-classifier", "finetune", "experiment"],
-                   help="run: the worker; train-classifier / finetune: offline steps on a run's labels; "
-                        "experiment: the paper's segmentation comparison end to end (--out DIR)")
+    p.add_argument("action", nargs="?", default="run", choices=["run", "train-classifier", "finetune"],
+                   help="run: the worker; train-classifier / finetune: offline steps on a run's labels "
+                        "(`sag labeler experiment --help`: the segmentation comparison)")
     p.add_argument("--out", default="", help="output checkpoint path (train-classifier, finetune)")
     p.add_argument("--init", default="", help="finetune: initial Mask R-CNN checkpoint (default: from scratch)")
     p.add_argument("--sources", default="push,grasp,carried",
                    help="finetune: label kinds to train on (drop 'carried' for the ablation)")
     p.add_argument("--device", default="cpu", help="finetune: torch device")
     p.add_argument("--json", default="", metavar="FILE", help="also write the figures to FILE")
-    p.add_argument("--quick", action="store_true", help="experiment: a tiny version (a smoke test, minutes)")
-    p.add_argument("--limit", type=int, default=0, help="experiment: first N test scenes of each set")
-    p.add_argument("--threads", type=int, default=2, help="experiment: torch threads")
-    p.add_argument("--finetune-iterations", type=int, default=0,
-                   help="experiment: fine-tuning iterations per variant (default 200; the paper: 150-250)")
-    p.add_argument("--exp", action="append", default=[], metavar="FIELD=VALUE",
-                   help="experiment: override a field of labeler.experiment.ExperimentConfig (repeatable)")
     args = p.parse_args(argv)
     cfg = resolve(args)
     check_and_exit(args, "labeler")
@@ -140,7 +110,4 @@ def main(argv: Sequence[str] | None = None) -> int:
         return train_classifier(cfg, args.out, args.json)
     if args.action == "finetune":
         return finetune(cfg, args.out, args.init, args.sources, args.device, args.json)
-    if args.action == "experiment":
-        return experiment(cfg, args.out, args.device, args.quick, args.limit, args.threads,
-                          args.finetune_iterations, args.exp)
     return run_worker(cfg)

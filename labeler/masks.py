@@ -30,7 +30,7 @@ import numpy as np
 from scipy import ndimage
 from skimage import measure
 
-from labeler.config import LabelerConfig
+from sag.sections.labeler import LabelerConfig
 from labeler.flow import flow_magnitude
 from labeler.ncut import adjacent_pairs, mean_per_label, ncut_segments, superpixels
 from sag.types import GRASP, FramePair

@@ -13,7 +13,7 @@ import numpy as np
 from skimage.graph import RAG, cut_normalized
 from skimage.segmentation import slic
 
-from labeler.config import LabelerConfig
+from sag.sections.labeler import LabelerConfig
 
 
 def superpixels(flow_w: np.ndarray, rgb_w: np.ndarray, foreground: np.ndarray,

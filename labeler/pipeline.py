@@ -16,7 +16,7 @@ import numpy as np
 
 from labeler.carry import CarryState, mask_iou
 from labeler.classifier import MotionClassifier, features_from_pair, predict_proba
-from labeler.config import LabelerConfig
+from sag.sections.labeler import LabelerConfig
 from labeler.flow import compute_flow
 from labeler.masks import PUSH_SOURCE, clean_mask, component_near, generate_mask, warp_mask
 from sag.types import FramePair

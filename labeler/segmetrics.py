@@ -12,7 +12,7 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 from scipy.optimize import linear_sum_assignment
 
-from labeler.coco import CATEGORY, encode_mask
+from sag.coco import CATEGORY, encode_mask
 
 
 @dataclass

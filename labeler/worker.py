@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from labeler.classifier import ClassifierSample, features_from_pair, label_from_pair, load_classifier
-from labeler.coco import CocoWriter
-from labeler.config import LabelerConfig
+from sag.coco import CocoWriter
+from sag.sections.labeler import LabelerConfig
 from labeler.flow import compute_flow
 from labeler.pipeline import label_pair, mask_iou_vs_gt
 from labeler.carry import CarryState

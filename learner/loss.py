@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from learner.config import LearnerConfig
+from sag.sections.learner import LearnerConfig
 from sag.change import scene_changed
 
 PUSH_ID, GRASP_ID = 0, 1

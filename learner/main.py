@@ -20,7 +20,7 @@ import torch
 
 from learner import checkpoint as ckpt
 from learner.trainer import Trainer, collate
-from replay.client import NotReadyError, ReplayClient
+from sag.replay_client import NotReadyError, ReplayClient
 from sag.bus import Bus, BusError
 from sag.cli_common import check_and_exit, resolve, role_parser
 from sag.config import Config

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from learner.config import LearnerConfig
+from sag.sections.learner import LearnerConfig
 from learner.loss import GRASP_ID, PUSH_ID, Batch, dqn_loss
 from sag.qnet import NetConfig, SagQNet
 from sag.types import GRASP, PUSH, Action, Transition

@@ -29,7 +29,7 @@ import msgpack
 import numpy as np
 import zstandard
 
-from replay.config import ReplayConfig, TableConfig
+from sag.sections.replay import ReplayConfig, TableConfig
 from replay.table import Table
 
 MAGIC = b"SAGRPLY1"

@@ -36,7 +36,7 @@ import numpy as np
 
 from replay import heap
 from replay.checkpoint import load_latest, write_checkpoint
-from replay.config import ReplayConfig
+from sag.sections.replay import ReplayConfig
 from replay.ratelimiter import NotReady
 from replay.table import Table
 from sag.bus import Bus, BusError, Message

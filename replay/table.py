@@ -29,7 +29,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from replay.config import TableConfig
+from sag.sections.replay import TableConfig
 from replay.ratelimiter import NotReady, RateLimiter
 from replay.sumtree import SumTree
 

@@ -19,14 +19,19 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "labeler": ("labeler.main", "run a labeler worker, or train its classifier / fine-tune Mask R-CNN"),
     "up": ("sag.up", "start the whole local cluster (router, redis, replay, learner, actors, labeler)"),
     "scale": ("sag.up", "change the number of actors of a running `sag up`"),
-    "bench": ("sag.bench", "benchmarks: actor, replay, learner, labeler, churn"),
-    "eval": ("sag.evaluate", "the paper's evaluations: singulation, grasp, segmentation"),
-    "report": ("sag.report", "a Markdown/HTML report of a run's results"),
-    "show": ("sag.show", "draw an episode or a labeled frame pair as PNG sheets"),
+    "bench": ("lab.bench", "benchmarks: actor, replay, learner, labeler, churn"),
+    "eval": ("lab.evaluate", "the paper's evaluations: singulation, grasp, segmentation"),
+    "report": ("lab.report", "a Markdown/HTML report of a run's results"),
+    "show": ("lab.show", "draw an episode or a labeled frame pair as PNG sheets"),
     "history": ("sag.history", "record or plot a run's metric history (runs/<id>/history.jsonl)"),
-    "soak": ("sag.soak", "run the cluster, kill roles at random, report recoveries"),
-    "testcases": ("actors.sim.testcases", "generate the committed test cases"),
+    "soak": ("lab.soak", "run the cluster, kill roles at random, report recoveries"),
+    "testcases": ("lab.testcases", "generate the committed test cases"),
     "config": ("sag.configcmd", "show or check the effective configuration"),
+}
+
+#: (command, first argument) -> module with main(argv): a tool's command under a role's name
+SUBCOMMANDS: dict[tuple[str, str], str] = {
+    ("labeler", "experiment"): "lab.segmentation_experiment",
 }
 
 
@@ -47,6 +52,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cmd not in COMMANDS:
         print(f"sag: unknown command {cmd!r}\n\n{usage()}", file=sys.stderr)
         return 2
+    if (cmd, rest[:1]) in [(c, [sub]) for c, sub in SUBCOMMANDS]:
+        module = importlib.import_module(SUBCOMMANDS[(cmd, rest[0])])
+        return int(module.main(rest[1:]) or 0)
     module = importlib.import_module(COMMANDS[cmd][0])
     entry = getattr(module, f"main_{cmd}", None) or module.main
     return int(entry(rest) or 0)

@@ -1,8 +1,8 @@
 """One configuration for every role: YAML file, then environment, then flags.
 
 The effective configuration is a tree of frozen dataclasses (:class:`Config`).
-Each role package owns its section's dataclass (``actors.config.ActorConfig``,
-``replay.config.ReplayConfig`` ...); this module owns the shared sections and
+Each role package owns its section's dataclass (``sag.sections.actor.ActorConfig``,
+``sag.sections.replay.ReplayConfig`` ...); this module owns the shared sections and
 the machinery:
 
 1. defaults from the dataclasses;
@@ -155,11 +155,11 @@ class MetricsConfig:
 
 def _section_types() -> dict[str, type]:
     # Imported here: role packages import sag.* and must not be imported by sag at import time.
-    from actors.config import ActorConfig
-    from actors.sim.config import EnvConfig
-    from labeler.config import LabelerConfig
-    from learner.config import LearnerConfig
-    from replay.config import ReplayConfig
+    from sag.sections.actor import ActorConfig
+    from sag.sections.env import EnvConfig
+    from sag.sections.labeler import LabelerConfig
+    from sag.sections.learner import LearnerConfig
+    from sag.sections.replay import ReplayConfig
     from sag.netconfig import NetConfig
 
     return {"run": RunConfig, "bus": BusConfig, "redis": RedisConfig, "metrics": MetricsConfig,

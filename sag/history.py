@@ -151,7 +151,7 @@ def memory(rows: list[dict], warmup_s: float = 600.0) -> dict[str, dict[str, flo
     mean RSS), ``late_mb_per_h`` the slope over its second half: a process that plateaus
     shows ``late`` near 0 whatever its early growth.
     """
-    from sag.soak import growth_profile
+    from sag.memory import growth_profile
 
     lives: dict[str, list[tuple[float, int, int]]] = {}
     for r in rows:
@@ -173,7 +173,7 @@ def memory(rows: list[dict], warmup_s: float = 600.0) -> dict[str, dict[str, flo
 def memory_table(mem: dict[str, dict[str, float | None]]) -> str:
     def f(v: float | None, spec: str) -> str:
         return "-" if v is None else format(v, spec)
-    from sag.soak import peak_pct
+    from sag.memory import peak_pct
 
     lines = ["| process | first MB | last MB | peak MB | MB/h | % per h | MB/h, 2nd half | peak MB/h | peak % per h "
              "| minutes measured | restarts |",

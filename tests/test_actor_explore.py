@@ -31,7 +31,7 @@ def test_exploration_is_random_or_scripted(make_bus, share, want):
 
 
 def test_explore_share_is_checked():
-    from actors.config import ActorConfig
+    from sag.sections.actor import ActorConfig
 
     with pytest.raises(ValueError, match="explore_heuristic"):
         ActorConfig(explore_heuristic=1.5)

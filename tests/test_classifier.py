@@ -8,7 +8,7 @@ import torch
 from labeler.classifier import (ClassifierSample, MotionClassifier, features_from_pair,
                                 label_from_pair, load_classifier, predict_proba, roc_auc,
                                 save_classifier, train_classifier)
-from labeler.config import LabelerConfig
+from sag.sections.labeler import LabelerConfig
 from sag.types import Action, FramePair
 
 torch.set_num_threads(1)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pycocotools import mask as mask_util
 
-from labeler.coco import CocoWriter, load_coco
+from sag.coco import CocoWriter, load_coco
 from labeler.segmetrics import coco_mask_ap
 
 

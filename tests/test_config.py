@@ -65,7 +65,7 @@ def test_router_and_replay_do_not_import_torch():
 
     code = ("import sys\n"
             "from sag.cli_common import resolve, role_parser\n"
-            "import sag.router, replay.main, replay.server, replay.client\n"
+            "import sag.router, replay.main, replay.server, sag.replay_client\n"
             "resolve(role_parser('x', 'y').parse_args([]))\n"
             "bad = [m for m in ('torch', 'torchvision', 'pybullet', 'cv2') if m in sys.modules]\n"
             "assert not bad, bad\n")

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sag.evaluation.stats import wilson
+from lab.evaluation.stats import wilson
 
 
 # ------------------------------------------------------------------ Wilson interval
@@ -32,7 +32,7 @@ def test_wilson_edge_cases():
 
 
 def test_parallel_spawn_keeps_job_order():
-    from sag.evaluation.parallel import run_parallel
+    from lab.evaluation.parallel import run_parallel
 
     assert run_parallel(abs, [-3, 1, -2, 5], 2, "test") == [3, 1, 2, 5]
 
@@ -44,7 +44,7 @@ def _failing_init(path: str) -> None:
 def test_parallel_initializer_error_is_raised_not_a_hang():
     """multiprocessing.Pool respawns workers whose initializer raises, forever: the error
     (a bad checkpoint, say) must reach the caller instead."""
-    from sag.evaluation.parallel import run_parallel
+    from lab.evaluation.parallel import run_parallel
 
     with pytest.raises(FileNotFoundError, match="no-such.pt"):
         run_parallel(abs, [1, 2], 2, "test", initializer=_failing_init, initargs=("no-such.pt",))
@@ -56,7 +56,7 @@ PUSHES = 3  #: push budget of the test trials (the real evaluation: 8); keeps th
 
 @pytest.fixture(scope="module")
 def singulation_runs(tmp_path_factory):
-    from sag.evaluate import main
+    from lab.evaluate import main
 
     out = tmp_path_factory.mktemp("sing")
     for policy in ("random", "heuristic"):
@@ -94,8 +94,8 @@ def test_singulation_writes_json_table_plots(singulation_runs, policy):
 
 
 def test_singulation_resume_reuses_logged_trials(singulation_runs):
-    from sag.evaluation.policies import PolicySpec
-    from sag.evaluation.singulation import evaluate
+    from lab.evaluation.policies import PolicySpec
+    from lab.evaluation.singulation import evaluate
 
     log = singulation_runs / "singulation-heuristic.trials.jsonl"
     before = json.loads((singulation_runs / "singulation-heuristic.json").read_text())
@@ -106,7 +106,7 @@ def test_singulation_resume_reuses_logged_trials(singulation_runs):
 
 
 def test_plot_combines_results(singulation_runs, tmp_path):
-    from sag.evaluate import main
+    from lab.evaluate import main
 
     png, md = tmp_path / "bs.png", tmp_path / "bs.md"
     res = [str(singulation_runs / f"singulation-{p}.json") for p in ("random", "heuristic")]
@@ -122,7 +122,7 @@ def test_plot_combines_results(singulation_runs, tmp_path):
 def test_report_collects_eval_results(singulation_runs, tmp_path):
     import shutil
 
-    from sag.report import main
+    from lab.report import main
 
     run = tmp_path / "run"
     (run / "eval").mkdir(parents=True)
@@ -139,7 +139,7 @@ def test_report_collects_eval_results(singulation_runs, tmp_path):
 # ------------------------------------------------------------------ segmentation
 @pytest.fixture(scope="module")
 def one_scene():
-    from sag.evaluation.segmentation import render_scenes
+    from lab.evaluation.segmentation import render_scenes
 
     frames = render_scenes("toy-10", limit=1)
     assert len(frames) == 1 and len(frames[0]["gt"]) >= 2
@@ -147,7 +147,7 @@ def one_scene():
 
 
 def test_segmentation_gt_as_prediction_is_perfect(one_scene):
-    from sag.evaluation.segmentation import score
+    from lab.evaluation.segmentation import score
 
     gt = one_scene[0]["gt"]
     r = score(one_scene, [(list(gt), [1.0] * len(gt))])
@@ -158,7 +158,7 @@ def test_segmentation_gt_as_prediction_is_perfect(one_scene):
 
 
 def test_segmentation_missing_mask_lowers_recall(one_scene):
-    from sag.evaluation.segmentation import score
+    from lab.evaluation.segmentation import score
 
     gt = one_scene[0]["gt"]
     r = score(one_scene, [(list(gt[1:]), [1.0] * (len(gt) - 1))])
@@ -167,8 +167,8 @@ def test_segmentation_missing_mask_lowers_recall(one_scene):
 
 
 def test_components_baseline_finds_objects(one_scene):
-    from sag.evaluation.common import env_config
-    from sag.evaluation.segmentation import components_predict, score
+    from lab.evaluation.common import env_config
+    from lab.evaluation.segmentation import components_predict, score
 
     f = one_scene[0]
     masks, scores = components_predict(env_config(None))(f["rgb"], f["depth"])
@@ -179,7 +179,7 @@ def test_components_baseline_finds_objects(one_scene):
 
 # ------------------------------------------------------------------ show
 def test_show_episode_writes_pngs_and_gif(tmp_path):
-    from sag.show import main
+    from lab.show import main
 
     assert main(["episode", "--policy", "heuristic", "--max-steps", "2", "--out", str(tmp_path)]) == 0
     pngs = sorted(tmp_path.glob("step-*.png"))
@@ -191,8 +191,8 @@ def test_show_episode_writes_pngs_and_gif(tmp_path):
 def test_fisher_greater_matches_known_values_and_compare_prints_them(singulation_runs, capsys):
     import math
 
-    from sag.evaluate import main
-    from sag.evaluation.stats import fisher_greater
+    from lab.evaluate import main
+    from lab.evaluation.stats import fisher_greater
 
     # all 6 successes in the first of two groups of 200: C(200, 6) / C(400, 6)
     assert abs(fisher_greater(6, 200, 0, 200) - math.comb(200, 6) / math.comb(400, 6)) < 1e-12
@@ -208,8 +208,8 @@ def test_fisher_greater_matches_known_values_and_compare_prints_them(singulation
 def test_compare_two_grasp_results(tmp_path, capsys):
     import json
 
-    from sag.evaluate import main
-    from sag.evaluation.stats import fisher_greater
+    from lab.evaluate import main
+    from lab.evaluation.stats import fisher_greater
 
     for name, k in (("a", 117), ("b", 79)):
         (tmp_path / f"{name}.json").write_text(json.dumps({"kind": "grasp", "policy": name, "objects": 6,
@@ -218,6 +218,6 @@ def test_compare_two_grasp_results(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "| 6 / 6 | 117/200 | 79/200 |" in out
     assert f"{fisher_greater(117, 200, 79, 200):.3f}" in out
-    with pytest.raises(SystemExit):
-        main(["compare", str(tmp_path / "a.json"),
-              str(Path(__file__).parents[1] / "results" / "singulation-random.json")])
+    (tmp_path / "s.json").write_text(json.dumps({"kind": "singulation", "policy": "s", "summary": {}}))
+    with pytest.raises(SystemExit):  # a grasp result against a singulation result
+        main(["compare", str(tmp_path / "a.json"), str(tmp_path / "s.json")])

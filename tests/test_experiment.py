@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from labeler.config import LabelerConfig
-from labeler.experiment import QUICK, VARIANTS, labels_table, run
+from sag.sections.labeler import LabelerConfig
+from lab.segmentation_experiment import QUICK, VARIANTS, labels_table, run
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from labeler.config import LabelerConfig
+from sag.sections.labeler import LabelerConfig
 from labeler.flow import compute_flow, flow_magnitude, resize_flow
 
 

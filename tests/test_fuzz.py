@@ -213,7 +213,7 @@ def bad_count(m: Metrics) -> float:
 # ---------------------------------------------------------------- replay
 @pytest.fixture(scope="module")
 def replay():
-    from replay.config import ReplayConfig, TableConfig
+    from sag.sections.replay import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
 
     m = Metrics("replay")
@@ -369,7 +369,7 @@ def test_actor_flow_handler(data):
 # ---------------------------------------------------------------- labeler
 @pytest.fixture(scope="module")
 def labeler(tmp_path_factory):
-    from labeler.config import LabelerConfig
+    from sag.sections.labeler import LabelerConfig
     from labeler.worker import LabelerMetrics, Worker
 
     m = Metrics("labeler")

@@ -122,9 +122,9 @@ def test_the_replay_server_reserves_on_its_ingest_thread_and_still_stores(make_b
     copies transitions out of Zenoh, before the server starts, and ingest works after it.
     (In this process: the tuning it leaves keeps freed memory in the heap, which tests can bear.)"""
     from conftest import wait_for
-    from replay.config import ReplayConfig, TableConfig
+    from sag.sections.replay import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
-    from sag.bench.common import sized_transition_bytes
+    from lab.bench.common import sized_transition_bytes
     from sag.metrics import Metrics
     from sag.wire import TransitionMsg, decode, encode_transition
 
@@ -152,7 +152,7 @@ def test_the_replay_server_reserves_on_its_ingest_thread_and_still_stores(make_b
 def test_a_restored_table_is_counted_against_the_reservation(make_bus, tmp_path):
     """Restored items take their share of the byte budget: the reservation is what is left, and
     the tables are restored on the ingest thread (whose heap later inserts reuse)."""
-    from replay.config import ReplayConfig, TableConfig
+    from sag.sections.replay import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.metrics import Metrics
 
@@ -175,7 +175,7 @@ def test_a_restored_table_is_counted_against_the_reservation(make_bus, tmp_path)
 
 
 def test_no_reservation_by_default(make_bus):
-    from replay.config import ReplayConfig
+    from sag.sections.replay import ReplayConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.metrics import Metrics
 
@@ -188,7 +188,7 @@ def test_no_reservation_by_default(make_bus):
 
 @pytest.mark.parametrize("value", [-1, 1.5, True, "1G"])
 def test_reserve_bytes_is_checked(value):
-    from replay.config import ReplayConfig
+    from sag.sections.replay import ReplayConfig
 
     with pytest.raises(ValueError, match="reserve_bytes"):
         ReplayConfig(reserve_bytes=value)

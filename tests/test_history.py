@@ -46,7 +46,7 @@ def test_plot_writes_a_png_and_load_skips_a_cut_line(tmp_path):
 
 
 def test_soak_rss_growth_is_a_slope_after_the_warm_up():
-    from sag.soak import SoakResult, growth_percent_per_h, rss_growth
+    from lab.soak import SoakResult, growth_percent_per_h, rss_growth
 
     # pid 7: 500 MB flat for 10 min after a start-up jump; pid 8 (a restart) lives 2 min
     rows = [(float(t), 7, (300 if t < 60 else 500) * 1024 + (t % 2) * 64) for t in range(0, 600, 10)]
@@ -92,7 +92,7 @@ def test_every_role_serves_its_resident_memory():
 
 
 def test_soak_profile_separates_a_plateau_from_growth_and_the_table_prints_it():
-    from sag.soak import Kill, SoakResult, growth_profile, table
+    from lab.soak import Kill, SoakResult, growth_profile, table
 
     plateau = [(float(t), 1, int((400 + min(t, 600) / 6) * 1024)) for t in range(0, 1800, 10)]
     prof = growth_profile(plateau, warmup_s=60.0)

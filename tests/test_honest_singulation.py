@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from actors.sim.config import WORKSPACE, EnvConfig
+from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.env import SagEnv
 from actors.sim.objects import ObjectSpec
 from actors.sim.oracle import OraclePolicy, outcome_score
@@ -15,7 +15,7 @@ from actors.sim.rewards import LOST_OBJECT_REWARD, push_reward, vpg_push_reward
 from actors.sim.testcases import TestCase
 from learner.loss import td_targets
 from learner.trainer import make_batch
-from sag.evaluation.singulation import aggregate, honest_firsts
+from lab.evaluation.singulation import aggregate, honest_firsts
 from sag.types import Action, ClutterFeatures, Stage
 
 RES = 0.002

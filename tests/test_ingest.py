@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from conftest import wait_for
-from replay.config import TableConfig
+from sag.sections.replay import TableConfig
 from replay.table import Table
 from sag.bus import BusError
 from sag.wire import (TRANSITION_HEADER_V, TransitionMsg, WireError, decode, encode_transition,
@@ -20,7 +20,7 @@ from sag.wire import (TRANSITION_HEADER_V, TransitionMsg, WireError, decode, enc
 
 
 def _msg(primitive: str = "push", seq: int = 1, nbytes: int = 5_000, seed: int = 0) -> TransitionMsg:
-    from sag.bench.common import sized_transition_bytes
+    from lab.bench.common import sized_transition_bytes
 
     m = decode(sized_transition_bytes(nbytes, seed=seed, primitive=primitive), TransitionMsg)
     m.seq = seq
@@ -164,7 +164,7 @@ def test_insert_many_brings_the_tree_up_to_date_once_enough_slots_lag(monkeypatc
 
 # ------------------------------------------------------------------ over a real router
 def _server(make_bus):
-    from replay.config import ReplayConfig
+    from sag.sections.replay import ReplayConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.metrics import Metrics
 
@@ -178,7 +178,7 @@ def _bad(m, reason: str) -> float:
 
 
 def test_headers_place_items_without_decoding_and_the_learner_checks_bodies(make_bus):
-    from replay.client import ReplayClient
+    from sag.replay_client import ReplayClient
 
     server, m = _server(make_bus)
     try:
@@ -357,8 +357,8 @@ def test_a_service_answers_in_parts_and_request_parts_gets_them_all(make_bus):
 def test_replay_serves_a_big_batch_in_parts(make_bus):
     import dataclasses
 
-    from replay.client import ReplayClient
-    from replay.config import ReplayConfig
+    from sag.replay_client import ReplayClient
+    from sag.sections.replay import ReplayConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.metrics import Metrics
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from learner import checkpoint
-from learner.config import LearnerConfig
+from sag.sections.learner import LearnerConfig
 from learner.trainer import Trainer
 from sag.qnet import NetConfig, SagQNet
 from sag.weights import (arrays_to_state_dict, chunk, join, pack_arrays, state_dict_to_arrays,

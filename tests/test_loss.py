@@ -6,7 +6,7 @@ import copy
 import pytest
 import torch
 
-from learner.config import LearnerConfig
+from sag.sections.learner import LearnerConfig
 from learner.loss import (GRASP_ID, PUSH_ID, Batch, dqn_loss, expand_rows, pixel_q,
                           td_targets, weighted_huber)
 from sag.qnet import NetConfig, SagQNet

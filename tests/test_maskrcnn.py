@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from labeler.coco import CocoWriter
-from labeler.config import LabelerConfig
-from labeler.maskrcnn import (CocoDataset, build_model, finetune, load_checkpoint,
+from sag.coco import CocoWriter
+from sag.sections.labeler import LabelerConfig
+from sag.maskrcnn import (CocoDataset, build_model, finetune, load_checkpoint,
                               load_segmenter, predict_with_scores)
 
 torch.set_num_threads(1)
@@ -47,7 +47,7 @@ def test_finetune_roundtrip_and_predict(tmp_path, caplog):
                         maskrcnn_batch_size=2, maskrcnn_min_size=96, maskrcnn_max_size=128,
                         maskrcnn_detections=10)
     out = str(tmp_path / "seg.pt")
-    with caplog.at_level(logging.INFO, logger="labeler.maskrcnn"):
+    with caplog.at_level(logging.INFO, logger="sag.maskrcnn"):
         report = finetune(str(tmp_path / "coco"), cfg, None, out, "cpu", seed=0)
     assert len(report["losses"]) == 2 and all(np.isfinite(report["losses"]))
     assert sum("finetune iteration" in r.message for r in caplog.records) == 2

@@ -11,7 +11,7 @@ import torch
 
 from labeler.carry import CarryState, mask_iou
 from labeler.classifier import MotionClassifier
-from labeler.config import LabelerConfig
+from sag.sections.labeler import LabelerConfig
 from labeler.flow import compute_flow
 from labeler.masks import generate_mask
 from labeler.pipeline import frame_difference_mask, label_pair, mask_iou_vs_gt

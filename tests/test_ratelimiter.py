@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from replay.config import TableConfig
+from sag.sections.replay import TableConfig
 from replay.ratelimiter import NotReady, RateLimited, RateLimiter
 from replay.table import Table
 

@@ -76,7 +76,7 @@ def _stop_cluster(up: subprocess.Popen, doc) -> None:
 
 @pytest.mark.slow
 def test_sigkill_each_role_recovers(tmp_path):
-    from sag.soak import offline_frame_accounting, read_ports
+    from lab.soak import offline_frame_accounting, read_ports
 
     run_id, password = "crash", "crash-test"
     cmd = [sys.executable, "-m", "sag.cli", "up", "--config", str(ROOT / "tests/data/cluster.yaml"),
@@ -193,7 +193,7 @@ def _actor_sink(stream, outage_buffer: int = 64):
 
 def test_redis_outage_frames_buffered_and_labeler_resumes(tmp_path):
     from conftest import RedisProc
-    from labeler.config import LabelerConfig
+    from sag.sections.labeler import LabelerConfig
     from labeler.worker import LabelerMetrics, Worker
     from sag.store import FrameStream
 
@@ -283,7 +283,7 @@ def test_router_outage_clients_reconnect():
 
 # ---------------------------------------------------------------- 4. floods
 def test_insert_flood_stays_in_byte_budget_and_sample_flood_does_not_starve_inserts():
-    from replay.config import ReplayConfig, TableConfig
+    from sag.sections.replay import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
     from sag.bus import BusError, Message
     from sag.wire import SampleRequest, encode

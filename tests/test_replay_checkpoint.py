@@ -8,7 +8,7 @@ import pytest
 
 from replay.checkpoint import (CheckpointError, decode_checkpoint, list_checkpoints,
                                load_latest, read_tables, save_checkpoint, write_checkpoint)
-from replay.config import ReplayConfig, TableConfig
+from sag.sections.replay import ReplayConfig, TableConfig
 from replay.table import Table
 
 

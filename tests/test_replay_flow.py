@@ -19,7 +19,7 @@ def total(m: Metrics, name: str) -> float:
 
 
 def _server(make_bus, spi: float = 1.0, min_size: int = 4, error_buffer: float = 4.0):
-    from replay.config import ReplayConfig, TableConfig
+    from sag.sections.replay import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
 
     cfg = ReplayConfig(tables=(TableConfig(name="push", min_size_to_sample=min_size, samples_per_insert=spi,
@@ -31,8 +31,8 @@ def _server(make_bus, spi: float = 1.0, min_size: int = 4, error_buffer: float =
 
 def test_ingest_never_blocks_sampling_and_loses_nothing(make_bus):
     """Producers that ignore the pause: every item is stored, and samples are still answered."""
-    from replay.client import ReplayClient
-    from sag.bench.common import sized_transition_bytes
+    from sag.replay_client import ReplayClient
+    from lab.bench.common import sized_transition_bytes
 
     server, m = _server(make_bus)
     try:
@@ -55,8 +55,8 @@ def test_ingest_never_blocks_sampling_and_loses_nothing(make_bus):
 
 
 def test_flow_control_pauses_and_resumes(make_bus):
-    from replay.client import ReplayClient
-    from sag.bench.common import sized_transition_bytes
+    from sag.replay_client import ReplayClient
+    from lab.bench.common import sized_transition_bytes
     from sag.wire import FlowControl, decode
 
     server, m = _server(make_bus)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from actors.sim.config import WORKSPACE, EnvConfig
+from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.env import SagEnv
 from actors.sim.objects import ObjectSpec
 from actors.sim.rewards import grasp_reward, passes_mask, push_reward

@@ -6,7 +6,7 @@ import types
 import numpy as np
 import pytest
 
-from actors.sim.config import WORKSPACE, EnvConfig
+from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.env import SagEnv
 from actors.sim.objects import TOY_KINDS, ObjectSpec
 from actors.sim.policies import HeuristicPolicy, RandomPolicy
@@ -81,14 +81,14 @@ def test_corruption():
 
 
 def test_maskrcnn_masks_are_projected(monkeypatch):
-    fake = types.ModuleType("labeler.maskrcnn")
+    fake = types.ModuleType("sag.maskrcnn")
 
     def load_segmenter(path):
         assert path == "ckpt.pt"
         return lambda rgb: np.stack([rgb[..., 1] > 120, np.zeros(rgb.shape[:2], bool)])
 
     fake.load_segmenter = load_segmenter
-    monkeypatch.setitem(sys.modules, "labeler.maskrcnn", fake)
+    monkeypatch.setitem(sys.modules, "sag.maskrcnn", fake)
     env = SagEnv(EnvConfig(segmenter="maskrcnn", segmenter_checkpoint="ckpt.pt"), seed=0)
     try:
         obs = env.reset(Stage.SINGULATION, cubes([(-0.5, 0.0)]))  # green-ish cube

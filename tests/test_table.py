@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.stats import chisquare
 
-from replay.config import ReplayConfig, TableConfig
+from sag.sections.replay import ReplayConfig, TableConfig
 from replay.ratelimiter import NotReady
 from replay.table import Table
 

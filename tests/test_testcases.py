@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from actors.sim.config import EnvConfig
+from sag.sections.env import EnvConfig
 from actors.sim.env import SagEnv
 from actors.sim.objects import NOVEL_TEST_IDS
-from actors.sim.testcases import (DEFAULT_SETS, TESTCASE_DIR, TestCase, generate,
-                                  load_testcases, save_testcases)
+from actors.sim.testcases import DEFAULT_SETS, TESTCASE_DIR, TestCase, load_testcases, save_testcases
+from lab.testcases import generate
 from sag.types import Stage
 
 

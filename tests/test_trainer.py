@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from learner.config import LearnerConfig
+from sag.sections.learner import LearnerConfig
 from learner.trainer import Trainer, collate
 from sag.qnet import NetConfig
 from sag.types import Action, State, Transition

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from actors.sim.config import WORKSPACE, EnvConfig
+from sag.sections.env import WORKSPACE, EnvConfig
 
 TABLE_Z = 0.0  #: world height of the table top
 FLAT_Z = 0.002  #: points lower than this are table: no need to sort them

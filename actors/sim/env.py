@@ -39,7 +39,7 @@ from pybullet_utils import bullet_client
 
 from actors.sim import scene
 from actors.sim.camera import Camera, Frame
-from actors.sim.config import WORKSPACE, EnvConfig
+from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.gripper import FINGER_TIP_BELOW, Gripper
 from actors.sim.objects import ObjectSpec, sample_spec
 from actors.sim.observe import Observer

@@ -6,7 +6,7 @@ import time
 import numpy as np
 
 from actors.sim.camera import Camera, Frame
-from actors.sim.config import WORKSPACE, EnvConfig
+from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.segmentation import finish_labels, make_segmenter
 from sag.clutter import border_occupancy, clutter_features, most_cluttered_mask
 from sag.types import ClutterFeatures, State

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from actors.sim.config import WORKSPACE, EnvConfig
+from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.policies import HeuristicPolicy, RandomPolicy, spread
 from actors.sim.pushes import sample_push
 from sag.clutter import clutter_features

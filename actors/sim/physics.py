@@ -5,7 +5,7 @@ import time
 
 import numpy as np
 
-from actors.sim.config import EnvConfig
+from sag.sections.env import EnvConfig
 
 REST_CHECK_EVERY = 8  #: steps between velocity checks
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from actors.sim.config import WORKSPACE, EnvConfig
+from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.env import Observation
 from actors.sim.pushes import SWEEP_HALF_PX, free_patch, sample_push
 from sag.types import GRASP, PUSH, Action, Stage

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from actors.sim.config import EnvConfig
+from sag.sections.env import EnvConfig
 from actors.sim.gripper import CLOSED_Q, Gripper
 from actors.sim.physics import Physics
 

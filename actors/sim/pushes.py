@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from actors.sim.config import EnvConfig
+from sag.sections.env import EnvConfig
 
 #: finger half-width across the push direction in heightmap pixels (the 2 cm finger at 2 mm)
 SWEEP_HALF_PX = 5

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as p
 
-from actors.sim.config import WORKSPACE, EnvConfig
+from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.objects import ObjectSpec, spawn
 from actors.sim.physics import Physics
 

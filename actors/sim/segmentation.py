@@ -13,7 +13,7 @@ import numpy as np
 from scipy import ndimage
 
 from actors.sim.camera import Frame, Projection
-from actors.sim.config import EnvConfig
+from sag.sections.env import EnvConfig
 
 _EIGHT = np.ones((3, 3), bool)
 
@@ -77,12 +77,12 @@ def ground_truth(cfg: EnvConfig) -> Segmenter:
 
 
 def maskrcnn(cfg: EnvConfig) -> Segmenter:
-    """A Mask R-CNN checkpoint; ``labeler.maskrcnn.load_segmenter`` is imported lazily.
+    """A Mask R-CNN checkpoint; ``sag.maskrcnn.load_segmenter`` is imported lazily.
 
     The predictor returns ``(n, H, W)`` bool camera-space masks; later masks overwrite
     earlier ones where they overlap, then the label image is projected.
     """
-    from labeler.maskrcnn import load_segmenter  # lazy: torch only when asked for
+    from sag.maskrcnn import load_segmenter  # lazy: torch only when asked for
 
     predict: Callable[[np.ndarray], np.ndarray] = load_segmenter(cfg.segmenter_checkpoint)
 

@@ -7,8 +7,8 @@ A file holds one test case per line::
      "objects": [{"kind": "cube", "size": [..3], "color": [..3],
                   "position": [..3], "orientation": [x, y, z, w]}, ...]}
 
-Poses are those *after settling*, so a loaded scene starts at rest. :func:`generate`
-builds a scene with :class:`~actors.sim.env.SagEnv` and records it; the same arguments
+Poses are those *after settling*, so a loaded scene starts at rest. ``lab.testcases``
+builds scenes with :class:`~actors.sim.env.SagEnv` and records them; the same arguments
 give the same scene. Committed sets (``actors/testcases/``, :data:`DEFAULT_SETS`):
 200 singulation trials with 6 toy blocks packed together, 100 with 6 novel objects of the test
 split packed together, and 20 segmentation scenes for each of toy blocks 10 (random drop) / 18
@@ -21,7 +21,6 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from actors.sim.config import EnvConfig
 from actors.sim.objects import ObjectSpec
 
 TESTCASE_DIR = Path(__file__).resolve().parent.parent / "testcases"
@@ -97,67 +96,3 @@ def load_testcases(path: str | Path) -> list[TestCase]:
     """Read every test case of a JSON-lines file."""
     lines = Path(path).read_text().splitlines()
     return [TestCase.from_json(s) for s in lines if s.strip()]
-
-
-def generate(kind: str, n: int, seed: int, object_set: str = "toy-blocks",
-             name: str = "") -> TestCase:
-    """Build and settle a ``kind`` layout of ``n`` objects with ``seed``; record it.
-
-    Novel objects come from the test split (ids 800-999).
-    """
-    from actors.sim.env import SagEnv  # the env imports this module
-    from sag.types import Stage
-
-    cfg = EnvConfig(object_set=object_set, novel_split="test", num_objects=n, layout=kind)
-    env = SagEnv(cfg, seed)
-    try:
-        env.reset(Stage.SINGULATION, render=False)
-        objs = env.object_specs()
-    finally:
-        env.close()
-    return TestCase(name or f"{kind}-{n}-{seed}", seed, kind, object_set, objs)
-
-
-def generate_set(name: str, seed: int | None = None, count: int | None = None) -> list[TestCase]:
-    """Generate one of :data:`DEFAULT_SETS` (its own first seed and size unless given)."""
-    layout, n, object_set, default_count, seed0 = DEFAULT_SETS[name]
-    seed0 = seed0 if seed is None else seed
-    return [generate(layout, n, seed0 + i, object_set, f"{name}-{i:04d}")
-            for i in range(default_count if count is None else count)]
-
-
-def write_default_sets(folder: str | Path = TESTCASE_DIR,
-                       names: tuple[str, ...] = tuple(DEFAULT_SETS), seed: int | None = None,
-                       count: int | None = None) -> list[Path]:
-    """(Re)generate the sets ``names`` into ``folder``; returns the files written."""
-    out = []
-    Path(folder).mkdir(parents=True, exist_ok=True)
-    for name in names:
-        path = Path(folder) / f"{name}.jsonl"
-        save_testcases(path, generate_set(name, seed, count))
-        out.append(path)
-    return out
-
-
-def main(argv=None) -> int:
-    """``sag testcases``: regenerate the committed test-case sets (deterministic)."""
-    import argparse
-
-    p = argparse.ArgumentParser(prog="sag testcases", description="Regenerate the committed test cases "
-                                "(200 singulation trials with 6 toy blocks; the segmentation test scenes). "
-                                "The same seed always gives the same scenes.")
-    p.add_argument("--out", default=str(TESTCASE_DIR), help="folder to write the .jsonl sets into")
-    p.add_argument("--only", action="append", choices=sorted(DEFAULT_SETS),
-                   help="generate only this set (repeatable; default: all)")
-    p.add_argument("--seed", type=int, default=None,
-                   help="first seed instead of the set's own (fresh, never-seen scenes)")
-    p.add_argument("--count", type=int, default=None, help="scenes per set instead of the set's own")
-    args = p.parse_args(argv)
-    if args.count is not None and args.count < 1:
-        p.error("--count must be >= 1")
-    if (args.seed is not None or args.count is not None) and Path(args.out) == TESTCASE_DIR:
-        p.error("--seed/--count make other scenes: give --out DIR so the committed sets stay")
-    written = write_default_sets(args.out, tuple(args.only or DEFAULT_SETS), args.seed, args.count)
-    for path in (written if isinstance(written, (list, tuple)) else [written]):
-        print(path)
-    return 0

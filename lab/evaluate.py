@@ -1,0 +1,204 @@
+"""``sag eval``: the paper's evaluations (section 5) on the simulated scenes.
+
+    sag eval singulation --policy heuristic --trials 200 --workers 2 --out results/
+    sag eval singulation --policy sag --checkpoint runs/<id>/checkpoints/ckpt-....pt --q-filter mask_all
+    sag eval grasp --policy heuristic --objects 6 --attempts 100 --segmenter components
+    sag eval segmentation --checkpoint SaG=runs/<id>/labels/maskrcnn.pt --baseline components
+    sag eval plot --results SaG=a.json "VPG push-only=b.json" --out fig.png --table fig.md
+    sag eval compare SaG=a.json VPG=b.json      # successes per p, one-sided Fisher exact tests
+
+Each writes a JSON result (seeds included), a Markdown table with 95 % Wilson intervals
+and, for singulation, PNG plots (success vs pushes per threshold; mean over thresholds).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+
+def _policy_args(p: argparse.ArgumentParser) -> None:
+    from lab.evaluation.policies import POLICIES, Q_FILTERS
+
+    p.add_argument("--policy", choices=POLICIES, required=True,
+                   help="random / heuristic (scripted), oracle (ground-truth lookahead planner) "
+                   "or sag (a learner checkpoint, greedy)")
+    p.add_argument("--candidates", type=int, default=16,
+                   help="pushes the oracle simulates before each of its pushes")
+    p.add_argument("--checkpoint", default="", help="learner checkpoint for --policy sag")
+    p.add_argument("--q-filter", choices=Q_FILTERS, default="none",
+                   help="mask_all = SaG-maskall (Q kept on h_t), mask_one = SaG-maskone (on m_t)")
+    p.add_argument("--device", default="cpu", help="torch device of the network")
+    p.add_argument("--config", metavar="FILE", help="YAML whose env section is used "
+                   "(default deploy/configs/cpu.yaml)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="env.FIELD=VALUE",
+                   help="override one configuration value (repeatable)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (spawn)")
+    p.add_argument("--seed", type=int, default=0, help="base seed (per-trial seeds go in the JSON)")
+    p.add_argument("--json", metavar="FILE", help="write the JSON result here")
+    p.add_argument("--out", metavar="DIR", help="write JSON, Markdown table and plots here")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sag eval", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="what", required=True)
+    s = sub.add_parser("singulation", help="success vs pushes for p = 6..10 cm (Stage I)")
+    _policy_args(s)
+    s.add_argument("--trials", type=int, default=None, help="first N trials (default: all 200)")
+    s.add_argument("--trials-file", default=None, help="JSON-lines test cases "
+                   "(default actors/testcases/singulation-6.jsonl)")
+    s.add_argument("--max-pushes", type=int, default=8)
+    s.add_argument("--resume", action="store_true", help="keep the trials already logged in "
+                   "--out/singulation-<policy>.trials.jsonl (same seeds) and run the rest")
+    g = sub.add_parser("grasp", help="top-down grasp success (Stage II, scattered layout)")
+    _policy_args(g)
+    g.add_argument("--objects", type=int, choices=(6, 10), default=6)
+    g.add_argument("--attempts", type=int, default=50, help="grasp attempts counted (the last N)")
+    g.add_argument("--warmup", type=int, default=0, help="attempts run before the counted ones")
+    g.add_argument("--segmenter", default="components",
+                   help="components (\"initial\"), none (VPG: h_t = 0), ground-truth, or a Mask "
+                        "R-CNN checkpoint path (\"SaG fine-tuned\")")
+    g.add_argument("--episodes", type=int, default=None,
+                   help="parallel episode streams (default: --workers)")
+    m = sub.add_parser("segmentation", help="COCO AP and overlap/boundary P/R/F on the test scenes")
+    m.add_argument("--checkpoint", action="append", default=[], metavar="[NAME=]PATH",
+                   help="Mask R-CNN checkpoint (repeatable, NAME=PATH for the comparison table)")
+    m.add_argument("--scenes", default="toy-10,toy-18,novel-8,novel-15")
+    m.add_argument("--baseline", action="append", default=[], choices=("components",),
+                   help="also evaluate this baseline")
+    m.add_argument("--limit", type=int, default=None, help="first N scenes of each set")
+    m.add_argument("--score-thresh", type=float, default=0.05,
+                   help="Mask R-CNN score threshold for AP (low, so the ranking counts)")
+    m.add_argument("--prf-thresh", type=float, default=0.5,
+                   help="score threshold of the masks that P/R/F match")
+    m.add_argument("--config", metavar="FILE")
+    m.add_argument("--device", default="cpu")
+    m.add_argument("--json", metavar="FILE")
+    m.add_argument("--out", metavar="DIR")
+    pl = sub.add_parser("plot", help="Fig. bs: mean success vs pushes, one line per result")
+    pl.add_argument("--results", nargs="+", required=True, metavar="[NAME=]JSON",
+                    help="singulation results; NAME= labels one in the plot and the table")
+    pl.add_argument("--out", required=True, metavar="PNG")
+    pl.add_argument("--table", metavar="MD", help="also write the combined Markdown table")
+    c = sub.add_parser("compare", help="successes of two singulation results (per threshold) or two grasp "
+                                       "results, with one-sided Fisher exact p-values both ways")
+    c.add_argument("a", metavar="[NAME=]JSON")
+    c.add_argument("b", metavar="[NAME=]JSON")
+    c.add_argument("--out", metavar="MD", help="also write the Markdown table here")
+    return p
+
+
+def _named(item: str) -> tuple[str, dict]:
+    """``NAME=PATH`` or ``PATH`` -> (label, singulation result)."""
+    from lab.evaluation.output import load_json
+
+    name, sep, path = item.partition("=")
+    if not sep or Path(item).is_file():  # a plain path (that may hold "=")
+        name, path = "", item
+    result = load_json(path)
+    return name or result.get("policy", path), result
+
+
+def compare(a: str, b: str) -> str:
+    """The Markdown table of ``sag eval compare``."""
+    from lab.evaluation.stats import fisher_greater
+
+    (na, ra), (nb, rb) = _named(a), _named(b)
+    kinds = {ra.get("kind"), rb.get("kind")}
+    if kinds == {"grasp"}:  # one rate each
+        sa, sb = ra["summary"], rb["summary"]
+        return "\n".join([
+            f"| objects | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |", "| --- | --- | --- | --- | --- |",
+            f"| {ra['objects']} / {rb['objects']} | {sa['k']}/{sa['n']} | {sb['k']}/{sb['n']} | "
+            f"{fisher_greater(sa['k'], sa['n'], sb['k'], sb['n']):.3f} | "
+            f"{fisher_greater(sb['k'], sb['n'], sa['k'], sa['n']):.3f} |"]) + "\n"
+    if kinds != {"singulation"}:
+        raise SystemExit(f"sag eval compare: {na} and {nb} must both be singulation or both grasp results")
+    lines = [f"| p | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |", "| --- | --- | --- | --- | --- |"]
+    for p_cm, ta in ra["summary"]["thresholds"].items():
+        tb = rb["summary"]["thresholds"].get(p_cm)
+        if tb is None:
+            continue
+        fa, fb = ta["final"], tb["final"]
+        lines.append(f"| {p_cm} cm | {fa['k']}/{fa['n']} | {fb['k']}/{fb['n']} | "
+                     f"{fisher_greater(fa['k'], fa['n'], fb['k'], fb['n']):.3f} | "
+                     f"{fisher_greater(fb['k'], fb['n'], fa['k'], fa['n']):.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _spec(args):
+    from lab.evaluation.policies import PolicySpec
+
+    try:
+        return PolicySpec(args.policy, args.checkpoint, args.q_filter,
+                          zero_mask=getattr(args, "segmenter", "") == "none", device=args.device,
+                          candidates=args.candidates)
+    except ValueError as e:
+        print(f"sag eval: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+
+
+def _finish(result: dict, args, stem: str) -> int:
+    from lab.evaluation.output import table_for, write_all
+
+    written = write_all(result, args.json, args.out, stem)
+    print(table_for(result))
+    for k, v in written.items():
+        print(f"{k}: {v}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    if args.what == "singulation":
+        from lab.evaluation.singulation import evaluate
+
+        spec = _spec(args)
+        result = evaluate(spec, args.trials_file, args.trials, args.workers, args.config,
+                          args.sets, args.seed, args.max_pushes,
+                          log_path=str(Path(args.out) / f"singulation-{spec.label}.trials.jsonl")
+                          if args.out else None, resume=args.resume)
+        return _finish(result, args, f"singulation-{spec.label}")
+    if args.what == "grasp":
+        from lab.evaluation.grasp import evaluate
+
+        spec = _spec(args)
+        result = evaluate(spec, args.objects, args.attempts, args.segmenter, args.workers,
+                          args.config, args.sets, args.seed, args.warmup, args.episodes)
+        return _finish(result, args, f"grasp-{spec.label}-{result['segmenter_label']}-{args.objects}")
+    if args.what == "segmentation":
+        from lab.evaluation.segmentation import evaluate
+
+        if not args.checkpoint and not args.baseline:
+            print("sag eval segmentation: give --checkpoint and/or --baseline components",
+                  file=sys.stderr)
+            return 2
+        result = evaluate(args.checkpoint, args.scenes.split(","), args.baseline, args.limit,
+                          args.score_thresh, args.prf_thresh, args.config, args.device)
+        return _finish(result, args, "segmentation")
+    if args.what == "compare":
+        table = compare(args.a, args.b)
+        if args.out:
+            Path(args.out).write_text(table)
+        print(table, end="")
+        return 0
+    from lab.evaluation.output import plot_policies, singulation_table
+
+    named = [_named(item) for item in args.results]
+    results = [dict(r, policy=name) for name, r in named]
+    bad = [item for item, r in zip(args.results, results) if r.get("kind") != "singulation"]
+    if bad:
+        print(f"sag eval plot: not singulation results: {bad}", file=sys.stderr)
+        return 2
+    print(plot_policies(results, args.out))
+    table = singulation_table(results)
+    if args.table:
+        Path(args.table).write_text(table)
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

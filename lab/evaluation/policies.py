@@ -1,0 +1,150 @@
+"""The policies an evaluation can run: ``random``, ``heuristic``, ``oracle`` (the
+ground-truth lookahead planner, :mod:`actors.sim.oracle`) or ``sag`` (a checkpoint).
+
+A :class:`PolicySpec` is plain data (it travels to spawned workers); :func:`build`
+turns it into an :class:`EvalPolicy` whose ``act(obs, rng)`` returns the action and,
+for the network, the push and grasp Q-maps it chose from.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+POLICIES = ("random", "heuristic", "oracle", "sag")
+Q_FILTERS = ("none", "mask_all", "mask_one")
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """What to act with.
+
+    Attributes:
+        name: ``random``, ``heuristic``, ``oracle`` or ``sag``.
+        checkpoint: learner checkpoint (``sag`` only).
+        q_filter: ``none`` (SaG), ``mask_all`` (SaG-maskall: Q kept on h_t) or
+            ``mask_one`` (SaG-maskone: Q kept on m_t).
+        zero_mask: feed h_t = 0 (VPG without masks) to the network.
+        num_rotations: k for the scripted policies.
+        candidates: pushes the oracle simulates before each push.
+        device: torch device of the network.
+    """
+
+    name: str
+    checkpoint: str = ""
+    q_filter: str = "none"
+    zero_mask: bool = False
+    num_rotations: int = 16
+    device: str = "cpu"
+    candidates: int = 16
+
+    def __post_init__(self) -> None:
+        if self.name not in POLICIES:
+            raise ValueError(f"policy must be one of {POLICIES}, got {self.name!r}")
+        if self.name == "sag" and not self.checkpoint:
+            raise ValueError("policy 'sag' needs --checkpoint PATH")
+        if self.q_filter not in Q_FILTERS:
+            raise ValueError(f"q_filter must be one of {Q_FILTERS}, got {self.q_filter!r}")
+        if self.candidates < 1:
+            raise ValueError(f"candidates must be >= 1, got {self.candidates}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @property
+    def label(self) -> str:
+        if self.name != "sag":
+            return self.name
+        return "sag" if self.q_filter == "none" else f"sag-{self.q_filter.replace('_', '')}"
+
+
+def load_network(path: str, device: str = "cpu"):
+    """``(SagQNet, NetConfig, state)`` from a learner checkpoint (weights_only load)."""
+    import torch
+
+    from learner.checkpoint import load
+    from sag.qnet import NetConfig, SagQNet
+
+    state = load(path, map_location=device)
+    saved = dict(state.get("net_config") or {})
+    known = set(NetConfig.__dataclass_fields__)
+    saved.pop("trunk_weights", None)  # the weights come from the checkpoint itself
+    cfg = NetConfig(**{k: v for k, v in saved.items() if k in known})
+    net = SagQNet(cfg).to(device)
+    net.load_state_dict(state["model"])
+    net.eval()
+    torch.set_grad_enabled(False)
+    return net, cfg, state
+
+
+@dataclass
+class Acted:
+    """One decision: the action and, for the network, its Q-maps ``(k, H, W)``."""
+
+    action: Any
+    push_q: np.ndarray | None = None
+    grasp_q: np.ndarray | None = None
+
+
+@dataclass
+class EvalPolicy:
+    """A built policy; ``info`` goes into the result JSON."""
+
+    spec: PolicySpec
+    scripted: Any = None
+    network: Any = None
+    info: dict = field(default_factory=dict)
+
+    def act(self, obs, rng: np.random.Generator, env=None) -> Acted:
+        """Decide on ``obs``; the oracle also needs the ``env`` to simulate in."""
+        from sag.types import PUSH, Stage
+
+        if self.spec.name == "oracle":
+            return Acted(self.scripted.act(obs, Stage.SINGULATION, rng, env))
+        if self.network is None:
+            return Acted(self.scripted.act(obs, Stage.SINGULATION, rng))
+        state = obs.state
+        x = state.as_network_input()
+        if self.spec.zero_mask:
+            x[4] = 0.0
+        push_q, grasp_q = self.network.q_maps(x)
+        mask = state.mask if self.spec.q_filter == "mask_all" else state.cluttered
+        if self.spec.zero_mask and self.spec.q_filter == "mask_all":
+            mask = np.zeros_like(state.mask)
+        from actors.policy import filter_q
+        from sag.types import Action
+
+        q = filter_q(push_q if obs.primitive == PUSH else grasp_q, mask, self.spec.q_filter)
+        r, row, col = np.unravel_index(int(np.argmax(q)), q.shape)
+        return Acted(Action(obs.primitive, int(row), int(col), int(r)), push_q, grasp_q)
+
+
+def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
+    """Instantiate ``spec`` (loads the checkpoint for ``sag``; greedy, epsilon 0).
+
+    ``env_cfg`` (an :class:`~sag.sections.env.EnvConfig`) shapes the scripted policies'
+    pushes; its defaults otherwise.
+    """
+    from sag.sections.env import EnvConfig
+    from actors.sim.oracle import OraclePolicy
+    from actors.sim.policies import HeuristicPolicy, RandomPolicy
+
+    cfg = env_cfg or EnvConfig(num_rotations=spec.num_rotations)
+    if spec.name == "random":
+        return EvalPolicy(spec, scripted=RandomPolicy(spec.num_rotations, cfg))
+    if spec.name == "heuristic":
+        return EvalPolicy(spec, scripted=HeuristicPolicy(spec.num_rotations, cfg))
+    if spec.name == "oracle":
+        return EvalPolicy(spec, scripted=OraclePolicy(cfg, spec.candidates),
+                          info={"candidates": spec.candidates})
+    import torch
+
+    from actors.policy import NetworkPolicy
+
+    torch.set_num_threads(1)
+    net, cfg, state = load_network(spec.checkpoint, spec.device)
+    info = {"checkpoint_step": int(state["step"]), "checkpoint_stage": int(state["stage"]),
+            "net_config": dict(state.get("net_config") or {}),
+            "use_mask_h": cfg.use_mask_h, "use_mask_m": cfg.use_mask_m}
+    return EvalPolicy(spec, network=NetworkPolicy(net, spec.device), info=info)

@@ -1,0 +1,353 @@
+"""``sag soak``: run the local cluster, SIGKILL a random role every K seconds, report recoveries.
+
+Runs ``sag up`` as a subprocess (a small config: ``tests/data/cluster.yaml`` by
+default), reads the pids of the roles from ``runs/<id>/ports.json`` (the
+launcher rewrites it on every restart), and every ``--kill-every`` seconds
+kills one role at random with SIGKILL.  A kill is *survived* when the launcher
+has started a new process for the role and its ``/metrics`` answers within 60 s.
+
+At the end (after a clean stop of ``sag up``) it reports:
+
+* kills made / survived (and the time each role took to come back);
+* acknowledged frame pairs lost: pushed by actors (Redis ``entries-added`` of the
+  stream, read from the run's AOF after the stop) - acknowledged (distinct
+  entries with a label in the labelers' manifests, no longer in the stream) -
+  still in Redis (pending or unread).  Target 0;
+* items replay lost to crash windows (the "lost N items" lines replay logs;
+  the same numbers feed ``sag_replay_lost_items_total``) and items restored;
+* RSS growth per role, MB per hour (``VmRSS`` of ``/proc/<pid>/status`` sampled
+  every 5 s; first vs last sample of the longest-lived process of the role, as a
+  restart resets the memory).
+
+Exits 1 when a role did not come back (or ``sag up`` failed), 0 otherwise.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import re
+import secrets
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+from sag.memory import growth_profile, peak_pct, rss_growth
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_CONFIG = ROOT / "tests" / "data" / "cluster.yaml"
+RECOVERY_S = 60.0
+
+
+@dataclass
+class Kill:
+    role: str
+    pid: int
+    at_s: float
+    back_after_s: float | None = None
+
+    @property
+    def survived(self) -> bool:
+        return self.back_after_s is not None
+
+
+@dataclass
+class SoakResult:
+    duration_s: float
+    kills: list[Kill] = field(default_factory=list)
+    pushed: int = 0
+    acked: int = 0
+    in_redis: int = 0
+    replay_lost: int = 0
+    replay_restored: list[int] = field(default_factory=list)
+    rss_mb_per_h: dict[str, float | None] = field(default_factory=dict)
+    rss_last_mb: dict[str, float] = field(default_factory=dict)
+    #: per role, every sample as (seconds since the start, pid, RSS MB): a plateau or a leak is
+    #: visible here where one slope is not
+    rss_series: dict[str, list[tuple[float, int, float]]] = field(default_factory=dict)
+    #: per role, :func:`growth_profile` (whole and second-half slopes, mean, peak)
+    rss_profile: dict[str, dict[str, float | None]] = field(default_factory=dict)
+    warmup_s: float = 120.0
+    up_rc: int | None = None
+
+    @property
+    def frames_lost(self) -> int:
+        return self.pushed - self.acked - self.in_redis
+
+    @property
+    def ok(self) -> bool:
+        return all(k.survived for k in self.kills) and self.up_rc == 0
+
+
+# ---------------------------------------------------------------- helpers (also used by the tests)
+def read_ports(run_dir: Path) -> dict:
+    try:
+        return json.loads((Path(run_dir) / "ports.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def rss_kb(pid: int) -> int | None:
+    """VmRSS of a process in kB (None when it is gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def metrics_up(port: int, timeout: float = 1.0) -> bool:
+    from sag.metrics import scrape
+
+    try:
+        return bool(scrape(f"http://127.0.0.1:{port}/metrics", timeout=timeout))
+    except OSError:
+        return False
+
+
+def replay_log_figures(run_dir: Path) -> tuple[int, list[int]]:
+    """(items lost to crash windows, items restored at each start) from replay's log."""
+    try:
+        text = (Path(run_dir) / "logs" / "replay.log").read_text(errors="replace")
+    except OSError:
+        return 0, []
+    lost = sum(int(n) for n in re.findall(r"lost (\d+) items", text))
+    restored = [int(n) for n in re.findall(r"restored (\d+) items from", text)]
+    return lost, restored
+
+
+def manifest_entries(run_dir: Path) -> set[str]:
+    """Stream entry ids the labelers wrote a result for (every consumer's manifest)."""
+    ids: set[str] = set()
+    for path in (Path(run_dir) / "labels").glob("*/manifest.jsonl"):
+        for line in path.read_text(errors="replace").splitlines():
+            try:
+                rec = json.loads(line)
+            except ValueError:
+                continue  # a line cut by a SIGKILL
+            if isinstance(rec, dict) and isinstance(rec.get("entry"), str):
+                ids.add(rec["entry"])
+    return ids
+
+
+def frame_accounting(r, key: str, run_dir: Path) -> tuple[int, int, int]:
+    """(pushed, acknowledged, still in the stream) for a quiescent stream ``key`` on client ``r``."""
+    try:
+        pushed = int(r.xinfo_stream(key)["entries-added"])
+    except Exception:  # no stream: nothing was pushed
+        return 0, 0, 0
+    in_stream = {(e[0].decode() if isinstance(e[0], bytes) else e[0]) for e in r.xrange(key)}
+    acked = len(manifest_entries(run_dir) - in_stream)
+    return pushed, acked, len(in_stream)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def offline_frame_accounting(run_dir: Path, run_id: str, password: str,
+                             stream: str = "framepairs") -> tuple[int, int, int]:
+    """Start a redis-server on the stopped run's AOF (its own port), account, stop it."""
+    import redis
+
+    exe = shutil.which("redis-server")
+    data = Path(run_dir) / "redis"
+    if exe is None or not data.is_dir():
+        return 0, 0, 0
+    port = _free_port()
+    proc = subprocess.Popen([exe, "--port", str(port), "--bind", "127.0.0.1", "--dir", str(data.resolve()),
+                             "--appendonly", "yes", "--save", "", "--requirepass", password,
+                             "--logfile", "redis-soak.log"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        r = redis.Redis(host="127.0.0.1", port=port, password=password, socket_timeout=5)
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                r.ping()
+                break
+            except (redis.ConnectionError, redis.BusyLoadingError):
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+        return frame_accounting(r, f"sag:{run_id}:{stream}", run_dir)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def growth_percent_per_h(res: "SoakResult") -> dict[str, float | None]:
+    """MB/h as a percentage of the role's last RSS (the issue's target: under 5 % per hour)."""
+    return {role: (None if g is None or not res.rss_last_mb.get(role) else 100.0 * g / res.rss_last_mb[role])
+            for role, g in res.rss_mb_per_h.items()}
+
+
+# ---------------------------------------------------------------- the soak
+def soak(duration: float, kill_every: float, config: str, actors: int, runs_dir: Path, run_id: str,
+         seed: int, roles: Sequence[str] | None = None, log=print, warmup_s: float = 120.0,
+         sets: Sequence[str] = ()) -> SoakResult:
+    rng = random.Random(seed)
+    password = secrets.token_hex(12)
+    run_dir = runs_dir / run_id
+    cmd = [sys.executable, "-m", "sag.cli", "up", "--config", config, "--actors", str(actors),
+           "--run-id", run_id, "--max-restarts", "1000", "--set", f"run.runs_dir={runs_dir}",
+           "--set", f"redis.password={password}", "--set", "labeler.claim_idle_ms=5000",
+           *[a for kv in sets for a in ("--set", kv)]]
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    up_log = open(runs_dir / f"{run_id}-up.log", "w")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    up = subprocess.Popen(cmd, cwd=ROOT, stdout=up_log, stderr=subprocess.STDOUT, env=env)
+    res = SoakResult(duration_s=duration, warmup_s=warmup_s)
+    rss: dict[str, list[tuple[float, int, int]]] = {}
+    t_start = time.monotonic()
+    try:
+        want = {"router", "replay", "learner", "labeler-0", *(f"actor-{i}" for i in range(actors))}
+        deadline = time.monotonic() + 120
+        while not want <= set(read_ports(run_dir).get("pids", {})):
+            if time.monotonic() > deadline or up.poll() is not None:
+                raise RuntimeError(f"sag up did not start every role; see {up_log.name}")
+            time.sleep(0.5)
+        log(f"soak: run {run_id} up; killing a random role every {kill_every:.0f}s for {duration:.0f}s")
+        t_start = time.monotonic()
+        next_kill = t_start + kill_every
+        pending: list[Kill] = []
+        while time.monotonic() - t_start <= duration + 1 and up.poll() is None:
+            doc = read_ports(run_dir)
+            pids, ports = doc.get("pids", {}), doc.get("metrics", {})
+            now = time.monotonic()
+            for name, pid in pids.items():
+                kb = rss_kb(pid)
+                if kb is not None:
+                    rss.setdefault(name, []).append((now, pid, kb))
+            for k in list(pending):
+                pid = pids.get(k.role)
+                if pid and pid != k.pid and k.role in ports and metrics_up(ports[k.role]):
+                    k.back_after_s = time.monotonic() - t_start - k.at_s
+                    log(f"soak: {k.role} back after {k.back_after_s:.1f}s (pid {pid})")
+                    pending.remove(k)
+                elif time.monotonic() - t_start - k.at_s > RECOVERY_S:
+                    log(f"soak: {k.role} did NOT come back within {RECOVERY_S:.0f}s")
+                    pending.remove(k)
+            if now >= next_kill:
+                choices = sorted(r for r in pids if roles is None or r in roles or r.split("-")[0] in roles)
+                busy = {k.role for k in pending}
+                choices = [c for c in choices if c not in busy] or choices
+                role = rng.choice(choices)
+                try:
+                    os.kill(pids[role], signal.SIGKILL)
+                    k = Kill(role, pids[role], time.monotonic() - t_start)
+                    res.kills.append(k)
+                    pending.append(k)
+                    log(f"soak: t={k.at_s:.0f}s SIGKILL {role} (pid {k.pid})")
+                except ProcessLookupError:
+                    pass
+                next_kill += kill_every
+            time.sleep(5.0 if not pending else 1.0)
+        # the last kill gets its full recovery window
+        deadline = time.monotonic() + RECOVERY_S
+        while pending and time.monotonic() < deadline and up.poll() is None:
+            doc = read_ports(run_dir)
+            for k in list(pending):
+                pid = doc.get("pids", {}).get(k.role)
+                if pid and pid != k.pid and metrics_up(doc.get("metrics", {}).get(k.role, 0)):
+                    k.back_after_s = time.monotonic() - t_start - k.at_s
+                    pending.remove(k)
+            time.sleep(1.0)
+    finally:
+        if up.poll() is None:
+            up.send_signal(signal.SIGINT)
+            try:
+                res.up_rc = up.wait(180)
+            except subprocess.TimeoutExpired:
+                up.kill()
+                res.up_rc = up.wait()
+        else:
+            res.up_rc = up.returncode
+        up_log.close()
+    res.duration_s = time.monotonic() - t_start
+    res.pushed, res.acked, res.in_redis = offline_frame_accounting(run_dir, run_id, password)
+    res.replay_lost, res.replay_restored = replay_log_figures(run_dir)
+    if rss:
+        res.rss_mb_per_h, res.rss_last_mb = rss_growth(rss, warmup_s)
+        res.rss_profile = {role: growth_profile(rows, warmup_s) for role, rows in rss.items()}
+        res.rss_series = {role: [(round(t - t_start, 1), pid, round(kb / 1024, 1)) for t, pid, kb in rows]
+                          for role, rows in rss.items()}
+    return res
+
+
+def table(res: SoakResult) -> str:
+    survived = sum(k.survived for k in res.kills)
+    backs = [k.back_after_s for k in res.kills if k.survived]
+    rows = [f"{'soak figure':<44} {'value':>12}",
+            f"{'duration (s)':<44} {res.duration_s:>12.0f}",
+            f"{'kills made':<44} {len(res.kills):>12}",
+            f"{'kills survived (back within 60 s)':<44} {survived:>12}",
+            f"{'slowest recovery (s)':<44} {max(backs, default=0):>12.1f}",
+            f"{'frame pairs pushed by actors':<44} {res.pushed:>12}",
+            f"{'frame pairs acknowledged (labelled)':<44} {res.acked:>12}",
+            f"{'frame pairs still in Redis':<44} {res.in_redis:>12}",
+            f"{'acknowledged frame pairs lost (target 0)':<44} {res.frames_lost:>12}",
+            f"{'items replay lost (crash windows)':<44} {res.replay_lost:>12}",
+            f"{'items replay restored (per restart)':<44} {','.join(map(str, res.replay_restored)) or '-':>12}",
+            "", f"{'kill':<6} {'role':<10} {'t (s)':>7} {'back after (s)':>15}"]
+    rows += [f"{i:<6} {k.role:<10} {k.at_s:>7.0f} {'NOT BACK' if not k.survived else f'{k.back_after_s:.1f}':>15}"
+             for i, k in enumerate(res.kills, 1)]
+    rows += ["", f"RSS of each role's longest-lived process, after its first {res.warmup_s:.0f} s",
+             f"{'role':<10} {'last MB':>8} {'peak MB':>8} {'MB/h':>8} {'% per h':>8} {'MB/h, 2nd half':>15} "
+             f"{'peak MB/h':>10} {'peak %/h':>9}"]
+    pct = growth_percent_per_h(res)
+
+    def f(v: float | None, spec: str) -> str:
+        return "n/a" if v is None else format(v, spec)
+    for role in sorted(res.rss_last_mb):
+        prof = res.rss_profile.get(role, {})
+        rows.append(f"{role:<10} {res.rss_last_mb[role]:>8.0f} {f(prof.get('peak_mb'), '.0f'):>8} "
+                    f"{f(res.rss_mb_per_h.get(role), '+.1f'):>8} {f(pct.get(role), '+.1f'):>8} "
+                    f"{f(prof.get('late_mb_per_h'), '+.1f'):>15} {f(prof.get('peak_mb_per_h'), '+.1f'):>10} "
+                    f"{f(peak_pct(prof), '+.1f'):>9}")
+    rows.append(f"\nsag up exit code {res.up_rc}; {'OK' if res.ok else 'FAILED: a role did not come back'}")
+    return "\n".join(rows)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="sag soak", description=(
+        "Run `sag up`, SIGKILL a random role every K seconds, and report kills survived, acknowledged "
+        "frame pairs lost, replay items lost and RSS growth per role. Exits 1 if a role did not come back."))
+    p.add_argument("--duration", type=float, default=360, help="seconds of killing (default 360)")
+    p.add_argument("--kill-every", type=float, default=60, help="seconds between kills (default 60)")
+    p.add_argument("--json", default="", metavar="FILE", help="also write the figures to FILE")
+    p.add_argument("--config", default=str(DEFAULT_CONFIG), help="the cluster's config (default %(default)s)")
+    p.add_argument("--actors", type=int, default=2)
+    p.add_argument("--roles", default="", help="comma-separated roles to kill from (default: all)")
+    p.add_argument("--runs-dir", default="", help="where the run goes (default: a temporary folder)")
+    p.add_argument("--run-id", default="", help="run id (default soak-<time>)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warmup", type=float, default=120.0,
+                   help="seconds of each process's life left out of its memory growth (start-up)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="passed to sag up (repeatable)")
+    args = p.parse_args(argv)
+    runs_dir = Path(args.runs_dir) if args.runs_dir else Path(tempfile.mkdtemp(prefix="sag-soak-"))
+    run_id = args.run_id or f"soak-{int(time.time())}"
+    res = soak(args.duration, args.kill_every, args.config, args.actors, runs_dir, run_id, args.seed,
+               roles=[r for r in args.roles.split(",") if r] or None, log=lambda s: print(s, flush=True),
+               warmup_s=args.warmup, sets=args.sets)
+    print(table(res), flush=True)
+    print(f"run folder: {runs_dir / run_id}")
+    if args.json:
+        doc = {**asdict(res), "frames_lost": res.frames_lost, "ok": res.ok,
+               "kills_survived": sum(k.survived for k in res.kills),
+               "rss_percent_per_h": growth_percent_per_h(res)}
+        Path(args.json).write_text(json.dumps(doc, indent=2))
+    return 0 if res.ok else 1

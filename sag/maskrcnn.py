@@ -1,0 +1,203 @@
+"""Mask R-CNN transfer learning on the self-labelled COCO set (paper section 4.4).
+
+No pretrained weights exist offline, so both variants start from random weights or from
+one of this project's checkpoints.  Checkpoints are plain state dicts plus a metadata
+dict of scalars, loadable with ``torch.load(..., weights_only=True)``.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import time
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+from pycocotools import mask as mask_util
+from torchvision.models.detection import MaskRCNN, maskrcnn_resnet50_fpn
+from torchvision.models.detection.anchor_utils import AnchorGenerator
+from torchvision.models.detection.backbone_utils import mobilenet_backbone
+
+from sag.coco import ANNOTATIONS, encode_rle_bytes, load_json
+from sag.sections.labeler import MASKRCNN_VARIANTS, LabelerConfig
+
+log = logging.getLogger(__name__)
+
+
+def build_model(variant: str = "resnet50_fpn", num_classes: int = 2, min_size: int = 480,
+                max_size: int = 640, detections: int = 100, proposals: int = 2000,
+                roi_batch: int = 512) -> MaskRCNN:
+    """A randomly initialised Mask R-CNN (``weights=None, weights_backbone=None``).
+
+    ``proposals`` / ``roi_batch``: RPN proposals after NMS while training (half at test
+    time) and RoIs sampled per image for the heads (torchvision's defaults: 2000 / 512).
+    """
+    kw = dict(min_size=min_size, max_size=max_size, box_detections_per_img=detections,
+              rpn_pre_nms_top_n_train=proposals, rpn_post_nms_top_n_train=proposals,
+              rpn_pre_nms_top_n_test=max(1, proposals // 2), rpn_post_nms_top_n_test=max(1, proposals // 2),
+              box_batch_size_per_image=roi_batch)
+    if variant == "resnet50_fpn":
+        return maskrcnn_resnet50_fpn(weights=None, weights_backbone=None,
+                                     num_classes=num_classes, **kw)
+    if variant == "mobilenet_v3_fpn":
+        # torchvision freezes BatchNorm by default (FrozenBatchNorm2d: identity statistics for
+        # random weights), which suits a pretrained backbone only: trained from scratch it
+        # collapsed to one constant score. Train the normalisation, as torchvision does for
+        # maskrcnn_resnet50_fpn without weights.
+        backbone = mobilenet_backbone(backbone_name="mobilenet_v3_large", weights=None, fpn=True,
+                                      trainable_layers=6, norm_layer=nn.BatchNorm2d)
+        anchors = AnchorGenerator(sizes=((32, 64, 128, 256, 512),) * 3,
+                                  aspect_ratios=((0.5, 1.0, 2.0),) * 3)
+        return MaskRCNN(backbone, num_classes=num_classes, rpn_anchor_generator=anchors, **kw)
+    raise ValueError(f"unknown variant {variant!r}; choose one of {MASKRCNN_VARIANTS}")
+
+
+class CocoDataset(torch.utils.data.Dataset):
+    """Images with at least one annotation from a :class:`sag.coco.CocoWriter` dir."""
+
+    def __init__(self, coco_dir: str) -> None:
+        data = load_json(os.path.join(coco_dir, ANNOTATIONS))
+        by_image: dict[int, list[dict[str, Any]]] = {}
+        for ann in data["annotations"]:
+            by_image.setdefault(ann["image_id"], []).append(ann)
+        self.coco_dir = coco_dir
+        self.items = [(img, by_image[img["id"]]) for img in data["images"]
+                      if by_image.get(img["id"])]
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, idx: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        img, anns = self.items[idx]
+        bgr = cv2.imread(os.path.join(self.coco_dir, img["file_name"]), cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise FileNotFoundError(os.path.join(self.coco_dir, img["file_name"]))
+        rgb = torch.from_numpy(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)).permute(2, 0, 1)
+        masks = np.stack([mask_util.decode(encode_rle_bytes(a["segmentation"])) for a in anns])
+        boxes = [[x, y, x + max(w, 1.0), y + max(h, 1.0)] for x, y, w, h in
+                 (a["bbox"] for a in anns)]
+        target = {"boxes": torch.tensor(boxes, dtype=torch.float32),
+                  "labels": torch.tensor([a["category_id"] for a in anns], dtype=torch.int64),
+                  "masks": torch.from_numpy(masks.astype(np.uint8))}
+        return rgb.float() / 255.0, target
+
+
+def save_checkpoint(model: MaskRCNN, path: str, meta: dict[str, Any]) -> None:
+    """Write ``{"state_dict", "meta"}`` atomically; meta must hold plain scalars/lists."""
+    tmp = path + ".tmp"
+    torch.save({"state_dict": model.state_dict(), "meta": dict(meta)}, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str, device: str = "cpu", proposals: int | None = None,
+                    roi_batch: int | None = None) -> tuple[MaskRCNN, dict[str, Any]]:
+    """Rebuild the model a checkpoint describes and load its weights (weights_only=True).
+
+    ``proposals`` / ``roi_batch`` override the checkpoint's (they shape no weights)."""
+    blob = torch.load(path, map_location=device, weights_only=True)
+    meta = blob["meta"]
+    model = build_model(meta["variant"], int(meta["num_classes"]), int(meta["min_size"]),
+                        int(meta["max_size"]), int(meta.get("detections", 100)),
+                        int(proposals or meta.get("proposals", 2000)),
+                        int(roi_batch or meta.get("roi_batch", 512)))
+    model.load_state_dict(blob["state_dict"])
+    return model.to(device), meta
+
+
+def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out_path: str,
+             device: str = "cpu", seed: int = 0) -> dict[str, Any]:
+    """Fine-tune with SGD (the paper's lr/momentum/weight decay); returns the loss log."""
+    torch.manual_seed(seed)
+    data = CocoDataset(coco_dir)
+    if len(data) == 0:
+        raise ValueError(f"{coco_dir} holds no annotated images")
+    variant = cfg.maskrcnn_variant
+    if init_checkpoint:
+        model, init_meta = load_checkpoint(init_checkpoint, device, cfg.maskrcnn_proposals, cfg.maskrcnn_roi_batch)
+        variant = str(init_meta["variant"])
+    else:
+        model = build_model(cfg.maskrcnn_variant, 2, cfg.maskrcnn_min_size, cfg.maskrcnn_max_size,
+                            cfg.maskrcnn_detections, cfg.maskrcnn_proposals, cfg.maskrcnn_roi_batch).to(device)
+    if cfg.maskrcnn_trainable == "mask_head":
+        for name, p in model.named_parameters():
+            p.requires_grad_(name.startswith(("roi_heads.mask_head.", "roi_heads.mask_predictor.")))
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.SGD(params, lr=cfg.maskrcnn_lr, momentum=cfg.maskrcnn_momentum,
+                          weight_decay=cfg.maskrcnn_weight_decay)
+    warmup = max(1, cfg.maskrcnn_warmup)  # linear warm-up from lr/1000, as torchvision's references
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda it: min(1.0, 1e-3 + (1 - 1e-3) * it / warmup))
+    rng = np.random.default_rng(seed)
+    losses: list[float] = []
+    skipped = 0
+    t0 = time.perf_counter()
+    model.train()
+    if cfg.maskrcnn_trainable == "mask_head":
+        model.backbone.eval()  # frozen: its BatchNorm statistics stay the initial segmenter's
+    for it in range(cfg.maskrcnn_iterations):
+        idx = rng.choice(len(data), size=min(cfg.maskrcnn_batch_size, len(data)), replace=False)
+        batch = [data[int(i)] for i in idx]
+        images = [b[0].to(device) for b in batch]
+        targets = [{k: v.to(device) for k, v in b[1].items()} for b in batch]
+        loss_dict = model(images, targets)
+        loss = sum(loss_dict.values())
+        opt.zero_grad()
+        if not torch.isfinite(loss):
+            skipped += 1
+            log.warning("finetune iteration %d: non-finite loss %s, step skipped", it + 1, loss.item())
+            if skipped > 10:
+                raise RuntimeError(f"Mask R-CNN training diverged ({skipped} non-finite losses); lower the lr")
+            sched.step()
+            continue
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, cfg.maskrcnn_clip_grad)
+        opt.step()
+        sched.step()
+        losses.append(loss.item())
+        log.info("finetune iteration %d/%d loss %.4f %s", it + 1, cfg.maskrcnn_iterations,
+                 losses[-1], {k: round(v.item(), 4) for k, v in loss_dict.items()})
+    meta = {"variant": variant, "num_classes": 2,
+            "min_size": int(model.transform.min_size[0]),
+            "max_size": int(model.transform.max_size),
+            "detections": int(model.roi_heads.detections_per_img), "iterations": cfg.maskrcnn_iterations,
+            "proposals": int(model.rpn._post_nms_top_n["training"]), "trainable": cfg.maskrcnn_trainable,
+            "roi_batch": int(model.roi_heads.fg_bg_sampler.batch_size_per_image),
+            "images": len(data), "final_loss": losses[-1] if losses else float("nan")}
+    save_checkpoint(model, out_path, meta)
+    return {"losses": losses, "seconds": time.perf_counter() - t0, "images": len(data),
+            "checkpoint": out_path, "skipped_steps": skipped}
+
+
+class Segmenter:
+    """A loaded Mask R-CNN: ``seg(rgb) -> (n, H, W) bool`` masks with score >= threshold."""
+
+    def __init__(self, model: MaskRCNN, device: str, score_thresh: float) -> None:
+        self.model = model.eval()
+        self.device = device
+        self.score_thresh = score_thresh
+
+    def predict_with_scores(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(masks (n, H, W) bool, scores (n,) float32)`` for a uint8 ``(H, W, 3)`` image."""
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"expected uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
+        x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255.0
+        with torch.no_grad():
+            out = self.model([x.to(self.device)])[0]
+        keep = out["scores"] >= self.score_thresh
+        masks = (out["masks"][keep, 0] > 0.5).cpu().numpy()
+        return masks.reshape(-1, *rgb.shape[:2]), out["scores"][keep].cpu().numpy()
+
+    def __call__(self, rgb: np.ndarray) -> np.ndarray:
+        return self.predict_with_scores(rgb)[0]
+
+
+def load_segmenter(path: str, device: str = "cpu", score_thresh: float = 0.5) -> Segmenter:
+    """The actors' segmenter from a checkpoint written by :func:`finetune`."""
+    model, _ = load_checkpoint(path, device)
+    return Segmenter(model, device, score_thresh)
+
+
+def predict_with_scores(segmenter: Segmenter, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Masks and scores of one image (see :meth:`Segmenter.predict_with_scores`)."""
+    return segmenter.predict_with_scores(rgb)

@@ -1,0 +1,1 @@
+"""Configuration sections: one frozen dataclass per role, read by :mod:`sag.config`."""

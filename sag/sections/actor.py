@@ -1,0 +1,76 @@
+"""The actor loop's configuration (the scene's is :class:`sag.sections.env.EnvConfig`)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ActorConfig:
+    """How one actor acts and what it publishes.
+
+    Attributes:
+        actor_id: unique name; "" = ``<hostname>-<pid>`` (so scaled containers need no setting).
+        index: this actor's number (seed offset, default metrics port 9110 + index).
+        policy: ``network`` (epsilon-greedy on the Q-maps), ``random`` or ``heuristic``.
+        stage: training stage 1-3; 0 = follow the learner's weight announcements.
+        epsilon_start: VPG's exploration: epsilon = max(start * decay^step, min).
+        epsilon_decay: per-step multiplicative decay of epsilon.
+        epsilon_min: the floor of epsilon.
+        explore_heuristic: the fraction of exploratory (epsilon) actions that the scripted
+            heuristic takes instead of a uniformly random one. 0 is VPG's and the paper's
+            exploration; Q-learning is off-policy, so the scripted pushes are valid training
+            data that reach informative (rewarded) states far more often on a short CPU budget.
+        q_filter: ``none``; ``mask_all`` keeps Q only on h_t (the paper's SaG-maskall);
+            ``mask_one`` keeps Q only on m_t (SaG-maskone).
+        max_steps: stop after this many primitives (0 = run until stopped).
+        frame_pairs: push a frame pair per primitive to Redis for the labeler.
+        outage_buffer: how many transitions/frame pairs to hold while Zenoh or Redis is away;
+            when full the actor waits (slows down) instead of dropping.
+        flow_stale_s: a pause in replay's FlowControl older than this is ignored (replay gone
+            or restarting: the actor goes on publishing, and replay counts what it lost).
+        unreachable_wait_s: once a subscriber (replay) has been seen, the actor holds its next
+            transition while none is reachable (the router or replay down), for at most this
+            long; then it publishes anyway and replay counts what was lost.
+        device: torch device for the forward pass (``cpu`` or ``cuda``).
+        torch_threads: CPU threads for torch in this process.
+        heartbeat_s: seconds between heartbeats.
+        weights_wait_s: at start, how long to wait for the learner's first weights before
+            acting with the initial (seeded) network; fetches never block a step after that.
+    """
+
+    actor_id: str = ""
+    index: int = 0
+    policy: str = "network"
+    stage: int = 0
+    epsilon_start: float = 0.5
+    epsilon_decay: float = 0.9998
+    epsilon_min: float = 0.1
+    explore_heuristic: float = 0.0
+    q_filter: str = "none"
+    max_steps: int = 0
+    frame_pairs: bool = True
+    outage_buffer: int = 64
+    flow_stale_s: float = 3.0
+    unreachable_wait_s: float = 120.0
+    device: str = "cpu"
+    torch_threads: int = 1
+    heartbeat_s: float = 2.0
+    weights_wait_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.policy not in ("network", "random", "heuristic"):
+            raise ValueError(f"actor.policy must be network, random or heuristic, got {self.policy!r}")
+        if self.stage not in (0, 1, 2, 3):
+            raise ValueError(f"actor.stage must be 0 (follow the learner) or 1-3, got {self.stage}")
+        if self.q_filter not in ("none", "mask_all", "mask_one"):
+            raise ValueError(f"actor.q_filter must be none, mask_all or mask_one, got {self.q_filter!r}")
+        if not 0 <= self.epsilon_min <= self.epsilon_start <= 1:
+            raise ValueError("actor.epsilon_min <= actor.epsilon_start must hold, both in [0, 1]")
+        if not self.unreachable_wait_s >= 0:
+            raise ValueError(f"actor.unreachable_wait_s must be >= 0, got {self.unreachable_wait_s}")
+        if not self.flow_stale_s > 0:
+            raise ValueError("actor.flow_stale_s must be > 0")
+        if not 0.0 <= self.explore_heuristic <= 1.0:
+            raise ValueError(f"actor.explore_heuristic must be in [0, 1], got {self.explore_heuristic}")
+        if self.outage_buffer < 1:
+            raise ValueError("actor.outage_buffer must be >= 1")

@@ -1,0 +1,156 @@
+"""Configuration of the SaG tabletop simulation."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+#: VPG's simulated workspace (metres, world frame): x, y, z limits.
+WORKSPACE = ((-0.724, -0.276), (-0.224, 0.224), (-0.0001, 0.4))
+LAYOUTS = ("random", "pile", "packed", "scattered", "auto")
+SEGMENTERS = ("components", "ground-truth", "maskrcnn")
+OBJECT_SETS = ("toy-blocks", "novel")
+PUSH_REWARDS = ("sag", "vpg")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Everything that shapes a :class:`actors.sim.env.SagEnv`.
+
+    Attributes:
+        object_set: ``"toy-blocks"`` (generated basic shapes) or ``"novel"``
+            (pybullet_data ``random_urdfs``, see :mod:`actors.sim.objects` for the split).
+        novel_split: which ids of the novel set to draw from: ``"train"`` (000-799) or
+            ``"test"`` (800-999); test ids are never used in training.
+        num_objects: objects per scene (VPG: 10 toy blocks; the paper's defaults are 10
+            toy / 8 novel, cluttered 18 / 15; see :func:`default_num_objects`).
+        layout: ``random`` (VPG's drop), ``pile`` (dense drop), ``packed`` (objects flat
+            and close together), ``scattered`` (flat, well apart) or ``auto`` (packed for
+            Stages I and III, scattered for Stage II).
+        drop_margin: VPG's margin (m) between the workspace border and random drops.
+        pile_radius: radius (m) of the disc the pile and packed layouts draw from.
+        packed_gap: gap (m) between the bounding circles of packed objects.
+        scattered_min_dist: minimum centre distance (m) of the scattered layout.
+        camera_width, camera_height: image size in pixels (VPG: 640 x 480).
+        fx, fy, cx, cy: pinhole intrinsics in pixels (VPG: 618.62, 618.62, 320, 240).
+        camera_height_m: height (m) of the downward camera above the workspace centre.
+        near, far: OpenGL clipping planes (m) of the simulated camera.
+        heightmap_resolution: metres per heightmap pixel (0.002: 224 x 224).
+        num_rotations: number of end-effector orientations k (16: 22.5 degrees).
+        segmenter: ``components`` (connected components of the height map; touching
+            objects merge), ``ground-truth`` (simulator buffer with corruption) or
+            ``maskrcnn`` (a checkpoint, through ``sag.maskrcnn.load_segmenter``).
+        segmenter_checkpoint: the Mask R-CNN checkpoint path for ``maskrcnn``.
+        component_height: height (m) above the table that counts as an object pixel.
+        min_mask_pixels: hypotheses smaller than this many heightmap pixels are dropped.
+        merge_prob: ground-truth corruption: probability that a pair of touching
+            objects is merged into one hypothesis.
+        split_prob: probability that a ground-truth mask is split in two along its
+            principal axis.
+        drop_prob: probability that a ground-truth mask is dropped.
+        cluster_threshold: p (m), the edge threshold of the clutter graph.
+        singulation_done_p: the p (m) at which a Stage I episode is singulated and done:
+            the largest p the evaluation scores (10 cm), so training and evaluation agree.
+        max_pushes: pushes before Stage III must grasp (the paper: 8); also the push
+            budget of a Stage I episode.
+        max_steps_per_episode: step limit of an episode (not in the paper; chosen so that
+            Stage III can clear 10 objects with a few pushes each).
+        max_no_change: VPG's reset after this many steps that changed nothing.
+        min_occupied_pixels: VPG's reset when fewer heightmap pixels are above 0.02 m.
+        push_length: VPG's straight push stroke (m).
+        push_tip_clearance: height (m) of the fingertips above the highest point of the
+            push patch at the start of a push. VPG adds 0.026 m to the local maximum to put
+            the *fingertip* of its RG2 there (its tool frame sits 0.026 m above the tip), so
+            the tip lands on the local maximum; here the tool point (the middle of the finger
+            pads) is ``FINGER_TIP_BELOW`` above the tip, and the tip keeps 3 mm off the
+            surface so that a push over free table does not drag on it
+            (:mod:`actors.sim.pushes`).
+        push_patch: half-size (pixels) of the patch whose maximum height sets the push
+            height (VPG: finger width / 2 = 5 px).
+        grasp_depth: VPG's descent below the height at the grasp pixel (m).
+        grasp_min_height: lowest tool-point height above the table (m) for a grasp.
+        lift_height: tool-point height (m) a grasp lifts to before success is read.
+        gripper_speed: tool speed (m/s) along straight-line motions.
+        finger_force: gripping force (N) of each finger.
+        rest_velocity: a scene is at rest when every object is slower than this (m/s;
+            Ravens: 5e-3).
+        settle_steps: the most simulation steps spent waiting for rest.
+        motion_steps: the most simulation steps of one straight-line motion.
+        time_step: physics time step (s); 1/240 as in Ravens.
+        moved_threshold: a displacement (m) that counts an object as moved in ``info``.
+        push_reward: ``sag`` (the paper's R_p from the clutter features) or ``vpg`` (VPG's:
+            0.5 when the push changed the scene, else 0), for the VPG push-only baseline.
+    """
+
+    object_set: str = "toy-blocks"
+    novel_split: str = "train"
+    num_objects: int = 10
+    layout: str = "random"
+    drop_margin: float = 0.1
+    pile_radius: float = 0.07
+    packed_gap: float = 0.004
+    scattered_min_dist: float = 0.1
+    camera_width: int = 640
+    camera_height: int = 480
+    fx: float = 618.62
+    fy: float = 618.62
+    cx: float = 320.0
+    cy: float = 240.0
+    camera_height_m: float = 0.7
+    near: float = 0.01
+    far: float = 2.0
+    heightmap_resolution: float = 0.002
+    num_rotations: int = 16
+    segmenter: str = "components"
+    segmenter_checkpoint: str = ""
+    component_height: float = 0.01
+    min_mask_pixels: int = 20
+    merge_prob: float = 0.0
+    split_prob: float = 0.0
+    drop_prob: float = 0.0
+    cluster_threshold: float = 0.06
+    singulation_done_p: float = 0.10
+    max_pushes: int = 8
+    max_steps_per_episode: int = 50
+    max_no_change: int = 10
+    min_occupied_pixels: int = 300
+    push_length: float = 0.10
+    push_tip_clearance: float = 0.003
+    push_patch: int = 5
+    grasp_depth: float = 0.04
+    grasp_min_height: float = 0.02
+    lift_height: float = 0.15
+    gripper_speed: float = 0.2
+    finger_force: float = 30.0
+    rest_velocity: float = 5e-3
+    settle_steps: int = 960
+    motion_steps: int = 480
+    time_step: float = 1.0 / 240.0
+    moved_threshold: float = 0.005
+    push_reward: str = "sag"
+
+    def __post_init__(self) -> None:
+        if self.push_reward not in PUSH_REWARDS:
+            raise ValueError(f"push_reward must be one of {PUSH_REWARDS}, got {self.push_reward!r}")
+        if self.object_set not in OBJECT_SETS:
+            raise ValueError(f"object_set must be one of {OBJECT_SETS}, got {self.object_set!r}")
+        if self.layout not in LAYOUTS:
+            raise ValueError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
+        if self.segmenter not in SEGMENTERS:
+            raise ValueError(f"segmenter must be one of {SEGMENTERS}, got {self.segmenter!r}")
+        if self.segmenter == "maskrcnn" and not self.segmenter_checkpoint:
+            raise ValueError("segmenter 'maskrcnn' needs segmenter_checkpoint")
+        if self.novel_split not in ("train", "test"):
+            raise ValueError(f"novel_split must be 'train' or 'test', got {self.novel_split!r}")
+        if self.num_objects < 1:
+            raise ValueError("num_objects must be >= 1")
+
+    @property
+    def heightmap_size(self) -> int:
+        """Pixels per side of the square heightmap (224 at 2 mm)."""
+        return int(round((WORKSPACE[0][1] - WORKSPACE[0][0]) / self.heightmap_resolution))
+
+
+def default_num_objects(object_set: str, cluttered: bool) -> int:
+    """The paper's scene sizes: toy blocks 10 (cluttered 18), novel 8 (cluttered 15)."""
+    if object_set == "toy-blocks":
+        return 18 if cluttered else 10
+    return 15 if cluttered else 8
