@@ -29,7 +29,8 @@ from sag.metrics import Metrics, actor_port
 from sag.store import ConnectionErrors, FrameStream, StreamFull
 from sag.types import Stage, Transition
 from sag.variables import WeightsClient
-from sag.wire import FlowControl, Heartbeat, WireError, decode, encode, encode_transition, transition_to_msg
+from sag.replay_client import TransitionWriter
+from sag.wire import Heartbeat, encode
 
 log = logging.getLogger("sag.actor")
 
@@ -79,11 +80,8 @@ class Actor:
         self.net = SagQNet(cfg.net).to(self.acfg.device).eval()
         self.policy = NetworkPolicy(self.net, self.acfg.device)
         self.bus, self.stream, self.mx = bus, stream, metrics
-        self.publish = bus.publisher(bus.key("transitions", actor=self.actor_id))
-        self._flow: dict[str, bool] = {}
-        self._seen_subscriber = False  # a subscriber of self.publish was reachable once
-        self._flow_at = 0.0  # monotonic time of the last FlowControl
-        bus.subscribe(bus.key("flow"), self._on_flow, queue_size=16)
+        self.writer = TransitionWriter(bus, self.actor_id, self.acfg.flow_stale_s,
+                                       self.acfg.unreachable_wait_s, on_bad=metrics.m.bad_message)
         self.heartbeat = bus.publisher(bus.key("heartbeat", role="actor", instance=self.actor_id), reliable=False)
         self.weights = WeightsClient(bus, on_bad=metrics.m.bad_message,
                                      on_fetch=lambda v, s, n: metrics.fetch_seconds.observe(s))
@@ -92,48 +90,12 @@ class Actor:
         self.episode = 0
         self._stop: threading.Event | None = None
         self._last_hb = 0.0
-        self.seq = 0  # global transition counter of this process (persisted nowhere; replay counts gaps)
 
-    # ------------------------------------------------------------ flow control
-    def _on_flow(self, msg: object) -> None:
-        try:
-            fc = decode(msg.payload, FlowControl)
-        except WireError as exc:
-            self.mx.m.bad_message(exc.reason)
-            log.warning("rejected flow control on %s: %s", msg.key, exc)
-            return
-        self._flow = {str(k): bool(v) for k, v in fc.paused.items()}
-        self._flow_at = time.monotonic()
-
-    def paused(self, table: str) -> bool:
-        """Replay said recently that ``table`` refuses inserts (the learner is behind)."""
-        return self._flow.get(table, False) and time.monotonic() - self._flow_at < self.acfg.flow_stale_s
-
-    def _reachable(self) -> bool:
-        """False while a subscriber of our transitions that was there is not (router or replay
-        down): Zenoh drops a put without a route. True before any was ever seen."""
-        matching = getattr(self.publish, "matching", None)
-        if matching is None:
-            return True
-        now = matching()
-        self._seen_subscriber = self._seen_subscriber or now
-        return now or not self._seen_subscriber
-
-    def _await_admission(self, table: str, stop: threading.Event | None = None) -> None:
-        """Hold the next transition while replay pauses its table (backpressure in the actor)
-        or, for at most ``actor.unreachable_wait_s``, while replay cannot be reached."""
-        if not self.paused(table) and self._reachable():
-            return
-        t0 = time.monotonic()
-        self.mx.flow_waits.inc()
-        while (self.paused(table) or (not self._reachable()
-                                      and time.monotonic() - t0 < self.acfg.unreachable_wait_s)) \
-                and not (stop is not None and stop.is_set()):
-            time.sleep(0.02)
-            self._maybe_switch_weights()
-            if time.monotonic() - self._last_hb > self.acfg.heartbeat_s:
-                self._heartbeat()
-        self.mx.flow_wait_seconds.inc(time.monotonic() - t0)
+    def _idle(self) -> None:
+        """While the writer holds a transition: switch weights, keep the heartbeat."""
+        self._maybe_switch_weights()
+        if time.monotonic() - self._last_hb > self.acfg.heartbeat_s:
+            self._heartbeat()
 
     # ------------------------------------------------------------ weights and stage
     def _maybe_switch_weights(self) -> None:
@@ -208,14 +170,12 @@ class Actor:
                        next_state=result.observation.state, done=bool(result.done), stage=stage,
                        weight_version=self.weights.version if self.acfg.policy == "network" else -1,
                        actor_id=self.actor_id, episode=self.episode, step=step)
-        t0 = time.perf_counter()
-        self.seq += 1
-        blob, header = encode_transition(transition_to_msg(t, seq=self.seq))
-        self.mx.step_seconds.labels(part="encode").observe(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        self._await_admission(action.primitive, self._stop)
-        self.publish(blob, header)  # BLOCK congestion control: waits while the router lags
-        self.mx.step_seconds.labels(part="publish").observe(time.perf_counter() - t0)
+        w = self.writer.write(t, self._stop, self._idle)
+        self.mx.step_seconds.labels(part="encode").observe(w.encode_s)
+        self.mx.step_seconds.labels(part="publish").observe(w.held_s + w.publish_s)
+        if w.held:
+            self.mx.flow_waits.inc()
+            self.mx.flow_wait_seconds.inc(w.held_s)
         self.mx.transitions.labels(primitive=action.primitive).inc()
         self.mx.reward.labels(primitive=action.primitive).inc(max(t.reward, 0.0))
         self.mx.grasp_success.inc(int(bool(result.success)))

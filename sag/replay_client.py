@@ -1,22 +1,29 @@
-"""A replay client shaped like Reverb's, over the bus.
+"""Replay's two client sides, over the bus: the learner's reader and the actor's writer.
 
-Usage (the learner)::
+Usage::
 
-    client = ReplayClient(bus)
-    batch = client.sample("push", 32)          # list[Sample] or raises NotReadyError
+    client = ReplayClient(bus)                  # the learner
+    batch = client.sample("push", 32)           # list[Sample] or raises NotReadyError
     client.update_priorities("push", [s.key for s in batch], td_errors)
-    client.insert(transition)                  # what actors do (a publish)
+
+    writer = TransitionWriter(bus, "actor-0")   # an actor (an adder, as Acme's and Reverb's)
+    writer.write(transition)                    # waits while replay pauses the table
 """
 from __future__ import annotations
 
+import logging
+import threading
+import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
 from sag.bus import Bus
 from sag.types import Transition
-from sag.wire import (MAX_SAMPLE_PARTS, PriorityUpdate, SampleRequest, TransitionMsg, check_sampled_transition, decode,
-                      decode_sample_batch_parts, encode, encode_transition, msg_to_transition, transition_to_msg)
+from sag.wire import (MAX_SAMPLE_PARTS, FlowControl, PriorityUpdate, SampleRequest, TransitionMsg, WireError,
+                      check_sampled_transition, decode, decode_sample_batch_parts, encode, encode_transition,
+                      msg_to_transition, transition_to_msg)
 
 
 class NotReadyError(RuntimeError):
@@ -58,13 +65,6 @@ class ReplayClient:
         self.bus = bus
         self._pubs: dict[str, object] = {}
 
-    def insert(self, item: Transition, priority: float | None = None) -> None:
-        item.priority = priority if priority is not None else item.priority
-        key = self.bus.key("transitions", actor=item.actor_id)
-        if key not in self._pubs:
-            self._pubs[key] = self.bus.publisher(key)
-        self._pubs[key](*encode_transition(transition_to_msg(item)))  # type: ignore[operator]
-
     def sample(self, table: str, n: int, timeout: float = 1.0) -> list[Sample]:
         req = encode(SampleRequest(table=table, n=n, timeout_s=timeout))
         batch = decode_sample_batch_parts(self.bus.request_parts(self.bus.key("sample", table=table), payload=req,
@@ -81,3 +81,96 @@ class ReplayClient:
         msg = PriorityUpdate(table=table, keys=np.asarray(keys, dtype=np.int64),
                              priorities=np.asarray(priorities, dtype=np.float32))
         self._pubs[key](encode(msg))  # type: ignore[operator]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Written:
+    """What one :meth:`TransitionWriter.write` cost: seconds encoding, holding for replay
+    (0 when it did not hold), and publishing."""
+
+    encode_s: float
+    held_s: float
+    publish_s: float
+    held: bool
+
+
+class TransitionWriter:
+    """The actor's adder: the one owner of replay's insert protocol.
+
+    It publishes on ``transitions/<actor_id>`` (BLOCK congestion control), numbers each
+    transition with this process's ``seq`` (replay counts the gaps a crash leaves), follows
+    replay's ``FlowControl`` on ``replay/flow`` and holds a transition while its table is
+    paused (a pause not refreshed for ``flow_stale_s`` is ignored: replay is gone) or, for at
+    most ``unreachable_wait_s``, while a subscriber of the key that was once there is not
+    (Zenoh drops a put without a route). ``idle`` runs every 20 ms while it holds (the actor
+    keeps its heartbeat and weights); ``on_bad(reason)`` counts a refused FlowControl.
+    """
+
+    POLL_S = 0.02
+
+    def __init__(self, bus: Bus, actor_id: str, flow_stale_s: float = 10.0,
+                 unreachable_wait_s: float = 30.0, on_bad: Callable[[str], None] | None = None) -> None:
+        self.actor_id = actor_id
+        self.flow_stale_s = flow_stale_s
+        self.unreachable_wait_s = unreachable_wait_s
+        self.on_bad = on_bad
+        self.seq = 0
+        self._flow: dict[str, bool] = {}
+        self._flow_at = 0.0  # monotonic time of the last FlowControl
+        self._seen_subscriber = False  # a subscriber of the key was reachable once
+        self.publish = bus.publisher(bus.key("transitions", actor=actor_id))
+        bus.subscribe(bus.key("flow"), self.on_flow, queue_size=16)
+
+    def on_flow(self, msg: object) -> None:
+        """Replay's FlowControl; a bad one is counted and changes nothing."""
+        try:
+            fc = decode(msg.payload, FlowControl)
+        except WireError as exc:
+            if self.on_bad is not None:
+                self.on_bad(exc.reason)
+            log.warning("rejected flow control on %s: %s", getattr(msg, "key", "?"), exc)
+            return
+        self._flow = {str(k): bool(v) for k, v in fc.paused.items()}
+        self._flow_at = time.monotonic()
+
+    def paused(self, table: str) -> bool:
+        """Replay said recently that ``table`` refuses inserts (the learner is behind)."""
+        return self._flow.get(table, False) and time.monotonic() - self._flow_at < self.flow_stale_s
+
+    def reachable(self) -> bool:
+        """False while a subscriber of the key that was there is not (router or replay down).
+        True before any was ever seen."""
+        matching = getattr(self.publish, "matching", None)
+        if matching is None:
+            return True
+        now = matching()
+        self._seen_subscriber = self._seen_subscriber or now
+        return now or not self._seen_subscriber
+
+    def hold(self, table: str, stop: threading.Event | None = None,
+             idle: Callable[[], None] | None = None) -> float:
+        """Wait while replay pauses ``table`` or cannot be reached; return the seconds held."""
+        if not self.paused(table) and self.reachable():
+            return 0.0
+        t0 = time.monotonic()
+        while (self.paused(table) or (not self.reachable()
+                                      and time.monotonic() - t0 < self.unreachable_wait_s)) \
+                and not (stop is not None and stop.is_set()):
+            time.sleep(self.POLL_S)
+            if idle is not None:
+                idle()
+        return max(time.monotonic() - t0, 1e-9)
+
+    def write(self, t: Transition, stop: threading.Event | None = None,
+              idle: Callable[[], None] | None = None) -> Written:
+        """Encode ``t`` with the next seq, hold while its table is paused, publish it."""
+        t0 = time.perf_counter()
+        self.seq += 1
+        blob, header = encode_transition(transition_to_msg(t, seq=self.seq))
+        t1 = time.perf_counter()
+        held = self.hold(t.action.primitive, stop, idle)
+        t2 = time.perf_counter()
+        self.publish(blob, header)  # BLOCK congestion control: waits while the router lags
+        return Written(t1 - t0, held, time.perf_counter() - t2, held > 0)

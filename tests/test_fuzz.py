@@ -354,14 +354,14 @@ def test_weights_client_installs_an_inline_version_and_refuses_a_cut_one(weights
 @SETTINGS
 @given(data=hostile("flow"))
 def test_actor_flow_handler(data):
-    """The actor's FlowControl handler (actors.main.Actor._on_flow) on hostile bytes."""
+    """The actor's FlowControl handler (sag.replay_client.TransitionWriter.on_flow) on hostile bytes."""
     from types import SimpleNamespace
 
-    from actors.main import Actor
+    from sag.replay_client import TransitionWriter
 
     m = Metrics("actor")
-    fake = SimpleNamespace(mx=SimpleNamespace(m=m), _flow={"push": False}, _flow_at=0.0)
-    Actor._on_flow(fake, Message("sag/fuzz/replay/flow", data, {}))
+    fake = SimpleNamespace(on_bad=m.bad_message, _flow={"push": False}, _flow_at=0.0)
+    TransitionWriter.on_flow(fake, Message("sag/fuzz/replay/flow", data, {}))
     assert bad_count(m) == 1
     assert fake._flow == {"push": False} and fake._flow_at == 0.0
 

@@ -94,15 +94,16 @@ def test_actor_holds_while_paused_and_ignores_a_stale_pause(make_bus):
         replay = make_bus("replay")
         flow = replay.publisher(replay.key("flow"))
         time.sleep(0.5)
-        assert not actor.paused("push")
+        assert not actor.writer.paused("push")
         flow(encode(FlowControl(time=time.time(), paused={"push": True, "grasp": False})))
-        assert wait_for(lambda: actor.paused("push"), 10)
-        assert not actor.paused("grasp")
+        assert wait_for(lambda: actor.writer.paused("push"), 10)
+        assert not actor.writer.paused("grasp")
 
         released = threading.Event()
+        held: list[float] = []
 
         def hold() -> None:
-            actor._await_admission("push", threading.Event())
+            held.append(actor.writer.hold("push", threading.Event()))
             released.set()
 
         th = threading.Thread(target=hold, daemon=True)
@@ -114,17 +115,16 @@ def test_actor_holds_while_paused_and_ignores_a_stale_pause(make_bus):
             flow(encode(FlowControl(time=time.time(), paused={"push": True})))
         flow(encode(FlowControl(time=time.time(), paused={"push": False})))
         assert released.wait(10)
-        assert total(am, "sag_actor_flow_waits_total") == 1
-        assert total(am, "sag_actor_flow_wait_seconds_total") >= 1.4
+        assert held[0] >= 1.4
 
         # a pause that is not refreshed (replay died) stops counting after flow_stale_s
         flow(encode(FlowControl(time=time.time(), paused={"push": True})))
-        assert wait_for(lambda: actor.paused("push"), 10)
-        assert wait_for(lambda: not actor.paused("push"), 5)
+        assert wait_for(lambda: actor.writer.paused("push"), 10)
+        assert wait_for(lambda: not actor.writer.paused("push"), 5)
 
         # garbage on the flow key is counted and changes nothing
         flow(b"\x00garbage")
         assert wait_for(lambda: total(am, "sag_bad_messages_total") >= 1, 10)
-        assert not actor.paused("push")
+        assert not actor.writer.paused("push")
     finally:
         actor.close()
