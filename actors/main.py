@@ -30,6 +30,7 @@ from sag.store import ConnectionErrors, FrameStream, StreamFull
 from sag.types import Stage, Transition
 from sag.variables import WeightsClient
 from sag.replay_client import TransitionWriter
+from sag.weights import load_arrays
 from sag.wire import Heartbeat, encode
 
 log = logging.getLogger("sag.actor")
@@ -86,6 +87,7 @@ class Actor:
         self.weights = WeightsClient(bus, on_bad=metrics.m.bad_message,
                                      on_fetch=lambda v, s, n: metrics.fetch_seconds.observe(s))
         self.frames: deque[tuple[str, bytes]] = deque()
+        self.acting_version = 0  #: the weight version in the network (0: its initial weights)
         self.steps = 0
         self.episode = 0
         self._stop: threading.Event | None = None
@@ -101,13 +103,18 @@ class Actor:
     def _maybe_switch_weights(self) -> None:
         got = self.weights.poll()
         if got is not None:
-            from sag.weights import load_arrays
-
             version, arrays = got
-            load_arrays(self.net, arrays)  # straight from the received message into the network
-            self.mx.version.set(version)
-            log.info("acting with weight version %d", version)
-        self.mx.lag.set(max(0, self.weights.latest_announced - self.weights.version))
+            try:  # names, shapes and dtypes checked against this network before any copy
+                load_arrays(self.net, arrays)  # straight from the received message into the network
+            except ValueError as exc:  # well-formed weights of another network: refused, counted
+                self.mx.m.bad_message("weights_mismatch")
+                log.warning("refused weight version %d (keeping version %d): %s", version,
+                            self.acting_version, exc)
+            else:
+                self.acting_version = version
+                self.mx.version.set(version)
+                log.info("acting with weight version %d", version)
+        self.mx.lag.set(max(0, self.weights.latest_announced - self.acting_version))
 
     def stage(self) -> int:
         return self.acfg.stage or self.weights.stage or int(Stage.SINGULATION)
@@ -116,7 +123,7 @@ class Actor:
         if self.acfg.policy != "network":
             return
         deadline = time.monotonic() + self.acfg.weights_wait_s
-        while self.weights.version == 0 and time.monotonic() < deadline:
+        while self.acting_version == 0 and time.monotonic() < deadline:
             self._maybe_switch_weights()
             time.sleep(0.1)
 
@@ -168,7 +175,7 @@ class Actor:
     def _emit(self, obs: object, action: object, result: object, stage: int, step: int) -> None:
         t = Transition(state=obs.state, action=action, reward=float(result.reward),
                        next_state=result.observation.state, done=bool(result.done), stage=stage,
-                       weight_version=self.weights.version if self.acfg.policy == "network" else -1,
+                       weight_version=self.acting_version if self.acfg.policy == "network" else -1,
                        actor_id=self.actor_id, episode=self.episode, step=step)
         w = self.writer.write(t, self._stop, self._idle)
         self.mx.step_seconds.labels(part="encode").observe(w.encode_s)
@@ -212,7 +219,7 @@ class Actor:
 
     def _heartbeat(self) -> None:
         hb = Heartbeat(role="actor", instance=self.actor_id, time=time.time(),
-                       counters={"steps": float(self.steps), "version": float(self.weights.version)})
+                       counters={"steps": float(self.steps), "version": float(self.acting_version)})
         self.heartbeat(encode(hb))
         self._last_hb = time.monotonic()
 

@@ -17,6 +17,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
+from sag.cli_common import positive_int, refuse_unusable_file
+
 
 def _policy_args(p: argparse.ArgumentParser) -> None:
     from lab.evaluation.policies import POLICIES, Q_FILTERS
@@ -24,7 +26,7 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", choices=POLICIES, required=True,
                    help="random / heuristic (scripted), oracle (ground-truth lookahead planner) "
                    "or sag (a learner checkpoint, greedy)")
-    p.add_argument("--candidates", type=int, default=16,
+    p.add_argument("--candidates", type=positive_int, default=16,
                    help="pushes the oracle simulates before each of its pushes")
     p.add_argument("--checkpoint", default="", help="learner checkpoint for --policy sag")
     p.add_argument("--q-filter", choices=Q_FILTERS, default="none",
@@ -34,7 +36,7 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
                    "(default deploy/configs/cpu.yaml)")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="env.FIELD=VALUE",
                    help="override one configuration value (repeatable)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (spawn)")
+    p.add_argument("--workers", type=positive_int, default=1, help="worker processes (spawn)")
     p.add_argument("--seed", type=int, default=0, help="base seed (per-trial seeds go in the JSON)")
     p.add_argument("--json", metavar="FILE", help="write the JSON result here")
     p.add_argument("--out", metavar="DIR", help="write JSON, Markdown table and plots here")
@@ -46,16 +48,16 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("singulation", help="success vs pushes for p = 6..10 cm (Stage I)")
     _policy_args(s)
-    s.add_argument("--trials", type=int, default=None, help="first N trials (default: all 200)")
+    s.add_argument("--trials", type=positive_int, default=None, help="first N trials (default: all 200)")
     s.add_argument("--trials-file", default=None, help="JSON-lines test cases "
                    "(default actors/testcases/singulation-6.jsonl)")
-    s.add_argument("--max-pushes", type=int, default=8)
+    s.add_argument("--max-pushes", type=positive_int, default=8)
     s.add_argument("--resume", action="store_true", help="keep the trials already logged in "
                    "--out/singulation-<policy>.trials.jsonl (same seeds) and run the rest")
     g = sub.add_parser("grasp", help="top-down grasp success (Stage II, scattered layout)")
     _policy_args(g)
     g.add_argument("--objects", type=int, choices=(6, 10), default=6)
-    g.add_argument("--attempts", type=int, default=50, help="grasp attempts counted (the last N)")
+    g.add_argument("--attempts", type=positive_int, default=50, help="grasp attempts counted (the last N)")
     g.add_argument("--warmup", type=int, default=0, help="attempts run before the counted ones")
     g.add_argument("--segmenter", default="components",
                    help="components (\"initial\"), none (VPG: h_t = 0), ground-truth, or a Mask "
@@ -131,6 +133,8 @@ def compare(a: str, b: str) -> str:
 def _spec(args):
     from lab.evaluation.policies import PolicySpec
 
+    if args.policy == "sag":
+        refuse_unusable_file("sag eval", args.checkpoint, "--checkpoint")
     try:
         return PolicySpec(args.policy, args.checkpoint, args.q_filter,
                           zero_mask=getattr(args, "segmenter", "") == "none", device=args.device,

@@ -21,6 +21,8 @@ from typing import Any
 
 import torch
 
+from sag.integrity import IntegrityError, verified_bytes
+
 log = logging.getLogger(__name__)
 _NAME = re.compile(r"^ckpt-(\d{10})\.pt$")
 REQUIRED_KEYS = ("model", "optimizer", "stage", "step")
@@ -100,17 +102,10 @@ def _summary(error: Exception) -> str:
 
 def load(path: str | os.PathLike[str], map_location: str = "cpu") -> dict[str, Any]:
     """Verify and load one checkpoint; raise :class:`CheckpointError` saying why not."""
-    path = Path(path)
-    sidecar = Path(f"{path}.sha256")
-    if not sidecar.is_file():
-        raise CheckpointError("no .sha256 sidecar (incomplete write)")
-    data = path.read_bytes()
-    words = sidecar.read_text().split()
-    expected = words[0] if words else ""  # the hash alone, or `sha256sum`'s "hash  name"
-    actual = hashlib.sha256(data).hexdigest()
-    if actual != expected:
-        raise CheckpointError(f"checksum mismatch ({len(data)} bytes, sha256 {actual[:12]}..., "
-                              f"sidecar {expected[:12]}...): truncated or corrupt")
+    try:
+        data = verified_bytes(path)
+    except IntegrityError as e:
+        raise CheckpointError(str(e)) from None
     try:
         state = torch.load(io.BytesIO(data), map_location=map_location, weights_only=True)
     except Exception as e:  # torch raises UnpicklingError, RuntimeError, EOFError, ...

@@ -28,7 +28,7 @@ from sag.metrics import Metrics
 from sag.types import GRASP, PUSH, Stage
 from sag.variables import BackgroundPublisher, WeightsServer
 from sag.weights import encode_state
-from sag.wire import WeightsAnnouncement, WireError
+from sag.wire import ActionLimits, WeightsAnnouncement, WireError
 
 log = logging.getLogger("sag.learner")
 
@@ -137,7 +137,7 @@ class Learner:
         self.trainer = Trainer(cfg.net, cfg.learner)
         self.ckpt_dir = Path(cfg.learner.checkpoint_dir or cfg.run.run_dir / "checkpoints")
         self._resume(resume_from)
-        self.client = ReplayClient(bus)
+        self.client = ReplayClient(bus, ActionLimits.from_env(cfg.env))
         # a restarted learner numbers its versions on from the checkpoint's: actors only switch up
         # (those published after the checkpoint are skipped over: at most checkpoint_every/weights_every
         # + 1, and one more that the publisher thread had in hand when the checkpoint was written)

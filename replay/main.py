@@ -11,6 +11,7 @@ from replay.server import ReplayMetrics, ReplayServer
 from sag.bus import Bus
 from sag.cli_common import check_and_exit, resolve, role_parser
 from sag.metrics import Metrics
+from sag.wire import ActionLimits
 
 log = logging.getLogger("sag.replay")
 
@@ -32,7 +33,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         m.serve(cfg.metrics.host, cfg.metrics.port)
     ckpt_dir = cfg.replay.checkpoint_dir or str(cfg.run.run_dir / "replay")
     bus = Bus(cfg.bus, cfg.run.run_id, "replay")
-    server = ReplayServer(cfg.replay, bus, ReplayMetrics(m), ckpt_dir)
+    server = ReplayServer(cfg.replay, bus, ReplayMetrics(m), ckpt_dir, ActionLimits.from_env(cfg.env))
     log.info("replay serving tables %s; checkpoints in %s", list(server.tables), ckpt_dir)
     stop.wait()
     log.info("stopping: writing a final checkpoint")

@@ -42,7 +42,8 @@ from replay.table import Table
 from sag.bus import Bus, BusError, Message
 from sag.metrics import Metrics
 from sag.wire import (MAGIC, FlowControl, PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg,
-                      WireError, decode, encode, encode_sample_batch_parts, parse_transition_header,
+                      ActionLimits, WireError, decode, default_limits, encode, encode_sample_batch_parts,
+                      parse_transition_header,
                       validate_transition_header)
 
 log = logging.getLogger("sag.replay")
@@ -81,8 +82,10 @@ class ReplayMetrics:
 class ReplayServer:
     """Owns the tables and serves them over the bus."""
 
-    def __init__(self, cfg: ReplayConfig, bus: Bus, metrics: ReplayMetrics, checkpoint_dir: str) -> None:
+    def __init__(self, cfg: ReplayConfig, bus: Bus, metrics: ReplayMetrics, checkpoint_dir: str,
+                 limits: ActionLimits | None = None) -> None:
         self.cfg, self.bus, self.mx = cfg, bus, metrics
+        self.limits = limits or default_limits()  # what an action may index (the run's env)
         self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else None
         self._last_seq: dict[str, int] = {}
         self._restored_seq: set[str] = set()  # actors whose last seq came from the checkpoint
@@ -243,14 +246,14 @@ class ReplayServer:
         unread, its length checked against the header's; without one it is decoded whole."""
         try:
             if msg.attachment is not None:
-                h = parse_transition_header(msg.attachment)
+                h = parse_transition_header(msg.attachment, self.limits)
                 if h.nbytes != len(msg.payload) or msg.payload[:2] != MAGIC:
                     raise WireError("header_mismatch", f"header says a {h.nbytes}-byte message, "
                                                        f"the body has {len(msg.payload)} bytes")
                 prim = h.primitive
             else:
                 t = decode(msg.payload, TransitionMsg)
-                validate_transition_header(t)
+                validate_transition_header(t, self.limits)
                 h, prim = t, t.action.primitive  # h: the fields read below have the same names
         except WireError as exc:
             self.mx.m.bad_message(exc.reason)

@@ -7,6 +7,7 @@ import sys
 from typing import Sequence
 
 from sag.config import Config, ConfigError, load_config
+from sag.integrity import IntegrityError, verified_bytes
 
 
 def role_parser(prog: str, description: str) -> argparse.ArgumentParser:
@@ -42,3 +43,46 @@ def check_and_exit(args: argparse.Namespace, role: str) -> None:
     if args.check_config:
         print(f"{role}: configuration OK")
         raise SystemExit(0)
+
+
+# ---------------------------------------------------------------- argument types that refuse nonsense
+def count(text: str) -> int:
+    """An argparse type: an integer >= 0 (argparse prints one line and exits 2 otherwise)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{v} is below 0")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1."""
+    v = count(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} is below 1")
+    return v
+
+
+def positive_seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (v > 0 and v != float("inf")):
+        raise argparse.ArgumentTypeError(f"{text} s: give a duration above 0")
+    return v
+
+
+def refuse_unusable_file(prog: str, path: str, what: str) -> None:
+    """Exit 2 with one line naming ``path`` when it is missing, lacks its .sha256 sidecar or
+    does not match it (:func:`sag.integrity.verified_bytes`)."""
+    if not path:
+        return
+    try:
+        verified_bytes(path)
+    except IntegrityError as e:
+        print(f"{prog}: {what}: {e}", file=sys.stderr)
+        raise SystemExit(2) from None

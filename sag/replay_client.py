@@ -21,7 +21,8 @@ import numpy as np
 
 from sag.bus import Bus
 from sag.types import Transition
-from sag.wire import (MAX_SAMPLE_PARTS, FlowControl, PriorityUpdate, SampleRequest, TransitionMsg, WireError,
+from sag.wire import (MAX_SAMPLE_PARTS, ActionLimits, FlowControl, PriorityUpdate, SampleRequest, TransitionMsg,
+                      WireError,
                       check_sampled_transition, decode, decode_sample_batch_parts, encode, encode_transition,
                       msg_to_transition, transition_to_msg)
 
@@ -48,21 +49,31 @@ class Sample:
     info: SampleInfo
     raw: bytes
     table: str = ""
+    limits: ActionLimits | None = None
 
     def transition(self) -> Transition:
         """Decode (and decompress) the transition and check it (replay stored it by its header
-        alone); raises WireError if it is bad or belongs to another table."""
+        alone): its fields, its table, and with ``limits`` its heightmaps' shape; raises
+        WireError if anything is wrong."""
         m = decode(self.raw, TransitionMsg)
         if self.table:
-            check_sampled_transition(m, self.table)
-        return msg_to_transition(m)
+            check_sampled_transition(m, self.table, self.limits)
+        t = msg_to_transition(m)
+        if self.limits is not None:
+            size = self.limits.heightmap_size
+            for s in (t.state, t.next_state):
+                if s.depth.shape != (size, size) or s.color.shape != (size, size, 3):
+                    raise WireError("bad_shape", f"heightmaps {s.depth.shape} / {s.color.shape}, "
+                                                 f"this run's are {size} x {size}")
+        return t
 
 
 class ReplayClient:
     """insert / sample / update_priorities / info through the bus only."""
 
-    def __init__(self, bus: Bus) -> None:
+    def __init__(self, bus: Bus, limits: ActionLimits | None = None) -> None:
         self.bus = bus
+        self.limits = limits
         self._pubs: dict[str, object] = {}
 
     def sample(self, table: str, n: int, timeout: float = 1.0) -> list[Sample]:
@@ -71,7 +82,8 @@ class ReplayClient:
                                                                  timeout=timeout + 5.0, max_parts=MAX_SAMPLE_PARTS))
         if not batch.ready:
             raise NotReadyError(batch.reason)
-        return [Sample(SampleInfo(i.key, i.probability, i.priority, i.times_sampled, i.weight), i.data, table)
+        return [Sample(SampleInfo(i.key, i.probability, i.priority, i.times_sampled, i.weight), i.data, table,
+                       self.limits)
                 for i in batch.items]
 
     def update_priorities(self, table: str, keys: list[int] | np.ndarray, priorities: np.ndarray) -> None:
@@ -127,12 +139,14 @@ class TransitionWriter:
         """Replay's FlowControl; a bad one is counted and changes nothing."""
         try:
             fc = decode(msg.payload, FlowControl)
+            if not all(type(k) is str and type(v) is bool for k, v in fc.paused.items()):
+                raise WireError("bad_type", "flow control: paused must map table names to true/false")
         except WireError as exc:
             if self.on_bad is not None:
                 self.on_bad(exc.reason)
             log.warning("rejected flow control on %s: %s", getattr(msg, "key", "?"), exc)
             return
-        self._flow = {str(k): bool(v) for k, v in fc.paused.items()}
+        self._flow = dict(fc.paused)
         self._flow_at = time.monotonic()
 
     def paused(self, table: str) -> bool:

@@ -6,7 +6,8 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from sag.cli_common import check_and_exit, resolve, role_parser
+from sag.cli_common import (check_and_exit, count, positive_int, positive_seconds, refuse_unusable_file,
+                             resolve, role_parser)
 
 
 def main_up(argv: Sequence[str] | None = None) -> int:
@@ -14,24 +15,26 @@ def main_up(argv: Sequence[str] | None = None) -> int:
                     "redis-server, replay, learner, N actors and the labeler(s). Logs stream with a prefix "
                     "and are kept under runs/<run_id>/logs/. Ctrl-C or SIGTERM stops it cleanly; SIGUSR1 "
                     "adds an actor, SIGUSR2 removes one (or `sag scale N`).")
-    p.add_argument("--actors", type=int, default=2, help="number of actor processes")
-    p.add_argument("--labelers", type=int, default=1, help="number of labeler processes")
-    p.add_argument("--duration", type=float, default=0, help="stop after this many seconds (0 = run until stopped)")
-    p.add_argument("--max-restarts", type=int, default=3,
+    p.add_argument("--actors", type=count, default=2, help="number of actor processes")
+    p.add_argument("--labelers", type=count, default=1, help="number of labeler processes")
+    p.add_argument("--duration", type=positive_seconds, default=None,
+                   help="stop after this many seconds (default: run until stopped)")
+    p.add_argument("--max-restarts", type=count, default=3,
                    help="restarts allowed per role (with backoff) before the run fails")
     args = p.parse_args(argv)
     cfg = resolve(args, [f"run.run_id={args.run_id}"] if args.run_id else [])
+    refuse_unusable_file("sag up", cfg.learner.init_from, "learner.init_from")
     check_and_exit(args, "up")
     from sag.launcher import run
 
     logging.getLogger("sag.up").setLevel(logging.INFO)
     return run(cfg, args.config, list(args.sets) + ([f"run.run_id={args.run_id}"] if args.run_id else []),
-               args.actors, args.labelers, args.duration, args.max_restarts)
+               args.actors, args.labelers, args.duration or 0, args.max_restarts)
 
 
 def main_scale(argv: Sequence[str] | None = None) -> int:
     p = role_parser("sag scale", "Change the number of actors of a running `sag up` of the same run id.")
-    p.add_argument("actors", type=int, help="the number of actors wanted")
+    p.add_argument("actors", type=count, help="the number of actors wanted")
     args = p.parse_args(argv)
     cfg = resolve(args)
     control = Path(cfg.run.run_dir) / "control" / "actors"

@@ -108,6 +108,10 @@ def load_arrays(module: nn.Module, arrays: Mapping[str, np.ndarray]) -> None:
     bad = [name for (name, t), (_, a) in zip(sd.items(), pairs) if tuple(a.shape) != tuple(t.shape)]
     if bad:
         raise ValueError(f"load_arrays: shapes differ for {bad[:5]}")
+    kinds = [name for (name, t), (_, a) in zip(sd.items(), pairs)
+             if t.is_floating_point() != (np.asarray(a).dtype.kind == "f")]
+    if kinds:
+        raise ValueError(f"load_arrays: float and integer arrays swapped for {kinds[:5]}")
     with torch.no_grad():
         for t, a in pairs:
             if t.device.type == "cpu" and t.dtype in _NUMPY_DTYPES:

@@ -38,6 +38,7 @@ import msgpack
 import numpy as np
 import zstandard
 
+from sag.sections.env import EnvConfig
 from sag.types import Action, FramePair, State, Transition
 
 SCHEMA_VERSION = 1
@@ -465,19 +466,53 @@ def msg_to_transition(m: TransitionMsg) -> Transition:
                       priority=m.priority)
 
 
-def validate_transition_header(m: TransitionMsg, num_rotations: int = 16) -> None:
+#: the reward table's range: the lowest and highest reward any case pays (a lost object -1.0,
+#: a grasp 1.5; tests/test_rewards.py checks every case of actors/sim/rewards.py lies within)
+REWARD_RANGE = (-1.0, 1.5)
+
+
+@dataclass(frozen=True)
+class ActionLimits:
+    """What an action may index: ``num_rotations`` orientations of a ``heightmap_size`` square
+    heightmap. Each role takes it from the configuration it runs with (:meth:`from_env`)."""
+
+    num_rotations: int
+    heightmap_size: int
+
+    @classmethod
+    def from_env(cls, env) -> "ActionLimits":
+        """From an :class:`~sag.sections.env.EnvConfig`."""
+        return cls(int(env.num_rotations), int(env.heightmap_size))
+
+
+def default_limits() -> ActionLimits:
+    """The limits of the default :class:`~sag.sections.env.EnvConfig`."""
+    return ActionLimits.from_env(EnvConfig())
+
+
+def validate_transition_header(m: TransitionMsg, limits: ActionLimits | None = None) -> None:
     """Semantic checks replay applies before storing (beyond the types)."""
     a = m.action
-    _check_ranges(a.primitive, a.rotation, a.row, a.col, m.stage, m.priority, m.seq, num_rotations)
+    if not (type(a.rotation) is type(a.row) is type(a.col) is type(m.stage) is type(m.seq) is int
+            and type(m.done) is bool and type(m.reward) in (float, int)):
+        raise WireError("bad_type", "transition: an int or bool field has the wrong type")
+    if not math.isfinite(m.reward):
+        raise WireError("not_finite", "transition: reward is NaN or infinite")
+    _check_ranges(a.primitive, a.rotation, a.row, a.col, m.stage, m.priority, m.seq, m.reward,
+                  limits or default_limits())
 
 
 def _check_ranges(primitive: str, rotation: int, row: int, col: int, stage: int, priority: float | None,
-                  seq: int, num_rotations: int) -> None:
+                  seq: int, reward: float, limits: ActionLimits) -> None:
     """The value checks shared by a decoded transition and a transition header."""
     if primitive not in ("push", "grasp"):
         raise WireError("bad_value", f"action.primitive {primitive[:40]!r}")
-    if not (0 <= rotation < num_rotations) or row < 0 or col < 0:
-        raise WireError("bad_value", f"action out of range: rotation {rotation}, row {row}, col {col}")
+    size = limits.heightmap_size
+    if not (0 <= rotation < limits.num_rotations and 0 <= row < size and 0 <= col < size):
+        raise WireError("bad_value", f"action out of range: rotation {rotation} of {limits.num_rotations}, "
+                                     f"row {row}, col {col} of a {size} x {size} heightmap")
+    if not REWARD_RANGE[0] <= reward <= REWARD_RANGE[1]:
+        raise WireError("bad_value", f"reward {reward} outside the reward table's {REWARD_RANGE}")
     if stage not in (1, 2, 3):
         raise WireError("bad_value", f"stage {stage}")
     if priority is not None and priority < 0:
@@ -527,7 +562,7 @@ def encode_transition(m: TransitionMsg) -> tuple[bytes, bytes]:
     return body, header
 
 
-def parse_transition_header(data: bytes, num_rotations: int = 16) -> TransitionHeader:
+def parse_transition_header(data: bytes, limits: ActionLimits | None = None) -> TransitionHeader:
     """Parse and check a header (types, ranges, the checks of :func:`validate_transition_header`);
     WireError on anything wrong."""
     if len(data) > MAX_HEADER_BYTES:
@@ -553,16 +588,17 @@ def parse_transition_header(data: bytes, num_rotations: int = 16) -> TransitionH
         raise WireError("bad_type", "transition header: a field has the wrong type")
     if not math.isfinite(h.reward) or (h.priority is not None and not math.isfinite(h.priority)):
         raise WireError("not_finite", "transition header: reward or priority is NaN or infinite")
-    _check_ranges(h.primitive, h.rotation, h.row, h.col, h.stage, h.priority, h.seq, num_rotations)
+    _check_ranges(h.primitive, h.rotation, h.row, h.col, h.stage, h.priority, h.seq, h.reward,
+                  limits or default_limits())
     if not 0 < h.nbytes <= MAX_MESSAGE_BYTES:
         raise WireError("bad_value", f"nbytes {h.nbytes}")
     return h
 
 
-def check_sampled_transition(m: TransitionMsg, table: str, num_rotations: int = 16) -> None:
+def check_sampled_transition(m: TransitionMsg, table: str, limits: ActionLimits | None = None) -> None:
     """The learner's check of a sampled body: what replay checked of its header, and that it
     belongs to the table it came from (replay placed it by the header alone)."""
-    validate_transition_header(m, num_rotations)
+    validate_transition_header(m, limits)
     if m.action.primitive != table:
         raise WireError("header_mismatch", f"a {m.action.primitive} transition sampled from table {table!r}")
 

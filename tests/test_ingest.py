@@ -58,6 +58,12 @@ def test_header_round_trip_matches_the_body():
     (dict(rotation=True), "bad_type"),
     (dict(seq=1.5), "bad_type"),
     (dict(actor_id=7), "bad_type"),
+    (dict(row=10 ** 6, col=10 ** 6), "bad_value"),  # beyond the 224 x 224 heightmap
+    (dict(col=224), "bad_value"),
+    (dict(row=1.0), "bad_type"),
+    (dict(done=1), "bad_type"),
+    (dict(reward=7.0), "bad_value"),  # beyond the reward table
+    (dict(reward=-2.0), "bad_value"),
 ])
 def test_bad_header_fields_are_rejected(change, reason):
     with pytest.raises(WireError) as err:

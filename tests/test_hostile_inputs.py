@@ -1,0 +1,130 @@
+"""Well-formed but wrong inputs are refused where they arrive, counted, and cost nothing else:
+bodies whose fields or heightmaps do not fit the run, weights of another network."""
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from actors.main import Actor
+from actors.sim import rewards
+from sag.metrics import Metrics
+from sag.qnet import NetConfig, SagQNet
+from sag.replay_client import Sample, SampleInfo
+from sag.types import Action
+from sag.weights import state_dict_to_arrays
+from sag.wire import (REWARD_RANGE, ActionLimits, TransitionMsg, WireError, decode, encode,
+                      validate_transition_header)
+
+
+def _msg() -> TransitionMsg:
+    from lab.bench.common import sized_transition_bytes
+
+    return decode(sized_transition_bytes(5_000, seed=1, primitive="push"), TransitionMsg)
+
+
+def bad_count(m: Metrics, reason: str) -> float:
+    return sum(s.value for fam in m.registry.collect() if fam.name == "sag_bad_messages"
+               for s in fam.samples if s.name.endswith("_total") and s.labels.get("reason") == reason)
+
+
+@pytest.mark.parametrize("change, reason", [
+    (dict(action=Action("push", 10 ** 6, 10 ** 6, 0)), "bad_value"),
+    (dict(action=Action("push", 1.0, 2, 0)), "bad_type"),
+    (dict(action=Action("push", 1, 2, True)), "bad_type"),
+    (dict(reward=3.0), "bad_value"),
+    (dict(done=0), "bad_type"),
+    (dict(stage=True), "bad_type"),
+])
+def test_a_body_that_does_not_fit_the_run_is_refused(change, reason):
+    m = dataclasses.replace(_msg(), **change)
+    with pytest.raises(WireError) as err:
+        validate_transition_header(m, ActionLimits(16, 224))
+    assert err.value.reason == reason
+
+
+def test_sampled_heightmaps_of_another_size_are_refused():
+    raw = encode(_msg())
+    size = Sample(SampleInfo(1, 0.5, 1.0, 0, 1.0), raw, "push").transition().state.depth.shape[0]
+    ok = Sample(SampleInfo(1, 0.5, 1.0, 0, 1.0), raw, "push", ActionLimits(16, size))
+    assert ok.transition().state.depth.shape == (size, size)
+    sample = dataclasses.replace(ok, limits=ActionLimits(16, 2 * size))  # the run's are larger
+    with pytest.raises(WireError) as err:
+        sample.transition()
+    assert err.value.reason == "bad_shape"
+
+
+def test_every_reward_case_lies_in_the_wire_range():
+    values = [rewards.LOST_OBJECT_REWARD, rewards.GRASP_SUCCESS_REWARD, rewards.VPG_PUSH_REWARD,
+              rewards.grasp_reward(False), -0.5, 1.0, 0.5, 0.25, 0.0]
+    assert min(values) == REWARD_RANGE[0] and max(values) == REWARD_RANGE[1]
+
+
+def test_weights_of_another_network_are_refused_and_counted():
+    torch.manual_seed(0)
+    net = SagQNet(NetConfig(trunk="small", heightmap_size=64, num_rotations=4))
+    other = SagQNet(NetConfig(trunk="small", heightmap_size=64, num_rotations=4, small_width=8))
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    m = Metrics("actor")
+    queue = [(5, state_dict_to_arrays(other.state_dict())),
+             (6, {k: np.asarray(v) for k, v in net.state_dict().items() if "bias" not in k})]
+    fake = SimpleNamespace(
+        net=net, acting_version=0,
+        weights=SimpleNamespace(poll=lambda: queue.pop(0) if queue else None, latest_announced=6),
+        mx=SimpleNamespace(m=m, version=SimpleNamespace(set=lambda v: None),
+                           lag=SimpleNamespace(set=lambda v: None)))
+    Actor._maybe_switch_weights(fake)  # other shapes
+    Actor._maybe_switch_weights(fake)  # names missing
+    assert fake.acting_version == 0 and bad_count(m, "weights_mismatch") == 2
+    for k, v in net.state_dict().items():
+        assert torch.equal(v, before[k]), k
+    good = state_dict_to_arrays({k: v + 1 if v.is_floating_point() else v for k, v in before.items()})
+    queue.append((7, good))
+    Actor._maybe_switch_weights(fake)
+    assert fake.acting_version == 7
+
+
+def test_flow_control_with_a_string_for_a_flag_is_refused():
+    from sag.bus import Message
+    from sag.replay_client import TransitionWriter
+    from sag.wire import FlowControl
+
+    m = Metrics("actor")
+    fake = SimpleNamespace(on_bad=m.bad_message, _flow={"push": False}, _flow_at=0.0)
+    for paused in ({"push": "false"}, {"push": 1}):
+        TransitionWriter.on_flow(fake, Message("sag/t/replay/flow", encode(FlowControl(time=1.0, paused=paused)), {}))
+    assert fake._flow == {"push": False} and bad_count(m, "bad_type") == 2
+    TransitionWriter.on_flow(fake, Message("sag/t/replay/flow", encode(FlowControl(time=1.0, paused={"push": True})), {}))
+    assert fake._flow == {"push": True}
+
+
+def _run(args: list[str]):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "sag.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("args", [
+    ["up", "--actors", "-1"], ["up", "--labelers", "-1"], ["up", "--duration", "-5"],
+    ["up", "--duration", "0"], ["scale", "-2"], ["eval", "singulation", "--policy", "random", "--trials", "0"],
+])
+def test_commands_refuse_nonsense_counts(args):
+    r = _run(args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "below" in r.stderr or "above 0" in r.stderr
+
+
+def test_a_missing_or_truncated_checkpoint_is_named_in_one_line(tmp_path):
+    missing = tmp_path / "nope.pt"
+    r = _run(["eval", "singulation", "--policy", "sag", "--checkpoint", str(missing)])
+    assert r.returncode == 2 and "Traceback" not in r.stderr and f"{missing}: no such file" in r.stderr
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(b"\x00" * 100)
+    (tmp_path / "cut.pt.sha256").write_text("0" * 64 + "\n")
+    r = _run(["up", "--set", f"learner.init_from={cut}", "--duration", "5"])
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"{cut}: checksum mismatch" in r.stderr and "learner.init_from" in r.stderr
