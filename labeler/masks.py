@@ -67,6 +67,8 @@ def table_depth(depth: np.ndarray, cfg: LabelerConfig, out_shape: tuple[int, int
     ys, xs = np.mgrid[0:h, 0:w]
     u, v, z = (xs.ravel() + 0.5) / w, (ys.ravel() + 0.5) / h, depth.ravel().astype(np.float64)
     ok = np.isfinite(z) & (z > 0)
+    if not ok.any():  # no valid depth at all (a blank or broken frame): no table to fit
+        return None
     inl = ok & (z >= np.percentile(z[ok], 50))
     coef = np.zeros(3)
     for _ in range(4):

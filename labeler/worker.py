@@ -45,6 +45,8 @@ class LabelerMetrics:
                                buckets=(0.1, 0.3, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0))
         self.pending = m.gauge("pending", "Entries pending in the consumer group")
         self.outages = m.counter("outages_total", "Times Redis was unreachable")
+        self.dead_letters = m.counter("dead_letters_total",
+                                      "Frame pairs that failed to label twice, moved to the dead-letter stream")
 
 
 class Manifest:
@@ -137,6 +139,27 @@ class Worker:
                              "sources": res.sources, "consumer": self.consumer})
         self.mx.pairs.labels(result="accepted" if res.accepted else "rejected").inc()
 
+    def process_or_dead_letter(self, entry: Entry) -> bool:
+        """Process ``entry``, trying once more if it fails; a pair that fails twice (a poison
+        pair: well-formed but unusable, e.g. images of two sizes) goes to the dead-letter stream
+        with the reason, acknowledged and counted. True when the caller still has to ack."""
+        for attempt in (1, 2):
+            try:
+                self.process(entry)
+                return True
+            except ConnectionErrors:
+                raise
+            except Exception as exc:  # noqa: BLE001 (any failure of one pair must not end the role)
+                reason = f"{type(exc).__name__}: {exc}"
+                log.warning("frame pair %s failed (attempt %d): %s", entry.frame_id, attempt, reason)
+        self.stream.dead_letter(entry, reason)
+        self.mx.dead_letters.inc()
+        self.mx.m.bad_message("poison_frame_pair")
+        self.mx.pairs.labels(result="dead-letter").inc()
+        self.manifest.write({"frame_id": entry.frame_id, "entry": entry.entry_id, "accepted": False,
+                             "reason": f"dead letter: {reason}"})
+        return False
+
     def run(self, stop: threading.Event) -> None:
         self.stream.ensure_group()
         last_pending = 0.0
@@ -151,8 +174,8 @@ class Worker:
                 for e in entries:
                     if stop.is_set():
                         break  # not acked: another labeler (or this one restarted) claims it
-                    self.process(e)
-                    self.stream.ack([e.entry_id])
+                    if self.process_or_dead_letter(e):
+                        self.stream.ack([e.entry_id])
                     self.mx.acked.inc()
                 if time.monotonic() - last_pending > 5:
                     self.mx.pending.set(self.stream.pending())

@@ -119,6 +119,21 @@ class FrameStream:
         acked, _ = pipe.execute()
         return int(acked)
 
+    def dead_letter(self, entry: Entry, reason: str) -> None:
+        """Move ``entry`` to the dead-letter stream ``<key>:dead`` with ``reason`` (its bytes
+        kept for a post-mortem), then acknowledge and delete it: one MULTI/EXEC."""
+        pipe = self.r.pipeline(transaction=True)
+        pipe.xadd(self.dead_key, {"frame_id": entry.frame_id, "entry": entry.entry_id,
+                                  "reason": reason[:500], "data": entry.data})
+        pipe.xack(self.key, self.group, entry.entry_id)
+        pipe.xdel(self.key, entry.entry_id)
+        pipe.execute()
+
+    @property
+    def dead_key(self) -> str:
+        """The dead-letter stream: entries that failed to label twice."""
+        return f"{self.key}:dead"
+
     def pending(self) -> int:
         try:
             return int(self.r.xpending(self.key, self.group)["pending"])

@@ -128,3 +128,42 @@ def test_a_missing_or_truncated_checkpoint_is_named_in_one_line(tmp_path):
     r = _run(["up", "--set", f"learner.init_from={cut}", "--duration", "5"])
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert f"{cut}: checksum mismatch" in r.stderr and "learner.init_from" in r.stderr
+
+
+def test_a_poison_frame_pair_is_dead_lettered_acked_and_counted(redis_server, tmp_path):
+    """A well-formed pair whose images differ in size fails twice, then moves to the dead-letter
+    stream with its reason; the worker lives on and labels the next pair."""
+    import threading
+
+    from conftest import wait_for
+    from labeler.worker import LabelerMetrics, Worker
+    from sag.sections.labeler import LabelerConfig
+    from sag.store import FrameStream
+    from test_fuzz import frame_pair
+
+    good = frame_pair()
+    poison = dataclasses.replace(good, frame_id="a-0-1", step=1,
+                                 rgb_after=np.zeros((24, 32, 3), np.uint8))  # twice the size
+    producer = FrameStream(redis_server.config(), "poison")
+    producer.ensure_group()
+    producer.push(poison.frame_id, encode(poison))
+    producer.push(good.frame_id, encode(good))
+    lm = LabelerMetrics(Metrics("labeler"))
+    worker = Worker(LabelerConfig(), FrameStream(redis_server.config(), "poison"), tmp_path, "l0", lm)
+    stop = threading.Event()
+    th = threading.Thread(target=worker.run, args=(stop,), daemon=True)
+    th.start()
+    try:
+        assert wait_for(lambda: producer.length() == 0 and producer.pending() == 0, 60)
+        dead = producer.r.xrange(producer.dead_key)
+        assert len(dead) == 1
+        fields = {k.decode(): v for k, v in dead[0][1].items()}
+        assert fields["frame_id"] == b"a-0-1" and b"shape" in fields["reason"].lower()
+        assert bad_count(lm.m, "poison_frame_pair") == 1
+        manifest = (tmp_path / "l0" / "manifest.jsonl").read_text()
+        assert '"a-0-0"' in manifest and "dead letter" in manifest
+        assert th.is_alive()
+    finally:
+        stop.set()
+        th.join(10)
+        worker.close()
