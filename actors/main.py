@@ -43,6 +43,8 @@ class ActorMetrics:
         self.m = m
         self.transitions = m.counter("transitions_total", "Transitions published", ["primitive"])
         self.frame_pairs = m.counter("frame_pairs_total", "Frame pairs pushed to Redis")
+        self.frames_dropped = m.counter("frame_pairs_dropped_total",
+                                        "Frame pairs dropped: Redis away and the outage buffer full")
         self.episodes = m.counter("episodes_total", "Episodes finished")
         self.singulated = m.counter("singulated_total", "Episodes that ended singulated (Stage I criterion)")
         self.objects_lost = m.counter("episodes_object_lost_total",
@@ -198,7 +200,10 @@ class Actor:
             self._flush_frames()
 
     def _flush_frames(self, final: bool = False) -> None:
-        """Send buffered frame pairs; while Redis is away hold them, and wait when the buffer is full."""
+        """Send buffered frame pairs. While the stream is full (labelers behind) hold them and,
+        with the buffer full, wait: backpressure. While Redis is away hold up to
+        ``actor.outage_buffer`` of them and then drop the oldest, counted
+        (``sag_actor_frame_pairs_dropped_total``): a Redis outage never stops training."""
         while self.frames:
             fid, blob = self.frames[0]
             try:
@@ -207,13 +212,24 @@ class Actor:
                 self.mx.frame_pairs.inc()
             except (StreamFull, *ConnectionErrors) as exc:
                 self.mx.outages.labels(sink="redis").inc()
-                if len(self.frames) < self.acfg.outage_buffer and not final:
+                outage = not isinstance(exc, StreamFull)
+                if final:
+                    if outage:
+                        self.mx.frames_dropped.inc(len(self.frames))
+                        log.warning("redis unavailable at exit: %d frame pairs dropped", len(self.frames))
+                    return
+                if len(self.frames) < self.acfg.outage_buffer:
                     log.warning("redis unavailable (%s); %d frame pairs buffered", exc, len(self.frames))
                     break
-                log.warning("frame buffer full (%d): waiting for redis", len(self.frames))
+                if outage:
+                    while len(self.frames) >= self.acfg.outage_buffer:
+                        self.frames.popleft()
+                        self.mx.frames_dropped.inc()
+                    log.warning("redis unavailable and %d frame pairs buffered: dropping the oldest",
+                                len(self.frames))
+                    break
+                log.warning("frame buffer full (%d): waiting for the labelers", len(self.frames))
                 time.sleep(1.0)
-                if final:
-                    return
             finally:
                 self.mx.buffered.labels(sink="redis").set(len(self.frames))
 

@@ -63,15 +63,33 @@ class RedisServer:
         if exe is None:
             raise SystemExit("redis-server is not installed: `sudo apt-get install -y redis-server` "
                              "(or run `make`, which installs it when run as root)")
-        data = run_dir / "redis"
-        data.mkdir(parents=True, exist_ok=True)
-        self.port, self.password = port, password
-        self.popen = subprocess.Popen(
-            [exe, "--port", str(port), "--bind", "127.0.0.1", "--dir", str(data.resolve()), "--appendonly", "yes",
-             "--save", "", "--requirepass", password, "--protected-mode", "yes", "--logfile", "redis.log"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        self.data = run_dir / "redis"
+        self.data.mkdir(parents=True, exist_ok=True)
+        self.exe, self.port, self.password = exe, port, password
+        self.restarts = 0
+        self.popen = self._start()
         if not wait_port(port, 10):
-            raise SystemExit(f"redis-server did not start on port {port}: see {data}/redis.log")
+            raise SystemExit(f"redis-server did not start on port {port}: see {self.data}/redis.log")
+
+    def _start(self) -> subprocess.Popen:
+        return subprocess.Popen(
+            [self.exe, "--port", str(self.port), "--bind", "127.0.0.1", "--dir", str(self.data.resolve()),
+             "--appendonly", "yes", "--save", "", "--requirepass", self.password, "--protected-mode", "yes",
+             "--logfile", "redis.log"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+
+    def restart_if_dead(self) -> bool:
+        """Start redis-server again on the same port, password and AOF (the stream's entries
+        come back from it) when it has exited; True when it did. Supervised like every role."""
+        if self.popen.poll() is None:
+            return False
+        log.warning("redis-server exited with code %s; restarting it on port %d (AOF in %s)",
+                    self.popen.returncode, self.port, self.data)
+        self.restarts += 1
+        self.popen = self._start()
+        if not wait_port(self.port, 10):
+            log.error("redis-server did not come back on port %d: see %s/redis.log", self.port, self.data)
+        return True
 
     def stop(self) -> None:
         self.popen.terminate()
@@ -217,6 +235,8 @@ class Cluster:
         last_scrape = last_history = 0.0
         every = self.cfg.run.history_every_s
         while not self.stop.is_set() and time.monotonic() < end:
+            if self.redis.restart_if_dead():
+                self.m_restarts.labels(role="redis").inc()
             self._check_procs()
             self._check_scale_file()
             if time.monotonic() - last_scrape > 5:

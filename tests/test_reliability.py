@@ -454,3 +454,51 @@ def test_router_acl_and_authentication(tmp_path):
             b.close()
         stop.set()
         th.join(10)
+
+
+def test_redis_outage_never_stops_the_actor_frames_beyond_the_buffer_are_dropped(tmp_path):
+    from conftest import RedisProc
+    from sag.store import FrameStream
+
+    srv = RedisProc(tmp_path / "redis")
+    cfg = srv.config(connect_timeout_s=0.3, max_len=1000)
+    actor = _actor_sink(FrameStream(cfg, "out"), outage_buffer=3)
+    srv.stop()
+    t0 = time.monotonic()
+    for i in range(8):
+        actor.frames.append((f"a-0-{i}", b"SGM"))
+        actor._flush_frames()
+    assert time.monotonic() - t0 < 60  # never waits for Redis to come back
+    assert 0 < len(actor.frames) <= 3
+    m = scrape_registry(actor.mx.m)
+    assert total(m, "sag_actor_frame_pairs_dropped_total") == 8 - len(actor.frames)
+    assert [f for f, _ in actor.frames] == [f"a-0-{i}" for i in range(8 - len(actor.frames), 8)]  # newest kept
+
+
+def test_the_launcher_restarts_its_redis_server_with_its_data(tmp_path):
+    import redis as redis_py
+
+    from sag.launcher import RedisServer
+    from sag.ports import free_port
+
+    srv = RedisServer(tmp_path, free_port(), "pw")
+    try:
+        r = redis_py.Redis(port=srv.port, password="pw")
+        r.xadd("s", {"k": "v"})
+        assert not srv.restart_if_dead()
+        srv.popen.kill()
+        srv.popen.wait(10)
+        assert srv.restart_if_dead() and srv.restarts == 1
+        assert wait_for(lambda: _pings(srv.port), 10)
+        assert redis_py.Redis(port=srv.port, password="pw").xlen("s") == 1  # the AOF brought it back
+    finally:
+        srv.stop()
+
+
+def _pings(port: int) -> bool:
+    import redis as redis_py
+
+    try:
+        return bool(redis_py.Redis(port=port, password="pw", socket_connect_timeout=0.5).ping())
+    except redis_py.RedisError:
+        return False
