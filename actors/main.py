@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+import secrets
 import signal
 import socket
 import threading
@@ -77,7 +78,9 @@ class Actor:
         seed = cfg.run.seed + 1000 * self.acfg.index + (os.getpid() if not self.acfg.actor_id else 0)
         self.rng = np.random.default_rng(seed)
         torch.manual_seed(seed)
-        self.env = SagEnv(cfg.env, seed=seed, actor_id=self.actor_id)
+        #: fresh at every start of the process: frame ids never repeat across restarts
+        self.incarnation = secrets.token_hex(4)
+        self.env = SagEnv(cfg.env, seed=seed, actor_id=self.actor_id, incarnation=self.incarnation)
         k = cfg.env.num_rotations
         self.random, self.heuristic = RandomPolicy(k, cfg.env), HeuristicPolicy(k, cfg.env)
         self.net = SagQNet(cfg.net).to(self.acfg.device).eval()

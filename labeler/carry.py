@@ -58,7 +58,7 @@ class CarryState:
         self.dedupe_iou = dedupe_iou
         self._tracks: dict[tuple[str, int], _Track] = {}
 
-    def current(self, key: tuple[str, int], step: int) -> list[CarriedMask]:
+    def current(self, key: tuple, step: int) -> list[CarriedMask]:
         """Masks valid in frame I_step (empty after a step gap or for a new key)."""
         track = self._tracks.get(key)
         if track is None or track.next_step != step:
@@ -72,7 +72,7 @@ class CarryState:
         mag = np.sqrt(flow[..., 0] ** 2 + flow[..., 1] ** 2)[mask]
         return float((mag > self.flow_threshold_px).mean()) <= self.max_moving_fraction
 
-    def advance(self, key: tuple[str, int], step: int, flow: np.ndarray,
+    def advance(self, key: tuple, step: int, flow: np.ndarray,
                 new_masks: list[np.ndarray], frame_id: str) -> tuple[int, int]:
         """Apply pair ``step``'s flow; add ``new_masks`` (valid in I_step+1).
 
@@ -94,6 +94,6 @@ class CarryState:
         self._tracks[key] = _Track(step + 1, unique + fresh)
         return len(unique), dropped
 
-    def end(self, key: tuple[str, int]) -> None:
+    def end(self, key: tuple) -> None:
         """Forget an episode."""
         self._tracks.pop(key, None)

@@ -91,7 +91,7 @@ def label_pair(pair: FramePair, classifier: MotionClassifier | None, cfg: Labele
 
 def _carry(pair: FramePair, flow: np.ndarray, out: LabelResult, state: CarryState,
            cfg: LabelerConfig) -> None:
-    key = (pair.actor_id, pair.episode)
+    key = (pair.actor_id, str(pair.meta.get("incarnation", "")), pair.episode)
     held = state.current(key, pair.step)
     if out.accepted:
         for h in held:

@@ -137,7 +137,8 @@ class FramePair:
     """The frames before and after a primitive, for the labeler (paper section 4.3).
 
     Attributes:
-        frame_id: unique id ``<actor_id>-<episode>-<step>``; labels are keyed by it.
+        frame_id: unique id ``<actor_id>-<incarnation>-<episode>-<step>`` (the incarnation is
+            fresh at every start of an actor process; absent outside actors); labels are keyed by it.
         actor_id, episode, step: where it came from.
         action: the primitive executed.
         success: for a grasp, whether it succeeded (False for pushes).

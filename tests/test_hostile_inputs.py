@@ -167,3 +167,23 @@ def test_a_poison_frame_pair_is_dead_lettered_acked_and_counted(redis_server, tm
         stop.set()
         th.join(10)
         worker.close()
+
+
+def test_frame_ids_stay_unique_when_an_actor_restarts():
+    """Two lives of one actor id (a restart numbers its episodes from 0 again) give different
+    frame ids for the same episode and step, so no label is overwritten."""
+    from actors.sim.env import SagEnv
+    from sag.sections.env import EnvConfig
+    from sag.types import Stage
+
+    ids = []
+    for life in ("1a2b3c4d", "5e6f7a8b"):
+        env = SagEnv(EnvConfig(num_objects=2, layout="scattered"), seed=0, actor_id="a0", incarnation=life)
+        try:
+            obs = env.reset(Stage.SINGULATION)
+            res = env.step(Action("push", 10, 10, 0))
+            ids.append(res.frame_pair.frame_id)
+            assert res.frame_pair.meta["incarnation"] == life
+        finally:
+            env.close()
+    assert ids == ["a0-1a2b3c4d-0-0", "a0-5e6f7a8b-0-0"]

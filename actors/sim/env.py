@@ -126,9 +126,12 @@ class StepResult:
 class SagEnv:
     """The simulation: objects, camera, gripper, rewards and episode rules."""
 
-    def __init__(self, cfg: EnvConfig, seed: int, actor_id: str = "sim"):
+    def __init__(self, cfg: EnvConfig, seed: int, actor_id: str = "sim", incarnation: str = ""):
         self.cfg = cfg
         self.actor_id = actor_id
+        #: this process's life (an actor's, fresh at every start): frame ids stay unique when a
+        #: restarted actor numbers its episodes from 0 again
+        self.incarnation = incarnation
         self.rng = np.random.default_rng(seed)
         with _quiet_stdout():  # pybullet's C code prints "argv[0]=" on every connect
             self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
@@ -336,7 +339,8 @@ class SagEnv:
                     poses_after, start) -> FramePair:
         px = self.camera.world_to_pixel(start).astype(np.float32)
         return FramePair(
-            frame_id=f"{self.actor_id}-{self.episode}-{self.steps - 1}",
+            frame_id="-".join([self.actor_id, *([self.incarnation] if self.incarnation else []),
+                               str(self.episode), str(self.steps - 1)]),
             actor_id=self.actor_id, episode=self.episode, step=self.steps - 1,
             action=action, success=success,
             rgb_before=frame_before.rgb, rgb_after=self._frame.rgb,
@@ -348,7 +352,7 @@ class SagEnv:
             gt_ids=before.object_ids.copy(), gt_poses_before=poses_before.astype(np.float32),
             gt_poses_after=poses_after.astype(np.float32),
             gt_seg_before=frame_before.seg, gt_seg_after=self._frame.seg,
-            meta={"stage": int(self.stage)})
+            meta={"stage": int(self.stage), "incarnation": self.incarnation})
 
     # -------------------------------------------------------------------- misc
     def singulation_success(self, p: float) -> bool:
