@@ -172,7 +172,7 @@ def test_carry_forward_over_a_real_episode(scene):
     assert r2.sources == ["push", "carried"]       # box 2 carried, box 0 new
     assert mask_iou(r2.masks[1], third.gt_seg_before == scene.ids[2]) > 0.75
     assert mask_iou_vs_gt(third, r2.masks[0]) > 0.8
-    held = state.current(("a", 0), 3)
+    held = state.current(("a", "", 0), 3)  # (actor, incarnation, episode)
     assert len(held) == 2 and {h.origin for h in held} == {"a-0-1", "a-0-2"}
 
 
