@@ -9,7 +9,7 @@ WANT := $(shell cat pyproject.toml | sha256sum | cut -c1-16)-$(CURDIR)
 SAG := $(VENV)/bin/sag
 PY := $(VENV)/bin/python
 
-.PHONY: setup venv run test test-fast clean redis
+.PHONY: setup venv run test test-fast lint clean redis
 setup: redis venv
 
 venv:
@@ -30,7 +30,10 @@ redis:
 run: setup
 	$(SAG) up --config deploy/configs/demo.yaml --actors 2 --duration 120 --run-id demo-$$(date +%Y%m%d-%H%M%S)
 
-test: setup
+lint: setup
+	$(VENV)/bin/ruff check .
+
+test: setup lint
 	$(PY) -m pytest -q
 
 test-fast: setup

@@ -21,7 +21,6 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from sag.sections.actor import ActorConfig
 from actors.policy import NetworkPolicy, epsilon
 from sag.bus import Bus
 from sag.cli_common import check_and_exit, resolve, role_parser
@@ -57,7 +56,8 @@ class ActorMetrics:
         self.fetch_seconds = m.histogram("weights_fetch_seconds", "Time to fetch one weight version")
         self.step_seconds = m.histogram("step_seconds", "Wall time of one primitive", ["part"])
         self.buffered = m.gauge("buffered_items", "Items waiting for Zenoh or Redis", ["sink"])
-        self.flow_waits = m.counter("flow_waits_total", "Transitions held because replay paused their table or was unreachable")
+        self.flow_waits = m.counter("flow_waits_total",
+                                    "Transitions held because replay paused their table or was unreachable")
         self.flow_wait_seconds = m.counter("flow_wait_seconds_total", "Seconds spent holding for replay's pause")
         self.outages = m.counter("outages_total", "Times a sink was unreachable", ["sink"])
         self.epsilon = m.gauge("epsilon", "Exploration rate")

@@ -11,7 +11,6 @@ def rss_growth(samples: dict[str, list[tuple[float, int, int]]],
     The first ``warmup_s`` of each process (imports, model, first batches) are left out: start-up is
     not growth. A slope over every sample is far less noisy than last minus first.
     """
-    import numpy as np
 
     growth: dict[str, float | None] = {}
     last: dict[str, float] = {}

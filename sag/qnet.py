@@ -24,7 +24,6 @@ the rotated frame.  The affine matrices are VPG's.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F

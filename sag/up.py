@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from sag.cli_common import (check_and_exit, count, positive_int, positive_seconds, refuse_unusable_file,
+from sag.cli_common import (check_and_exit, count, positive_seconds, refuse_unusable_file,
                              resolve, role_parser)
 
 

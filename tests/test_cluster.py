@@ -120,7 +120,7 @@ def test_sag_up_moves_every_data_path(tmp_path):
             if ok:
                 break
             time.sleep(3)
-        assert ok, f"data paths did not all move; last metrics: " + json.dumps(
+        assert ok, "data paths did not all move; last metrics: " + json.dumps(
             {k: {n: v for n, v in d.items() if n.startswith(("sag_actor_t", "sag_actor_w", "sag_replay_in",
                                                               "sag_replay_sa", "sag_learner_st", "sag_labeler_ack",
                                                               "sag_bad"))} for k, d in m.items()})

@@ -60,7 +60,8 @@ def read_env_file(path: Path) -> dict[str, str]:
     return env
 
 
-_VAR = re.compile(r"\$(?:\$|\{(?P<braced>[A-Za-z_][A-Za-z0-9_]*)(?P<op>:?[-?])?(?P<arg>[^}]*)\}|(?P<plain>[A-Za-z_][A-Za-z0-9_]*))")
+_VAR = re.compile(r"\$(?:\$|\{(?P<braced>[A-Za-z_][A-Za-z0-9_]*)(?P<op>:?[-?])?(?P<arg>[^}]*)\}"
+                  r"|(?P<plain>[A-Za-z_][A-Za-z0-9_]*))")
 
 
 def interpolate(value: Any, env: dict[str, str]) -> Any:
@@ -291,8 +292,10 @@ def _registries() -> dict[str, bytes]:
     m = Metrics("router")
     m.bad_message("example")
     out["router"] = m.text()
-    for role, module, cls in (("replay", "replay.server", "ReplayMetrics"), ("learner", "learner.main", "LearnerMetrics"),
-                              ("actor", "actors.main", "ActorMetrics"), ("labeler", "labeler.worker", "LabelerMetrics")):
+    for role, module, cls in (("replay", "replay.server", "ReplayMetrics"),
+                              ("learner", "learner.main", "LearnerMetrics"),
+                              ("actor", "actors.main", "ActorMetrics"),
+                              ("labeler", "labeler.worker", "LabelerMetrics")):
         try:
             mod = importlib.import_module(module)
         except ImportError:

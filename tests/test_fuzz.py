@@ -151,8 +151,8 @@ def hostile(draw, name: str) -> bytes:
         plain = _pack(top)
         return plain[:draw(st.integers(0, len(plain) - 1))]
     if kind == "version":
-        top["v"] = draw(st.one_of(st.integers(-2 ** 63, 2 ** 64 - 1).filter(lambda v: v != wire.SCHEMA_VERSION), st.text(max_size=4),
-                                  st.none(), st.floats(allow_nan=True)))
+        top["v"] = draw(st.one_of(st.integers(-2 ** 63, 2 ** 64 - 1).filter(lambda v: v != wire.SCHEMA_VERSION),
+                                  st.text(max_size=4), st.none(), st.floats(allow_nan=True)))
         return _pack(top)
     if kind == "wrong_kind":
         top["kind"] = draw(st.sampled_from(["Pickle", "Heartbeat" if name != "heartbeat" else "State", 7, None]))

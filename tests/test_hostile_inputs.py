@@ -97,7 +97,8 @@ def test_flow_control_with_a_string_for_a_flag_is_refused():
     for paused in ({"push": "false"}, {"push": 1}):
         TransitionWriter.on_flow(fake, Message("sag/t/replay/flow", encode(FlowControl(time=1.0, paused=paused)), {}))
     assert fake._flow == {"push": False} and bad_count(m, "bad_type") == 2
-    TransitionWriter.on_flow(fake, Message("sag/t/replay/flow", encode(FlowControl(time=1.0, paused={"push": True})), {}))
+    fresh = encode(FlowControl(time=1.0, paused={"push": True}))
+    TransitionWriter.on_flow(fake, Message("sag/t/replay/flow", fresh, {}))
     assert fake._flow == {"push": True}
 
 
@@ -180,7 +181,7 @@ def test_frame_ids_stay_unique_when_an_actor_restarts():
     for life in ("1a2b3c4d", "5e6f7a8b"):
         env = SagEnv(EnvConfig(num_objects=2, layout="scattered"), seed=0, actor_id="a0", incarnation=life)
         try:
-            obs = env.reset(Stage.SINGULATION)
+            env.reset(Stage.SINGULATION)
             res = env.step(Action("push", 10, 10, 0))
             ids.append(res.frame_pair.frame_id)
             assert res.frame_pair.meta["incarnation"] == life

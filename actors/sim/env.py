@@ -45,6 +45,11 @@ from actors.sim.objects import ObjectSpec, sample_spec
 from actors.sim.observe import Observer
 from actors.sim.physics import Physics
 from actors.sim.primitives import PrimitiveResult, grasp, push
+from actors.sim.rewards import grasp_reward, passes_mask, push_reward, vpg_push_reward
+from actors.sim.testcases import TestCase
+from sag.change import scene_changed
+from sag.clutter import clutter_features
+from sag.types import GRASP, PUSH, Action, ClutterFeatures, FramePair, Stage, State
 
 
 @contextlib.contextmanager
@@ -64,11 +69,6 @@ def _quiet_stdout() -> Iterator[None]:
     finally:
         os.dup2(saved, fd)
         os.close(saved)
-from actors.sim.rewards import grasp_reward, passes_mask, push_reward, vpg_push_reward
-from actors.sim.testcases import TestCase
-from sag.change import scene_changed
-from sag.clutter import clutter_features
-from sag.types import GRASP, PUSH, Action, ClutterFeatures, FramePair, Stage, State
 
 APPROACH_CLEARANCE = 0.05
 

@@ -1,7 +1,8 @@
 """A constraint-driven floating parallel-jaw gripper, built in code (no URDF file).
 
 Positions given to it are the tool point's, the middle of the finger pads (the base frame
-is the palm centre, above it); the fingertips are ``FINGER_HALF[2]`` (1.5 cm) below it. The fingers slide along the base's x axis, so
+is the palm centre, above it); the fingertips are ``FINGER_HALF[2]`` (1.5 cm) below it. The
+fingers slide along the base's x axis, so
 at yaw theta the jaws close along (cos theta, sin theta) and pushes also travel along it.
 The opening is 8.5 cm (an RG2's). A fixed constraint to the world, whose pivot moves a
 little each step, drags the base along straight lines; finger joints are position-driven.
