@@ -133,8 +133,24 @@ class Actor:
             time.sleep(0.1)
 
     # ------------------------------------------------------------ acting
-    def choose(self, obs: object, stage: int) -> object:
-        """The env says which primitive the stage calls for (``obs.primitive``); pick where."""
+    def _q_maps(self, obs: object) -> tuple[np.ndarray, np.ndarray]:
+        t0 = time.perf_counter()
+        q = self.policy.q_maps(obs.state.as_network_input())
+        self.mx.step_seconds.labels(part="forward").observe(time.perf_counter() - t0)
+        return q
+
+    @staticmethod
+    def stage_max(q: tuple[np.ndarray, np.ndarray] | None, stage: int) -> float | None:
+        """max Q over the heads ``stage`` trains (the learner's target takes the same max)."""
+        if q is None:
+            return None
+        push_q, grasp_q = q
+        heads = {1: (push_q,), 2: (grasp_q,)}.get(int(stage), (push_q, grasp_q))
+        return float(max(float(np.max(h)) for h in heads))
+
+    def choose(self, obs: object, stage: int, q: tuple[np.ndarray, np.ndarray] | None = None) -> object:
+        """The env says which primitive the stage calls for (``obs.primitive``); pick where
+        (greedy on ``q``, the Q-maps of ``obs`` when already computed)."""
         if self.acfg.policy == "random":
             return self.random.act(obs, Stage(stage), self.rng)
         if self.acfg.policy == "heuristic":
@@ -146,10 +162,8 @@ class Actor:
             self.mx.explore.labels(by="heuristic" if scripted else "random").inc()
             return (self.heuristic if scripted else self.random).act(obs, Stage(stage), self.rng)
         mask = obs.state.mask if self.acfg.q_filter == "mask_all" else obs.state.cluttered
-        t0 = time.perf_counter()
-        action = self.policy.act(obs.state.as_network_input(), obs.primitive, mask, self.acfg.q_filter)
-        self.mx.step_seconds.labels(part="forward").observe(time.perf_counter() - t0)
-        return action
+        push_q, grasp_q = q if q is not None else self._q_maps(obs)
+        return self.policy.choose(push_q, grasp_q, obs.primitive, mask, self.acfg.q_filter)
 
     def run(self, stop: threading.Event) -> None:
         self._stop = stop
@@ -158,14 +172,23 @@ class Actor:
             stage = self.stage()
             obs = self.env.reset(Stage(stage))
             done, step = False, 0
+            pending = None  # the last step, waiting for max Q(s') before it is published
+            attach = self.acfg.attach_next_q and self.acfg.policy == "network"
             while not done and not stop.is_set():
                 self._maybe_switch_weights()
-                action = self.choose(obs, stage)
+                q = self._q_maps(obs) if attach else None
+                if pending is not None:
+                    self._emit(*pending, next_q=self.stage_max(q, stage))
+                    pending = None
+                action = self.choose(obs, stage, q)
                 t0 = time.perf_counter()
                 result = self.env.step(action)
                 self.mx.step_seconds.labels(part="env").observe(time.perf_counter() - t0)
                 done = result.done
-                self._emit(obs, action, result, stage, step)
+                if done or not attach:
+                    self._emit(obs, action, result, stage, step)  # terminal: no future term
+                else:
+                    pending = (obs, action, result, stage, step)
                 obs = result.observation
                 step += 1
                 self.steps += 1
@@ -173,15 +196,18 @@ class Actor:
                     self._heartbeat()
                 if self.acfg.max_steps and self.steps >= self.acfg.max_steps:
                     break
+            if pending is not None:  # stopped mid-episode: out without next_q (the learner's network fills in)
+                self._emit(*pending)
             self.episode += 1
             self.mx.episodes.inc()
         self._flush_frames(final=True)
 
-    def _emit(self, obs: object, action: object, result: object, stage: int, step: int) -> None:
+    def _emit(self, obs: object, action: object, result: object, stage: int, step: int,
+              next_q: float | None = None) -> None:
         t = Transition(state=obs.state, action=action, reward=float(result.reward),
                        next_state=result.observation.state, done=bool(result.done), stage=stage,
                        weight_version=self.acting_version if self.acfg.policy == "network" else -1,
-                       actor_id=self.actor_id, episode=self.episode, step=step)
+                       actor_id=self.actor_id, episode=self.episode, step=step, next_q=next_q)
         w = self.writer.write(t, self._stop, self._idle)
         self.mx.step_seconds.labels(part="encode").observe(w.encode_s)
         self.mx.step_seconds.labels(part="publish").observe(w.held_s + w.publish_s)

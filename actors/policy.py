@@ -36,7 +36,11 @@ class NetworkPolicy:
         return push_q[0].float().cpu().numpy(), grasp_q[0].float().cpu().numpy()
 
     def act(self, x: np.ndarray, primitive: str, filter_mask: np.ndarray, filter_mode: str) -> Action:
-        push_q, grasp_q = self.q_maps(x)
+        return self.choose(*self.q_maps(x), primitive, filter_mask, filter_mode)
+
+    def choose(self, push_q: np.ndarray, grasp_q: np.ndarray, primitive: str, filter_mask: np.ndarray,
+               filter_mode: str) -> Action:
+        """The greedy action on Q-maps already computed."""
         q = filter_q(push_q if primitive == PUSH else grasp_q, filter_mask, filter_mode)
         self.last_q = q
         r, row, col = np.unravel_index(int(np.argmax(q)), q.shape)

@@ -43,6 +43,7 @@ class Batch:
         rewards: ``(B,)`` float32.
         dones: ``(B,)`` float32 in {0, 1}.
         weights: ``(B,)`` float32 importance weights from the replay.
+        next_q: ``(B,)`` float32 the actor's max Q(s') (NaN where it attached none).
     """
 
     states: Tensor
@@ -54,6 +55,7 @@ class Batch:
     rewards: Tensor
     dones: Tensor
     weights: Tensor
+    next_q: Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -123,25 +125,37 @@ def changed_mask(batch: Batch) -> Tensor:
 
 @torch.no_grad()
 def td_targets(target_net: nn.Module, batch: Batch, stage: int, gamma: float,
-               online_net: nn.Module | None = None, no_change_zero_future: bool = False) -> Tensor:
+               online_net: nn.Module | None = None, no_change_zero_future: bool = False,
+               use_actor_q: bool = False) -> Tensor:
     """``y = r + gamma * (1 - done) * changed * max Q_target(s')`` over the stage's heads.
 
     With ``online_net`` given (double DQN) the argmax is the online network's;
-    ``changed`` is :func:`changed_mask` with ``no_change_zero_future``, else 1.
+    ``changed`` is :func:`changed_mask` with ``no_change_zero_future``, else 1. With
+    ``use_actor_q`` the max comes from ``batch.next_q`` wherever the actor attached one, and
+    the networks run only on the samples without (none at all when every sample has one).
     """
-    def flat_q(net: nn.Module) -> Tensor:
+    heads = STAGE_PRIMITIVES[stage]
+
+    def flat_q(net: nn.Module, states: Tensor) -> Tensor:
         with eval_mode(net):
-            push, grasp = net(batch.next_states)
-        heads = STAGE_PRIMITIVES[stage]
+            push, grasp = net(states)
         maps = [m for m, pid in ((push, PUSH_ID), (grasp, GRASP_ID)) if pid in heads]
         return torch.cat(maps, dim=1).flatten(1)
 
-    q_target = flat_q(target_net)
-    if online_net is None:
-        future = q_target.max(dim=1).values
+    def network_future(states: Tensor) -> Tensor:
+        q_target = flat_q(target_net, states)
+        if online_net is None:
+            return q_target.max(dim=1).values
+        best = flat_q(online_net, states).argmax(dim=1, keepdim=True)
+        return q_target.gather(1, best).squeeze(1)
+
+    if use_actor_q and batch.next_q is not None:
+        future = batch.next_q.clone()
+        missing = torch.isnan(future)
+        if missing.any():
+            future[missing] = network_future(batch.next_states[missing])
     else:
-        best = flat_q(online_net).argmax(dim=1, keepdim=True)
-        future = q_target.gather(1, best).squeeze(1)
+        future = network_future(batch.next_states)
     keep = 1.0 - batch.dones
     if no_change_zero_future:
         keep = keep * changed_mask(batch)
@@ -184,7 +198,8 @@ def dqn_loss(net: nn.Module, target_net: nn.Module, batch: Batch, cfg: LearnerCo
     k = net.cfg.num_rotations
     online = net if cfg.double_dqn else None
     targets = td_targets(target_net, batch, stage, cfg.gamma, online_net=online,
-                         no_change_zero_future=cfg.no_change_zero_future)
+                         no_change_zero_future=cfg.no_change_zero_future,
+                         use_actor_q=cfg.target == "actor")
     rows = expand_rows(batch, k, cfg.grasp_opposite_rotation)
     s = rows.sample
     push_maps, grasp_maps = net(batch.states.index_select(0, s), rows.rotation)

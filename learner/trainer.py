@@ -67,7 +67,7 @@ def actions_to_tensor(actions: Sequence[Action] | Tensor | np.ndarray) -> Tensor
 
 
 def make_batch(states: Any, actions: Any, rewards: Any, next_states: Any, dones: Any,
-               weights: Any = None, device: str | torch.device = "cpu") -> Batch:
+               weights: Any = None, device: str | torch.device = "cpu", next_q: Any = None) -> Batch:
     """Build a :class:`Batch` from arrays, tensors or lists."""
     dev = torch.device(device)
     act = actions_to_tensor(actions).to(dev)
@@ -78,7 +78,8 @@ def make_batch(states: Any, actions: Any, rewards: Any, next_states: Any, dones:
                  primitive=act[:, 0], row=act[:, 1], col=act[:, 2], rotation=act[:, 3],
                  rewards=_as_tensor(rewards, dev, torch.float32),
                  dones=_as_tensor(dones, dev, torch.float32),
-                 weights=_as_tensor(w, dev, torch.float32))
+                 weights=_as_tensor(w, dev, torch.float32),
+                 next_q=None if next_q is None else _as_tensor(next_q, dev, torch.float32))
 
 
 def collate(transitions: Sequence[Transition], device: str | torch.device = "cpu",
@@ -91,7 +92,8 @@ def collate(transitions: Sequence[Transition], device: str | torch.device = "cpu
         actions=[t.action for t in transitions],
         rewards=[float(t.reward) for t in transitions],
         next_states=np.stack([t.next_state.as_network_input() for t in transitions]),
-        dones=[float(t.done) for t in transitions], weights=weights, device=device)
+        dones=[float(t.done) for t in transitions], weights=weights, device=device,
+        next_q=[float("nan") if t.next_q is None else float(t.next_q) for t in transitions])
 
 
 class Trainer:

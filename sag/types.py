@@ -117,6 +117,10 @@ class Transition:
         weight_version: the Q-network version the actor acted with (-1: not a network).
         actor_id, episode, step: where it came from.
         priority: the actor's initial priority, or None for "running maximum".
+        next_q: max Q(s_{t+1}, a') over the stage's heads, computed by the actor when it acted
+            on s_{t+1}, with the network of ``weight_version`` (as Ape-X actors compute their
+            priorities); None when not computed (a terminal step, a scripted actor). The
+            learner's ``target: actor`` bootstraps from it instead of a target network.
     """
 
     state: State
@@ -130,6 +134,7 @@ class Transition:
     episode: int
     step: int
     priority: float | None = None
+    next_q: float | None = None
 
 
 @dataclass

@@ -91,6 +91,8 @@ class TransitionMsg:
     step: int
     states: PackedStates
     priority: float | None = None
+    #: max Q(s') over the stage's heads as the acting network saw it (Transition.next_q)
+    next_q: float | None = None
     #: the actor's global transition counter (1, 2, ... per actor process; 0 = not numbered);
     #: replay counts jumps in it as items lost (``sag_replay_lost_items_total``)
     seq: int = 0
@@ -456,14 +458,14 @@ def transition_to_msg(t: Transition, seq: int = 0) -> TransitionMsg:
     return TransitionMsg(action=t.action, reward=float(t.reward), done=bool(t.done), stage=int(t.stage),
                          weight_version=int(t.weight_version), actor_id=t.actor_id, episode=int(t.episode),
                          step=int(t.step), states=pack_states(t.state, t.next_state), priority=t.priority,
-                         seq=int(seq))
+                         next_q=None if t.next_q is None else float(t.next_q), seq=int(seq))
 
 
 def msg_to_transition(m: TransitionMsg) -> Transition:
     s, s2 = unpack_states(m.states)
     return Transition(state=s, action=m.action, reward=m.reward, next_state=s2, done=m.done, stage=m.stage,
                       weight_version=m.weight_version, actor_id=m.actor_id, episode=m.episode, step=m.step,
-                      priority=m.priority)
+                      priority=m.priority, next_q=m.next_q)
 
 
 #: the reward table's range: the lowest and highest reward any case pays (a lost object -1.0,
@@ -496,8 +498,8 @@ def validate_transition_header(m: TransitionMsg, limits: ActionLimits | None = N
     if not (type(a.rotation) is type(a.row) is type(a.col) is type(m.stage) is type(m.seq) is int
             and type(m.done) is bool and type(m.reward) in (float, int)):
         raise WireError("bad_type", "transition: an int or bool field has the wrong type")
-    if not math.isfinite(m.reward):
-        raise WireError("not_finite", "transition: reward is NaN or infinite")
+    if not math.isfinite(m.reward) or (m.next_q is not None and not math.isfinite(m.next_q)):
+        raise WireError("not_finite", "transition: reward or next_q is NaN or infinite")
     _check_ranges(a.primitive, a.rotation, a.row, a.col, m.stage, m.priority, m.seq, m.reward,
                   limits or default_limits())
 

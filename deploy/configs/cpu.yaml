@@ -32,6 +32,10 @@ learner:
   weights_every_steps: 25
   checkpoint_every_steps: 200
   target_sync_steps: 100
+  # bootstrap from the max Q(s') the actors attach (they compute it when they act on s'): a
+  # step then costs the prediction alone, >= 5x the samples/s of the target network's 16
+  # orientations of s' (`sag bench learner --parts target`); staler by the actors' weight lag
+  target: actor
 replay:
   checkpoint_period_s: 120
   tables:

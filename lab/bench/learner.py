@@ -11,7 +11,11 @@
    the announcement, and the slowest actor's work from the announcement to ready;
 3. a weight version's CPU time in one process: encode, CRC-32, the copy out of the
    transport, the client's decode (small net and resnet18);
-4. per trunk: learner.trainer.bench_net (forward at 16 orientations, a train step).
+4. per trunk: learner.trainer.bench_net (forward at 16 orientations, a train step);
+5. ``target``: learner samples/s of one train step with the actor's max Q(s') attached
+   (``learner.target: actor``) against the target network's 16 orientations of s'
+   (``learner.target: network``), on the same in-memory batch of real transitions, the cpu
+   profile's network and learner, rounds alternated, medians.
 """
 from __future__ import annotations
 
@@ -275,6 +279,40 @@ def bench_codec(trunk: str, reps: int) -> dict[str, Any]:
             "install_checked_us": cpu_us(lambda: load_arrays(net, check_arrays(blob)))}
 
 
+def bench_target(rounds: int, steps: int) -> dict[str, Any]:
+    """Samples/s of ``learner.target`` actor vs network (item 5 of the module docstring)."""
+    import dataclasses
+
+    import numpy as np
+    import torch
+
+    from learner.trainer import Trainer, collate
+    from sag.config import load_config
+
+    cfg = load_config(common.CPU_PROFILE, environ={})
+    transitions = _real_transitions(cfg.learner.batch_size)
+    for i, t in enumerate(transitions):
+        t.next_q = None if t.done else 0.1 * (i % 5)
+    batch = collate(transitions)
+    torch.set_num_threads(1)
+    trainers = {name: Trainer(cfg.net, dataclasses.replace(cfg.learner, target=name, torch_threads=1))
+                for name in ("network", "actor")}
+    per: dict[str, list[float]] = {name: [] for name in trainers}
+    for name, tr in trainers.items():
+        tr.train_batch(batch)  # warm-up
+    for _ in range(rounds):
+        for name, tr in trainers.items():
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                tr.train_batch(batch)
+            per[name].append(steps * len(transitions) / (time.perf_counter() - t0))
+    old, new = float(np.median(per["network"])), float(np.median(per["actor"]))
+    return {"batch_size": len(transitions), "rounds": rounds, "steps_per_round": steps,
+            "terminal_in_batch": sum(t.done for t in transitions),
+            "network_samples_per_s": old, "actor_samples_per_s": new, "ratio": new / old,
+            "rounds_network": per["network"], "rounds_actor": per["actor"]}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import torch
 
@@ -283,9 +321,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(argv or [])
     p = common.parser("learner", __doc__.splitlines()[0])
     p.add_argument("--trunks", default="", help="trunks for bench_net (default small,resnet18,densenet121)")
-    known = {"feed", "weights", "codec", "nets"}
-    p.add_argument("--parts", default="feed,weights,codec,nets",
-                   help="which parts to run (comma-separated subset of feed,weights,codec,nets)")
+    known = {"feed", "weights", "codec", "nets", "target"}
+    p.add_argument("--parts", default="feed,weights,codec,nets,target",
+                   help="which parts to run (comma-separated subset of feed,weights,codec,nets,target)")
     p.add_argument("--chunk-mib", type=float, default=0.0,
                    help="weights: the learner's chunk size in MiB (default: sag.variables.CHUNK_BYTES)")
     args = p.parse_args(argv)
@@ -338,6 +376,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                        ["trunk", "size", "params M", "forward 16 ms", "train step ms", "update 1 ms"],
                        [[n["trunk"], n["size"], n["parameters_m"], n["forward_16_ms"], n["train_step_ms"],
                          n["update_1_ms"]] for n in nets])
+    target = bench_target(rounds=1 if q else 5, steps=1 if q else 4) if "target" in parts else {}
+    if target:
+        common.print_table("learner samples/s: the actor's max Q(s') vs the target network's (cpu profile, "
+                           "1 thread, same batch, median of rounds)",
+                           ["batch", "rounds", "target: network /s", "target: actor /s", "ratio"],
+                           [[target["batch_size"], target["rounds"], target["network_samples_per_s"],
+                             target["actor_samples_per_s"], target["ratio"]]])
     worst_w = max((w["ratio"] for w in weights), default=nan)
     targets = []
     if "feed" in parts:
@@ -346,7 +391,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "weights" in parts:
         targets.append(common.target_row("weights to 4 actors / raw put to 4 (worst)", worst_w, "<= 1.5",
                                          worst_w <= 1.5, "x"))
+    if target:
+        targets.append(common.target_row("samples/s, target actor / network", target["ratio"], ">= 5",
+                                         target["ratio"] >= 5, "x"))
     common.print_table("targets", common.TARGET_HEADER, targets)
     return common.finish("learner", args, {"feed": feed, "weights": weights, "codec": codec, "nets": nets,
+                                           "target": target,
                                            "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]}
                                                        for r in targets}}, argv)

@@ -20,12 +20,17 @@ class ActorConfig:
             heuristic takes instead of a uniformly random one. 0 is VPG's and the paper's
             exploration; Q-learning is off-policy, so the scripted pushes are valid training
             data that reach informative (rewarded) states far more often on a short CPU budget.
+        attach_next_q: publish each transition once the actor has acted on its next state,
+            with max Q(s') over the stage's heads attached (``Transition.next_q``; the
+            learner's ``target: actor`` uses it). Exploratory steps then also run the
+            network's forward. Off: transitions go out at once, without it.
         q_filter: ``none``; ``mask_all`` keeps Q only on h_t (the paper's SaG-maskall);
             ``mask_one`` keeps Q only on m_t (SaG-maskone).
         max_steps: stop after this many primitives (0 = run until stopped).
         frame_pairs: push a frame pair per primitive to Redis for the labeler.
-        outage_buffer: how many transitions/frame pairs to hold while Zenoh or Redis is away;
-            when full the actor waits (slows down) instead of dropping.
+        outage_buffer: how many frame pairs to hold while Redis is away; when full the
+            oldest are dropped, counted (a Redis outage never stops training), while a full
+            stream (labelers behind) makes the actor wait.
         flow_stale_s: a pause in replay's FlowControl older than this is ignored (replay gone
             or restarting: the actor goes on publishing, and replay counts what it lost).
         unreachable_wait_s: once a subscriber (replay) has been seen, the actor holds its next
@@ -47,6 +52,7 @@ class ActorConfig:
     epsilon_min: float = 0.1
     explore_heuristic: float = 0.0
     q_filter: str = "none"
+    attach_next_q: bool = True
     max_steps: int = 0
     frame_pairs: bool = True
     outage_buffer: int = 64

@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 OPTIMIZERS = ("sgd", "adam")
+TARGETS = ("network", "actor")
 DEVICES = ("cpu", "cuda")
 STAGE2_TRUNK = ("train", "freeze")
 
@@ -22,6 +23,13 @@ class LearnerConfig:
             no gradient) gives the targets, as in VPG.
         double_dqn: pick argmax_a Q(s', a) with the online network and take its value
             from the target network.
+        target: where the future term's max Q(s') comes from: ``"network"`` (the target
+            network, or the online one with ``target_sync_steps`` 0: 16 orientations of s'
+            per sample, 32 with double DQN) or ``"actor"`` (the ``next_q`` the actor attached,
+            computed when it acted on s' with the weights it had: stale by the actor's weight
+            lag, like a target network synced every ``weights_every_steps``; a sample without
+            one falls back to the network). ``"actor"`` makes a step cost little beyond the
+            prediction (``sag bench learner --parts target``).
         no_change_zero_future: VPG's rule: when a step changed nothing
             (:func:`sag.change.scene_changed` on the height channel of s and s'), the
             target is the reward alone, the future term is zero.
@@ -59,6 +67,7 @@ class LearnerConfig:
     target_sync_steps: int = 100
     double_dqn: bool = False
     no_change_zero_future: bool = True
+    target: str = "network"
     optimizer: str = "sgd"
     lr: float = 1e-4
     momentum: float = 0.9
@@ -87,6 +96,7 @@ class LearnerConfig:
              f"target_sync_steps must be >= 0, got {self.target_sync_steps}"),
             (not (self.double_dqn and self.target_sync_steps == 0),
              "double_dqn needs a target network: set target_sync_steps > 0"),
+            (self.target in TARGETS, f"target must be one of {TARGETS}, got {self.target!r}"),
             (self.optimizer in OPTIMIZERS,
              f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}"),
             (self.lr > 0, f"lr must be > 0, got {self.lr}"),
