@@ -81,8 +81,7 @@ class Actor:
         #: fresh at every start of the process: frame ids never repeat across restarts
         self.incarnation = secrets.token_hex(4)
         self.env = SagEnv(cfg.env, seed=seed, actor_id=self.actor_id, incarnation=self.incarnation)
-        k = cfg.env.num_rotations
-        self.random, self.heuristic = RandomPolicy(k, cfg.env), HeuristicPolicy(k, cfg.env)
+        self.random, self.heuristic = RandomPolicy(cfg.env), HeuristicPolicy(cfg.env)
         self.net = SagQNet(cfg.net).to(self.acfg.device).eval()
         self.policy = NetworkPolicy(self.net, self.acfg.device)
         self.bus, self.stream, self.mx = bus, stream, metrics

@@ -178,7 +178,7 @@ def collect(out: Path, xcfg: ExperimentConfig, config: str | None) -> list[Path]
     cfg = _env("novel", xcfg.num_objects, "pile", config)
     rng = np.random.default_rng(xcfg.seed + 1)
     env = SagEnv(cfg, seed=xcfg.seed + 1, actor_id="exp")
-    heuristic, rand = HeuristicPolicy(cfg.num_rotations, cfg), RandomPolicy(cfg.num_rotations, cfg)
+    heuristic, rand = HeuristicPolicy(cfg), RandomPolicy(cfg)
     try:
         for ep in range(xcfg.episodes):
             obs = env.reset(Stage.SINGULATION)

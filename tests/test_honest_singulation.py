@@ -111,7 +111,7 @@ def test_push_from_free_table_moves_a_block_and_from_on_top_does_not(env):
 def test_exploration_and_random_pushes_start_on_free_table_and_meet_an_object(env):
     obs = env.reset(Stage.SINGULATION)
     free = free_patch(obs.state.depth, env.cfg)
-    pol, rng = RandomPolicy(env.cfg.num_rotations, env.cfg), np.random.default_rng(1)
+    pol, rng = RandomPolicy(env.cfg), np.random.default_rng(1)
     for _ in range(20):
         a = pol.act(obs, Stage.SINGULATION, rng)
         assert a.primitive == "push" and free[a.row, a.col]
@@ -122,7 +122,7 @@ def test_exploration_and_random_pushes_start_on_free_table_and_meet_an_object(en
 def test_heuristic_plans_start_free_and_keep_objects_inside(env):
     obs = env.reset(Stage.SINGULATION)
     free = free_patch(obs.state.depth, env.cfg)
-    plans = HeuristicPolicy(env.cfg.num_rotations, env.cfg).plans(obs)
+    plans = HeuristicPolicy(env.cfg).plans(obs)
     assert plans and all(p.score > 0 for p in plans)
     assert [p.score for p in plans] == sorted((p.score for p in plans), reverse=True)
     size = np.array([X1 - X0, Y1 - Y0])

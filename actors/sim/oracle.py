@@ -52,8 +52,8 @@ class OraclePolicy:
         self.cfg = cfg
         self.candidates = candidates
         self.planned = min(planned, candidates)
-        self.heuristic = HeuristicPolicy(cfg.num_rotations, cfg)
-        self.random = RandomPolicy(cfg.num_rotations, cfg)
+        self.heuristic = HeuristicPolicy(cfg)
+        self.random = RandomPolicy(cfg)
         self.simulated = 0  #: pushes simulated so far
 
     def proposals(self, obs, rng: np.random.Generator) -> list[Action]:

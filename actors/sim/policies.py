@@ -46,9 +46,9 @@ class RandomPolicy:
     random pixel of h_t (anywhere if h_t is empty) and a random rotation.
     """
 
-    def __init__(self, num_rotations: int = 16, cfg: EnvConfig | None = None):
-        self.k = num_rotations
-        self.cfg = cfg or EnvConfig(num_rotations=num_rotations)
+    def __init__(self, cfg: EnvConfig | None = None):
+        self.cfg = cfg or EnvConfig()
+        self.k = self.cfg.num_rotations
 
     def act(self, obs: Observation, stage: Stage, rng: np.random.Generator) -> Action:
         if obs.primitive == PUSH:
@@ -106,11 +106,11 @@ class HeuristicPolicy:
     its short principal axis.
     """
 
-    def __init__(self, num_rotations: int = 16, cfg: EnvConfig | None = None):
-        self.k = num_rotations
-        self.cfg = cfg or EnvConfig(num_rotations=num_rotations)
+    def __init__(self, cfg: EnvConfig | None = None):
+        self.cfg = cfg or EnvConfig()
+        self.k = self.cfg.num_rotations
         self.res = self.cfg.heightmap_resolution
-        self.fallback = RandomPolicy(num_rotations, self.cfg)
+        self.fallback = RandomPolicy(self.cfg)
 
     def act(self, obs: Observation, stage: Stage, rng: np.random.Generator) -> Action:
         s = obs.state

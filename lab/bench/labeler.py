@@ -31,7 +31,7 @@ def make_pairs(n: int, path: str) -> dict[str, Any]:
     from sag.wire import encode
 
     cfg = load_config(common.CPU_PROFILE, environ={})
-    env, pol, rng = SagEnv(cfg.env, seed=5, actor_id="bench"), RandomPolicy(cfg.env.num_rotations, cfg.env), \
+    env, pol, rng = SagEnv(cfg.env, seed=5, actor_id="bench"), RandomPolicy(cfg.env), \
         np.random.default_rng(5)
     obs, blobs = env.reset(Stage.SINGULATION), []
     shape = None

@@ -37,7 +37,7 @@ def _real_transitions(n: int) -> list[Any]:
     from sag.types import Stage, Transition
 
     cfg = load_config(common.CPU_PROFILE, environ={})
-    env, pol, rng = SagEnv(cfg.env, seed=3, actor_id="bench"), RandomPolicy(cfg.env.num_rotations, cfg.env), \
+    env, pol, rng = SagEnv(cfg.env, seed=3, actor_id="bench"), RandomPolicy(cfg.env), \
         np.random.default_rng(3)
     obs, out, ep = env.reset(Stage.SINGULATION), [], 0
     while len(out) < n:

@@ -26,7 +26,6 @@ class PolicySpec:
         q_filter: ``none`` (SaG), ``mask_all`` (SaG-maskall: Q kept on h_t) or
             ``mask_one`` (SaG-maskone: Q kept on m_t).
         zero_mask: feed h_t = 0 (VPG without masks) to the network.
-        num_rotations: k for the scripted policies.
         candidates: pushes the oracle simulates before each push.
         device: torch device of the network.
     """
@@ -35,7 +34,6 @@ class PolicySpec:
     checkpoint: str = ""
     q_filter: str = "none"
     zero_mask: bool = False
-    num_rotations: int = 16
     device: str = "cpu"
     candidates: int = 16
 
@@ -130,11 +128,11 @@ def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
     from actors.sim.oracle import OraclePolicy
     from actors.sim.policies import HeuristicPolicy, RandomPolicy
 
-    cfg = env_cfg or EnvConfig(num_rotations=spec.num_rotations)
+    cfg = env_cfg or EnvConfig()
     if spec.name == "random":
-        return EvalPolicy(spec, scripted=RandomPolicy(spec.num_rotations, cfg))
+        return EvalPolicy(spec, scripted=RandomPolicy(cfg))
     if spec.name == "heuristic":
-        return EvalPolicy(spec, scripted=HeuristicPolicy(spec.num_rotations, cfg))
+        return EvalPolicy(spec, scripted=HeuristicPolicy(cfg))
     if spec.name == "oracle":
         return EvalPolicy(spec, scripted=OraclePolicy(cfg, spec.candidates),
                           info={"candidates": spec.candidates})

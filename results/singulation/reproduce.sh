@@ -20,8 +20,6 @@ ev toy/sag-no-mt --policy sag --checkpoint results/ablations/no-mt/sag-no-mt.pt
 ev toy/sag-no-ht --policy sag --checkpoint results/ablations/no-ht/sag-no-ht.pt
 ev toy/sag-extended-maskall --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --q-filter mask_all
 ev toy/sag-extended-maskone --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --q-filter mask_one
-ev toy/sag-stage1-cpu --policy sag --checkpoint results/checkpoints/stage1-cpu.pt
-ev toy/sag-noisy --policy sag --checkpoint results/noisy-segmenter/stage1-cpu-noisy.pt
 # novel objects of the test split: the 100 trials (the oracle on the first 50)
 ev novel/random --policy random --trials-file $NOVEL
 ev novel/heuristic --policy heuristic --trials-file $NOVEL
