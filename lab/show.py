@@ -228,7 +228,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub = p.add_subparsers(dest="what", required=True)
     e = sub.add_parser("episode", help="PNG sheets and a GIF of one episode")
     e.add_argument("--checkpoint", help="learner checkpoint (greedy network policy)")
-    e.add_argument("--policy", choices=("heuristic", "random"), default="heuristic")
+    e.add_argument("--policy", choices=("heuristic", "random", "oracle"), default="heuristic")
     e.add_argument("--q-filter", choices=("none", "mask_all", "mask_one"), default="none")
     e.add_argument("--stage", type=int, choices=(1, 2, 3), default=1)
     e.add_argument("--trial", type=int, default=0,
