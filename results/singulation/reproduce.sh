@@ -18,8 +18,6 @@ ev toy/oracle --policy oracle --trials 100
 ev toy/vpg-push-only --policy sag --checkpoint results/ablations/vpg/vpg-push-only.pt
 ev toy/sag-no-mt --policy sag --checkpoint results/ablations/no-mt/sag-no-mt.pt
 ev toy/sag-no-ht --policy sag --checkpoint results/ablations/no-ht/sag-no-ht.pt
-ev toy/sag-extended-maskall --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --q-filter mask_all
-ev toy/sag-extended-maskone --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --q-filter mask_one
 # novel objects of the test split: the 100 trials (the oracle on the first 50)
 ev novel/random --policy random --trials-file $NOVEL
 ev novel/heuristic --policy heuristic --trials-file $NOVEL
