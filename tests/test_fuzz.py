@@ -162,7 +162,7 @@ def hostile(draw, name: str) -> bytes:
         return _pack(top)
     if kind == "missing_key":
         required = [k for k in top["body"] if k not in ("priority", "meta", "timeout_s", "seq", "items", "data",
-                                                         "paused")]
+                                                         "paused", "next_q")]  # optional fields
         del top["body"][draw(st.sampled_from(required))]
         return _pack(top)
     if kind == "non_str_key":
