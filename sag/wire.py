@@ -487,6 +487,7 @@ class ActionLimits:
         return cls(int(env.num_rotations), int(env.heightmap_size))
 
 
+@functools.lru_cache(maxsize=1)
 def default_limits() -> ActionLimits:
     """The limits of the default :class:`~sag.sections.env.EnvConfig`."""
     return ActionLimits.from_env(EnvConfig())

@@ -231,8 +231,8 @@ class SagEnv:
         self.steps += 1
         self._render_and_observe()
         after = self._obs
-        reward, case = self._reward(action, before, after, res, start, bool(out_ids))
         changed = self._changed(before, after)
+        reward, case = self._reward(action, before, after, res, bool(out_ids), changed)
         self.no_change = 0 if changed else self.no_change + 1
         poses_after = self._poses_of(ids_before, last_poses)
         moved = self._moved(ids_before, poses_before, poses_after)
@@ -301,11 +301,10 @@ class SagEnv:
         d = np.linalg.norm(after[:, :3] - before[:, :3], axis=1)
         return [int(b) for b, v in zip(ids, d) if v > self.cfg.moved_threshold]
 
-    def _reward(self, action, before, after, res: PrimitiveResult, start,
-                lost: bool) -> tuple[float, str]:
+    def _reward(self, action, before, after, res: PrimitiveResult, lost: bool,
+                changed: bool) -> tuple[float, str]:
         if action.primitive == GRASP:
             return grasp_reward(bool(res.grasped)), "grasp-success" if res.grasped else "grasp-fail"
-        changed = self._changed(before, after)
         if self.cfg.push_reward == "vpg":
             return vpg_push_reward(changed, lost=lost)
         a = np.array([action.row, action.col], float)

@@ -145,11 +145,11 @@ class HeuristicPolicy:
             if len(pix[i]) == 0:
                 continue
             cpx = centers[i] / res - 0.5
+            rel = pix[i] - cpx
             for rot in range(self.k):
                 ang = rot * 2 * np.pi / self.k
                 d = np.array([np.cos(ang), np.sin(ang)])
                 perp = np.array([-d[1], d[0]])
-                rel = pix[i] - cpx
                 along = rel @ d
                 back = max(float(-along.min()), 0.0)
                 for extra in BACKOFF_PX:
