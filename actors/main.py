@@ -92,6 +92,7 @@ class Actor:
                                      on_fetch=lambda v, s, n: metrics.fetch_seconds.observe(s))
         self.frames: deque[tuple[str, bytes]] = deque()
         self.acting_version = 0  #: the weight version in the network (0: its initial weights)
+        self.acting_step = 0  #: the learner step those weights were published at (epsilon_clock: learner)
         self.steps = 0
         self.episode = 0
         self._stop: threading.Event | None = None
@@ -115,7 +116,7 @@ class Actor:
                 log.warning("refused weight version %d (keeping version %d): %s", version,
                             self.acting_version, exc)
             else:
-                self.acting_version = version
+                self.acting_version, self.acting_step = version, self.weights.learner_step
                 self.mx.version.set(version)
                 log.info("acting with weight version %d", version)
         self.mx.lag.set(max(0, self.weights.latest_announced - self.acting_version))
@@ -154,7 +155,8 @@ class Actor:
             return self.random.act(obs, Stage(stage), self.rng)
         if self.acfg.policy == "heuristic":
             return self.heuristic.act(obs, Stage(stage), self.rng)
-        eps = epsilon(self.acfg, self.steps)
+        clock = self.acting_step if self.acfg.epsilon_clock == "learner" else self.steps
+        eps = epsilon(self.acfg, clock)
         self.mx.epsilon.set(eps)
         if self.rng.random() < eps:
             scripted = self.acfg.explore_heuristic > 0 and self.rng.random() < self.acfg.explore_heuristic

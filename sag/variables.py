@@ -342,6 +342,7 @@ class WeightsClient:
         self.bus = bus
         self.version = 0          # the version the actor acts with
         self.stage = 0            # the stage the learner announced
+        self.learner_step = 0     # the learner's step when it published the version last polled
         self.latest_announced = 0
         self.queried_chunks = 0   # chunks that had to be queried (not pushed, or lost)
         self._pending: WeightsAnnouncement | None = None  # the newest announcement not yet fetched
@@ -533,7 +534,7 @@ class WeightsClient:
         with self._lock:  # the other thread may have installed a newer version meanwhile
             if ann.version <= (self._ready[0] if self._ready else self.version):
                 return
-            self._ready = (ann.version, ann.stage, arrays)
+            self._ready = (ann.version, ann.stage, arrays, ann.learner_step)
             self.stage = ann.stage
             with self._spare_lock:
                 if self._installed_map is not None:  # reused once the actor lets go of its arrays
@@ -547,7 +548,7 @@ class WeightsClient:
             ready, self._ready = self._ready, None
         if ready is None or ready[0] <= self.version:
             return None
-        self.version = ready[0]
+        self.version, self.learner_step = ready[0], ready[3]
         return ready[0], ready[2]
 
     def close(self) -> None:

@@ -1,5 +1,5 @@
-# The `cpu` profile: trains a Stage I singulation policy on 2 cores in under an hour
-# (see BENCHMARKS.md for the command and the measured curve).
+# The `cpu` profile: trains a Stage I singulation policy on 2 cores (results/stage1/README.md
+# has the command, the curve and the evaluation).
 env:
   object_set: toy-blocks
   num_objects: 6
@@ -13,11 +13,16 @@ env:
   merge_prob: 0.0
   split_prob: 0.0
 actor:
-  # reach epsilon_min (0.1) after ~1,600 actions instead of VPG's ~8,000: runs here are short
-  epsilon_decay: 0.999
-  # half of the exploratory pushes are the scripted heuristic's (off-policy data that reaches
+  # the schedule counts learner steps (carried with the weights), so it resumes with the
+  # learner's checkpoint across runs; epsilon 0.5 -> 0.2 by learner step ~1,500 (~3,000 actions)
+  epsilon_clock: learner
+  epsilon_decay: 0.9994
+  epsilon_min: 0.2
+  # 60 % of the exploratory pushes are the scripted heuristic's (off-policy data that reaches
   # rewarded states); the paper and VPG explore uniformly at random (0.0)
-  explore_heuristic: 0.5
+  explore_heuristic: 0.6
+  # Stage I reads the simulator's segmentation: no frame pairs for a labeler
+  frame_pairs: false
 net:
   trunk: small
   input_downsample: 2
@@ -27,10 +32,17 @@ net:
 learner:
   stage: 1
   batch_size: 8
+  # Adam: SGD at VPG's 1e-4 moves a network trained from scratch too slowly for a few
+  # thousand steps; gradients clipped against the first bootstraps' outliers
+  optimizer: adam
+  lr: 2.0e-4
+  grad_clip_norm: 10.0
   # the actors wait for replay's pauses most of the time: give the learner both cores
   torch_threads: 2
   weights_every_steps: 25
-  checkpoint_every_steps: 200
+  # every 250 steps, all kept: the learning curve evaluates them (lab/curve.py)
+  checkpoint_every_steps: 250
+  keep_checkpoints: 1000
   target_sync_steps: 100
   # bootstrap from the max Q(s') the actors attach (they compute it when they act on s'): a
   # step then costs the prediction alone, >= 5x the samples/s of the target network's 16

@@ -16,6 +16,10 @@ class ActorConfig:
         epsilon_start: VPG's exploration: epsilon = max(start * decay^step, min).
         epsilon_decay: per-step multiplicative decay of epsilon.
         epsilon_min: the floor of epsilon.
+        epsilon_clock: what ``step`` in the schedule counts: ``actor`` (this actor's primitives,
+            VPG's; a restarted actor explores from the start again) or ``learner`` (the learner
+            step of the weights it acts with: the schedule resumes with the learner's checkpoint
+            across runs, and every actor follows the same one).
         explore_heuristic: the fraction of exploratory (epsilon) actions that the scripted
             heuristic takes instead of a uniformly random one. 0 is VPG's and the paper's
             exploration; Q-learning is off-policy, so the scripted pushes are valid training
@@ -50,6 +54,7 @@ class ActorConfig:
     epsilon_start: float = 0.5
     epsilon_decay: float = 0.9998
     epsilon_min: float = 0.1
+    epsilon_clock: str = "actor"
     explore_heuristic: float = 0.0
     q_filter: str = "none"
     attach_next_q: bool = True
@@ -70,6 +75,8 @@ class ActorConfig:
             raise ValueError(f"actor.stage must be 0 (follow the learner) or 1-3, got {self.stage}")
         if self.q_filter not in ("none", "mask_all", "mask_one"):
             raise ValueError(f"actor.q_filter must be none, mask_all or mask_one, got {self.q_filter!r}")
+        if self.epsilon_clock not in ("actor", "learner"):
+            raise ValueError(f"actor.epsilon_clock must be actor or learner, got {self.epsilon_clock!r}")
         if not 0 <= self.epsilon_min <= self.epsilon_start <= 1:
             raise ValueError("actor.epsilon_min <= actor.epsilon_start must hold, both in [0, 1]")
         if not self.unreachable_wait_s >= 0:
