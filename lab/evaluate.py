@@ -6,6 +6,7 @@
     sag eval segmentation --checkpoint SaG=runs/<id>/labels/maskrcnn.pt --baseline components
     sag eval plot --results SaG=a.json "VPG push-only=b.json" --out fig.png --table fig.md
     sag eval compare SaG=a.json VPG=b.json      # successes per p, one-sided Fisher exact tests
+    sag eval curve --run runs/stage1 --out results/stage1/curve --workers 2   # learning curve
 
 Each writes a JSON result (seeds included), a Markdown table with 95 % Wilson intervals
 and, for singulation, PNG plots (success vs pushes per threshold; mean over thresholds).
@@ -89,6 +90,17 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("a", metavar="[NAME=]JSON")
     c.add_argument("b", metavar="[NAME=]JSON")
     c.add_argument("--out", metavar="MD", help="also write the Markdown table here")
+    cv = sub.add_parser("curve", help="a training run's learning curve: its checkpoints on fixed trials")
+    cv.add_argument("--run", action="append", required=True, metavar="DIR",
+                    help="run folder (runs/<id>; repeatable, in training order for resumed runs)")
+    cv.add_argument("--out", required=True, metavar="DIR", help="curve.json, curve.md, curve.png and trial logs")
+    cv.add_argument("--every", type=positive_int, default=1, help="evaluate every N-th checkpoint (and the last)")
+    cv.add_argument("--trials-file", default=None,
+                    help="JSON-lines test cases (default: the 50 development trials, singulation-dev-6.jsonl)")
+    cv.add_argument("--trials", type=positive_int, default=None, help="first N trials of the file")
+    cv.add_argument("--workers", type=positive_int, default=1, help="worker processes (spawn)")
+    cv.add_argument("--config", metavar="FILE", help="YAML whose env section is used")
+    cv.add_argument("--set", dest="sets", action="append", default=[], metavar="env.FIELD=VALUE")
     return p
 
 
@@ -182,6 +194,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = evaluate(args.checkpoint, args.scenes.split(","), args.baseline, args.limit,
                           args.score_thresh, args.prf_thresh, args.config, args.device)
         return _finish(result, args, "segmentation")
+    if args.what == "curve":
+        from lab.curve import curve
+
+        doc = curve(args.run, args.out, args.every, args.trials_file, args.trials, args.workers,
+                    args.config, args.sets)
+        print((Path(args.out) / "curve.md").read_text(), end="")
+        print(f"points: {len(doc['points'])}; {args.out}/curve.png")
+        return 0
     if args.what == "compare":
         table = compare(args.a, args.b)
         if args.out:

@@ -35,3 +35,39 @@ def test_explore_share_is_checked():
 
     with pytest.raises(ValueError, match="explore_heuristic"):
         ActorConfig(explore_heuristic=1.5)
+
+
+def test_the_learner_clock_resumes_exploration_with_the_learners_step(make_bus):
+    """actor.epsilon_clock = learner: epsilon follows the learner step the acting weights were
+    published at (so a resumed run explores as far as its checkpoint), not the actor's own."""
+    from actors.main import Actor, ActorMetrics
+    from conftest import wait_for
+    from sag.config import load_config
+    from sag.types import Stage
+    from sag.variables import WeightsServer
+    from sag.weights import encode_state
+
+    cfg = load_config("deploy/configs/demo.yaml", [
+        "actor.epsilon_start=0.5", "actor.epsilon_decay=0.999", "actor.epsilon_min=0.01",
+        "actor.epsilon_clock=learner", "actor.frame_pairs=false", "actor.weights_wait_s=0"])
+    m = Metrics("actor")
+    actor = Actor(cfg, make_bus("actor", "clock"), None, ActorMetrics(m))
+    srv = WeightsServer(make_bus("learner"))
+    try:
+        obs = actor.env.reset(Stage.SINGULATION)
+        actor.choose(obs, int(Stage.SINGULATION))
+        assert m.registry.get_sample_value("sag_actor_epsilon") == pytest.approx(0.5)
+        srv.publish(encode_state(actor.net), stage=1, learner_step=1000)
+        assert wait_for(lambda: (actor._maybe_switch_weights(), actor.acting_version)[1] >= 1, 10)
+        assert actor.acting_step == 1000
+        actor.choose(obs, int(Stage.SINGULATION))
+        assert m.registry.get_sample_value("sag_actor_epsilon") == pytest.approx(0.5 * 0.999 ** 1000)
+    finally:
+        actor.close()
+
+
+def test_the_epsilon_clock_is_checked():
+    from sag.sections.actor import ActorConfig
+
+    with pytest.raises(ValueError, match="epsilon_clock"):
+        ActorConfig(epsilon_clock="wall")

@@ -11,8 +11,9 @@ Poses are those *after settling*, so a loaded scene starts at rest. ``lab.testca
 builds scenes with :class:`~actors.sim.env.SagEnv` and records them; the same arguments
 give the same scene. Committed sets (``actors/testcases/``, :data:`DEFAULT_SETS`):
 200 singulation trials with 6 toy blocks packed together, 100 with 6 novel objects of the test
-split packed together, and 20 segmentation scenes for each of toy blocks 10 (random drop) / 18
-(pile) and novel test-split objects 8 / 15. ``sag testcases --only NAME --seed S --count N``
+split packed together, 50 development trials like the first (seed 900000: the learning
+curve's and the heuristic's development, never a reported result), and 20 segmentation scenes
+for each of toy blocks 10 (random drop) / 18 (pile) and novel test-split objects 8 / 15. ``sag testcases --only NAME --seed S --count N``
 makes fresh sets like them from other seeds (trials the project has never seen).
 """
 from __future__ import annotations
@@ -33,6 +34,9 @@ DEFAULT_SETS = {
     "segmentation-novel-8": ("random", 8, "novel", 20, 30_000),
     "segmentation-novel-15": ("pile", 15, "novel", 20, 40_000),
     "singulation-novel-6": ("packed", 6, "novel", 100, 50_000),
+    # development trials (seeds of the heuristic's development and of the learning curve):
+    # never the figures a result is judged by
+    "singulation-dev-6": ("packed", 6, "toy-blocks", 50, 900_000),
 }
 
 

@@ -1,0 +1,49 @@
+"""Where ``sag eval curve`` places each checkpoint: transitions and wall time, over resumed runs."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+
+def _run(folder: Path, rows: list[tuple[float, str, str, str, float]], steps: list[int], log: str = "") -> Path:
+    (folder / "checkpoints").mkdir(parents=True)
+    (folder / "logs").mkdir()
+    (folder / "logs" / "learner.log").write_text(log)
+    for s in steps:
+        (folder / "checkpoints" / f"ckpt-{s:010d}.pt").write_bytes(b"")
+    (folder / "history.jsonl").write_text("".join(
+        json.dumps({"t": t, "proc": proc, "role": role, "values": {metric: v}}) + "\n"
+        for t, proc, role, metric, v in rows) + '{"t": 1')  # and a line cut by a kill
+    return folder
+
+
+def test_checkpoints_are_placed_by_the_history_of_their_run_and_summed_over_runs(tmp_path):
+    from lab.curve import plan
+
+    steps, trans = "sag_learner_steps_total", "sag_actor_transitions_total"
+    a, b = "actor-0", "actor-1"
+    first = _run(tmp_path / "a", [
+        (10, "learner", "learner", steps, 0), (10, a, "actor", trans, 5), (10, b, "actor", trans, 5),
+        (20, "learner", "learner", steps, 100), (20, a, "actor", trans, 40), (20, b, "actor", trans, 60),
+        # actor-1 restarted: its counter begins again, the 60 it published stay counted
+        (30, "learner", "learner", steps, 200), (30, a, "actor", trans, 80), (30, b, "actor", trans, 20),
+    ], [100, 200])
+    second = _run(tmp_path / "b", [
+        (5, "learner", "learner", steps, 0), (5, "actor-0", "actor", trans, 10),
+        (15, "learner", "learner", steps, 50), (15, "actor-0", "actor", trans, 30),
+    ], [250, 260], log="INFO sag.learner: resumed from results/a/ckpt-0000000200.pt at step 200\n")
+    pts = plan([str(first), str(second)], every=1)
+    assert [p["step"] for p in pts] == [100, 200, 250, 260]
+    assert [p["transitions"] for p in pts] == [100, 160, 190, 190]
+    assert [p["wall_s"] for p in pts] == [20.0, 30.0, 45.0, 45.0]  # 260: after the last row, at its end
+    assert [p["step"] for p in plan([str(first), str(second)], every=3)] == [100, 260]  # the last always
+
+
+def test_a_run_without_checkpoints_is_refused(tmp_path):
+    from lab.curve import plan
+
+    run = _run(tmp_path / "a", [(1, "learner", "learner", "sag_learner_steps_total", 0)], [])
+    with pytest.raises(SystemExit, match="no checkpoints"):
+        plan([str(run)], 1)
