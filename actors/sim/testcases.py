@@ -13,7 +13,8 @@ give the same scene. Committed sets (``actors/testcases/``, :data:`DEFAULT_SETS`
 200 singulation trials with 6 toy blocks packed together, 100 with 6 novel objects of the test
 split packed together, 50 development trials like the first (seed 900000: the learning
 curve's and the heuristic's development, never a reported result), and 20 segmentation scenes
-for each of toy blocks 10 (random drop) / 18 (pile) and novel test-split objects 8 / 15. ``sag testcases --only NAME --seed S --count N``
+for each of toy blocks 10 (random drop) / 18 (pile) and novel test-split objects 8 / 15.
+``sag testcases --only NAME --seed S --count N``
 makes fresh sets like them from other seeds (trials the project has never seen).
 """
 from __future__ import annotations
