@@ -187,7 +187,11 @@ class Config:
         """Return a copy with fields of one section replaced (type-checked)."""
         current = self.sections[name]
         merged = _from_mapping(type(current), {**to_dict(current), **changes}, name)
-        return Config({**self.sections, name: merged})
+        out = {**self.sections, name: merged}
+        if name == "env" and "net" in out:  # the network follows the scene (SCENE_FIELDS)
+            out["net"] = replace(out["net"], num_rotations=merged.num_rotations,
+                                 heightmap_size=merged.heightmap_size)
+        return Config(out)
 
     def to_dict(self) -> dict[str, Any]:
         return {k: to_dict(v) for k, v in self.sections.items()}
@@ -347,8 +351,19 @@ def load_config(path: str | os.PathLike | None = None, sets: tuple[str, ...] | l
         data = tree.get(name) or {}
         if not isinstance(data, Mapping):
             raise ConfigError(f"section {name}: expected a mapping, got {data!r}")
+        if name == "net":
+            for key, owner in SCENE_FIELDS.items():
+                if key in data:
+                    raise ConfigError(f"net.{key} follows the scene's {owner}: set that one instead")
         built[name] = _from_mapping(cls, data, name)
+    built["net"] = replace(built["net"], num_rotations=built["env"].num_rotations,
+                           heightmap_size=built["env"].heightmap_size)
     return Config(built)
+
+
+#: the network's fields that the scene owns (one value each: the loader copies them into ``net``)
+SCENE_FIELDS = {"num_rotations": "env.num_rotations",
+                "heightmap_size": "env.heightmap_resolution (the workspace's pixels per side)"}
 
 
 SECRET_FIELDS = ("password",)

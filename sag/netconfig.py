@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
+
+from sag.sections import check_choices, choices
 
 _PAD_MULTIPLE = 32
 
-TRUNKS = ("densenet121", "resnet18", "small")
+Trunk = Literal["densenet121", "resnet18", "small"]
+TRUNKS = choices(Trunk)
 
 
 @dataclass(frozen=True)
@@ -17,14 +21,16 @@ class NetConfig:
     Attributes:
         trunk: ``"densenet121"`` (the paper's), ``"resnet18"`` or ``"small"`` (a 4-layer
             conv, 0.25 M parameters, for tests and CPU smoke runs).
-        num_rotations: k, the number of orientations (16: 22.5 degrees).
+        num_rotations: k, the number of orientations (16: 22.5 degrees). In a loaded
+            configuration it is ``env.num_rotations`` (the loader copies it; ``net`` may not set it).
         use_mask_h: feed h_t (the union of the hypotheses); False is "SaG no h_t".
         use_mask_m: feed m_t (the most-cluttered mask); False is "SaG no m_t".
         trunk_weights: path of a local ``state_dict`` file for the trunk (torchvision key
             names, e.g. a DenseNet-121 ``features.*`` dict); "" = random init.  Nothing is
             downloaded.  Tensors whose shape differs (the first conv, which here takes
             the extractor's channels, not RGB) are skipped.
-        heightmap_size: H = W of the input heightmaps; inputs of another size are refused.
+        heightmap_size: H = W of the input heightmaps; inputs of another size are refused. In a
+            loaded configuration it is ``env.heightmap_size`` (copied, like ``num_rotations``).
         resnet_layers: for ``resnet18``: 3 (up to layer3, 256 channels, stride 16) or 4
             (up to layer4, 512 channels, stride 32).
         stem_width: output channels of each input channel's share of the feature
@@ -39,7 +45,7 @@ class NetConfig:
         head_width: channels of the first conv of PushNet and GraspNet (GTI: 128).
     """
 
-    trunk: str = "densenet121"
+    trunk: Trunk = "densenet121"
     num_rotations: int = 16
     use_mask_h: bool = True
     use_mask_m: bool = True
@@ -53,8 +59,7 @@ class NetConfig:
     head_width: int = 128
 
     def __post_init__(self) -> None:
-        if self.trunk not in TRUNKS:
-            raise ValueError(f"NetConfig.trunk must be one of {TRUNKS}, got {self.trunk!r}")
+        check_choices(self)
         if self.num_rotations < 1:
             raise ValueError(f"NetConfig.num_rotations must be >= 1, got {self.num_rotations}")
         if self.heightmap_size < 8:

@@ -70,3 +70,19 @@ def test_router_and_replay_do_not_import_torch():
             "bad = [m for m in ('torch', 'torchvision', 'pybullet', 'cv2') if m in sys.modules]\n"
             "assert not bad, bad\n")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])
+
+
+def test_the_network_follows_the_scenes_rotations_and_heightmap_size():
+    """One value each: net.num_rotations / net.heightmap_size are the env's, never set twice."""
+    from sag.config import ConfigError, load_config
+
+    cfg = load_config(sets=["env.num_rotations=8", "env.heightmap_resolution=0.004"], environ={})
+    assert (cfg.net.num_rotations, cfg.net.heightmap_size) == (8, 112) == (cfg.env.num_rotations,
+                                                                          cfg.env.heightmap_size)
+    again = cfg.with_section("env", num_rotations=4)
+    assert again.net.num_rotations == 4
+    for key in ("num_rotations", "heightmap_size"):
+        with pytest.raises(ConfigError, match=f"net.{key} follows the scene"):
+            load_config(sets=[f"net.{key}=8"], environ={})
+    with pytest.raises(ConfigError, match="num_rotations must be >= 1"):
+        load_config(sets=["env.num_rotations=0"], environ={})

@@ -5,11 +5,11 @@ env:
   object_set: toy-blocks
   num_objects: 10
   layout: packed
+  # the network reads k and the heightmap size (224 at 2 mm) from here
   num_rotations: 16
+  heightmap_resolution: 0.002
 net:
   trunk: densenet121
-  num_rotations: 16
-  heightmap_size: 224
 learner:
   stage: 1
   device: cuda

@@ -2,6 +2,9 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
+
+from sag.sections import check_choices
 
 
 @dataclass(frozen=True)
@@ -49,14 +52,14 @@ class ActorConfig:
 
     actor_id: str = ""
     index: int = 0
-    policy: str = "network"
+    policy: Literal["network", "random", "heuristic"] = "network"
     stage: int = 0
     epsilon_start: float = 0.5
     epsilon_decay: float = 0.9998
     epsilon_min: float = 0.1
-    epsilon_clock: str = "actor"
+    epsilon_clock: Literal["actor", "learner"] = "actor"
     explore_heuristic: float = 0.0
-    q_filter: str = "none"
+    q_filter: Literal["none", "mask_all", "mask_one"] = "none"
     attach_next_q: bool = True
     max_steps: int = 0
     frame_pairs: bool = True
@@ -69,14 +72,9 @@ class ActorConfig:
     weights_wait_s: float = 10.0
 
     def __post_init__(self) -> None:
-        if self.policy not in ("network", "random", "heuristic"):
-            raise ValueError(f"actor.policy must be network, random or heuristic, got {self.policy!r}")
+        check_choices(self)
         if self.stage not in (0, 1, 2, 3):
             raise ValueError(f"actor.stage must be 0 (follow the learner) or 1-3, got {self.stage}")
-        if self.q_filter not in ("none", "mask_all", "mask_one"):
-            raise ValueError(f"actor.q_filter must be none, mask_all or mask_one, got {self.q_filter!r}")
-        if self.epsilon_clock not in ("actor", "learner"):
-            raise ValueError(f"actor.epsilon_clock must be actor or learner, got {self.epsilon_clock!r}")
         if not 0 <= self.epsilon_min <= self.epsilon_start <= 1:
             raise ValueError("actor.epsilon_min <= actor.epsilon_start must hold, both in [0, 1]")
         if not self.unreachable_wait_s >= 0:

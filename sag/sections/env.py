@@ -2,13 +2,17 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
+
+from sag.sections import check_choices, choices
 
 #: VPG's simulated workspace (metres, world frame): x, y, z limits.
 WORKSPACE = ((-0.724, -0.276), (-0.224, 0.224), (-0.0001, 0.4))
-LAYOUTS = ("random", "pile", "packed", "scattered", "auto")
-SEGMENTERS = ("components", "ground-truth", "maskrcnn")
-OBJECT_SETS = ("toy-blocks", "novel")
-PUSH_REWARDS = ("sag", "vpg")
+Layout = Literal["random", "pile", "packed", "scattered", "auto"]
+Segmenter = Literal["components", "ground-truth", "maskrcnn"]
+ObjectSet = Literal["toy-blocks", "novel"]
+PushReward = Literal["sag", "vpg"]
+LAYOUTS, SEGMENTERS, OBJECT_SETS, PUSH_REWARDS = (choices(t) for t in (Layout, Segmenter, ObjectSet, PushReward))
 
 
 @dataclass(frozen=True)
@@ -80,10 +84,10 @@ class EnvConfig:
             0.5 when the push changed the scene, else 0), for the VPG push-only baseline.
     """
 
-    object_set: str = "toy-blocks"
-    novel_split: str = "train"
+    object_set: ObjectSet = "toy-blocks"
+    novel_split: Literal["train", "test"] = "train"
     num_objects: int = 10
-    layout: str = "random"
+    layout: Layout = "random"
     drop_margin: float = 0.1
     pile_radius: float = 0.07
     packed_gap: float = 0.004
@@ -99,7 +103,7 @@ class EnvConfig:
     far: float = 2.0
     heightmap_resolution: float = 0.002
     num_rotations: int = 16
-    segmenter: str = "components"
+    segmenter: Segmenter = "components"
     segmenter_checkpoint: str = ""
     component_height: float = 0.01
     min_mask_pixels: int = 20
@@ -125,23 +129,18 @@ class EnvConfig:
     motion_steps: int = 480
     time_step: float = 1.0 / 240.0
     moved_threshold: float = 0.005
-    push_reward: str = "sag"
+    push_reward: PushReward = "sag"
 
     def __post_init__(self) -> None:
-        if self.push_reward not in PUSH_REWARDS:
-            raise ValueError(f"push_reward must be one of {PUSH_REWARDS}, got {self.push_reward!r}")
-        if self.object_set not in OBJECT_SETS:
-            raise ValueError(f"object_set must be one of {OBJECT_SETS}, got {self.object_set!r}")
-        if self.layout not in LAYOUTS:
-            raise ValueError(f"layout must be one of {LAYOUTS}, got {self.layout!r}")
-        if self.segmenter not in SEGMENTERS:
-            raise ValueError(f"segmenter must be one of {SEGMENTERS}, got {self.segmenter!r}")
+        check_choices(self)
         if self.segmenter == "maskrcnn" and not self.segmenter_checkpoint:
             raise ValueError("segmenter 'maskrcnn' needs segmenter_checkpoint")
-        if self.novel_split not in ("train", "test"):
-            raise ValueError(f"novel_split must be 'train' or 'test', got {self.novel_split!r}")
         if self.num_objects < 1:
             raise ValueError("num_objects must be >= 1")
+        if self.num_rotations < 1:
+            raise ValueError(f"num_rotations must be >= 1, got {self.num_rotations}")
+        if not self.heightmap_resolution > 0:
+            raise ValueError(f"heightmap_resolution must be > 0, got {self.heightmap_resolution}")
 
     @property
     def heightmap_size(self) -> int:

@@ -2,11 +2,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
-OPTIMIZERS = ("sgd", "adam")
-TARGETS = ("network", "actor")
+from sag.sections import check_choices, choices
+
+Optimizer = Literal["sgd", "adam"]
+Target = Literal["network", "actor"]
+Stage2Trunk = Literal["train", "freeze"]
+OPTIMIZERS, TARGETS, STAGE2_TRUNK = choices(Optimizer), choices(Target), choices(Stage2Trunk)
 DEVICES = ("cpu", "cuda")
-STAGE2_TRUNK = ("train", "freeze")
 
 
 @dataclass(frozen=True)
@@ -67,15 +71,15 @@ class LearnerConfig:
     target_sync_steps: int = 100
     double_dqn: bool = False
     no_change_zero_future: bool = True
-    target: str = "network"
-    optimizer: str = "sgd"
+    target: Target = "network"
+    optimizer: Optimizer = "sgd"
     lr: float = 1e-4
     momentum: float = 0.9
     weight_decay: float = 2e-5
     batch_size: int = 4
     grasp_opposite_rotation: bool = True
     grad_clip_norm: float = 0.0
-    stage2_trunk: str = "train"
+    stage2_trunk: Stage2Trunk = "train"
     device: str = "cpu"
     seed: int = 0
     checkpoint_every_steps: int = 500
@@ -88,6 +92,7 @@ class LearnerConfig:
     torch_threads: int = 1
 
     def __post_init__(self) -> None:
+        check_choices(self)
         checks = [
             (self.stage in (1, 2, 3), f"stage must be 1, 2 or 3, got {self.stage!r}"),
             (0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1), got {self.gamma}"),
@@ -96,16 +101,11 @@ class LearnerConfig:
              f"target_sync_steps must be >= 0, got {self.target_sync_steps}"),
             (not (self.double_dqn and self.target_sync_steps == 0),
              "double_dqn needs a target network: set target_sync_steps > 0"),
-            (self.target in TARGETS, f"target must be one of {TARGETS}, got {self.target!r}"),
-            (self.optimizer in OPTIMIZERS,
-             f"optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}"),
             (self.lr > 0, f"lr must be > 0, got {self.lr}"),
             (0.0 <= self.momentum < 1.0, f"momentum must be in [0, 1), got {self.momentum}"),
             (self.weight_decay >= 0, f"weight_decay must be >= 0, got {self.weight_decay}"),
             (self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}"),
             (self.grad_clip_norm >= 0, f"grad_clip_norm must be >= 0, got {self.grad_clip_norm}"),
-            (self.stage2_trunk in STAGE2_TRUNK,
-             f"stage2_trunk must be one of {STAGE2_TRUNK}, got {self.stage2_trunk!r}"),
             (self.device.split(":")[0] in DEVICES,
              f"device must be 'cpu' or 'cuda[:n]', got {self.device!r}"),
             (self.checkpoint_every_steps >= 0,
