@@ -1,9 +1,10 @@
 """``sag up``: the whole local cluster as separate processes.
 
-Starts the Zenoh router, its own ``redis-server`` (free port, password, data
-under the run's folder), replay, learner, N actors and the labeler(s) with the
-commands of :mod:`sag.topology`; streams their logs with a prefix (and keeps a
-copy under ``runs/<run_id>/logs/``); restarts a role that dies with backoff
+Starts the Zenoh router (user/password authentication with a fresh password per role
+and ``deploy/zenoh/acl.json5``, files readable by the owner only; ``--no-auth`` opens it),
+its own ``redis-server`` (free port, password, data under the run's folder), replay,
+learner, N actors and the labeler(s) with the commands of :mod:`sag.topology`; streams
+their logs with a prefix (and keeps a copy under ``runs/<run_id>/logs/``); restarts a role that dies with backoff
 (``--max-restarts``), or exits non-zero naming it; scales actors while running
 (``sag scale`` writes ``runs/<run_id>/control/actors``; SIGUSR1 adds one,
 SIGUSR2 removes one); stops everything on Ctrl-C, SIGTERM or the end of
@@ -99,15 +100,61 @@ class RedisServer:
             self.popen.kill()
 
 
+#: the Zenoh ACL of every cluster (compose's router reads the same file)
+ACL_FILE = Path(__file__).resolve().parent.parent / "deploy" / "zenoh" / "acl.json5"
+#: the roles that log in to the router (its subjects in the ACL are these user names)
+BUS_USERS = ("actor", "learner", "replay", "labeler")
+
+
+@dataclass(frozen=True)
+class BusAuth:
+    """A run's router credentials: ``users_file`` (``user:password`` lines, Zenoh's dictionary
+    file) and the ACL copy beside it, both readable by the owner only."""
+
+    users_file: Path
+    acl_file: Path
+    passwords: dict[str, str]
+
+
+def write_bus_credentials(folder: Path) -> BusAuth:
+    """A fresh random password for each of :data:`BUS_USERS`; the ACL copied beside them."""
+    if not ACL_FILE.is_file():
+        raise SystemExit(f"sag up: the router's ACL {ACL_FILE} is missing (or run with --no-auth)")
+    passwords = {user: secrets.token_hex(16) for user in BUS_USERS}
+    users, acl = folder / "zenoh-users.txt", folder / "zenoh-acl.json5"
+    for path, text in ((users, "".join(f"{u}:{pw}\n" for u, pw in passwords.items())),
+                       (acl, ACL_FILE.read_text())):
+        path.unlink(missing_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+    return BusAuth(users, acl, passwords)
+
+
+def read_bus_credentials(run_dir: Path, user: str) -> tuple[str, str]:
+    """(user, password) of ``user`` from a running cluster's users file (for tools and tests that
+    join it as that role); ("", "") when the run has an open router."""
+    doc = json.loads((Path(run_dir) / "ports.json").read_text())
+    if not doc.get("bus_users"):
+        return "", ""
+    for line in Path(doc["bus_users"]).read_text().splitlines():
+        name, _, pw = line.partition(":")
+        if name == user:
+            return name, pw
+    raise KeyError(f"no router user {user!r} in {doc['bus_users']}")
+
+
 class Cluster:
     """The processes of one ``sag up`` run."""
 
     def __init__(self, cfg: Config, config_path: str | None, sets: list[str], actors: int, labelers: int,
-                 max_restarts: int) -> None:
+                 max_restarts: int, auth: bool = True) -> None:
         self.cfg = cfg
         self.run_dir = cfg.run.run_dir
         (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
         (self.run_dir / "control").mkdir(parents=True, exist_ok=True)
+        # fresh router credentials per role and the ACL, owner-only (None: an open router)
+        self.bus_auth = write_bus_credentials(self.run_dir / "control") if auth else None
         self.max_restarts = max_restarts
         self.procs: list[Proc] = []
         self.failed: str | None = None
@@ -150,7 +197,10 @@ class Cluster:
     # ------------------------------------------------------------ processes
     def _command(self, role: str) -> list[str]:
         spec = next(s for s in TOPOLOGY if s.name == role)
-        return [sys.executable, "-m", "sag.cli", *spec.command]
+        extra = []
+        if role == "router" and self.bus_auth is not None:
+            extra = ["--auth-file", str(self.bus_auth.users_file), "--acl-file", str(self.bus_auth.acl_file)]
+        return [sys.executable, "-m", "sag.cli", *spec.command, *extra]
 
     def add(self, role: str, index: int) -> Proc:
         port = free_port()
@@ -159,6 +209,8 @@ class Cluster:
             env.update({"SAG_ACTOR_INDEX": str(index), "SAG_ACTOR_ACTOR_ID": f"actor-{index}"})
         if role == "labeler":
             env["SAG_LABELER_CONSUMER"] = f"labeler-{index}"
+        if self.bus_auth is not None and role in self.bus_auth.passwords:
+            env.update({"SAG_BUS_USER": role, "SAG_BUS_PASSWORD": self.bus_auth.passwords[role]})
         proc = Proc(role, index, env, port)
         # where the role leaves its last metrics as it stops (read for the summary)
         (self.run_dir / "metrics").mkdir(exist_ok=True)
@@ -185,7 +237,8 @@ class Cluster:
         pids = {p.name: p.popen.pid for p in live if p.popen is not None}
         restarts = {p.name: p.restarts for p in live}
         doc = {"metrics": ports, "pids": pids, "restarts": restarts, "launcher_pid": os.getpid(),
-               "router": f"tcp/127.0.0.1:{self.router_port}", "redis_port": self.redis.port}
+               "router": f"tcp/127.0.0.1:{self.router_port}", "redis_port": self.redis.port,
+               "bus_users": str(self.bus_auth.users_file) if self.bus_auth else None}
         tmp = self.run_dir / "ports.json.tmp"
         tmp.write_text(json.dumps(doc, indent=1))
         os.replace(tmp, self.run_dir / "ports.json")
@@ -355,8 +408,8 @@ def summary(cluster: Cluster) -> str:
 
 
 def run(cfg: Config, config_path: str | None, sets: list[str], actors: int, labelers: int, duration: float,
-        max_restarts: int) -> int:
-    cluster = Cluster(cfg, config_path, sets, actors, labelers, max_restarts)
+        max_restarts: int, auth: bool = True) -> int:
+    cluster = Cluster(cfg, config_path, sets, actors, labelers, max_restarts, auth)
     signal.signal(signal.SIGTERM, lambda *_: cluster.stop.set())
     signal.signal(signal.SIGINT, lambda *_: cluster.stop.set())
     signal.signal(signal.SIGUSR1, lambda *_: cluster.scale_file.write_text(str(_actor_count(cluster) + 1)))

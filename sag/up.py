@@ -21,6 +21,10 @@ def main_up(argv: Sequence[str] | None = None) -> int:
                    help="stop after this many seconds (default: run until stopped)")
     p.add_argument("--max-restarts", type=count, default=3,
                    help="restarts allowed per role (with backoff) before the run fails")
+    p.add_argument("--no-auth", action="store_true",
+                   help="an open router: no Zenoh user/password and no ACL (by default each run gets fresh "
+                        "credentials per role and deploy/zenoh/acl.json5; any local process could otherwise "
+                        "join and read the transitions)")
     args = p.parse_args(argv)
     cfg = resolve(args, [f"run.run_id={args.run_id}"] if args.run_id else [])
     refuse_unusable_file("sag up", cfg.learner.init_from, "learner.init_from")
@@ -29,7 +33,7 @@ def main_up(argv: Sequence[str] | None = None) -> int:
 
     logging.getLogger("sag.up").setLevel(logging.INFO)
     return run(cfg, args.config, list(args.sets) + ([f"run.run_id={args.run_id}"] if args.run_id else []),
-               args.actors, args.labelers, args.duration or 0, args.max_restarts)
+               args.actors, args.labelers, args.duration or 0, args.max_restarts, auth=not args.no_auth)
 
 
 def main_scale(argv: Sequence[str] | None = None) -> int:

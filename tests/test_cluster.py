@@ -25,23 +25,35 @@ def _metrics(ports: dict, name: str) -> dict:
         return {}
 
 
-def _send_garbage(router: str, run_id: str, redis_port: int) -> None:
+def _send_garbage(run_dir: Path, router: str, run_id: str, redis_port: int) -> None:
+    """An anonymous client is refused by the router; an insider (each role's stolen credentials)
+    sends garbage on every key its role may use."""
     from sag.bus import Bus, BusError
     from sag.config import BusConfig
+    from sag.launcher import read_bus_credentials
 
-    bus = Bus(BusConfig(connect=(router,)), run_id, "attacker", "0")
-    try:
-        for key in (bus.key("transitions", actor="evil"), bus.key("priorities", table="push"),
-                    bus.key("weights_announce"), bus.key("flow")):
-            for blob in (b"\x00garbage", b"SGM\xc1", b"SGZ" + os.urandom(64)):
-                bus.publish(key, blob)
-        for params in ({"version": "abc"}, {"version": "1", "chunk": "-5"}):
-            with pytest.raises(BusError):
-                bus.request(bus.key("weights"), params=params, timeout=3)
-        with pytest.raises(BusError):
-            bus.request(bus.key("sample", table="push"), payload=b"not a request", timeout=3)
-    finally:
-        bus.close()
+    with pytest.raises(BusError, match="cannot reach"):
+        Bus(BusConfig(connect=(router,), connect_retry_s=2), run_id, "attacker", "0").close()
+    keys = {"actor": lambda b: [b.key("transitions", actor="evil")],
+            "learner": lambda b: [b.key("priorities", table="push"), b.key("weights_announce")],
+            "replay": lambda b: [b.key("flow")]}
+    for role, role_keys in keys.items():
+        user, password = read_bus_credentials(run_dir, role)
+        assert user == role and password
+        bus = Bus(BusConfig(connect=(router,), user=user, password=password), run_id, "attacker", role)
+        try:
+            for key in role_keys(bus):
+                for blob in (b"\x00garbage", b"SGM\xc1", b"SGZ" + os.urandom(64)):
+                    bus.publish(key, blob)
+            if role == "actor":
+                for params in ({"version": "abc"}, {"version": "1", "chunk": "-5"}):
+                    with pytest.raises(BusError):
+                        bus.request(bus.key("weights"), params=params, timeout=3)
+            if role == "learner":
+                with pytest.raises(BusError):
+                    bus.request(bus.key("sample", table="push"), payload=b"not a request", timeout=3)
+        finally:
+            bus.close()
     r = redis.Redis(port=redis_port, password="cluster-test")
     r.xadd(f"sag:{run_id}:framepairs", {"frame_id": "evil-0-0", "data": b"SGM" + os.urandom(100)})
 
@@ -103,7 +115,7 @@ def test_sag_up_moves_every_data_path(tmp_path):
             m = {name: _metrics(ports, name) for name in ports}
             if not garbage_sent and total(m["learner"], "sag_learner_weight_version") >= 1 \
                     and all(total(m[a], "sag_actor_transitions_total") > 0 for a in ("actor-0", "actor-1")):
-                _send_garbage(doc["router"], run_id, doc["redis_port"])
+                _send_garbage(run_dir, doc["router"], run_id, doc["redis_port"])
                 garbage_sent = True
             ok = garbage_sent and all([
                 all(total(m[a], "sag_actor_transitions_total") > 0 for a in ("actor-0", "actor-1")),

@@ -502,3 +502,82 @@ def _pings(port: int) -> bool:
         return bool(redis_py.Redis(port=port, password="pw", socket_connect_timeout=0.5).ping())
     except redis_py.RedisError:
         return False
+
+
+def test_sag_up_writes_owner_only_credentials_and_the_router_uses_them(tmp_path):
+    """`sag up` by default: a fresh password per role, the users file and the ACL readable by
+    the owner only, the router started with both, each role given its own login."""
+    import stat
+
+    from sag.config import load_config
+    from sag.launcher import BUS_USERS, Cluster, read_bus_credentials
+
+    cfg = load_config(sets=[f"run.runs_dir={tmp_path}", "run.run_id=auth"], environ={})
+    clusters = [Cluster(cfg, None, [], 1, 0, 0), Cluster(cfg.with_section("run", run_id="auth2"), None, [], 1, 0, 0)]
+    a, b = clusters
+    try:
+        auth = a.bus_auth
+        for path in (auth.users_file, auth.acl_file):
+            assert stat.S_IMODE(path.stat().st_mode) == 0o600
+        assert set(auth.passwords) == set(BUS_USERS) and len(set(auth.passwords.values())) == len(BUS_USERS)
+        assert auth.passwords != b.bus_auth.passwords  # fresh for every run
+        cmd = a._command("router")
+        assert cmd[-4:] == ["--auth-file", str(auth.users_file), "--acl-file", str(auth.acl_file)]
+        a._write_ports()
+        assert read_bus_credentials(a.run_dir, "learner") == ("learner", auth.passwords["learner"])
+        clusters.append(Cluster(cfg.with_section("run", run_id="open"), None, [], 1, 0, 0, auth=False))
+        assert clusters[-1].bus_auth is None and "--auth-file" not in clusters[-1]._command("router")
+    finally:
+        for c in clusters:
+            c.redis.stop()
+
+
+def test_the_clusters_acl_lets_every_path_through_and_nothing_else(tmp_path):
+    """deploy/zenoh/acl.json5, the one `sag up` and compose load: the actors' declared transition
+    publisher sees replay (a Zenoh client sends only to known subscribers), weights and flow
+    reach the actors, samples and weights are answered; an actor cannot announce weights."""
+    from dataclasses import replace
+
+    from sag.bus import Bus, BusError, run_router
+    from sag.config import BusConfig
+    from sag.launcher import ACL_FILE
+
+    users = tmp_path / "users.txt"
+    users.write_text("actor:a\nlearner:l\nreplay:r\n")
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    cfg = BusConfig(connect=(ep,), listen=(ep,), connect_retry_s=3)
+    stop = threading.Event()
+    th = threading.Thread(target=run_router, args=(cfg, stop), kwargs={"auth_file": str(users),
+                                                                        "acl_file": str(ACL_FILE)}, daemon=True)
+    th.start()
+    wait_port(port)
+    buses = {name: Bus(replace(cfg, user=name.split("-")[0], password=name[0]), "acl", name, "0")
+             for name in ("actor", "actor-2", "learner", "replay")}
+    got: dict[str, list[bytes]] = {"transitions": [], "announce": [], "flow": [], "priorities": []}
+    try:
+        k = buses["actor"].key
+        buses["replay"].subscribe(k("transitions", actor="*"), lambda m: got["transitions"].append(bytes(m.payload)))
+        buses["replay"].subscribe(k("priorities", table="*"), lambda m: got["priorities"].append(bytes(m.payload)))
+        buses["actor"].subscribe(k("weights_announce"), lambda m: got["announce"].append(bytes(m.payload)))
+        buses["actor"].subscribe(k("flow"), lambda m: got["flow"].append(bytes(m.payload)))
+        buses["learner"].serve(k("weights"), lambda m: b"weights")
+        buses["replay"].serve(k("sample", table="push"), lambda m: b"sample")
+        pub = buses["actor"].publisher(k("transitions", actor="a"))
+        assert wait_for(pub.matching, 10), "the actor's publisher never saw replay's subscription"
+        assert wait_for(lambda: (pub(b"t"), b"t" in got["transitions"])[1], 10, 0.2)
+        buses["actor-2"].publish(k("weights_announce"), b"forged")
+        buses["learner"].publish(k("weights_announce"), b"announced")
+        buses["learner"].publish(k("priorities", table="push"), b"p")
+        buses["replay"].publish(k("flow"), b"f")
+        assert wait_for(lambda: got["announce"] and got["flow"] and got["priorities"], 10)
+        assert got["announce"] == [b"announced"]
+        assert buses["actor"].request(k("weights"), params={"version": "latest"}, timeout=3) == b"weights"
+        assert buses["learner"].request(k("sample", table="push"), params={"n": "1"}, timeout=3) == b"sample"
+        with pytest.raises(BusError):  # an actor may not draw samples
+            buses["actor"].request(k("sample", table="push"), params={"n": "1"}, timeout=2)
+    finally:
+        for b in buses.values():
+            b.close()
+        stop.set()
+        th.join(10)
