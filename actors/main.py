@@ -61,6 +61,11 @@ class ActorMetrics:
         self.flow_wait_seconds = m.counter("flow_wait_seconds_total", "Seconds spent holding for replay's pause")
         self.outages = m.counter("outages_total", "Times a sink was unreachable", ["sink"])
         self.epsilon = m.gauge("epsilon", "Exploration rate")
+        self.resent = m.counter("transitions_resent_total", "Transitions sent again after replay or the router "
+                                "came back (replay drops the duplicates)")
+        self.forgotten = m.counter("transitions_forgotten_total", "Unacknowledged transitions dropped beyond "
+                                   "actor.resend_mb (a replay crash could lose them)")
+        self.unacked = m.gauge("transitions_unacked", "Transitions kept until a replay checkpoint holds them")
         self.explore = m.counter("exploratory_actions_total", "Epsilon actions, by who chose them", ["by"])
         self.density = m.gauge("graph_density", "d(G) of the current state")
 
@@ -86,7 +91,8 @@ class Actor:
         self.policy = NetworkPolicy(self.net, self.acfg.device)
         self.bus, self.stream, self.mx = bus, stream, metrics
         self.writer = TransitionWriter(bus, self.actor_id, self.acfg.flow_stale_s,
-                                       self.acfg.unreachable_wait_s, on_bad=metrics.m.bad_message)
+                                       self.acfg.unreachable_wait_s, on_bad=metrics.m.bad_message,
+                                       resend_bytes=int(self.acfg.resend_mb * 2**20))
         self.heartbeat = bus.publisher(bus.key("heartbeat", role="actor", instance=self.actor_id), reliable=False)
         self.weights = WeightsClient(bus, on_bad=metrics.m.bad_message,
                                      on_fetch=lambda v, s, n: metrics.fetch_seconds.observe(s))
@@ -209,7 +215,11 @@ class Actor:
                        next_state=result.observation.state, done=bool(result.done), stage=stage,
                        weight_version=self.acting_version if self.acfg.policy == "network" else -1,
                        actor_id=self.actor_id, episode=self.episode, step=step, next_q=next_q)
+        resent, forgotten = self.writer.resent, self.writer.forgotten
         w = self.writer.write(t, self._stop, self._idle)
+        self.mx.resent.inc(self.writer.resent - resent)
+        self.mx.forgotten.inc(self.writer.forgotten - forgotten)
+        self.mx.unacked.set(self.writer.unacked)
         self.mx.step_seconds.labels(part="encode").observe(w.encode_s)
         self.mx.step_seconds.labels(part="publish").observe(w.held_s + w.publish_s)
         if w.held:

@@ -17,13 +17,15 @@
 * ``replay/priorities/<table>`` subscription: :class:`~sag.wire.PriorityUpdate`.
 * checkpoints every ``checkpoint_period_s`` and on stop (atomic; the newest
   good one is restored at start).
-* crash accounting: each item's metadata keeps its actor's ``seq`` (the actor's
-  transition counter), so a checkpoint holds the last sequence number per actor
-  atomically with the items.  After a restore, the first transition of each actor
-  shows how many it sent that the crash window lost (published while replay was
-  down, or inserted after the last checkpoint): they are counted in
-  ``sag_replay_lost_items_total`` and logged.  A sequence that goes back is a new
-  actor process (its counter restarts at 1), not a loss.
+* at least once, no duplicates: each item's metadata keeps its actor's ``seq``
+  (:func:`sag.wire.make_seq`: the actor process's start time and counter), so a
+  checkpoint holds the last seq per actor atomically with the items, and every
+  FlowControl tells the actors that seq (``checkpointed``) and this process's
+  ``incarnation``.  Actors keep what no checkpoint holds and send it again when
+  replay (a new incarnation) or the router comes back; replay drops a seq it already
+  has (``sag_replay_duplicates_total``).  A jump within one actor process's counter
+  is counted in ``sag_replay_lost_items_total`` and logged (an actor that forgot
+  beyond ``actor.resend_mb``); a new actor process is no loss.
 """
 from __future__ import annotations
 
@@ -43,7 +45,7 @@ from sag.bus import Bus, BusError, Message
 from sag.metrics import Metrics
 from sag.wire import (MAGIC, FlowControl, PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg,
                       ActionLimits, WireError, decode, default_limits, encode, encode_sample_batch_parts,
-                      parse_transition_header,
+                      parse_transition_header, split_seq,
                       validate_transition_header)
 
 log = logging.getLogger("sag.replay")
@@ -69,6 +71,8 @@ class ReplayMetrics:
         self.checkpoints = m.counter("checkpoints_total", "Checkpoints written")
         self.restored = m.gauge("restored_items", "Items restored from the checkpoint at start")
         self.lost = m.counter("lost_items_total", "Transitions an actor sent that a crash lost (sequence gaps)")
+        self.duplicates = m.counter("duplicates_total", "Transitions received again (an actor's resend after a "
+                                    "restart) and dropped by seq")
         self.insert_bytes = m.counter("insert_bytes_total", "Bytes of item data received", ["table"])
         self.overshoot = m.counter("admitted_while_paused_total",
                                    "Items stored although the rate limiter refused inserts (sent before the pause)",
@@ -87,9 +91,12 @@ class ReplayServer:
         self.cfg, self.bus, self.mx = cfg, bus, metrics
         self.limits = limits or default_limits()  # what an action may index (the run's env)
         self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else None
-        self._last_seq: dict[str, int] = {}
+        self._last_seq: dict[str, int] = {}   # per actor, the highest seq admitted
+        self._stored_seq: dict[str, int] = {}  # per actor, the highest seq inserted into a table
+        self._checkpointed: dict[str, int] = {}  # per actor, the highest seq the newest checkpoint holds
         self._restored_seq: set[str] = set()  # actors whose last seq came from the checkpoint
         self._seq_lock = threading.Lock()
+        self.incarnation = time.time_ns() // 1000  # told to the actors in FlowControl
         self._stop = threading.Event()
         self.reservation: heap.Reservation | None = None
         # The tables are restored, and the heap reserved, on the ingest thread: glibc usually
@@ -152,6 +159,8 @@ class ReplayServer:
                 log.info("restored %d items from %s", n, path)
                 self.mx.restored.set(n)
                 self._last_seq = last_seqs(tables)
+                self._stored_seq = dict(self._last_seq)
+                self._checkpointed = dict(self._last_seq)
                 self._restored_seq = set(self._last_seq)
         for i, tcfg in enumerate(self.cfg.tables):
             tables.setdefault(tcfg.name, Table(tcfg, rng=self.cfg.seed + i))
@@ -161,7 +170,11 @@ class ReplayServer:
         if not self.checkpoint_dir:
             return None
         t0 = time.perf_counter()
+        with self._seq_lock:  # inserted before the checkpoint starts: in it (or evicted before)
+            holds = dict(self._stored_seq)
         path = write_checkpoint(self.checkpoint_dir, self.tables, keep=self.cfg.keep_checkpoints)
+        self._checkpointed = holds
+        self._flow_wake.set()  # the actors may forget these now
         self.mx.checkpoint_seconds.observe(time.perf_counter() - t0)
         self.mx.checkpoints.inc()
         return path
@@ -181,6 +194,7 @@ class ReplayServer:
     def _flow_loop(self) -> None:
         """Publish FlowControl on every change of :meth:`paused` and every ``flow_period_s``."""
         last: dict[str, bool] | None = None
+        last_acked: dict[str, int] | None = None
         last_t = gauges_t = 0.0
         while not self._stop.is_set():
             self._flow_wake.wait(0.05)
@@ -190,15 +204,17 @@ class ReplayServer:
                 for table in self.tables.values():
                     self._refresh(table)
                 gauges_t = time.monotonic()
-            if now != last or time.monotonic() - last_t >= self.cfg.flow_period_s:
+            acked = self._checkpointed
+            if now != last or acked is not last_acked or time.monotonic() - last_t >= self.cfg.flow_period_s:
                 try:
-                    self._flow_pub(encode(FlowControl(time=time.time(), paused=now)))
+                    self._flow_pub(encode(FlowControl(time=time.time(), paused=now, incarnation=self.incarnation,
+                                                      checkpointed=acked)))
                     self.mx.flow_messages.inc()
                 except Exception as exc:  # the router is away: actors see stale flow and go on
                     log.warning("cannot publish flow control: %s", exc)
                 for name, p in now.items():
                     self.mx.paused.labels(table=name).set(int(p))
-                last, last_t = now, time.monotonic()
+                last, last_acked, last_t = now, acked, time.monotonic()
 
     # ------------------------------------------------------------ handlers
     def _on_transitions(self, msgs: list[Message]) -> None:
@@ -207,13 +223,11 @@ class ReplayServer:
         if not self._ready.is_set():  # a bus that ran the start hook on the constructing thread
             self._ready.wait()
         by_table: dict[str, list] = {}
-        seqs = []
-        for msg in msgs:
-            admitted = self._admit(msg)
-            if admitted is not None:
-                name, item, actor, seq = admitted
+        admitted = [a for a in map(self._admit, msgs) if a is not None]
+        fresh = self._track_seqs([(actor, seq) for _, _, actor, seq in admitted])
+        for (name, item, _, _), keep in zip(admitted, fresh):
+            if keep:
                 by_table.setdefault(name, []).append(item)
-                seqs.append((actor, seq))
         for name, items in by_table.items():
             table, mx = self.tables[name], self._table_mx[name]
             try:
@@ -234,7 +248,10 @@ class ReplayServer:
                 # own 50 ms tick checks the pause state, and every 0.5 s the gauges (a wake-up per
                 # message slowed ingest)
                 self._flow_wake.set()
-        self._track_seqs(seqs)
+        with self._seq_lock:
+            for (_, _, actor, seq), keep in zip(admitted, fresh):
+                if keep and seq > self._stored_seq.get(actor, 0):
+                    self._stored_seq[actor] = seq
 
     def _on_transition(self, msg: Message) -> None:
         """One transition (as :meth:`_on_transitions`)."""
@@ -272,20 +289,30 @@ class ReplayServer:
                 "seq": h.seq}
         return prim, (msg.payload, meta, None if h.priority is None else float(h.priority)), h.actor_id, h.seq
 
-    def _track_seqs(self, seqs: list[tuple[str, int]]) -> int:
-        """Count the transitions that never arrived (a jump in an actor's ``seq``) among
-        ``(actor, seq)`` pairs in arrival order; return them."""
-        lost = 0
+    def _track_seqs(self, seqs: list[tuple[str, int]]) -> list[bool]:
+        """For ``(actor, seq)`` pairs in arrival order: True for a transition to store, False for
+        one replay already has (an actor's resend: ``seq`` not above the last of that actor's
+        process, or from an older process), counted in ``sag_replay_duplicates_total``. Counts
+        the transitions that never arrived (a jump within one actor process's counter) in
+        ``sag_replay_lost_items_total``; a new process of an actor (a higher incarnation) is no
+        loss. A seq of 0 (a sender without a counter) is stored, untracked."""
+        lost, dups, keep = 0, 0, []
         with self._seq_lock:
             last_seq, restored = self._last_seq, self._restored_seq
             for actor, seq in seqs:
                 if seq <= 0:
+                    keep.append(True)
                     continue
                 last = last_seq.get(actor)
+                if last is not None and seq <= last:
+                    dups += 1
+                    keep.append(False)
+                    continue
+                keep.append(True)
                 last_seq[actor] = seq
-                if last is None or seq <= last:
+                if last is None or split_seq(seq)[0] != split_seq(last)[0]:
                     restored.discard(actor)
-                    continue  # first sight of this actor, or a restarted actor (its counter begins again)
+                    continue  # first sight of this actor, or a new process of it (a new counter)
                 gap = seq - last - 1
                 if gap > 0:
                     lost += gap
@@ -294,7 +321,9 @@ class ReplayServer:
                 restored.discard(actor)
         if lost:
             self.mx.lost.inc(lost)
-        return lost
+        if dups:
+            self.mx.duplicates.inc(dups)
+        return keep
 
     def _on_sample(self, msg: Message) -> bytes | list[bytes]:
         t0 = time.perf_counter()

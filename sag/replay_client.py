@@ -11,9 +11,11 @@ Usage::
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
@@ -22,7 +24,7 @@ import numpy as np
 from sag.bus import Bus
 from sag.types import Transition
 from sag.wire import (MAX_SAMPLE_PARTS, ActionLimits, FlowControl, PriorityUpdate, SampleRequest, TransitionMsg,
-                      WireError,
+                      WireError, check_flow_control, make_seq,
                       check_sampled_transition, decode, decode_sample_batch_parts, encode, encode_transition,
                       msg_to_transition, transition_to_msg)
 
@@ -112,35 +114,62 @@ class TransitionWriter:
     """The actor's adder: the one owner of replay's insert protocol.
 
     It publishes on ``transitions/<actor_id>`` (BLOCK congestion control), numbers each
-    transition with this process's ``seq`` (replay counts the gaps a crash leaves), follows
-    replay's ``FlowControl`` on ``replay/flow`` and holds a transition while its table is
+    transition with a ``seq`` that grows across this actor's restarts (:func:`sag.wire.make_seq`),
+    follows replay's ``FlowControl`` on ``replay/flow`` and holds a transition while its table is
     paused (a pause not refreshed for ``flow_stale_s`` is ignored: replay is gone) or, for at
     most ``unreachable_wait_s``, while a subscriber of the key that was once there is not
     (Zenoh drops a put without a route). ``idle`` runs every 20 ms while it holds (the actor
     keeps its heartbeat and weights); ``on_bad(reason)`` counts a refused FlowControl.
+
+    At least once: every transition stays in memory until replay's FlowControl says a
+    checkpoint holds it (``checkpointed``); when replay comes back (its subscriber reappears, or
+    a FlowControl from a new replay incarnation arrives) the writer sends again, in order and
+    before anything new, what is not acknowledged; replay drops the duplicates by seq. Beyond
+    ``resend_bytes`` the oldest are forgotten (counted in ``forgotten``): then a crash of replay
+    can lose them.
     """
 
     POLL_S = 0.02
 
     def __init__(self, bus: Bus, actor_id: str, flow_stale_s: float = 10.0,
-                 unreachable_wait_s: float = 30.0, on_bad: Callable[[str], None] | None = None) -> None:
+                 unreachable_wait_s: float = 30.0, on_bad: Callable[[str], None] | None = None,
+                 resend_bytes: int = 64 << 20) -> None:
         self.actor_id = actor_id
         self.flow_stale_s = flow_stale_s
         self.unreachable_wait_s = unreachable_wait_s
         self.on_bad = on_bad
-        self.seq = 0
+        self.resend_bytes = resend_bytes
+        self.incarnation = time.time_ns() // 1_000_000
+        self.n = 0                # transitions written by this process
+        self.resent = 0           # transitions sent again after replay came back
+        self.forgotten = 0        # unacknowledged transitions dropped beyond resend_bytes
+        self._unacked: deque[tuple[int, bytes, bytes]] = deque()  # (seq, body, header), oldest first
+        self._unacked_bytes = 0
+        self._lock = threading.Lock()
+        self._resend = False      # replay came back: send the unacknowledged again before new ones
+        self._replay_incarnation: int | None = None
         self._flow: dict[str, bool] = {}
         self._flow_at = 0.0  # monotonic time of the last FlowControl
         self._seen_subscriber = False  # a subscriber of the key was reachable once
+        self._was_reachable = False
         self.publish = bus.publisher(bus.key("transitions", actor=actor_id))
         bus.subscribe(bus.key("flow"), self.on_flow, queue_size=16)
+
+    @property
+    def seq(self) -> int:
+        """The seq of the last transition written (0 before the first)."""
+        return make_seq(self.incarnation, self.n) if self.n else 0
+
+    @property
+    def unacked(self) -> int:
+        """Transitions held until a replay checkpoint has them."""
+        return len(self._unacked)
 
     def on_flow(self, msg: object) -> None:
         """Replay's FlowControl; a bad one is counted and changes nothing."""
         try:
             fc = decode(msg.payload, FlowControl)
-            if not all(type(k) is str and type(v) is bool for k, v in fc.paused.items()):
-                raise WireError("bad_type", "flow control: paused must map table names to true/false")
+            check_flow_control(fc)
         except WireError as exc:
             if self.on_bad is not None:
                 self.on_bad(exc.reason)
@@ -148,6 +177,16 @@ class TransitionWriter:
             return
         self._flow = dict(fc.paused)
         self._flow_at = time.monotonic()
+        with self._lock:
+            if fc.incarnation and fc.incarnation != self._replay_incarnation:
+                if self._replay_incarnation is not None and self._unacked:
+                    log.info("replay restarted: %d unacknowledged transitions go again", len(self._unacked))
+                    self._resend = True
+                self._replay_incarnation = fc.incarnation
+            acked = fc.checkpointed.get(self.actor_id, 0)
+            while self._unacked and self._unacked[0][0] <= acked:
+                _, body, header = self._unacked.popleft()
+                self._unacked_bytes -= len(body) + len(header)
 
     def paused(self, table: str) -> bool:
         """Replay said recently that ``table`` refuses inserts (the learner is behind)."""
@@ -155,12 +194,15 @@ class TransitionWriter:
 
     def reachable(self) -> bool:
         """False while a subscriber of the key that was there is not (router or replay down).
-        True before any was ever seen."""
+        True before any was ever seen. A subscriber that reappears sets off a resend."""
         matching = getattr(self.publish, "matching", None)
         if matching is None:
             return True
         now = matching()
+        if now and self._seen_subscriber and not self._was_reachable:
+            self._resend = True
         self._seen_subscriber = self._seen_subscriber or now
+        self._was_reachable = now
         return now or not self._seen_subscriber
 
     def hold(self, table: str, stop: threading.Event | None = None,
@@ -177,14 +219,35 @@ class TransitionWriter:
                 idle()
         return max(time.monotonic() - t0, 1e-9)
 
+    def _send_again(self) -> None:
+        with self._lock:
+            again, self._resend = list(self._unacked), False
+        for _, body, header in again:
+            self.publish(body, header)
+        self.resent += len(again)
+        if again:
+            log.info("sent %d unacknowledged transitions again", len(again))
+
     def write(self, t: Transition, stop: threading.Event | None = None,
               idle: Callable[[], None] | None = None) -> Written:
-        """Encode ``t`` with the next seq, hold while its table is paused, publish it."""
+        """Encode ``t`` with the next seq, hold while its table is paused, publish it (after
+        what replay may have lost, when it came back) and keep it until a checkpoint has it."""
         t0 = time.perf_counter()
-        self.seq += 1
+        self.n += 1
+        if t.actor_id != self.actor_id:  # replay acknowledges by the transitions' actor id
+            t = dataclasses.replace(t, actor_id=self.actor_id)
         blob, header = encode_transition(transition_to_msg(t, seq=self.seq))
         t1 = time.perf_counter()
         held = self.hold(t.action.primitive, stop, idle)
         t2 = time.perf_counter()
+        if self._resend and self.reachable():
+            self._send_again()
         self.publish(blob, header)  # BLOCK congestion control: waits while the router lags
+        with self._lock:
+            self._unacked.append((self.seq, blob, header))
+            self._unacked_bytes += len(blob) + len(header)
+            while self._unacked_bytes > self.resend_bytes and len(self._unacked) > 1:
+                _, body, head = self._unacked.popleft()
+                self._unacked_bytes -= len(body) + len(head)
+                self.forgotten += 1
         return Written(t1 - t0, held, time.perf_counter() - t2, held > 0)

@@ -184,6 +184,38 @@ class FlowControl:
 
     time: float
     paused: dict[str, bool] = field(default_factory=dict)
+    #: this replay process (a new value: replay restarted, and actors resend what it has not
+    #: acknowledged)
+    incarnation: int = 0
+    #: per actor id, the highest ``seq`` that replay's newest checkpoint holds: the actor may
+    #: forget its transitions up to there (:class:`sag.replay_client.TransitionWriter`)
+    checkpointed: dict[str, int] = field(default_factory=dict)
+
+
+#: a transition's ``seq`` is ``incarnation << SEQ_COUNTER_BITS | n``: the writer's start time in
+#: ms and its counter n = 1, 2, ... (4 M per process); a restarted actor's seqs are all higher
+SEQ_COUNTER_BITS = 22
+
+
+def make_seq(incarnation: int, n: int) -> int:
+    return (int(incarnation) << SEQ_COUNTER_BITS) | int(n)
+
+
+def split_seq(seq: int) -> tuple[int, int]:
+    """``(incarnation, n)`` of a ``seq``."""
+    return int(seq) >> SEQ_COUNTER_BITS, int(seq) & ((1 << SEQ_COUNTER_BITS) - 1)
+
+
+def check_flow_control(fc: "FlowControl") -> None:
+    """WireError unless ``paused`` maps table names to bools and ``checkpointed`` actor ids to
+    seqs (exact types: ``"false"`` is no flag, ``1.0`` no seq)."""
+    if not all(type(k) is str and type(v) is bool for k, v in fc.paused.items()):
+        raise WireError("bad_type", "flow control: paused must map table names to true/false")
+    if type(fc.incarnation) is not int or fc.incarnation < 0:
+        raise WireError("bad_type", "flow control: incarnation must be an int >= 0")
+    if type(fc.checkpointed) is not dict or not all(
+            type(k) is str and type(v) is int and 0 <= v < 1 << 63 for k, v in fc.checkpointed.items()):
+        raise WireError("bad_type", "flow control: checkpointed must map actor ids to seqs (ints >= 0)")
 
 
 KINDS: dict[str, type] = {cls.__name__: cls for cls in (

@@ -162,7 +162,8 @@ def hostile(draw, name: str) -> bytes:
         return _pack(top)
     if kind == "missing_key":
         required = [k for k in top["body"] if k not in ("priority", "meta", "timeout_s", "seq", "items", "data",
-                                                         "paused", "next_q")]  # optional fields
+                                                         "paused", "next_q", "incarnation",
+                                                         "checkpointed")]  # optional fields
         del top["body"][draw(st.sampled_from(required))]
         return _pack(top)
     if kind == "non_str_key":

@@ -3,6 +3,8 @@ bodies whose fields or heightmaps do not fit the run, weights of another network
 from __future__ import annotations
 
 import dataclasses
+import threading
+from collections import deque
 from types import SimpleNamespace
 
 import numpy as np
@@ -73,7 +75,7 @@ def test_weights_of_another_network_are_refused_and_counted():
              (6, {k: np.asarray(v) for k, v in net.state_dict().items() if "bias" not in k})]
     fake = SimpleNamespace(
         net=net, acting_version=0,
-        weights=SimpleNamespace(poll=lambda: queue.pop(0) if queue else None, latest_announced=6),
+        weights=SimpleNamespace(poll=lambda: queue.pop(0) if queue else None, latest_announced=6, learner_step=0),
         mx=SimpleNamespace(m=m, version=SimpleNamespace(set=lambda v: None),
                            lag=SimpleNamespace(set=lambda v: None)))
     Actor._maybe_switch_weights(fake)  # other shapes
@@ -93,10 +95,14 @@ def test_flow_control_with_a_string_for_a_flag_is_refused():
     from sag.wire import FlowControl
 
     m = Metrics("actor")
-    fake = SimpleNamespace(on_bad=m.bad_message, _flow={"push": False}, _flow_at=0.0)
-    for paused in ({"push": "false"}, {"push": 1}):
-        TransitionWriter.on_flow(fake, Message("sag/t/replay/flow", encode(FlowControl(time=1.0, paused=paused)), {}))
-    assert fake._flow == {"push": False} and bad_count(m, "bad_type") == 2
+    fake = SimpleNamespace(on_bad=m.bad_message, _flow={"push": False}, _flow_at=0.0, _lock=threading.Lock(),
+                           _replay_incarnation=None, _unacked=deque(), _unacked_bytes=0, actor_id="a")
+    bad = [FlowControl(time=1.0, paused={"push": "false"}), FlowControl(time=1.0, paused={"push": 1}),
+           FlowControl(time=1.0, checkpointed={"a": 1.0}), FlowControl(time=1.0, checkpointed={"a": True}),
+           FlowControl(time=1.0, checkpointed={"a": -1}), FlowControl(time=1.0, incarnation=True)]
+    for fc in bad:
+        TransitionWriter.on_flow(fake, Message("sag/t/replay/flow", encode(fc), {}))
+    assert fake._flow == {"push": False} and bad_count(m, "bad_type") == len(bad)
     fresh = encode(FlowControl(time=1.0, paused={"push": True}))
     TransitionWriter.on_flow(fake, Message("sag/t/replay/flow", fresh, {}))
     assert fake._flow == {"push": True}

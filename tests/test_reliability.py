@@ -132,8 +132,8 @@ def test_sigkill_each_role_recovers(tmp_path):
         labeler_pid = kill("labeler-0")
         had_pending = pending() > 0
 
-        # --- replay, with an item in its crash window: the actor holds its transitions while
-        # replay is away, so only what came after the checkpoint is lost
+        # --- replay, with an item in its crash window: the actor keeps what no checkpoint holds
+        # and sends it again to the restarted replay, so nothing is lost
         ck = metric("replay", "sag_replay_checkpoints_total")
         assert wait_for(lambda: metric("replay", "sag_replay_checkpoints_total") > ck, 60, 0.2)
         ins = metric("replay", "sag_replay_inserts_total")
@@ -142,8 +142,10 @@ def test_sigkill_each_role_recovers(tmp_path):
         assert wait_for(lambda: back("replay", replay_pid), 90, 1), "replay did not come back"
         assert metric("replay", "sag_replay_restored_items") > 0
         assert wait_for(lambda: metric("replay", "sag_replay_inserts_total") > 0, 90, 1), "inserts did not resume"
-        assert wait_for(lambda: metric("replay", "sag_replay_lost_items_total") > 0, 30, 1)
-        assert "lost" in (run_dir / "logs" / "replay.log").read_text()
+        assert wait_for(lambda: metric("actor-0", "sag_actor_transitions_resent_total") > 0, 60, 1), \
+            "the actor did not send its unacknowledged transitions again"
+        assert "unacknowledged transitions go again" in (run_dir / "logs" / "actor-0.log").read_text()
+        assert metric("replay", "sag_replay_lost_items_total") == 0
         assert wait_for(lambda: back("labeler-0", labeler_pid), 90, 1), "labeler did not come back"
         if had_pending:
             assert wait_for(lambda: metric("labeler-0", "sag_labeler_claimed_total") > 0, 60, 1), \

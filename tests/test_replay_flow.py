@@ -128,3 +128,50 @@ def test_actor_holds_while_paused_and_ignores_a_stale_pause(make_bus):
         assert not actor.writer.paused("push")
     finally:
         actor.close()
+
+
+def test_a_replay_crash_loses_nothing_the_actor_sends_again_and_replay_drops_duplicates(make_bus, tmp_path):
+    """At least once, exactly one copy stored: the actor keeps what no replay checkpoint holds;
+    replay killed after a checkpoint comes back from it with a new incarnation, the actor sends
+    the rest again in order; a second resend (as after a router restart) is dropped by seq."""
+    from replay.server import ReplayMetrics, ReplayServer
+    from sag.replay_client import TransitionWriter
+    from sag.sections.replay import ReplayConfig, TableConfig
+    from test_wire import make_transition
+
+    cfg = ReplayConfig(tables=(TableConfig(name="push"), TableConfig(name="grasp")), checkpoint_period_s=3600,
+                       flow_period_s=0.2)
+
+    def start():
+        m = Metrics("replay")
+        bus = make_bus("replay", str(time.monotonic_ns()))
+        return ReplayServer(cfg, bus, ReplayMetrics(m), str(tmp_path / "ckpt")), m, bus
+
+    server, m, bus = start()
+    writer = TransitionWriter(make_bus("actor", "w"), "actor-w", flow_stale_s=5.0, unreachable_wait_s=10.0)
+    try:
+        assert wait_for(lambda: writer.reachable() and writer._replay_incarnation, 10)
+        for i in range(5):
+            writer.write(make_transition(i))
+        assert wait_for(lambda: server.tables["push"].size == 5, 10)
+        server.checkpoint()
+        assert wait_for(lambda: writer.unacked == 0, 10), "a checkpoint that holds them frees the actor's copies"
+        for i in range(3):
+            writer.write(make_transition(10 + i))
+        assert wait_for(lambda: server.tables["push"].size == 8, 10) and writer.unacked == 3
+        server.stop()  # killed: the last 3 were never checkpointed
+        bus.close()
+        server, m, bus = start()
+        assert server.tables["push"].size == 5
+        assert wait_for(lambda: writer._resend, 10), "the new incarnation was not noticed"
+        writer.write(make_transition(20))
+        assert wait_for(lambda: server.tables["push"].size == 9, 10), server.tables["push"].size
+        assert total(m, "sag_replay_lost_items_total") == 0 and writer.resent == 3
+        writer._resend = True  # as after a router restart: everything unacknowledged goes again
+        writer.write(make_transition(21))
+        assert wait_for(lambda: server.tables["push"].size == 10, 10)
+        assert wait_for(lambda: total(m, "sag_replay_duplicates_total") == 4, 10)
+        seqs = sorted(meta["seq"] for meta in server.tables["push"].state()["meta"])
+        assert len(set(seqs)) == 10 and total(m, "sag_replay_lost_items_total") == 0
+    finally:
+        server.stop()

@@ -38,6 +38,9 @@ class ActorConfig:
         outage_buffer: how many frame pairs to hold while Redis is away; when full the
             oldest are dropped, counted (a Redis outage never stops training), while a full
             stream (labelers behind) makes the actor wait.
+        resend_mb: how many MB of transitions the actor keeps until replay's checkpoint holds
+            them, to send again when replay or the router comes back (the oldest beyond are
+            forgotten, counted); 64 MB hold about 7,000 cpu-profile transitions (9 KB each).
         flow_stale_s: a pause in replay's FlowControl older than this is ignored (replay gone
             or restarting: the actor goes on publishing, and replay counts what it lost).
         unreachable_wait_s: once a subscriber (replay) has been seen, the actor holds its next
@@ -64,6 +67,7 @@ class ActorConfig:
     max_steps: int = 0
     frame_pairs: bool = True
     outage_buffer: int = 64
+    resend_mb: float = 64.0
     flow_stale_s: float = 3.0
     unreachable_wait_s: float = 120.0
     device: str = "cpu"
@@ -79,6 +83,8 @@ class ActorConfig:
             raise ValueError("actor.epsilon_min <= actor.epsilon_start must hold, both in [0, 1]")
         if not self.unreachable_wait_s >= 0:
             raise ValueError(f"actor.unreachable_wait_s must be >= 0, got {self.unreachable_wait_s}")
+        if not self.resend_mb >= 0:
+            raise ValueError(f"actor.resend_mb must be >= 0, got {self.resend_mb}")
         if not self.flow_stale_s > 0:
             raise ValueError("actor.flow_stale_s must be > 0")
         if not 0.0 <= self.explore_heuristic <= 1.0:
