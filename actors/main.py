@@ -11,7 +11,6 @@ from __future__ import annotations
 import logging
 import os
 import secrets
-import signal
 import socket
 import threading
 import time
@@ -26,6 +25,7 @@ from sag.bus import Bus
 from sag.cli_common import check_and_exit, resolve, role_parser
 from sag.config import Config
 from sag.metrics import Metrics, actor_port
+from sag.role import role_process
 from sag.store import ConnectionErrors, FrameStream, StreamFull
 from sag.types import Stage, Transition
 from sag.variables import WeightsClient
@@ -296,24 +296,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = resolve(args, extra)
     check_and_exit(args, "actor")
     torch.set_num_threads(cfg.actor.torch_threads)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    m = Metrics("actor", instance=cfg.actor.actor_id or str(cfg.actor.index))
-    if cfg.metrics.enabled:
-        m.serve(cfg.metrics.host, cfg.metrics.port or actor_port(cfg.actor.index))
-    bus = Bus(cfg.bus, cfg.run.run_id, "actor", cfg.actor.actor_id or f"{socket.gethostname()}-{os.getpid()}")
-    stream = FrameStream(cfg.redis, cfg.run.run_id) if cfg.actor.frame_pairs else None
-    actor = Actor(cfg, bus, stream, ActorMetrics(m))
-    log.info("actor %s: policy %s, segmenter %s, stage %s", actor.actor_id, cfg.actor.policy,
-             cfg.env.segmenter, cfg.actor.stage or "from learner")
-    try:
-        actor.run(stop)
-    finally:
+    with role_process(cfg, "actor", cfg.actor.actor_id or str(cfg.actor.index),
+                      default_port=actor_port(cfg.actor.index),
+                      bus_instance=cfg.actor.actor_id or f"{socket.gethostname()}-{os.getpid()}") as rp:
+        stream = FrameStream(cfg.redis, cfg.run.run_id) if cfg.actor.frame_pairs else None
+        actor = Actor(cfg, rp.bus, stream, ActorMetrics(rp.metrics))
+        log.info("actor %s: policy %s, segmenter %s, stage %s", actor.actor_id, cfg.actor.policy,
+                 cfg.env.segmenter, cfg.actor.stage or "from learner")
         try:
-            actor.close()
+            actor.run(rp.stop)
         finally:
-            m.set_down(cfg.metrics.final_file)  # after close: its last frame pairs are counted
-            bus.close()
+            actor.close()  # before the metrics are written: its last frame pairs are counted
     log.info("actor %s stopped after %d steps", actor.actor_id, actor.steps)
     return 0

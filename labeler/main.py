@@ -13,10 +13,8 @@ from __future__ import annotations
 import json
 import logging
 import os
-import signal
 import socket
 import sys
-import threading
 from pathlib import Path
 from typing import Sequence
 
@@ -32,23 +30,17 @@ def labels_dir(cfg: Config) -> Path:
 
 def run_worker(cfg: Config) -> int:
     from labeler.worker import LabelerMetrics, Worker
-    from sag.metrics import Metrics
+    from sag.role import role_process
     from sag.store import FrameStream
 
     consumer = cfg.labeler.consumer or f"{socket.gethostname()}-{os.getpid()}"
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    m = Metrics("labeler", instance=consumer)
-    if cfg.metrics.enabled:
-        m.serve(cfg.metrics.host, cfg.metrics.port)
-    worker = Worker(cfg.labeler, FrameStream(cfg.redis, cfg.run.run_id), labels_dir(cfg), consumer,
-                    LabelerMetrics(m))
-    try:
-        worker.run(stop)
-    finally:
-        worker.close()
-        m.set_down(cfg.metrics.final_file)
+    with role_process(cfg, "labeler", consumer, bus=False) as rp:
+        worker = Worker(cfg.labeler, FrameStream(cfg.redis, cfg.run.run_id), labels_dir(cfg), consumer,
+                        LabelerMetrics(rp.metrics))
+        try:
+            worker.run(rp.stop)
+        finally:
+            worker.close()
     log.info("labeler %s stopped", consumer)
     return 0
 

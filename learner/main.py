@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import logging
 import queue
-import signal
 import threading
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ from learner.trainer import Trainer, collate
 from sag.replay_client import NotReadyError, ReplayClient
 from sag.bus import Bus, BusError
 from sag.cli_common import check_and_exit, resolve, role_parser
+from sag.role import role_process
 from sag.config import Config
 from sag.metrics import Metrics
 from sag.types import GRASP, PUSH, Stage
@@ -263,20 +263,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = resolve(args, extra)
     check_and_exit(args, "learner")
     torch.set_num_threads(cfg.learner.torch_threads)
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    m = Metrics("learner")
-    if cfg.metrics.enabled:
-        m.serve(cfg.metrics.host, cfg.metrics.port)
-    bus = Bus(cfg.bus, cfg.run.run_id, "learner")
-    learner = Learner(cfg, bus, LearnerMetrics(m), args.resume_from)
-    log.info("learner: stage %d, trunk %s, device %s, batch %d", learner.trainer.stage, cfg.net.trunk,
-             cfg.learner.device, cfg.learner.batch_size)
-    try:
-        learner.run(stop)
-    finally:
-        m.set_down(cfg.metrics.final_file)
-        bus.close()
+    with role_process(cfg, "learner") as rp:
+        learner = Learner(cfg, rp.bus, LearnerMetrics(rp.metrics), args.resume_from)
+        log.info("learner: stage %d, trunk %s, device %s, batch %d", learner.trainer.stage, cfg.net.trunk,
+                 cfg.learner.device, cfg.learner.batch_size)
+        learner.run(rp.stop)
     log.info("learner stopped at step %d", learner.trainer.step)
     return 0

@@ -2,15 +2,12 @@
 from __future__ import annotations
 
 import logging
-import signal
-import threading
 from typing import Sequence
 
 from replay import heap
 from replay.server import ReplayMetrics, ReplayServer
-from sag.bus import Bus
 from sag.cli_common import check_and_exit, resolve, role_parser
-from sag.metrics import Metrics
+from sag.role import role_process
 from sag.wire import ActionLimits
 
 log = logging.getLogger("sag.replay")
@@ -23,23 +20,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     cfg = resolve(args, [f"replay.checkpoint_dir={args.checkpoint_dir}"] if args.checkpoint_dir else [])
     check_and_exit(args, "replay")
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
     if cfg.replay.tune_malloc and heap.tune():  # evicted items' pages are reused, not faulted in again
         log.info("malloc tuned to keep freed memory (replay.tune_malloc; replay/heap.py)")
-    m = Metrics("replay")
-    if cfg.metrics.enabled:
-        m.serve(cfg.metrics.host, cfg.metrics.port)
     ckpt_dir = cfg.replay.checkpoint_dir or str(cfg.run.run_dir / "replay")
-    bus = Bus(cfg.bus, cfg.run.run_id, "replay")
-    server = ReplayServer(cfg.replay, bus, ReplayMetrics(m), ckpt_dir, ActionLimits.from_env(cfg.env))
-    log.info("replay serving tables %s; checkpoints in %s", list(server.tables), ckpt_dir)
-    stop.wait()
-    log.info("stopping: writing a final checkpoint")
-    server.stop()
-    path = server.checkpoint()
-    log.info("checkpoint written to %s", path)
-    m.set_down(cfg.metrics.final_file)
-    bus.close()
+    with role_process(cfg, "replay") as rp:
+        server = ReplayServer(cfg.replay, rp.bus, ReplayMetrics(rp.metrics), ckpt_dir, ActionLimits.from_env(cfg.env))
+        log.info("replay serving tables %s; checkpoints in %s", list(server.tables), ckpt_dir)
+        rp.stop.wait()
+        log.info("stopping: writing a final checkpoint")
+        server.stop()
+        path = server.checkpoint()
+        log.info("checkpoint written to %s", path)
     return 0

@@ -2,13 +2,11 @@
 from __future__ import annotations
 
 import logging
-import signal
-import threading
 from typing import Sequence
 
 from sag.bus import run_router
 from sag.cli_common import check_and_exit, resolve, role_parser
-from sag.metrics import Metrics
+from sag.role import role_process
 
 log = logging.getLogger("sag.router")
 
@@ -22,13 +20,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     extra = [f"bus.listen={args.listen}"] if args.listen else []
     cfg = resolve(args, extra)
     check_and_exit(args, "router")
-    stop = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
-    metrics = Metrics("router")
-    if cfg.metrics.enabled:
-        metrics.serve(cfg.metrics.host, cfg.metrics.port)
-    run_router(cfg.bus, stop, auth_file=args.auth_file, acl_file=args.acl_file)
-    metrics.set_down(cfg.metrics.final_file)
+    with role_process(cfg, "router", bus=False) as rp:
+        run_router(cfg.bus, rp.stop, auth_file=args.auth_file, acl_file=args.acl_file)
     log.info("router stopped")
     return 0
