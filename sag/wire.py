@@ -93,8 +93,8 @@ class TransitionMsg:
     priority: float | None = None
     #: max Q(s') over the stage's heads as the acting network saw it (Transition.next_q)
     next_q: float | None = None
-    #: the actor's global transition counter (1, 2, ... per actor process; 0 = not numbered);
-    #: replay counts jumps in it as items lost (``sag_replay_lost_items_total``)
+    #: the actor's transition number (:func:`make_seq`: its process's start and counter; 0 = not
+    #: numbered): replay drops one it already has and counts jumps as lost (``sag_replay_lost_items_total``)
     seq: int = 0
 
 
