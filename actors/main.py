@@ -20,14 +20,15 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from actors.policy import NetworkPolicy, epsilon
+from actors.policy import NetworkPolicy, epsilon, keep_movable
+from actors.sim.pushes import movable_pushes
 from sag.bus import Bus
 from sag.cli_common import check_and_exit, resolve, role_parser
 from sag.config import Config
 from sag.metrics import Metrics, actor_port
 from sag.role import role_process
 from sag.store import ConnectionErrors, FrameStream, StreamFull
-from sag.types import Stage, Transition
+from sag.types import PUSH, Stage, Transition
 from sag.variables import WeightsClient
 from sag.replay_client import TransitionWriter
 from sag.weights import load_arrays
@@ -146,15 +147,25 @@ class Actor:
         return q
 
     @staticmethod
-    def stage_max(q: tuple[np.ndarray, np.ndarray] | None, stage: int) -> float | None:
-        """max Q over the heads ``stage`` trains (the learner's target takes the same max)."""
+    def stage_max(q: tuple[np.ndarray, np.ndarray] | None, stage: int,
+                  movable: np.ndarray | None = None) -> float | None:
+        """max Q over the heads ``stage`` trains (the learner's target takes the same max); over
+        the pushes in ``movable`` only, when given (``actor.push_mask``)."""
         if q is None:
             return None
         push_q, grasp_q = q
+        push_q = keep_movable(push_q, movable)
         heads = {1: (push_q,), 2: (grasp_q,)}.get(int(stage), (push_q, grasp_q))
         return float(max(float(np.max(h)) for h in heads))
 
-    def choose(self, obs: object, stage: int, q: tuple[np.ndarray, np.ndarray] | None = None) -> object:
+    def movable(self, obs: object) -> np.ndarray | None:
+        """The pushes of ``obs`` that can move something, with ``actor.push_mask: movable``."""
+        if self.acfg.push_mask != "movable":
+            return None
+        return movable_pushes(obs.state.depth, self.cfg.env)
+
+    def choose(self, obs: object, stage: int, q: tuple[np.ndarray, np.ndarray] | None = None,
+               movable: np.ndarray | None = None) -> object:
         """The env says which primitive the stage calls for (``obs.primitive``); pick where
         (greedy on ``q``, the Q-maps of ``obs`` when already computed)."""
         if self.acfg.policy == "random":
@@ -170,7 +181,9 @@ class Actor:
             return (self.heuristic if scripted else self.random).act(obs, Stage(stage), self.rng)
         mask = obs.state.mask if self.acfg.q_filter == "mask_all" else obs.state.cluttered
         push_q, grasp_q = q if q is not None else self._q_maps(obs)
-        return self.policy.choose(push_q, grasp_q, obs.primitive, mask, self.acfg.q_filter)
+        if movable is None and obs.primitive == PUSH:
+            movable = self.movable(obs)
+        return self.policy.choose(push_q, grasp_q, obs.primitive, mask, self.acfg.q_filter, movable)
 
     def run(self, stop: threading.Event) -> None:
         self._stop = stop
@@ -184,10 +197,11 @@ class Actor:
             while not done and not stop.is_set():
                 self._maybe_switch_weights()
                 q = self._q_maps(obs) if attach else None
+                movable = self.movable(obs) if attach and obs.primitive == PUSH else None
                 if pending is not None:
-                    self._emit(*pending, next_q=self.stage_max(q, stage))
+                    self._emit(*pending, next_q=self.stage_max(q, stage, movable))
                     pending = None
-                action = self.choose(obs, stage, q)
+                action = self.choose(obs, stage, q, movable)
                 t0 = time.perf_counter()
                 result = self.env.step(action)
                 self.mx.step_seconds.labels(part="env").observe(time.perf_counter() - t0)

@@ -20,6 +20,15 @@ def filter_q(q: np.ndarray, mask: np.ndarray, mode: str) -> np.ndarray:
     return np.where(mask[None] > 0, q, -np.inf)
 
 
+def keep_movable(q: np.ndarray, movable: np.ndarray | None) -> np.ndarray:
+    """Push Q-maps ``(k, H, W)`` with every push that cannot move anything at -inf; unchanged
+    when ``movable`` is None or empty (no candidate: the argmax stays the network's)."""
+    if movable is None or not movable.any():
+        return q
+    out = np.where(movable, q, -np.inf)
+    return q if not np.isfinite(out).any() else out
+
+
 class NetworkPolicy:
     """Greedy on the chosen head's Q-maps; the caller adds epsilon exploration."""
 
@@ -35,13 +44,17 @@ class NetworkPolicy:
         push_q, grasp_q = self.net(t)
         return push_q[0].float().cpu().numpy(), grasp_q[0].float().cpu().numpy()
 
-    def act(self, x: np.ndarray, primitive: str, filter_mask: np.ndarray, filter_mode: str) -> Action:
-        return self.choose(*self.q_maps(x), primitive, filter_mask, filter_mode)
+    def act(self, x: np.ndarray, primitive: str, filter_mask: np.ndarray, filter_mode: str,
+            movable: np.ndarray | None = None) -> Action:
+        return self.choose(*self.q_maps(x), primitive, filter_mask, filter_mode, movable)
 
     def choose(self, push_q: np.ndarray, grasp_q: np.ndarray, primitive: str, filter_mask: np.ndarray,
-               filter_mode: str) -> Action:
-        """The greedy action on Q-maps already computed."""
+               filter_mode: str, movable: np.ndarray | None = None) -> Action:
+        """The greedy action on Q-maps already computed; ``movable`` (k, H, W) keeps a push's
+        argmax among the pushes that can move something (``actor.push_mask``)."""
         q = filter_q(push_q if primitive == PUSH else grasp_q, filter_mask, filter_mode)
+        if primitive == PUSH:
+            q = keep_movable(q, movable)
         self.last_q = q
         r, row, col = np.unravel_index(int(np.argmax(q)), q.shape)
         return Action(primitive, int(row), int(col), int(r))

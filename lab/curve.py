@@ -142,7 +142,7 @@ def table(points: list[dict[str, Any]]) -> str:
 
 def curve(runs: Sequence[str], out: str, every: int = 1, trials_file: str | None = None,
           trials: int | None = None, workers: int = 1, config: str | None = None,
-          sets: Sequence[str] = ()) -> dict[str, Any]:
+          sets: Sequence[str] = (), push_mask: str = "none") -> dict[str, Any]:
     from lab.evaluation.policies import PolicySpec
     from lab.evaluation.singulation import evaluate
 
@@ -152,11 +152,12 @@ def curve(runs: Sequence[str], out: str, every: int = 1, trials_file: str | None
     points = plan(runs, every)
     for pt in points:
         log = folder / f"trials-{pt['step']:010d}.jsonl"
-        result = evaluate(PolicySpec("sag", pt["checkpoint"]), trials_path, trials, workers, config, sets,
-                          log_path=str(log), resume=True)
+        spec = PolicySpec("sag", pt["checkpoint"], push_mask=push_mask)
+        result = evaluate(spec, trials_path, trials, workers, config, sets, log_path=str(log), resume=True)
         pt["success"] = {p: result["summary"]["thresholds"][p]["final"] for p in SHOWN_CM}
         pt["object_lost"] = result["summary"]["object_lost"]
-    doc = {"kind": "curve", "runs": list(runs), "trials_file": trials_path, "every": every, "points": points}
+    doc = {"kind": "curve", "runs": list(runs), "trials_file": trials_path, "every": every,
+           "push_mask": push_mask, "points": points}
     (folder / "curve.json").write_text(json.dumps(doc, indent=1) + "\n")
     (folder / "curve.md").write_text(table(points))
     plot(points, folder / "curve.png", f"Stage I learning curve on {Path(trials_path).name} "

@@ -32,6 +32,9 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint", default="", help="learner checkpoint for --policy sag")
     p.add_argument("--q-filter", choices=Q_FILTERS, default="none",
                    help="mask_all = SaG-maskall (Q kept on h_t), mask_one = SaG-maskone (on m_t)")
+    p.add_argument("--push-mask", choices=("none", "movable"), default="none",
+                   help="movable: the network's greedy push among those that can move something "
+                        "(the checkpoint's actor.push_mask in training)")
     p.add_argument("--device", default="cpu", help="torch device of the network")
     p.add_argument("--config", metavar="FILE", help="YAML whose env section is used "
                    "(default deploy/configs/cpu.yaml)")
@@ -101,6 +104,8 @@ def _parser() -> argparse.ArgumentParser:
     cv.add_argument("--workers", type=positive_int, default=1, help="worker processes (spawn)")
     cv.add_argument("--config", metavar="FILE", help="YAML whose env section is used")
     cv.add_argument("--set", dest="sets", action="append", default=[], metavar="env.FIELD=VALUE")
+    cv.add_argument("--push-mask", choices=("none", "movable"), default="none",
+                    help="as sag eval singulation --push-mask (the run's actor.push_mask)")
     return p
 
 
@@ -150,7 +155,7 @@ def _spec(args):
     try:
         return PolicySpec(args.policy, args.checkpoint, args.q_filter,
                           zero_mask=getattr(args, "segmenter", "") == "none", device=args.device,
-                          candidates=args.candidates)
+                          candidates=args.candidates, push_mask=args.push_mask)
     except ValueError as e:
         print(f"sag eval: {e}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -198,7 +203,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from lab.curve import curve
 
         doc = curve(args.run, args.out, args.every, args.trials_file, args.trials, args.workers,
-                    args.config, args.sets)
+                    args.config, args.sets, args.push_mask)
         print((Path(args.out) / "curve.md").read_text(), end="")
         print(f"points: {len(doc['points'])}; {args.out}/curve.png")
         return 0

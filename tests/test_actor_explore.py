@@ -71,3 +71,34 @@ def test_the_epsilon_clock_is_checked():
 
     with pytest.raises(ValueError, match="epsilon_clock"):
         ActorConfig(epsilon_clock="wall")
+
+
+def test_push_mask_movable_keeps_the_greedy_push_and_its_bootstrap_among_movable_pushes(make_bus):
+    """actor.push_mask = movable: the greedy push is the best Q among pushes that can move
+    something (free-table start, stroke meeting an object), and next_q is the max over them."""
+    import numpy as np
+
+    from actors.main import Actor, ActorMetrics
+    from actors.policy import keep_movable
+    from actors.sim.pushes import movable_pushes
+    from sag.config import load_config
+    from sag.types import Stage
+
+    cfg = load_config("deploy/configs/demo.yaml", [
+        "actor.epsilon_start=0.0", "actor.epsilon_min=0.0", "actor.push_mask=movable", "actor.frame_pairs=false"])
+    actor = Actor(cfg, make_bus("actor", "movable"), None, ActorMetrics(Metrics("actor")))
+    try:
+        obs = actor.env.reset(Stage.SINGULATION)
+        movable = movable_pushes(obs.state.depth, cfg.env)
+        assert 0 < movable.sum() < movable.size
+        push_q, grasp_q = actor._q_maps(obs)
+        push_q = push_q.copy()
+        push_q[~movable] = 100.0  # the network prefers a push that moves nothing
+        a = actor.choose(obs, int(Stage.SINGULATION), (push_q, grasp_q))
+        assert movable[a.rotation, a.row, a.col]
+        assert actor.stage_max((push_q, grasp_q), 1, movable) == push_q[movable].max() < 100.0
+        assert actor.stage_max((push_q, grasp_q), 1) == 100.0
+    finally:
+        actor.close()
+    q = np.zeros((2, 3, 3))
+    assert keep_movable(q, np.zeros((2, 3, 3), bool)) is q  # no movable push: the network's own argmax

@@ -69,6 +69,13 @@ def push_candidates(height: np.ndarray, rotation: int, cfg: EnvConfig,
     return free_patch(height, cfg) & swept_hits(occupied, rotation, cfg)
 
 
+def movable_pushes(height: np.ndarray, cfg: EnvConfig, objects: np.ndarray | None = None) -> np.ndarray:
+    """``(k, H, W)`` bool: :func:`push_candidates` at every rotation (``actor.push_mask: movable``)."""
+    occupied = height > cfg.component_height if objects is None else objects
+    free = free_patch(height, cfg)
+    return np.stack([free & swept_hits(occupied, r, cfg) for r in range(cfg.num_rotations)])
+
+
 def sample_push(height: np.ndarray, cfg: EnvConfig, rng: np.random.Generator,
                 objects: np.ndarray | None = None, tries: int = 8) -> tuple[int, int, int] | None:
     """A random ``(rotation, row, col)`` from :func:`push_candidates`; None if none exists.

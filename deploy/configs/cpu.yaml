@@ -23,6 +23,10 @@ actor:
   explore_heuristic: 0.6
   # Stage I reads the simulator's segmentation: no frame pairs for a labeler
   frame_pairs: false
+  # the greedy push (and the bootstrap max) among the pushes that can move something, read off
+  # the heightmap: a greedy push from elsewhere changes nothing (22 of 24 at learner step 500 of
+  # the first run without it). Evaluate with `sag eval singulation --push-mask movable`.
+  push_mask: movable
 net:
   trunk: small
   input_downsample: 2

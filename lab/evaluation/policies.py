@@ -26,6 +26,8 @@ class PolicySpec:
         q_filter: ``none`` (SaG), ``mask_all`` (SaG-maskall: Q kept on h_t) or
             ``mask_one`` (SaG-maskone: Q kept on m_t).
         zero_mask: feed h_t = 0 (VPG without masks) to the network.
+        push_mask: ``none`` or ``movable``: the greedy push among those that can move
+            something (as ``actor.push_mask``; the network's own training setting).
         candidates: pushes the oracle simulates before each push.
         device: torch device of the network.
     """
@@ -35,6 +37,7 @@ class PolicySpec:
     q_filter: str = "none"
     zero_mask: bool = False
     device: str = "cpu"
+    push_mask: str = "none"
     candidates: int = 16
 
     def __post_init__(self) -> None:
@@ -44,6 +47,8 @@ class PolicySpec:
             raise ValueError("policy 'sag' needs --checkpoint PATH")
         if self.q_filter not in Q_FILTERS:
             raise ValueError(f"q_filter must be one of {Q_FILTERS}, got {self.q_filter!r}")
+        if self.push_mask not in ("none", "movable"):
+            raise ValueError(f"push_mask must be none or movable, got {self.push_mask!r}")
         if self.candidates < 1:
             raise ValueError(f"candidates must be >= 1, got {self.candidates}")
 
@@ -93,6 +98,7 @@ class EvalPolicy:
     scripted: Any = None
     network: Any = None
     info: dict = field(default_factory=dict)
+    env_cfg: Any = None  #: the scene's EnvConfig (push_mask: movable reads the push geometry off it)
 
     def act(self, obs, rng: np.random.Generator, env=None) -> Acted:
         """Decide on ``obs``; the oracle also needs the ``env`` to simulate in."""
@@ -114,6 +120,11 @@ class EvalPolicy:
         from sag.types import Action
 
         q = filter_q(push_q if obs.primitive == PUSH else grasp_q, mask, self.spec.q_filter)
+        if obs.primitive == PUSH and self.spec.push_mask == "movable":
+            from actors.policy import keep_movable
+            from actors.sim.pushes import movable_pushes
+
+            q = keep_movable(q, movable_pushes(state.depth, self.env_cfg))
         r, row, col = np.unravel_index(int(np.argmax(q)), q.shape)
         return Acted(Action(obs.primitive, int(row), int(col), int(r)), push_q, grasp_q)
 
@@ -128,7 +139,7 @@ def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
     from actors.sim.oracle import OraclePolicy
     from actors.sim.policies import HeuristicPolicy, RandomPolicy
 
-    cfg = env_cfg or EnvConfig()
+    cfg = cfg_env = env_cfg or EnvConfig()
     if spec.name == "random":
         return EvalPolicy(spec, scripted=RandomPolicy(cfg))
     if spec.name == "heuristic":
@@ -145,4 +156,4 @@ def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
     info = {"checkpoint_step": int(state["step"]), "checkpoint_stage": int(state["stage"]),
             "net_config": dict(state.get("net_config") or {}),
             "use_mask_h": cfg.use_mask_h, "use_mask_m": cfg.use_mask_m}
-    return EvalPolicy(spec, network=NetworkPolicy(net, spec.device), info=info)
+    return EvalPolicy(spec, network=NetworkPolicy(net, spec.device), info=info, env_cfg=cfg_env)

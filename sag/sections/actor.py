@@ -27,6 +27,11 @@ class ActorConfig:
             heuristic takes instead of a uniformly random one. 0 is VPG's and the paper's
             exploration; Q-learning is off-policy, so the scripted pushes are valid training
             data that reach informative (rewarded) states far more often on a short CPU budget.
+        push_mask: ``none`` (the paper's and VPG's: the greedy push is the argmax of the whole
+            Q-map) or ``movable``: the argmax among the pushes that can move something (start patch
+            on free table, stroke meeting an object: ``actors.sim.pushes.movable_pushes``, read
+            off the heightmap d_t), the set exploration draws from; the attached ``next_q`` is
+            then the max over the same set. A greedy push from elsewhere changes nothing.
         attach_next_q: publish each transition once the actor has acted on its next state,
             with max Q(s') over the stage's heads attached (``Transition.next_q``; the
             learner's ``target: actor`` uses it). Exploratory steps then also run the
@@ -63,6 +68,7 @@ class ActorConfig:
     epsilon_clock: Literal["actor", "learner"] = "actor"
     explore_heuristic: float = 0.0
     q_filter: Literal["none", "mask_all", "mask_one"] = "none"
+    push_mask: Literal["none", "movable"] = "none"
     attach_next_q: bool = True
     max_steps: int = 0
     frame_pairs: bool = True
