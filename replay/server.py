@@ -45,7 +45,7 @@ from sag.bus import Bus, BusError, Message
 from sag.metrics import Metrics
 from sag.wire import (MAGIC, FlowControl, PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg,
                       ActionLimits, WireError, decode, default_limits, encode, encode_sample_batch_parts,
-                      parse_transition_header, split_seq,
+                      check_body_matches_header, parse_transition_header, split_seq,
                       validate_transition_header)
 
 log = logging.getLogger("sag.replay")
@@ -259,14 +259,19 @@ class ReplayServer:
 
     def _admit(self, msg: Message) -> tuple[str, tuple, str, int] | None:
         """``(table, (data, meta, priority), actor, seq)`` of an acceptable transition; None
-        (counted, logged) otherwise. With a header (the attachment) the body is stored
-        unread, its length checked against the header's; without one it is decoded whole."""
+        (counted, logged) otherwise. With a header (the attachment) the body is decoded too and
+        must agree with it; without one it is decoded whole. The heightmaps stay compressed."""
         try:
             if msg.attachment is not None:
                 h = parse_transition_header(msg.attachment, self.limits)
                 if h.nbytes != len(msg.payload) or msg.payload[:2] != MAGIC:
                     raise WireError("header_mismatch", f"header says a {h.nbytes}-byte message, "
                                                        f"the body has {len(msg.payload)} bytes")
+                # nothing is stored unchecked: the body is decoded (its heightmaps stay compressed;
+                # their shapes are checked where they are opened, in the learner) and must agree
+                body = decode(msg.payload, TransitionMsg)
+                validate_transition_header(body, self.limits)
+                check_body_matches_header(body, h)
                 prim = h.primitive
             else:
                 t = decode(msg.payload, TransitionMsg)

@@ -537,6 +537,18 @@ def validate_transition_header(m: TransitionMsg, limits: ActionLimits | None = N
                   limits or default_limits())
 
 
+def check_body_matches_header(m: TransitionMsg, h: "TransitionHeader") -> None:
+    """WireError unless a transition's body says what its header says (replay stores by the
+    header and the learner trains on the body: they may not disagree)."""
+    a = m.action
+    body = (a.primitive, a.rotation, a.row, a.col, float(m.reward), m.done, m.stage, m.weight_version, m.actor_id,
+            m.episode, m.step, None if m.priority is None else float(m.priority), m.seq)
+    head = (h.primitive, h.rotation, h.row, h.col, float(h.reward), h.done, h.stage, h.weight_version, h.actor_id,
+            h.episode, h.step, None if h.priority is None else float(h.priority), h.seq)
+    if body != head:
+        raise WireError("header_mismatch", "the transition's body and its header disagree")
+
+
 def _check_ranges(primitive: str, rotation: int, row: int, col: int, stage: int, priority: float | None,
                   seq: int, reward: float, limits: ActionLimits) -> None:
     """The value checks shared by a decoded transition and a transition header."""
@@ -564,10 +576,11 @@ MAX_HEADER_BYTES = 1024
 
 
 class TransitionHeader(NamedTuple):
-    """What replay reads of a transition: travels as the Zenoh attachment of the message
-    (:func:`encode_transition`), so that replay stores the body without decoding it. The
-    body stays the whole, self-contained :class:`TransitionMsg`; the learner decodes and
-    checks it when it samples the item (:func:`check_sampled_transition`)."""
+    """What replay files a transition by: travels as the Zenoh attachment of the message
+    (:func:`encode_transition`). Replay also decodes the body (its heightmaps stay compressed)
+    and refuses one that disagrees (:func:`check_body_matches_header`), then stores the bytes
+    as they came; the learner opens the heightmaps and checks their shapes when it samples the
+    item (:func:`check_sampled_transition`)."""
 
     primitive: str
     rotation: int

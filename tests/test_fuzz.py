@@ -171,8 +171,9 @@ def hostile(draw, name: str) -> bytes:
         return _pack(top)
     if kind == "wrong_type":
         field = draw(st.sampled_from(sorted(top["body"])))
+        # (a float where the real value is None, as next_q, would be a valid value: text there)
         top["body"][field] = draw(st.sampled_from([[1, 2], {"a": [1]}, b"\x00" * 3, -1.5 if not isinstance(
-            top["body"][field], float) else "text"]))
+            top["body"][field], (float, type(None))) else "text"]))
         if top["body"][field] == _top(real)["body"][field]:
             top["body"][field] = [[[]]]
         return _pack(top)

@@ -14,6 +14,7 @@ ev() { local out=$1; shift; $SAG eval singulation --workers "$W" --resume --out 
 ev toy/random --policy random
 ev toy/heuristic --policy heuristic
 ev toy/sag-extended --policy sag --checkpoint results/extended/stage1-cpu-ext.pt
+ev toy/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask movable
 ev toy/oracle --policy oracle --trials 100
 ev toy/vpg-push-only --policy sag --checkpoint results/ablations/vpg/vpg-push-only.pt
 ev toy/sag-no-mt --policy sag --checkpoint results/ablations/no-mt/sag-no-mt.pt
@@ -22,5 +23,6 @@ ev toy/sag-no-ht --policy sag --checkpoint results/ablations/no-ht/sag-no-ht.pt
 ev novel/random --policy random --trials-file $NOVEL
 ev novel/heuristic --policy heuristic --trials-file $NOVEL
 ev novel/sag-extended --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --trials-file $NOVEL
+ev novel/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask movable --trials-file $NOVEL
 ev novel/oracle --policy oracle --trials 50 --trials-file $NOVEL
 bash "$(dirname "$0")/summarize.sh"
