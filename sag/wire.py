@@ -540,12 +540,7 @@ def validate_transition_header(m: TransitionMsg, limits: ActionLimits | None = N
 def check_body_matches_header(m: TransitionMsg, h: "TransitionHeader") -> None:
     """WireError unless a transition's body says what its header says (replay stores by the
     header and the learner trains on the body: they may not disagree)."""
-    a = m.action
-    body = (a.primitive, a.rotation, a.row, a.col, float(m.reward), m.done, m.stage, m.weight_version, m.actor_id,
-            m.episode, m.step, None if m.priority is None else float(m.priority), m.seq)
-    head = (h.primitive, h.rotation, h.row, h.col, float(h.reward), h.done, h.stage, h.weight_version, h.actor_id,
-            h.episode, h.step, None if h.priority is None else float(h.priority), h.seq)
-    if body != head:
+    if header_values(m) != list(h)[:-1]:
         raise WireError("header_mismatch", "the transition's body and its header disagree")
 
 
@@ -575,39 +570,33 @@ TRANSITION_HEADER_V = 1
 MAX_HEADER_BYTES = 1024
 
 
-class TransitionHeader(NamedTuple):
-    """What replay files a transition by: travels as the Zenoh attachment of the message
-    (:func:`encode_transition`). Replay also decodes the body (its heightmaps stay compressed)
-    and refuses one that disagrees (:func:`check_body_matches_header`), then stores the bytes
-    as they came; the learner opens the heightmaps and checks their shapes when it samples the
-    item (:func:`check_sampled_transition`)."""
+#: the header's fields, derived from the message (declared once, in Action and TransitionMsg):
+#: the action's, then every field of TransitionMsg but the action, the heightmaps and next_q
+#: (the learner's), then the body's length
+HEADER_ACTION_FIELDS = ("primitive", "rotation", "row", "col")
+HEADER_MSG_FIELDS = tuple(f.name for f in dataclasses.fields(TransitionMsg)
+                          if f.name not in ("action", "states", "next_q"))
+TransitionHeader = NamedTuple("TransitionHeader", [
+    *((n, Any) for n in HEADER_ACTION_FIELDS + HEADER_MSG_FIELDS), ("nbytes", int)])
+TransitionHeader.__doc__ = """What replay files a transition by: travels as the Zenoh attachment of the
+message (:func:`encode_transition`). Replay also decodes the body (its heightmaps stay compressed)
+and refuses one that disagrees (:func:`check_body_matches_header`), then stores the bytes as they
+came; the learner opens the heightmaps and checks their shapes when it samples the item
+(:func:`check_sampled_transition`). Fields: :data:`HEADER_ACTION_FIELDS`, :data:`HEADER_MSG_FIELDS`,
+``nbytes``."""
 
-    primitive: str
-    rotation: int
-    row: int
-    col: int
-    reward: float
-    done: bool
-    stage: int
-    weight_version: int
-    actor_id: str
-    episode: int
-    step: int
-    priority: float | None
-    seq: int
-    nbytes: int  # length of the body it travels with
+
+def header_values(m: TransitionMsg) -> list:
+    """The header's fields of ``m`` (without ``nbytes``), as plain Python values."""
+    values = [getattr(m.action, n) for n in HEADER_ACTION_FIELDS] + [getattr(m, n) for n in HEADER_MSG_FIELDS]
+    return [v.item() if isinstance(v, np.generic) else v for v in values]
 
 
 def encode_transition(m: TransitionMsg) -> tuple[bytes, bytes]:
     """``(body, header)``: the encoded message and its header (publish the header as the
     attachment)."""
     body = encode(m)
-    a = m.action
-    header = msgpack.packb([TRANSITION_HEADER_V, a.primitive, int(a.rotation), int(a.row), int(a.col),
-                            float(m.reward), bool(m.done), int(m.stage), int(m.weight_version), m.actor_id,
-                            int(m.episode), int(m.step), None if m.priority is None else float(m.priority),
-                            int(m.seq), len(body)])
-    return body, header
+    return body, msgpack.packb([TRANSITION_HEADER_V, *header_values(m), len(body)])
 
 
 def parse_transition_header(data: bytes, limits: ActionLimits | None = None) -> TransitionHeader:
