@@ -6,6 +6,7 @@ pushes each frame pair to Redis, and keeps going through outages: transitions
 and frame pairs wait in a bounded buffer, and the actor slows down when it is
 full instead of dropping anything.
 """
+
 from __future__ import annotations
 
 import logging
@@ -44,12 +45,12 @@ class ActorMetrics:
         self.m = m
         self.transitions = m.counter("transitions_total", "Transitions published", ["primitive"])
         self.frame_pairs = m.counter("frame_pairs_total", "Frame pairs pushed to Redis")
-        self.frames_dropped = m.counter("frame_pairs_dropped_total",
-                                        "Frame pairs dropped: Redis away and the outage buffer full")
+        self.frames_dropped = m.counter(
+            "frame_pairs_dropped_total", "Frame pairs dropped: Redis away and the outage buffer full"
+        )
         self.episodes = m.counter("episodes_total", "Episodes finished")
         self.singulated = m.counter("singulated_total", "Episodes that ended singulated (Stage I criterion)")
-        self.objects_lost = m.counter("episodes_object_lost_total",
-                                      "Episodes ended by an object leaving the workspace")
+        self.objects_lost = m.counter("episodes_object_lost_total", "Episodes ended by an object leaving the workspace")
         self.reward = m.counter("reward_total", "Sum of rewards", ["primitive"])
         self.grasp_success = m.counter("grasp_success_total", "Successful grasps")
         self.version = m.gauge("weight_version", "Weight version the actor acts with")
@@ -57,15 +58,20 @@ class ActorMetrics:
         self.fetch_seconds = m.histogram("weights_fetch_seconds", "Time to fetch one weight version")
         self.step_seconds = m.histogram("step_seconds", "Wall time of one primitive", ["part"])
         self.buffered = m.gauge("buffered_items", "Items waiting for Zenoh or Redis", ["sink"])
-        self.flow_waits = m.counter("flow_waits_total",
-                                    "Transitions held because replay paused their table or was unreachable")
+        self.flow_waits = m.counter(
+            "flow_waits_total", "Transitions held because replay paused their table or was unreachable"
+        )
         self.flow_wait_seconds = m.counter("flow_wait_seconds_total", "Seconds spent holding for replay's pause")
         self.outages = m.counter("outages_total", "Times a sink was unreachable", ["sink"])
         self.epsilon = m.gauge("epsilon", "Exploration rate")
-        self.resent = m.counter("transitions_resent_total", "Transitions sent again after replay or the router "
-                                "came back (replay drops the duplicates)")
-        self.forgotten = m.counter("transitions_forgotten_total", "Unacknowledged transitions dropped beyond "
-                                   "actor.resend_mb (a replay crash could lose them)")
+        self.resent = m.counter(
+            "transitions_resent_total",
+            "Transitions sent again after replay or the router " "came back (replay drops the duplicates)",
+        )
+        self.forgotten = m.counter(
+            "transitions_forgotten_total",
+            "Unacknowledged transitions dropped beyond " "actor.resend_mb (a replay crash could lose them)",
+        )
         self.unacked = m.gauge("transitions_unacked", "Transitions kept until a replay checkpoint holds them")
         self.explore = m.counter("exploratory_actions_total", "Epsilon actions, by who chose them", ["by"])
         self.density = m.gauge("graph_density", "d(G) of the current state")
@@ -91,12 +97,18 @@ class Actor:
         self.net = SagQNet(cfg.net).to(self.acfg.device).eval()
         self.policy = NetworkPolicy(self.net, self.acfg.device)
         self.bus, self.stream, self.mx = bus, stream, metrics
-        self.writer = TransitionWriter(bus, self.actor_id, self.acfg.flow_stale_s,
-                                       self.acfg.unreachable_wait_s, on_bad=metrics.m.bad_message,
-                                       resend_bytes=int(self.acfg.resend_mb * 2**20))
+        self.writer = TransitionWriter(
+            bus,
+            self.actor_id,
+            self.acfg.flow_stale_s,
+            self.acfg.unreachable_wait_s,
+            on_bad=metrics.m.bad_message,
+            resend_bytes=int(self.acfg.resend_mb * 2**20),
+        )
         self.heartbeat = bus.publisher(bus.key("heartbeat", role="actor", instance=self.actor_id), reliable=False)
-        self.weights = WeightsClient(bus, on_bad=metrics.m.bad_message,
-                                     on_fetch=lambda v, s, n: metrics.fetch_seconds.observe(s))
+        self.weights = WeightsClient(
+            bus, on_bad=metrics.m.bad_message, on_fetch=lambda v, s, n: metrics.fetch_seconds.observe(s)
+        )
         self.frames: deque[tuple[str, bytes]] = deque()
         self.acting_version = 0  #: the weight version in the network (0: its initial weights)
         self.acting_step = 0  #: the learner step those weights were published at (epsilon_clock: learner)
@@ -120,8 +132,7 @@ class Actor:
                 load_arrays(self.net, arrays)  # straight from the received message into the network
             except ValueError as exc:  # well-formed weights of another network: refused, counted
                 self.mx.m.bad_message("weights_mismatch")
-                log.warning("refused weight version %d (keeping version %d): %s", version,
-                            self.acting_version, exc)
+                log.warning("refused weight version %d (keeping version %d): %s", version, self.acting_version, exc)
             else:
                 self.acting_version, self.acting_step = version, self.weights.learner_step
                 self.mx.version.set(version)
@@ -147,8 +158,9 @@ class Actor:
         return q
 
     @staticmethod
-    def stage_max(q: tuple[np.ndarray, np.ndarray] | None, stage: int,
-                  movable: np.ndarray | None = None) -> float | None:
+    def stage_max(
+        q: tuple[np.ndarray, np.ndarray] | None, stage: int, movable: np.ndarray | None = None
+    ) -> float | None:
         """max Q over the heads ``stage`` trains (the learner's target takes the same max); over
         the pushes in ``movable`` only, when given (``actor.push_mask``)."""
         if q is None:
@@ -164,8 +176,9 @@ class Actor:
             return None
         return movable_pushes(obs.state.depth, self.cfg.env)
 
-    def choose(self, obs: object, stage: int, q: tuple[np.ndarray, np.ndarray] | None = None,
-               movable: np.ndarray | None = None) -> object:
+    def choose(
+        self, obs: object, stage: int, q: tuple[np.ndarray, np.ndarray] | None = None, movable: np.ndarray | None = None
+    ) -> object:
         """The env says which primitive the stage calls for (``obs.primitive``); pick where
         (greedy on ``q``, the Q-maps of ``obs`` when already computed)."""
         if self.acfg.policy == "random":
@@ -223,12 +236,22 @@ class Actor:
             self.mx.episodes.inc()
         self._flush_frames(final=True)
 
-    def _emit(self, obs: object, action: object, result: object, stage: int, step: int,
-              next_q: float | None = None) -> None:
-        t = Transition(state=obs.state, action=action, reward=float(result.reward),
-                       next_state=result.observation.state, done=bool(result.done), stage=stage,
-                       weight_version=self.acting_version if self.acfg.policy == "network" else -1,
-                       actor_id=self.actor_id, episode=self.episode, step=step, next_q=next_q)
+    def _emit(
+        self, obs: object, action: object, result: object, stage: int, step: int, next_q: float | None = None
+    ) -> None:
+        t = Transition(
+            state=obs.state,
+            action=action,
+            reward=float(result.reward),
+            next_state=result.observation.state,
+            done=bool(result.done),
+            stage=stage,
+            weight_version=self.acting_version if self.acfg.policy == "network" else -1,
+            actor_id=self.actor_id,
+            episode=self.episode,
+            step=step,
+            next_q=next_q,
+        )
         resent, forgotten = self.writer.resent, self.writer.forgotten
         w = self.writer.write(t, self._stop, self._idle)
         self.mx.resent.inc(self.writer.resent - resent)
@@ -279,8 +302,7 @@ class Actor:
                     while len(self.frames) >= self.acfg.outage_buffer:
                         self.frames.popleft()
                         self.mx.frames_dropped.inc()
-                    log.warning("redis unavailable and %d frame pairs buffered: dropping the oldest",
-                                len(self.frames))
+                    log.warning("redis unavailable and %d frame pairs buffered: dropping the oldest", len(self.frames))
                     break
                 log.warning("frame buffer full (%d): waiting for the labelers", len(self.frames))
                 time.sleep(1.0)
@@ -288,8 +310,12 @@ class Actor:
                 self.mx.buffered.labels(sink="redis").set(len(self.frames))
 
     def _heartbeat(self) -> None:
-        hb = Heartbeat(role="actor", instance=self.actor_id, time=time.time(),
-                       counters={"steps": float(self.steps), "version": float(self.acting_version)})
+        hb = Heartbeat(
+            role="actor",
+            instance=self.actor_id,
+            time=time.time(),
+            counters={"steps": float(self.steps), "version": float(self.acting_version)},
+        )
         self.heartbeat(encode(hb))
         self._last_hb = time.monotonic()
 
@@ -299,24 +325,39 @@ class Actor:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = role_parser("sag actor", "Run one PyBullet actor: act with the latest Q-network weights, publish "
-                    "transitions over Zenoh and frame pairs to Redis.")
+    p = role_parser(
+        "sag actor",
+        "Run one PyBullet actor: act with the latest Q-network weights, publish "
+        "transitions over Zenoh and frame pairs to Redis.",
+    )
     p.add_argument("--policy", choices=["network", "random", "heuristic"], help="override actor.policy")
     p.add_argument("--stage", type=int, choices=[0, 1, 2, 3], help="override actor.stage (0: follow the learner)")
     p.add_argument("--max-steps", type=int, help="override actor.max_steps")
     args = p.parse_args(argv)
-    extra = [f"actor.{k}={v}" for k, v in (("policy", args.policy), ("stage", args.stage),
-                                          ("max_steps", args.max_steps)) if v is not None]
+    extra = [
+        f"actor.{k}={v}"
+        for k, v in (("policy", args.policy), ("stage", args.stage), ("max_steps", args.max_steps))
+        if v is not None
+    ]
     cfg = resolve(args, extra)
     check_and_exit(args, "actor")
     torch.set_num_threads(cfg.actor.torch_threads)
-    with role_process(cfg, "actor", cfg.actor.actor_id or str(cfg.actor.index),
-                      default_port=actor_port(cfg.actor.index),
-                      bus_instance=cfg.actor.actor_id or f"{socket.gethostname()}-{os.getpid()}") as rp:
+    with role_process(
+        cfg,
+        "actor",
+        cfg.actor.actor_id or str(cfg.actor.index),
+        default_port=actor_port(cfg.actor.index),
+        bus_instance=cfg.actor.actor_id or f"{socket.gethostname()}-{os.getpid()}",
+    ) as rp:
         stream = FrameStream(cfg.redis, cfg.run.run_id) if cfg.actor.frame_pairs else None
         actor = Actor(cfg, rp.bus, stream, ActorMetrics(rp.metrics))
-        log.info("actor %s: policy %s, segmenter %s, stage %s", actor.actor_id, cfg.actor.policy,
-                 cfg.env.segmenter, cfg.actor.stage or "from learner")
+        log.info(
+            "actor %s: policy %s, segmenter %s, stage %s",
+            actor.actor_id,
+            cfg.actor.policy,
+            cfg.env.segmenter,
+            cfg.actor.stage or "from learner",
+        )
         try:
             actor.run(rp.stop)
         finally:

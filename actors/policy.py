@@ -1,4 +1,5 @@
 """Acting with the Q-network: which primitive, and epsilon-greedy over its Q-maps."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -10,7 +11,7 @@ from sag.types import PUSH, Action
 
 def epsilon(cfg: ActorConfig, step: int) -> float:
     """VPG's schedule: max(start * decay^step, min)."""
-    return max(cfg.epsilon_start * cfg.epsilon_decay ** step, cfg.epsilon_min)
+    return max(cfg.epsilon_start * cfg.epsilon_decay**step, cfg.epsilon_min)
 
 
 def filter_q(q: np.ndarray, mask: np.ndarray, mode: str) -> np.ndarray:
@@ -44,12 +45,25 @@ class NetworkPolicy:
         push_q, grasp_q = self.net(t)
         return push_q[0].float().cpu().numpy(), grasp_q[0].float().cpu().numpy()
 
-    def act(self, x: np.ndarray, primitive: str, filter_mask: np.ndarray, filter_mode: str,
-            movable: np.ndarray | None = None) -> Action:
+    def act(
+        self,
+        x: np.ndarray,
+        primitive: str,
+        filter_mask: np.ndarray,
+        filter_mode: str,
+        movable: np.ndarray | None = None,
+    ) -> Action:
         return self.choose(*self.q_maps(x), primitive, filter_mask, filter_mode, movable)
 
-    def choose(self, push_q: np.ndarray, grasp_q: np.ndarray, primitive: str, filter_mask: np.ndarray,
-               filter_mode: str, movable: np.ndarray | None = None) -> Action:
+    def choose(
+        self,
+        push_q: np.ndarray,
+        grasp_q: np.ndarray,
+        primitive: str,
+        filter_mask: np.ndarray,
+        filter_mode: str,
+        movable: np.ndarray | None = None,
+    ) -> Action:
         """The greedy action on Q-maps already computed; ``movable`` (k, H, W) keeps a push's
         argmax among the pushes that can move something (``actor.push_mask``)."""
         q = filter_q(push_q if primitive == PUSH else grasp_q, filter_mask, filter_mode)

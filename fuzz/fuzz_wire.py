@@ -14,6 +14,7 @@ or BusError from a query handler); any other exception is a bug and atheris
 stops with the input that caused it.  The hypothesis tests in
 tests/test_fuzz.py cover the same handlers without atheris.
 """
+
 from __future__ import annotations
 
 import sys
@@ -42,9 +43,15 @@ def _targets():
     from test_fuzz import FakeBus
     import numpy as np
 
-    replay = ReplayServer(ReplayConfig(tables=(TableConfig(name="push", min_size_to_sample=1),
-                                               TableConfig(name="grasp", min_size_to_sample=1)),
-                                       checkpoint_period_s=3600), FakeBus(), ReplayMetrics(Metrics("replay")), "")
+    replay = ReplayServer(
+        ReplayConfig(
+            tables=(TableConfig(name="push", min_size_to_sample=1), TableConfig(name="grasp", min_size_to_sample=1)),
+            checkpoint_period_s=3600,
+        ),
+        FakeBus(),
+        ReplayMetrics(Metrics("replay")),
+        "",
+    )
     srv = WeightsServer(FakeBus())
     srv.publish({"w": np.ones(4, np.float32)}, stage=1, learner_step=0)
     cli = WeightsClient(FakeBus())
@@ -76,13 +83,15 @@ def _targets():
         except wire.WireError:
             worker.process(Entry("0-0", "fuzz", data))  # only rejected pairs: labelling real ones is slow
 
-    return [decode_any,
-            lambda d: replay._on_transition(Message("k", d, {})),
-            sample,
-            lambda d: replay._on_priorities(Message("k", d, {})),
-            weights_query,
-            lambda d: cli._on_announce(Message("k", d, {})),
-            label]
+    return [
+        decode_any,
+        lambda d: replay._on_transition(Message("k", d, {})),
+        sample,
+        lambda d: replay._on_priorities(Message("k", d, {})),
+        weights_query,
+        lambda d: cli._on_announce(Message("k", d, {})),
+        label,
+    ]
 
 
 TARGETS = []

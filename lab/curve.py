@@ -14,6 +14,7 @@ from the runs' ``history.jsonl`` and summed over the runs. Writes ``curve.json``
 time, 95 % Wilson intervals); each checkpoint's trials are logged, so an interrupted curve
 resumes.
 """
+
 from __future__ import annotations
 
 import json
@@ -92,8 +93,7 @@ def plan(runs: Sequence[str], every: int) -> list[dict[str, Any]]:
     for run in runs:
         prog = run_progress(Path(run))
         for step, (path, t, n) in sorted(prog["points"].items()):
-            out.append({"step": step, "checkpoint": str(path), "wall_s": round(t0 + t, 1),
-                        "transitions": int(n0 + n)})
+            out.append({"step": step, "checkpoint": str(path), "wall_s": round(t0 + t, 1), "transitions": int(n0 + n)})
         t0, n0 = t0 + prog["seconds"], n0 + prog["transitions"]
     if not out:
         raise SystemExit(f"sag eval curve: no checkpoints under {', '.join(runs)}")
@@ -110,8 +110,10 @@ def plot(points: list[dict[str, Any]], path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
-    for ax, key, label in ((axes[0], "transitions", "transitions published"),
-                           (axes[1], "wall_s", "wall time of training (min)")):
+    for ax, key, label in (
+        (axes[0], "transitions", "transitions published"),
+        (axes[1], "wall_s", "wall time of training (min)"),
+    ):
         for p_cm, style in zip(SHOWN_CM, ("o-", "s--")):
             xs = [pt[key] / (60.0 if key == "wall_s" else 1.0) for pt in points]
             ys = [100 * pt["success"][p_cm]["rate"] for pt in points]
@@ -140,9 +142,17 @@ def table(points: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def curve(runs: Sequence[str], out: str, every: int = 1, trials_file: str | None = None,
-          trials: int | None = None, workers: int = 1, config: str | None = None,
-          sets: Sequence[str] = (), push_mask: str = "none") -> dict[str, Any]:
+def curve(
+    runs: Sequence[str],
+    out: str,
+    every: int = 1,
+    trials_file: str | None = None,
+    trials: int | None = None,
+    workers: int = 1,
+    config: str | None = None,
+    sets: Sequence[str] = (),
+    push_mask: str = "none",
+) -> dict[str, Any]:
     from lab.evaluation.policies import PolicySpec
     from lab.evaluation.singulation import evaluate
 
@@ -156,10 +166,19 @@ def curve(runs: Sequence[str], out: str, every: int = 1, trials_file: str | None
         result = evaluate(spec, trials_path, trials, workers, config, sets, log_path=str(log), resume=True)
         pt["success"] = {p: result["summary"]["thresholds"][p]["final"] for p in SHOWN_CM}
         pt["object_lost"] = result["summary"]["object_lost"]
-    doc = {"kind": "curve", "runs": list(runs), "trials_file": trials_path, "every": every,
-           "push_mask": push_mask, "points": points}
+    doc = {
+        "kind": "curve",
+        "runs": list(runs),
+        "trials_file": trials_path,
+        "every": every,
+        "push_mask": push_mask,
+        "points": points,
+    }
     (folder / "curve.json").write_text(json.dumps(doc, indent=1) + "\n")
     (folder / "curve.md").write_text(table(points))
-    plot(points, folder / "curve.png", f"Stage I learning curve on {Path(trials_path).name} "
-         f"(n = {points[-1]['success']['6']['n']} per point)")
+    plot(
+        points,
+        folder / "curve.png",
+        f"Stage I learning curve on {Path(trials_path).name} " f"(n = {points[-1]['success']['6']['n']} per point)",
+    )
     return doc

@@ -11,6 +11,7 @@
 Each writes a JSON result (seeds included), a Markdown table with 95 % Wilson intervals
 and, for singulation, PNG plots (success vs pushes per threshold; mean over thresholds).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -24,22 +25,42 @@ from sag.cli_common import positive_int, refuse_unusable_file
 def _policy_args(p: argparse.ArgumentParser) -> None:
     from lab.evaluation.policies import POLICIES, Q_FILTERS
 
-    p.add_argument("--policy", choices=POLICIES, required=True,
-                   help="random / heuristic (scripted), oracle (ground-truth lookahead planner) "
-                   "or sag (a learner checkpoint, greedy)")
-    p.add_argument("--candidates", type=positive_int, default=16,
-                   help="pushes the oracle simulates before each of its pushes")
+    p.add_argument(
+        "--policy",
+        choices=POLICIES,
+        required=True,
+        help="random / heuristic (scripted), oracle (ground-truth lookahead planner) "
+        "or sag (a learner checkpoint, greedy)",
+    )
+    p.add_argument(
+        "--candidates", type=positive_int, default=16, help="pushes the oracle simulates before each of its pushes"
+    )
     p.add_argument("--checkpoint", default="", help="learner checkpoint for --policy sag")
-    p.add_argument("--q-filter", choices=Q_FILTERS, default="none",
-                   help="mask_all = SaG-maskall (Q kept on h_t), mask_one = SaG-maskone (on m_t)")
-    p.add_argument("--push-mask", choices=("none", "movable"), default="none",
-                   help="movable: the network's greedy push among those that can move something "
-                        "(the checkpoint's actor.push_mask in training)")
+    p.add_argument(
+        "--q-filter",
+        choices=Q_FILTERS,
+        default="none",
+        help="mask_all = SaG-maskall (Q kept on h_t), mask_one = SaG-maskone (on m_t)",
+    )
+    p.add_argument(
+        "--push-mask",
+        choices=("none", "movable"),
+        default="none",
+        help="movable: the network's greedy push among those that can move something "
+        "(the checkpoint's actor.push_mask in training)",
+    )
     p.add_argument("--device", default="cpu", help="torch device of the network")
-    p.add_argument("--config", metavar="FILE", help="YAML whose env section is used "
-                   "(default deploy/configs/cpu.yaml)")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="env.FIELD=VALUE",
-                   help="override one configuration value (repeatable)")
+    p.add_argument(
+        "--config", metavar="FILE", help="YAML whose env section is used " "(default deploy/configs/cpu.yaml)"
+    )
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="env.FIELD=VALUE",
+        help="override one configuration value (repeatable)",
+    )
     p.add_argument("--workers", type=positive_int, default=1, help="worker processes (spawn)")
     p.add_argument("--seed", type=int, default=0, help="base seed (per-trial seeds go in the JSON)")
     p.add_argument("--json", metavar="FILE", help="write the JSON result here")
@@ -47,65 +68,102 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sag eval", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="sag eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = p.add_subparsers(dest="what", required=True)
     s = sub.add_parser("singulation", help="success vs pushes for p = 6..10 cm (Stage I)")
     _policy_args(s)
     s.add_argument("--trials", type=positive_int, default=None, help="first N trials (default: all 200)")
-    s.add_argument("--trials-file", default=None, help="JSON-lines test cases "
-                   "(default actors/testcases/singulation-6.jsonl)")
+    s.add_argument(
+        "--trials-file", default=None, help="JSON-lines test cases " "(default actors/testcases/singulation-6.jsonl)"
+    )
     s.add_argument("--max-pushes", type=positive_int, default=8)
-    s.add_argument("--resume", action="store_true", help="keep the trials already logged in "
-                   "--out/singulation-<policy>.trials.jsonl (same seeds) and run the rest")
+    s.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the trials already logged in "
+        "--out/singulation-<policy>.trials.jsonl (same seeds) and run the rest",
+    )
     g = sub.add_parser("grasp", help="top-down grasp success (Stage II, scattered layout)")
     _policy_args(g)
     g.add_argument("--objects", type=int, choices=(6, 10), default=6)
     g.add_argument("--attempts", type=positive_int, default=50, help="grasp attempts counted (the last N)")
     g.add_argument("--warmup", type=int, default=0, help="attempts run before the counted ones")
-    g.add_argument("--segmenter", default="components",
-                   help="components (\"initial\"), none (VPG: h_t = 0), ground-truth, or a Mask "
-                        "R-CNN checkpoint path (\"SaG fine-tuned\")")
-    g.add_argument("--episodes", type=int, default=None,
-                   help="parallel episode streams (default: --workers)")
+    g.add_argument(
+        "--segmenter",
+        default="components",
+        help='components ("initial"), none (VPG: h_t = 0), ground-truth, or a Mask '
+        'R-CNN checkpoint path ("SaG fine-tuned")',
+    )
+    g.add_argument("--episodes", type=int, default=None, help="parallel episode streams (default: --workers)")
     m = sub.add_parser("segmentation", help="COCO AP and overlap/boundary P/R/F on the test scenes")
-    m.add_argument("--checkpoint", action="append", default=[], metavar="[NAME=]PATH",
-                   help="Mask R-CNN checkpoint (repeatable, NAME=PATH for the comparison table)")
+    m.add_argument(
+        "--checkpoint",
+        action="append",
+        default=[],
+        metavar="[NAME=]PATH",
+        help="Mask R-CNN checkpoint (repeatable, NAME=PATH for the comparison table)",
+    )
     m.add_argument("--scenes", default="toy-10,toy-18,novel-8,novel-15")
-    m.add_argument("--baseline", action="append", default=[], choices=("components",),
-                   help="also evaluate this baseline")
+    m.add_argument(
+        "--baseline", action="append", default=[], choices=("components",), help="also evaluate this baseline"
+    )
     m.add_argument("--limit", type=int, default=None, help="first N scenes of each set")
-    m.add_argument("--score-thresh", type=float, default=0.05,
-                   help="Mask R-CNN score threshold for AP (low, so the ranking counts)")
-    m.add_argument("--prf-thresh", type=float, default=0.5,
-                   help="score threshold of the masks that P/R/F match")
+    m.add_argument(
+        "--score-thresh",
+        type=float,
+        default=0.05,
+        help="Mask R-CNN score threshold for AP (low, so the ranking counts)",
+    )
+    m.add_argument("--prf-thresh", type=float, default=0.5, help="score threshold of the masks that P/R/F match")
     m.add_argument("--config", metavar="FILE")
     m.add_argument("--device", default="cpu")
     m.add_argument("--json", metavar="FILE")
     m.add_argument("--out", metavar="DIR")
     pl = sub.add_parser("plot", help="Fig. bs: mean success vs pushes, one line per result")
-    pl.add_argument("--results", nargs="+", required=True, metavar="[NAME=]JSON",
-                    help="singulation results; NAME= labels one in the plot and the table")
+    pl.add_argument(
+        "--results",
+        nargs="+",
+        required=True,
+        metavar="[NAME=]JSON",
+        help="singulation results; NAME= labels one in the plot and the table",
+    )
     pl.add_argument("--out", required=True, metavar="PNG")
     pl.add_argument("--table", metavar="MD", help="also write the combined Markdown table")
-    c = sub.add_parser("compare", help="successes of two singulation results (per threshold) or two grasp "
-                                       "results, with one-sided Fisher exact p-values both ways")
+    c = sub.add_parser(
+        "compare",
+        help="successes of two singulation results (per threshold) or two grasp "
+        "results, with one-sided Fisher exact p-values both ways",
+    )
     c.add_argument("a", metavar="[NAME=]JSON")
     c.add_argument("b", metavar="[NAME=]JSON")
     c.add_argument("--out", metavar="MD", help="also write the Markdown table here")
     cv = sub.add_parser("curve", help="a training run's learning curve: its checkpoints on fixed trials")
-    cv.add_argument("--run", action="append", required=True, metavar="DIR",
-                    help="run folder (runs/<id>; repeatable, in training order for resumed runs)")
+    cv.add_argument(
+        "--run",
+        action="append",
+        required=True,
+        metavar="DIR",
+        help="run folder (runs/<id>; repeatable, in training order for resumed runs)",
+    )
     cv.add_argument("--out", required=True, metavar="DIR", help="curve.json, curve.md, curve.png and trial logs")
     cv.add_argument("--every", type=positive_int, default=1, help="evaluate every N-th checkpoint (and the last)")
-    cv.add_argument("--trials-file", default=None,
-                    help="JSON-lines test cases (default: the 50 development trials, singulation-dev-6.jsonl)")
+    cv.add_argument(
+        "--trials-file",
+        default=None,
+        help="JSON-lines test cases (default: the 50 development trials, singulation-dev-6.jsonl)",
+    )
     cv.add_argument("--trials", type=positive_int, default=None, help="first N trials of the file")
     cv.add_argument("--workers", type=positive_int, default=1, help="worker processes (spawn)")
     cv.add_argument("--config", metavar="FILE", help="YAML whose env section is used")
     cv.add_argument("--set", dest="sets", action="append", default=[], metavar="env.FIELD=VALUE")
-    cv.add_argument("--push-mask", choices=("none", "movable"), default="none",
-                    help="as sag eval singulation --push-mask (the run's actor.push_mask)")
+    cv.add_argument(
+        "--push-mask",
+        choices=("none", "movable"),
+        default="none",
+        help="as sag eval singulation --push-mask (the run's actor.push_mask)",
+    )
     return p
 
 
@@ -128,11 +186,18 @@ def compare(a: str, b: str) -> str:
     kinds = {ra.get("kind"), rb.get("kind")}
     if kinds == {"grasp"}:  # one rate each
         sa, sb = ra["summary"], rb["summary"]
-        return "\n".join([
-            f"| objects | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |", "| --- | --- | --- | --- | --- |",
-            f"| {ra['objects']} / {rb['objects']} | {sa['k']}/{sa['n']} | {sb['k']}/{sb['n']} | "
-            f"{fisher_greater(sa['k'], sa['n'], sb['k'], sb['n']):.3f} | "
-            f"{fisher_greater(sb['k'], sb['n'], sa['k'], sa['n']):.3f} |"]) + "\n"
+        return (
+            "\n".join(
+                [
+                    f"| objects | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |",
+                    "| --- | --- | --- | --- | --- |",
+                    f"| {ra['objects']} / {rb['objects']} | {sa['k']}/{sa['n']} | {sb['k']}/{sb['n']} | "
+                    f"{fisher_greater(sa['k'], sa['n'], sb['k'], sb['n']):.3f} | "
+                    f"{fisher_greater(sb['k'], sb['n'], sa['k'], sa['n']):.3f} |",
+                ]
+            )
+            + "\n"
+        )
     if kinds != {"singulation"}:
         raise SystemExit(f"sag eval compare: {na} and {nb} must both be singulation or both grasp results")
     lines = [f"| p | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |", "| --- | --- | --- | --- | --- |"]
@@ -141,9 +206,11 @@ def compare(a: str, b: str) -> str:
         if tb is None:
             continue
         fa, fb = ta["final"], tb["final"]
-        lines.append(f"| {p_cm} cm | {fa['k']}/{fa['n']} | {fb['k']}/{fb['n']} | "
-                     f"{fisher_greater(fa['k'], fa['n'], fb['k'], fb['n']):.3f} | "
-                     f"{fisher_greater(fb['k'], fb['n'], fa['k'], fa['n']):.3f} |")
+        lines.append(
+            f"| {p_cm} cm | {fa['k']}/{fa['n']} | {fb['k']}/{fb['n']} | "
+            f"{fisher_greater(fa['k'], fa['n'], fb['k'], fb['n']):.3f} | "
+            f"{fisher_greater(fb['k'], fb['n'], fa['k'], fa['n']):.3f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -153,9 +220,15 @@ def _spec(args):
     if args.policy == "sag":
         refuse_unusable_file("sag eval", args.checkpoint, "--checkpoint")
     try:
-        return PolicySpec(args.policy, args.checkpoint, args.q_filter,
-                          zero_mask=getattr(args, "segmenter", "") == "none", device=args.device,
-                          candidates=args.candidates, push_mask=args.push_mask)
+        return PolicySpec(
+            args.policy,
+            args.checkpoint,
+            args.q_filter,
+            zero_mask=getattr(args, "segmenter", "") == "none",
+            device=args.device,
+            candidates=args.candidates,
+            push_mask=args.push_mask,
+        )
     except ValueError as e:
         print(f"sag eval: {e}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -177,33 +250,67 @@ def main(argv: Sequence[str] | None = None) -> int:
         from lab.evaluation.singulation import evaluate
 
         spec = _spec(args)
-        result = evaluate(spec, args.trials_file, args.trials, args.workers, args.config,
-                          args.sets, args.seed, args.max_pushes,
-                          log_path=str(Path(args.out) / f"singulation-{spec.label}.trials.jsonl")
-                          if args.out else None, resume=args.resume)
+        result = evaluate(
+            spec,
+            args.trials_file,
+            args.trials,
+            args.workers,
+            args.config,
+            args.sets,
+            args.seed,
+            args.max_pushes,
+            log_path=str(Path(args.out) / f"singulation-{spec.label}.trials.jsonl") if args.out else None,
+            resume=args.resume,
+        )
         return _finish(result, args, f"singulation-{spec.label}")
     if args.what == "grasp":
         from lab.evaluation.grasp import evaluate
 
         spec = _spec(args)
-        result = evaluate(spec, args.objects, args.attempts, args.segmenter, args.workers,
-                          args.config, args.sets, args.seed, args.warmup, args.episodes)
+        result = evaluate(
+            spec,
+            args.objects,
+            args.attempts,
+            args.segmenter,
+            args.workers,
+            args.config,
+            args.sets,
+            args.seed,
+            args.warmup,
+            args.episodes,
+        )
         return _finish(result, args, f"grasp-{spec.label}-{result['segmenter_label']}-{args.objects}")
     if args.what == "segmentation":
         from lab.evaluation.segmentation import evaluate
 
         if not args.checkpoint and not args.baseline:
-            print("sag eval segmentation: give --checkpoint and/or --baseline components",
-                  file=sys.stderr)
+            print("sag eval segmentation: give --checkpoint and/or --baseline components", file=sys.stderr)
             return 2
-        result = evaluate(args.checkpoint, args.scenes.split(","), args.baseline, args.limit,
-                          args.score_thresh, args.prf_thresh, args.config, args.device)
+        result = evaluate(
+            args.checkpoint,
+            args.scenes.split(","),
+            args.baseline,
+            args.limit,
+            args.score_thresh,
+            args.prf_thresh,
+            args.config,
+            args.device,
+        )
         return _finish(result, args, "segmentation")
     if args.what == "curve":
         from lab.curve import curve
 
-        doc = curve(args.run, args.out, args.every, args.trials_file, args.trials, args.workers,
-                    args.config, args.sets, args.push_mask)
+        doc = curve(
+            args.run,
+            args.out,
+            args.every,
+            args.trials_file,
+            args.trials,
+            args.workers,
+            args.config,
+            args.sets,
+            args.push_mask,
+        )
         print((Path(args.out) / "curve.md").read_text(), end="")
         print(f"points: {len(doc['points'])}; {args.out}/curve.png")
         return 0

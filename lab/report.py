@@ -10,6 +10,7 @@ Mask R-CNN); this project's simulation is a PyBullet re-implementation with diff
 objects, physics, training budget and networks, so the two columns are a reference,
 not a like-for-like comparison.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,8 +23,14 @@ from typing import Any, Sequence
 #: The paper's headline numbers (Self-Supervised Interactive Object Segmentation Through
 #: a Singulation-and-Grasping Approach, ECCV 2022; /work/shared/paper/sag-eccv2022.tex).
 #: the column order of the paper's segmentation tables
-AP_COLUMNS = ["Default AP50", "Default AP75", "Default AP50:95",
-              "Cluttered AP50", "Cluttered AP75", "Cluttered AP50:95"]
+AP_COLUMNS = [
+    "Default AP50",
+    "Default AP75",
+    "Default AP50:95",
+    "Cluttered AP50",
+    "Cluttered AP75",
+    "Cluttered AP50:95",
+]
 
 PAPER: dict[str, dict[str, Any]] = {
     "singulation": {
@@ -71,11 +78,13 @@ PAPER: dict[str, dict[str, Any]] = {
     },
 }
 
-DISCLAIMER = ("The paper's numbers were measured in V-REP scenes (UR5 arm, RG2 gripper, "
-              "DenseNet-121 Q-network, Detectron2 Mask R-CNN pretrained on COCO). This project "
-              "runs a PyBullet re-implementation with its own objects, physics, camera, "
-              "training budget and (often smaller) networks; the novel-object set stands in "
-              "for YCB. Compare trends, not values.")
+DISCLAIMER = (
+    "The paper's numbers were measured in V-REP scenes (UR5 arm, RG2 gripper, "
+    "DenseNet-121 Q-network, Detectron2 Mask R-CNN pretrained on COCO). This project "
+    "runs a PyBullet re-implementation with its own objects, physics, camera, "
+    "training budget and (often smaller) networks; the novel-object set stands in "
+    "for YCB. Compare trends, not values."
+)
 
 
 def _paper_md(key: str) -> str:
@@ -108,8 +117,7 @@ def collect(run: Path) -> dict[str, list[tuple[Path, dict]]]:
 
 
 def build_markdown(run: Path, out: Path) -> str:
-    from lab.evaluation.output import (grasp_table, plot_policies, plot_thresholds,
-                                       segmentation_table, singulation_table)
+    from lab.evaluation.output import grasp_table, plot_policies, plot_thresholds, segmentation_table, singulation_table
 
     found = collect(run)
     md = [f"# SaG report: {run.name}", "", f"> **Note.** {DISCLAIMER}", ""]
@@ -144,10 +152,8 @@ def build_markdown(run: Path, out: Path) -> str:
     md.append(_paper_md("segmentation_ycb"))
     md += ["## Run summary", ""]
     summary = run / "summary.txt"
-    md.append("```\n" + (summary.read_text().rstrip() if summary.is_file()
-                         else "(no summary.txt)") + "\n```\n")
-    md.append("Result files: " + ", ".join(f"`{p.relative_to(run)}`" for v in found.values()
-                                           for p, _ in v) + "\n")
+    md.append("```\n" + (summary.read_text().rstrip() if summary.is_file() else "(no summary.txt)") + "\n```\n")
+    md.append("Result files: " + ", ".join(f"`{p.relative_to(run)}`" for v in found.values() for p, _ in v) + "\n")
     return "\n".join(md)
 
 
@@ -195,11 +201,15 @@ def markdown_to_html(md: str, title: str) -> str:
             out.append(f"<p>{_inline(line)}</p>")
     if in_table:
         out.append("</table>")
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:"
-             "collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 6px;font-size:13px}"
-             "blockquote{background:#fff6e0;padding:.5em 1em;border-left:4px solid #e0a000}")
-    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-            f"<style>{style}</style></head><body>\n" + "\n".join(out) + "\n</body></html>\n")
+    style = (
+        "body{font-family:sans-serif;max-width:1100px;margin:2em auto}table{border-collapse:"
+        "collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 6px;font-size:13px}"
+        "blockquote{background:#fff6e0;padding:.5em 1em;border-left:4px solid #e0a000}"
+    )
+    return (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{style}</style></head><body>\n" + "\n".join(out) + "\n</body></html>\n"
+    )
 
 
 def _inline(text: str) -> str:
@@ -212,8 +222,9 @@ def _inline(text: str) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="sag report", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="sag report", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("run", help="runs/<id>")
     args = p.parse_args(list(sys.argv[1:] if argv is None else argv))
     run = Path(args.run)

@@ -25,6 +25,7 @@ output exists is skipped, so an interrupted run resumes.
    initial segmenter and the four fine-tuned ones on the held-out novel-object scenes
    (and the toy-block ones), ground truth from the simulator.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -91,9 +92,18 @@ class ExperimentConfig:
     seed: int = 0
 
 
-QUICK = ExperimentConfig(pretrain_scenes=4, pretrain_iterations=2, episodes=5, pushes_per_episode=3,
-                         num_objects=4, classifier_episodes=3, finetune_iterations=1,
-                         scene_sets=("novel-8",), proposals=100, roi_batch=32)
+QUICK = ExperimentConfig(
+    pretrain_scenes=4,
+    pretrain_iterations=2,
+    episodes=5,
+    pushes_per_episode=3,
+    num_objects=4,
+    classifier_episodes=3,
+    finetune_iterations=1,
+    scene_sets=("novel-8",),
+    proposals=100,
+    roi_batch=32,
+)
 
 
 def parse_changes(changes: list[str]) -> dict[str, Any]:
@@ -105,16 +115,23 @@ def parse_changes(changes: list[str]) -> dict[str, Any]:
         if not sep or name not in fields:
             raise ValueError(f"{item!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
         default = getattr(ExperimentConfig(), name)
-        out[name] = (tuple(v for v in value.split(",") if v) if isinstance(default, tuple)
-                     else type(default)(value))
+        out[name] = tuple(v for v in value.split(",") if v) if isinstance(default, tuple) else type(default)(value)
     return out
 
 
 def _env(object_set: str, num_objects: int, layout: str, config: str | None):
     from lab.evaluation.common import env_config
 
-    return env_config(config, object_set=object_set, novel_split="train", num_objects=num_objects,
-                      layout=layout, segmenter="ground-truth", merge_prob=0.0, split_prob=0.0)
+    return env_config(
+        config,
+        object_set=object_set,
+        novel_split="train",
+        num_objects=num_objects,
+        layout=layout,
+        segmenter="ground-truth",
+        merge_prob=0.0,
+        split_prob=0.0,
+    )
 
 
 def _write_json(path: Path, obj: Any) -> None:
@@ -124,9 +141,16 @@ def _write_json(path: Path, obj: Any) -> None:
 
 
 def _mrcnn_cfg(lcfg, xcfg: ExperimentConfig, **changes):
-    return replace(lcfg, maskrcnn_variant="mobilenet_v3_fpn", maskrcnn_min_size=xcfg.min_size,
-                   maskrcnn_max_size=xcfg.min_size * 4 // 3, maskrcnn_proposals=xcfg.proposals,
-                   maskrcnn_roi_batch=xcfg.roi_batch, maskrcnn_detections=30, **changes)
+    return replace(
+        lcfg,
+        maskrcnn_variant="mobilenet_v3_fpn",
+        maskrcnn_min_size=xcfg.min_size,
+        maskrcnn_max_size=xcfg.min_size * 4 // 3,
+        maskrcnn_proposals=xcfg.proposals,
+        maskrcnn_roi_batch=xcfg.roi_batch,
+        maskrcnn_detections=30,
+        **changes,
+    )
 
 
 # ---------------------------------------------------------------- 1. initial segmenter
@@ -146,8 +170,9 @@ def pretrain(out: Path, lcfg, xcfg: ExperimentConfig, config: str | None, device
     env = SagEnv(_env("toy-blocks", 10, "random", config), seed=xcfg.seed, actor_id="pretrain")
     try:
         for i in range(xcfg.pretrain_scenes):
-            env.cfg = replace(env.cfg, num_objects=int(rng.integers(4, 16)),
-                              layout=str(rng.choice(["random", "pile", "scattered"])))
+            env.cfg = replace(
+                env.cfg, num_objects=int(rng.integers(4, 16)), layout=str(rng.choice(["random", "pile", "scattered"]))
+            )
             obs = env.reset(Stage.SINGULATION)
             masks = [m for m in (obs.seg == int(k) for k in obs.object_ids) if m.sum() >= 20]
             if masks:
@@ -155,11 +180,20 @@ def pretrain(out: Path, lcfg, xcfg: ExperimentConfig, config: str | None, device
     finally:
         env.close()
         writer.flush()
-    res = finetune(str(coco_dir), _mrcnn_cfg(lcfg, xcfg, maskrcnn_iterations=xcfg.pretrain_iterations,
-                                             maskrcnn_lr=xcfg.pretrain_lr),
-                   None, str(ckpt), device=device, seed=xcfg.seed)
-    return {"checkpoint": str(ckpt), "images": res["images"], "seconds": res["seconds"],
-            "final_loss": res["losses"][-1]}
+    res = finetune(
+        str(coco_dir),
+        _mrcnn_cfg(lcfg, xcfg, maskrcnn_iterations=xcfg.pretrain_iterations, maskrcnn_lr=xcfg.pretrain_lr),
+        None,
+        str(ckpt),
+        device=device,
+        seed=xcfg.seed,
+    )
+    return {
+        "checkpoint": str(ckpt),
+        "images": res["images"],
+        "seconds": res["seconds"],
+        "final_loss": res["losses"][-1],
+    }
 
 
 # ---------------------------------------------------------------- 2. frame pairs
@@ -211,8 +245,14 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
     import torch
 
     from labeler.carry import CarryState
-    from labeler.classifier import (ClassifierSample, features_from_pair, label_from_pair,
-                                    load_classifier, save_classifier, train_classifier)
+    from labeler.classifier import (
+        ClassifierSample,
+        features_from_pair,
+        label_from_pair,
+        load_classifier,
+        save_classifier,
+        train_classifier,
+    )
     from sag.coco import CocoWriter
     from labeler.flow import compute_flow
     from labeler.pipeline import CARRIED_SOURCE, frame_difference_mask, label_pair, mask_iou_vs_gt
@@ -253,18 +293,26 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
     nocarry = replace(lcfg, carry_forward=False)
     for pair, flow in pairs_of(labelled):
         info = {"episode": pair.episode, "step": pair.step, "primitive": pair.action.primitive}
-        with_opf = label_pair(pair, clf, lcfg, carry_on, flow=flow)        # SaG (+ carried)
-        no_opf = label_pair(pair, None, nocarry, None, flow=flow)          # SaG without OPF
+        with_opf = label_pair(pair, clf, lcfg, carry_on, flow=flow)  # SaG (+ carried)
+        no_opf = label_pair(pair, None, nocarry, None, flow=flow)  # SaG without OPF
         sbi = frame_difference_mask(pair, lcfg)
         own = [(m, s) for m, s in zip(with_opf.masks, with_opf.sources) if s != CARRIED_SOURCE]
-        results = {"sag": own, "sag-carried": list(zip(with_opf.masks, with_opf.sources)),
-                   "sag-noopf": list(zip(no_opf.masks, no_opf.sources)),
-                   "sbi": [(sbi, "sbi")] if sbi is not None else []}
+        results = {
+            "sag": own,
+            "sag-carried": list(zip(with_opf.masks, with_opf.sources)),
+            "sag-noopf": list(zip(no_opf.masks, no_opf.sources)),
+            "sbi": [(sbi, "sbi")] if sbi is not None else [],
+        }
         for v, ms in results.items():
             if not ms:
                 continue
-            writers[v].add(pair.frame_id, pair.rgb_before, [m for m, _ in ms], [s for _, s in ms],
-                           dict(info, probability=with_opf.probability))
+            writers[v].add(
+                pair.frame_id,
+                pair.rgb_before,
+                [m for m, _ in ms],
+                [s for _, s in ms],
+                dict(info, probability=with_opf.probability),
+            )
             st = stats[v]
             st["accepted"] += 1
             st["masks"] += len(ms)
@@ -276,8 +324,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
         st["mean_iou"] = float(np.mean(ious)) if ious else math.nan
         st["iou_above_0.5"] = float(np.mean([x > 0.5 for x in ious])) if ious else math.nan
         st["accepted_fraction"] = st["accepted"] / max(1, st["pairs"])
-    summary = {"pairs": len(labelled), "classifier_pairs": len(train), "classifier": clf_metrics,
-               "variants": stats}
+    summary = {"pairs": len(labelled), "classifier_pairs": len(train), "classifier": clf_metrics, "variants": stats}
     _write_json(summary_path, summary)
     return summary
 
@@ -296,16 +343,28 @@ def finetune_all(out: Path, lcfg, xcfg: ExperimentConfig, device: str) -> dict[s
         if len(CocoDataset(str(coco))) == 0:
             done[v] = {"checkpoint": None, "reason": "no labelled images"}
             continue
-        res = finetune(str(coco), _mrcnn_cfg(lcfg, xcfg, maskrcnn_iterations=xcfg.finetune_iterations,
-                                             maskrcnn_trainable=xcfg.finetune_trainable),
-                       str(out / "initial.pt"), str(ckpt), device=device, seed=xcfg.seed)
-        done[v] = {"checkpoint": str(ckpt), "images": res["images"], "seconds": res["seconds"],
-                   "final_loss": res["losses"][-1]}
+        res = finetune(
+            str(coco),
+            _mrcnn_cfg(
+                lcfg, xcfg, maskrcnn_iterations=xcfg.finetune_iterations, maskrcnn_trainable=xcfg.finetune_trainable
+            ),
+            str(out / "initial.pt"),
+            str(ckpt),
+            device=device,
+            seed=xcfg.seed,
+        )
+        done[v] = {
+            "checkpoint": str(ckpt),
+            "images": res["images"],
+            "seconds": res["seconds"],
+            "final_loss": res["losses"][-1],
+        }
     return done
 
 
-def run(out: Path, lcfg, xcfg: ExperimentConfig, config: str | None = None, device: str = "cpu",
-        limit: int | None = None) -> dict[str, Any]:
+def run(
+    out: Path, lcfg, xcfg: ExperimentConfig, config: str | None = None, device: str = "cpu", limit: int | None = None
+) -> dict[str, Any]:
     """Every step; returns (and writes to ``summary.json``) what each produced."""
     from lab.evaluation.output import write_all
     from lab.evaluation.segmentation import evaluate
@@ -322,10 +381,10 @@ def run(out: Path, lcfg, xcfg: ExperimentConfig, config: str | None = None, devi
     times["label"] = time.perf_counter() - t0 - sum(times.values())
     steps["finetune"] = finetune_all(out, lcfg, xcfg, device)
     times["finetune"] = time.perf_counter() - t0 - sum(times.values())
-    ckpts = [f"initial={out / 'initial.pt'}"] + [f"{v}={r['checkpoint']}" for v, r in steps["finetune"].items()
-                                                 if r.get("checkpoint")]
-    result = evaluate(ckpts, list(xcfg.scene_sets), baselines=["components"], limit=limit,
-                      config=config, device=device)
+    ckpts = [f"initial={out / 'initial.pt'}"] + [
+        f"{v}={r['checkpoint']}" for v, r in steps["finetune"].items() if r.get("checkpoint")
+    ]
+    result = evaluate(ckpts, list(xcfg.scene_sets), baselines=["components"], limit=limit, config=config, device=device)
     result["experiment"] = {"labels": steps["labels"], "config": asdict(xcfg)}
     steps["evaluation"] = write_all(result, None, out, "segmentation")
     times["evaluate"] = time.perf_counter() - t0 - sum(times.values())
@@ -338,23 +397,40 @@ def run(out: Path, lcfg, xcfg: ExperimentConfig, config: str | None = None, devi
 def labels_table(summary: dict[str, Any]) -> str:
     """Label quality per variant (Markdown)."""
     c = summary["classifier"]
-    lines = [f"Label quality on {summary['pairs']} novel-object frame pairs (IoU against the "
-             "simulator's mask of the object that moved most; carried masks not scored)", "",
-             "| labels | pairs labelled | masks | mean IoU | IoU > 0.5 |", "| --- | --- | --- | --- | --- |"]
+    lines = [
+        f"Label quality on {summary['pairs']} novel-object frame pairs (IoU against the "
+        "simulator's mask of the object that moved most; carried masks not scored)",
+        "",
+        "| labels | pairs labelled | masks | mean IoU | IoU > 0.5 |",
+        "| --- | --- | --- | --- | --- |",
+    ]
     for v, st in summary["variants"].items():
-        lines.append(f"| {v} | {st['accepted']} / {st['pairs']} | {st['masks']} | "
-                     f"{st['mean_iou']:.3f} | {100 * st['iou_above_0.5']:.1f} % |")
-    lines += ["", f"Classifier (OPF) trained on {summary.get('classifier_pairs', '?')} pairs of separate "
-              f"episodes; on {int(c['n_val'])} held-out pairs of those: precision "
-              f"{c['precision']:.3f}, recall {c['recall']:.3f}, ROC AUC {c['auc']:.3f}; confusion matrix "
-              f"(positive = exactly one object moved): TP {int(c.get('tp', 0))}, FP {int(c.get('fp', 0))}, "
-              f"TN {int(c.get('tn', 0))}, FN {int(c.get('fn', 0))}."]
+        lines.append(
+            f"| {v} | {st['accepted']} / {st['pairs']} | {st['masks']} | "
+            f"{st['mean_iou']:.3f} | {100 * st['iou_above_0.5']:.1f} % |"
+        )
+    lines += [
+        "",
+        f"Classifier (OPF) trained on {summary.get('classifier_pairs', '?')} pairs of separate "
+        f"episodes; on {int(c['n_val'])} held-out pairs of those: precision "
+        f"{c['precision']:.3f}, recall {c['recall']:.3f}, ROC AUC {c['auc']:.3f}; confusion matrix "
+        f"(positive = exactly one object moved): TP {int(c.get('tp', 0))}, FP {int(c.get('fp', 0))}, "
+        f"TN {int(c.get('tn', 0))}, FN {int(c.get('fn', 0))}.",
+    ]
     return "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------- command line
-def experiment(cfg: Config, out: str, device: str, quick: bool, limit: int, threads: int,
-               finetune_iterations: int, changes: list[str]) -> int:
+def experiment(
+    cfg: Config,
+    out: str,
+    device: str,
+    quick: bool,
+    limit: int,
+    threads: int,
+    finetune_iterations: int,
+    changes: list[str],
+) -> int:
     import torch
 
     torch.set_num_threads(threads)
@@ -374,20 +450,33 @@ def experiment(cfg: Config, out: str, device: str, quick: bool, limit: int, thre
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``sag labeler experiment``: the paper's segmentation comparison end to end."""
-    p = role_parser("sag labeler experiment", "The paper's segmentation comparison end to end: initial "
-                    "segmenter, frame pairs on novel objects, classifier, four label variants, four "
-                    "fine-tuned segmenters, sag eval segmentation.")
+    p = role_parser(
+        "sag labeler experiment",
+        "The paper's segmentation comparison end to end: initial "
+        "segmenter, frame pairs on novel objects, classifier, four label variants, four "
+        "fine-tuned segmenters, sag eval segmentation.",
+    )
     p.add_argument("--out", default="", help="output folder (default results/segmentation)")
     p.add_argument("--device", default="cpu", help="torch device")
     p.add_argument("--quick", action="store_true", help="a tiny version (a smoke test, minutes)")
     p.add_argument("--limit", type=int, default=0, help="first N test scenes of each set")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
-    p.add_argument("--finetune-iterations", type=int, default=0,
-                   help="fine-tuning iterations per variant (default 200; the paper: 150-250)")
-    p.add_argument("--exp", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a field of ExperimentConfig (repeatable)")
+    p.add_argument(
+        "--finetune-iterations",
+        type=int,
+        default=0,
+        help="fine-tuning iterations per variant (default 200; the paper: 150-250)",
+    )
+    p.add_argument(
+        "--exp",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a field of ExperimentConfig (repeatable)",
+    )
     args = p.parse_args(argv)
     cfg = resolve(args)
     check_and_exit(args, "labeler")
-    return experiment(cfg, args.out, args.device, args.quick, args.limit, args.threads,
-                      args.finetune_iterations, args.exp)
+    return experiment(
+        cfg, args.out, args.device, args.quick, args.limit, args.threads, args.finetune_iterations, args.exp
+    )

@@ -11,6 +11,7 @@ animated GIF of the sheets.  ``labels``: for each labelled image of
 ``runs/<id>/labels/*/coco/annotations.json`` the frame with its masks and the manifest's
 classifier probability and IoU against the simulator.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -41,8 +42,7 @@ def draw_action(ax, action, k: int, res: float, push_length: float, color: str =
     x, y = action.col, action.row
     if action.primitive == "push":
         n = push_length / res
-        ax.annotate("", xy=(x + n * dx, y + n * dy), xytext=(x, y),
-                    arrowprops=dict(arrowstyle="->", color=color, lw=2))
+        ax.annotate("", xy=(x + n * dx, y + n * dy), xytext=(x, y), arrowprops=dict(arrowstyle="->", color=color, lw=2))
         ax.plot([x], [y], "o", color=color, ms=4)
     else:
         h = GRIPPER_BAR_M / res / 2
@@ -50,27 +50,44 @@ def draw_action(ax, action, k: int, res: float, push_length: float, color: str =
         ax.plot([x], [y], "o", color=color, ms=4)
 
 
-def step_sheet(path: Path, obs, action, reward: float, info: dict, step: int, push_q, grasp_q,
-               k: int, res: float, push_length: float, title: str,
-               inputs: tuple[bool, bool] = (True, True)) -> Path:
+def step_sheet(
+    path: Path,
+    obs,
+    action,
+    reward: float,
+    info: dict,
+    step: int,
+    push_q,
+    grasp_q,
+    k: int,
+    res: float,
+    push_length: float,
+    title: str,
+    inputs: tuple[bool, bool] = (True, True),
+) -> Path:
     """One PNG: c_t, h_t, m_t, push Q, grasp Q, action and reward. ``inputs``: whether the
     network reads h_t and m_t (the paper's ablations leave one out)."""
     plt = _plt()
     s = obs.state
     fig, axes = plt.subplots(1, 5, figsize=(15, 3.6), dpi=90)
     unused = " - not an input here"
-    panels = [("c_t (colour heightmap)", s.color, None),
-              ("h_t (hypotheses)" + ("" if inputs[0] else unused), s.mask, "gray"),
-              ("m_t (most cluttered)" + ("" if inputs[1] else unused), s.cluttered, "gray")]
+    panels = [
+        ("c_t (colour heightmap)", s.color, None),
+        ("h_t (hypotheses)" + ("" if inputs[0] else unused), s.mask, "gray"),
+        ("m_t (most cluttered)" + ("" if inputs[1] else unused), s.cluttered, "gray"),
+    ]
     for ax, (name, img, cmap) in zip(axes, panels):
         ax.imshow(img, cmap=cmap, vmin=0 if cmap else None, vmax=1 if cmap else None)
         ax.set_title(name, fontsize=9)
-    for ax, name, q, prim in ((axes[3], "push Q (max over rotations)", push_q, "push"),
-                              (axes[4], "grasp Q (max over rotations)", grasp_q, "grasp")):
+    for ax, name, q, prim in (
+        (axes[3], "push Q (max over rotations)", push_q, "push"),
+        (axes[4], "grasp Q (max over rotations)", grasp_q, "grasp"),
+    ):
         if q is None:
             ax.imshow(s.color, alpha=0.25)
-            ax.text(0.5, 0.5, "no Q-map\n(scripted policy)", ha="center", va="center",
-                    transform=ax.transAxes, fontsize=9)
+            ax.text(
+                0.5, 0.5, "no Q-map\n(scripted policy)", ha="center", va="center", transform=ax.transAxes, fontsize=9
+            )
         else:
             im = ax.imshow(np.max(q, axis=0), cmap="jet")
             fig.colorbar(im, ax=ax, fraction=0.046, pad=0.02)
@@ -81,11 +98,13 @@ def step_sheet(path: Path, obs, action, reward: float, info: dict, step: int, pu
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle(f"{title} | step {step}: {action.primitive} at (row {action.row}, col "
-                 f"{action.col}, rot {action.rotation}) | reward {reward:+.2f} "
-                 f"({info.get('reward_case', '')}) | d(G) {obs.features.density:.2f}"
-                 + (f" | done: {info['done_reason']}" if info.get("done_reason") else ""),
-                 fontsize=10)
+    fig.suptitle(
+        f"{title} | step {step}: {action.primitive} at (row {action.row}, col "
+        f"{action.col}, rot {action.rotation}) | reward {reward:+.2f} "
+        f"({info.get('reward_case', '')}) | d(G) {obs.features.density:.2f}"
+        + (f" | done: {info['done_reason']}" if info.get("done_reason") else ""),
+        fontsize=10,
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -133,11 +152,23 @@ def show_episode(args) -> int:
         for step in range(args.max_steps):
             acted = policy.act(obs, rng, env)
             res = env.step(acted.action)
-            pngs.append(step_sheet(out / f"step-{step:03d}.png", obs, acted.action, res.reward,
-                                   res.info, step, acted.push_q, acted.grasp_q,
-                                   cfg.num_rotations, cfg.heightmap_resolution,
-                                   cfg.push_length, title,
-                                   (policy.info.get("use_mask_h", True), policy.info.get("use_mask_m", True))))
+            pngs.append(
+                step_sheet(
+                    out / f"step-{step:03d}.png",
+                    obs,
+                    acted.action,
+                    res.reward,
+                    res.info,
+                    step,
+                    acted.push_q,
+                    acted.grasp_q,
+                    cfg.num_rotations,
+                    cfg.heightmap_resolution,
+                    cfg.push_length,
+                    title,
+                    (policy.info.get("use_mask_h", True), policy.info.get("use_mask_m", True)),
+                )
+            )
             print(pngs[-1])
             obs = res.observation
             if res.done:
@@ -167,9 +198,15 @@ def label_items(run: Path) -> list[dict]:
             by_image.setdefault(a["image_id"], []).append(a)
         for img in data.get("images", []):
             fid = img.get("sag", {}).get("frame_id") or Path(img["file_name"]).stem
-            items.append({"image": coco.parent / img["file_name"], "frame_id": fid,
-                          "anns": by_image.get(img["id"], []), "meta": img.get("sag", {}),
-                          "manifest": manifest.get(fid, {})})
+            items.append(
+                {
+                    "image": coco.parent / img["file_name"],
+                    "frame_id": fid,
+                    "anns": by_image.get(img["id"], []),
+                    "meta": img.get("sag", {}),
+                    "manifest": manifest.get(fid, {}),
+                }
+            )
     return items
 
 
@@ -202,8 +239,11 @@ def label_sheet(item: dict, path: Path) -> Path:
         ax.set_yticks([])
     ptxt = "classifier off" if prob is None else f"P(single object moved) = {prob:.3f}"
     itxt = "n/a" if not iou else ", ".join(f"{v:.2f}" for v in iou)
-    fig.suptitle(f"{item['frame_id']} | {man.get('primitive', item['meta'].get('primitive', ''))} | "
-                 f"{ptxt} | IoU vs simulator: {itxt}", fontsize=10)
+    fig.suptitle(
+        f"{item['frame_id']} | {man.get('primitive', item['meta'].get('primitive', ''))} | "
+        f"{ptxt} | IoU vs simulator: {itxt}",
+        fontsize=10,
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -223,16 +263,16 @@ def show_labels(args) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="sag show", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="sag show", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     sub = p.add_subparsers(dest="what", required=True)
     e = sub.add_parser("episode", help="PNG sheets and a GIF of one episode")
     e.add_argument("--checkpoint", help="learner checkpoint (greedy network policy)")
     e.add_argument("--policy", choices=("heuristic", "random", "oracle"), default="heuristic")
     e.add_argument("--q-filter", choices=("none", "mask_all", "mask_one"), default="none")
     e.add_argument("--stage", type=int, choices=(1, 2, 3), default=1)
-    e.add_argument("--trial", type=int, default=0,
-                   help="singulation test case (stages 1, 3); -1 = a random scene")
+    e.add_argument("--trial", type=int, default=0, help="singulation test case (stages 1, 3); -1 = a random scene")
     e.add_argument("--max-steps", type=int, default=8)
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--config", help="YAML with the env section (default deploy/configs/cpu.yaml)")

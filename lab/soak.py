@@ -21,6 +21,7 @@ At the end (after a clean stop of ``sag up``) it reports:
 
 Exits 1 when a role did not come back (or ``sag up`` failed), 0 otherwise.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -157,8 +158,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def offline_frame_accounting(run_dir: Path, run_id: str, password: str,
-                             stream: str = "framepairs") -> tuple[int, int, int]:
+def offline_frame_accounting(
+    run_dir: Path, run_id: str, password: str, stream: str = "framepairs"
+) -> tuple[int, int, int]:
     """Start a redis-server on the stopped run's AOF (its own port), account, stop it."""
     import redis
 
@@ -167,9 +169,27 @@ def offline_frame_accounting(run_dir: Path, run_id: str, password: str,
     if exe is None or not data.is_dir():
         return 0, 0, 0
     port = _free_port()
-    proc = subprocess.Popen([exe, "--port", str(port), "--bind", "127.0.0.1", "--dir", str(data.resolve()),
-                             "--appendonly", "yes", "--save", "", "--requirepass", password,
-                             "--logfile", "redis-soak.log"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            exe,
+            "--port",
+            str(port),
+            "--bind",
+            "127.0.0.1",
+            "--dir",
+            str(data.resolve()),
+            "--appendonly",
+            "yes",
+            "--save",
+            "",
+            "--requirepass",
+            password,
+            "--logfile",
+            "redis-soak.log",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         r = redis.Redis(host="127.0.0.1", port=port, password=password, socket_timeout=5)
         deadline = time.monotonic() + 30
@@ -189,21 +209,50 @@ def offline_frame_accounting(run_dir: Path, run_id: str, password: str,
 
 def growth_percent_per_h(res: "SoakResult") -> dict[str, float | None]:
     """MB/h as a percentage of the role's last RSS (the issue's target: under 5 % per hour)."""
-    return {role: (None if g is None or not res.rss_last_mb.get(role) else 100.0 * g / res.rss_last_mb[role])
-            for role, g in res.rss_mb_per_h.items()}
+    return {
+        role: (None if g is None or not res.rss_last_mb.get(role) else 100.0 * g / res.rss_last_mb[role])
+        for role, g in res.rss_mb_per_h.items()
+    }
 
 
 # ---------------------------------------------------------------- the soak
-def soak(duration: float, kill_every: float, config: str, actors: int, runs_dir: Path, run_id: str,
-         seed: int, roles: Sequence[str] | None = None, log=print, warmup_s: float = 120.0,
-         sets: Sequence[str] = ()) -> SoakResult:
+def soak(
+    duration: float,
+    kill_every: float,
+    config: str,
+    actors: int,
+    runs_dir: Path,
+    run_id: str,
+    seed: int,
+    roles: Sequence[str] | None = None,
+    log=print,
+    warmup_s: float = 120.0,
+    sets: Sequence[str] = (),
+) -> SoakResult:
     rng = random.Random(seed)
     password = secrets.token_hex(12)
     run_dir = runs_dir / run_id
-    cmd = [sys.executable, "-m", "sag.cli", "up", "--config", config, "--actors", str(actors),
-           "--run-id", run_id, "--max-restarts", "1000", "--set", f"run.runs_dir={runs_dir}",
-           "--set", f"redis.password={password}", "--set", "labeler.claim_idle_ms=5000",
-           *[a for kv in sets for a in ("--set", kv)]]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sag.cli",
+        "up",
+        "--config",
+        config,
+        "--actors",
+        str(actors),
+        "--run-id",
+        run_id,
+        "--max-restarts",
+        "1000",
+        "--set",
+        f"run.runs_dir={runs_dir}",
+        "--set",
+        f"redis.password={password}",
+        "--set",
+        "labeler.claim_idle_ms=5000",
+        *[a for kv in sets for a in ("--set", kv)],
+    ]
     runs_dir.mkdir(parents=True, exist_ok=True)
     up_log = open(runs_dir / f"{run_id}-up.log", "w")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
@@ -281,49 +330,66 @@ def soak(duration: float, kill_every: float, config: str, actors: int, runs_dir:
     if rss:
         res.rss_mb_per_h, res.rss_last_mb = rss_growth(rss, warmup_s)
         res.rss_profile = {role: growth_profile(rows, warmup_s) for role, rows in rss.items()}
-        res.rss_series = {role: [(round(t - t_start, 1), pid, round(kb / 1024, 1)) for t, pid, kb in rows]
-                          for role, rows in rss.items()}
+        res.rss_series = {
+            role: [(round(t - t_start, 1), pid, round(kb / 1024, 1)) for t, pid, kb in rows]
+            for role, rows in rss.items()
+        }
     return res
 
 
 def table(res: SoakResult) -> str:
     survived = sum(k.survived for k in res.kills)
     backs = [k.back_after_s for k in res.kills if k.survived]
-    rows = [f"{'soak figure':<44} {'value':>12}",
-            f"{'duration (s)':<44} {res.duration_s:>12.0f}",
-            f"{'kills made':<44} {len(res.kills):>12}",
-            f"{'kills survived (back within 60 s)':<44} {survived:>12}",
-            f"{'slowest recovery (s)':<44} {max(backs, default=0):>12.1f}",
-            f"{'frame pairs pushed by actors':<44} {res.pushed:>12}",
-            f"{'frame pairs acknowledged (labelled)':<44} {res.acked:>12}",
-            f"{'frame pairs still in Redis':<44} {res.in_redis:>12}",
-            f"{'acknowledged frame pairs lost (target 0)':<44} {res.frames_lost:>12}",
-            f"{'items replay lost (crash windows)':<44} {res.replay_lost:>12}",
-            f"{'items replay restored (per restart)':<44} {','.join(map(str, res.replay_restored)) or '-':>12}",
-            "", f"{'kill':<6} {'role':<10} {'t (s)':>7} {'back after (s)':>15}"]
-    rows += [f"{i:<6} {k.role:<10} {k.at_s:>7.0f} {'NOT BACK' if not k.survived else f'{k.back_after_s:.1f}':>15}"
-             for i, k in enumerate(res.kills, 1)]
-    rows += ["", f"RSS of each role's longest-lived process, after its first {res.warmup_s:.0f} s",
-             f"{'role':<10} {'last MB':>8} {'peak MB':>8} {'MB/h':>8} {'% per h':>8} {'MB/h, 2nd half':>15} "
-             f"{'peak MB/h':>10} {'peak %/h':>9}"]
+    rows = [
+        f"{'soak figure':<44} {'value':>12}",
+        f"{'duration (s)':<44} {res.duration_s:>12.0f}",
+        f"{'kills made':<44} {len(res.kills):>12}",
+        f"{'kills survived (back within 60 s)':<44} {survived:>12}",
+        f"{'slowest recovery (s)':<44} {max(backs, default=0):>12.1f}",
+        f"{'frame pairs pushed by actors':<44} {res.pushed:>12}",
+        f"{'frame pairs acknowledged (labelled)':<44} {res.acked:>12}",
+        f"{'frame pairs still in Redis':<44} {res.in_redis:>12}",
+        f"{'acknowledged frame pairs lost (target 0)':<44} {res.frames_lost:>12}",
+        f"{'items replay lost (crash windows)':<44} {res.replay_lost:>12}",
+        f"{'items replay restored (per restart)':<44} {','.join(map(str, res.replay_restored)) or '-':>12}",
+        "",
+        f"{'kill':<6} {'role':<10} {'t (s)':>7} {'back after (s)':>15}",
+    ]
+    rows += [
+        f"{i:<6} {k.role:<10} {k.at_s:>7.0f} {'NOT BACK' if not k.survived else f'{k.back_after_s:.1f}':>15}"
+        for i, k in enumerate(res.kills, 1)
+    ]
+    rows += [
+        "",
+        f"RSS of each role's longest-lived process, after its first {res.warmup_s:.0f} s",
+        f"{'role':<10} {'last MB':>8} {'peak MB':>8} {'MB/h':>8} {'% per h':>8} {'MB/h, 2nd half':>15} "
+        f"{'peak MB/h':>10} {'peak %/h':>9}",
+    ]
     pct = growth_percent_per_h(res)
 
     def f(v: float | None, spec: str) -> str:
         return "n/a" if v is None else format(v, spec)
+
     for role in sorted(res.rss_last_mb):
         prof = res.rss_profile.get(role, {})
-        rows.append(f"{role:<10} {res.rss_last_mb[role]:>8.0f} {f(prof.get('peak_mb'), '.0f'):>8} "
-                    f"{f(res.rss_mb_per_h.get(role), '+.1f'):>8} {f(pct.get(role), '+.1f'):>8} "
-                    f"{f(prof.get('late_mb_per_h'), '+.1f'):>15} {f(prof.get('peak_mb_per_h'), '+.1f'):>10} "
-                    f"{f(peak_pct(prof), '+.1f'):>9}")
+        rows.append(
+            f"{role:<10} {res.rss_last_mb[role]:>8.0f} {f(prof.get('peak_mb'), '.0f'):>8} "
+            f"{f(res.rss_mb_per_h.get(role), '+.1f'):>8} {f(pct.get(role), '+.1f'):>8} "
+            f"{f(prof.get('late_mb_per_h'), '+.1f'):>15} {f(prof.get('peak_mb_per_h'), '+.1f'):>10} "
+            f"{f(peak_pct(prof), '+.1f'):>9}"
+        )
     rows.append(f"\nsag up exit code {res.up_rc}; {'OK' if res.ok else 'FAILED: a role did not come back'}")
     return "\n".join(rows)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="sag soak", description=(
-        "Run `sag up`, SIGKILL a random role every K seconds, and report kills survived, acknowledged "
-        "frame pairs lost, replay items lost and RSS growth per role. Exits 1 if a role did not come back."))
+    p = argparse.ArgumentParser(
+        prog="sag soak",
+        description=(
+            "Run `sag up`, SIGKILL a random role every K seconds, and report kills survived, acknowledged "
+            "frame pairs lost, replay items lost and RSS growth per role. Exits 1 if a role did not come back."
+        ),
+    )
     p.add_argument("--duration", type=float, default=360, help="seconds of killing (default 360)")
     p.add_argument("--kill-every", type=float, default=60, help="seconds between kills (default 60)")
     p.add_argument("--json", default="", metavar="FILE", help="also write the figures to FILE")
@@ -333,21 +399,45 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--runs-dir", default="", help="where the run goes (default: a temporary folder)")
     p.add_argument("--run-id", default="", help="run id (default soak-<time>)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--warmup", type=float, default=120.0,
-                   help="seconds of each process's life left out of its memory growth (start-up)")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="passed to sag up (repeatable)")
+    p.add_argument(
+        "--warmup",
+        type=float,
+        default=120.0,
+        help="seconds of each process's life left out of its memory growth (start-up)",
+    )
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="passed to sag up (repeatable)",
+    )
     args = p.parse_args(argv)
     runs_dir = Path(args.runs_dir) if args.runs_dir else Path(tempfile.mkdtemp(prefix="sag-soak-"))
     run_id = args.run_id or f"soak-{int(time.time())}"
-    res = soak(args.duration, args.kill_every, args.config, args.actors, runs_dir, run_id, args.seed,
-               roles=[r for r in args.roles.split(",") if r] or None, log=lambda s: print(s, flush=True),
-               warmup_s=args.warmup, sets=args.sets)
+    res = soak(
+        args.duration,
+        args.kill_every,
+        args.config,
+        args.actors,
+        runs_dir,
+        run_id,
+        args.seed,
+        roles=[r for r in args.roles.split(",") if r] or None,
+        log=lambda s: print(s, flush=True),
+        warmup_s=args.warmup,
+        sets=args.sets,
+    )
     print(table(res), flush=True)
     print(f"run folder: {runs_dir / run_id}")
     if args.json:
-        doc = {**asdict(res), "frames_lost": res.frames_lost, "ok": res.ok,
-               "kills_survived": sum(k.survived for k in res.kills),
-               "rss_percent_per_h": growth_percent_per_h(res)}
+        doc = {
+            **asdict(res),
+            "frames_lost": res.frames_lost,
+            "ok": res.ok,
+            "kills_survived": sum(k.survived for k in res.kills),
+            "rss_percent_per_h": growth_percent_per_h(res),
+        }
         Path(args.json).write_text(json.dumps(doc, indent=2))
     return 0 if res.ok else 1

@@ -7,6 +7,7 @@ those where flow appears are dropped; the masks produced at step s, transported 
 I_s+1 by the caller, join them.  A gap in the steps (a lost or skipped pair) clears the
 state, since nothing vouches for the frames in between.  Pure logic: no I/O.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -50,8 +51,9 @@ class CarryState:
         state.advance(key, step, flow, new_masks_in_next_frame, frame_id)
     """
 
-    def __init__(self, flow_threshold_px: float, max_moving_fraction: float,
-                 max_age: int, dedupe_iou: float = 0.5) -> None:
+    def __init__(
+        self, flow_threshold_px: float, max_moving_fraction: float, max_age: int, dedupe_iou: float = 0.5
+    ) -> None:
         self.flow_threshold_px = flow_threshold_px
         self.max_moving_fraction = max_moving_fraction
         self.max_age = max_age
@@ -72,8 +74,9 @@ class CarryState:
         mag = np.sqrt(flow[..., 0] ** 2 + flow[..., 1] ** 2)[mask]
         return float((mag > self.flow_threshold_px).mean()) <= self.max_moving_fraction
 
-    def advance(self, key: tuple, step: int, flow: np.ndarray,
-                new_masks: list[np.ndarray], frame_id: str) -> tuple[int, int]:
+    def advance(
+        self, key: tuple, step: int, flow: np.ndarray, new_masks: list[np.ndarray], frame_id: str
+    ) -> tuple[int, int]:
         """Apply pair ``step``'s flow; add ``new_masks`` (valid in I_step+1).
 
         Returns ``(kept, dropped)`` counts of the previously held masks.
@@ -85,8 +88,7 @@ class CarryState:
                 kept.append(CarriedMask(held.mask, held.origin, held.age + 1))
             else:
                 dropped += 1
-        unique = [h for h in kept
-                  if all(mask_iou(h.mask, m) < self.dedupe_iou for m in new_masks)]
+        unique = [h for h in kept if all(mask_iou(h.mask, m) < self.dedupe_iou for m in new_masks)]
         dropped += len(kept) - len(unique)
         for other in [k for k in self._tracks if k[0] == key[0] and k != key]:
             del self._tracks[other]  # an actor runs one episode at a time

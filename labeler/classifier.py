@@ -5,6 +5,7 @@ magnitude, divided by ``flow_scale_px``) and the task features d(G), a_d, a_var,
 Output: P(exactly one object moved).  A small CNN reads the flow, an MLP the features,
 a linear head their concatenation.  Ground truth comes from the simulator's poses.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -42,10 +43,17 @@ class MotionClassifier(nn.Module):
     def __init__(self, n_features: int = N_FEATURES, width: int = 16) -> None:
         super().__init__()
         self.cnn = nn.Sequential(
-            nn.Conv2d(3, width, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(width, 2 * width, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(2 * width, 2 * width, 3, padding=1), nn.ReLU(),
-            nn.AdaptiveMaxPool2d(2), nn.Flatten())
+            nn.Conv2d(3, width, 3, padding=1),
+            nn.ReLU(),
+            nn.MaxPool2d(2),
+            nn.Conv2d(width, 2 * width, 3, padding=1),
+            nn.ReLU(),
+            nn.MaxPool2d(2),
+            nn.Conv2d(2 * width, 2 * width, 3, padding=1),
+            nn.ReLU(),
+            nn.AdaptiveMaxPool2d(2),
+            nn.Flatten(),
+        )
         self.mlp = nn.Sequential(nn.Linear(n_features, 16), nn.ReLU())
         self.head = nn.Sequential(nn.Linear(8 * width + 16, 32), nn.ReLU(), nn.Linear(32, 1))
 
@@ -54,16 +62,15 @@ class MotionClassifier(nn.Module):
         return self.head(torch.cat([self.cnn(flow_small), self.mlp(feats)], dim=1)).squeeze(1)
 
 
-def features_from_pair(pair: FramePair, flow: np.ndarray, cfg: LabelerConfig | None = None
-                       ) -> tuple[np.ndarray, np.ndarray]:
+def features_from_pair(
+    pair: FramePair, flow: np.ndarray, cfg: LabelerConfig | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """``(flow_small (3, h, w), feats (4,))`` float32, the classifier's input for one pair."""
     cfg = cfg or LabelerConfig()
     # area average; vectors stay in full-resolution pixels
-    small = cv2.resize(flow, (cfg.classifier_width, cfg.classifier_height),
-                       interpolation=cv2.INTER_AREA)
+    small = cv2.resize(flow, (cfg.classifier_width, cfg.classifier_height), interpolation=cv2.INTER_AREA)
     stack = np.dstack([small, flow_magnitude(small)]) / cfg.flow_scale_px
-    feats = np.array([pair.density, pair.mean_dist, pair.var_dist, pair.border_occupancy],
-                     np.float32)
+    feats = np.array([pair.density, pair.mean_dist, pair.var_dist, pair.border_occupancy], np.float32)
     return np.ascontiguousarray(stack.transpose(2, 0, 1), np.float32), feats
 
 
@@ -84,13 +91,14 @@ def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
 
 
 def _tensors(samples: list[ClassifierSample]) -> tuple[torch.Tensor, ...]:
-    return (torch.from_numpy(np.stack([s.flow_small for s in samples])),
-            torch.from_numpy(np.stack([s.feats for s in samples])),
-            torch.tensor([float(s.label) for s in samples]))
+    return (
+        torch.from_numpy(np.stack([s.flow_small for s in samples])),
+        torch.from_numpy(np.stack([s.feats for s in samples])),
+        torch.tensor([float(s.label) for s in samples]),
+    )
 
 
-def predict_proba(model: MotionClassifier, flow_small: np.ndarray, feats: np.ndarray
-                  ) -> np.ndarray:
+def predict_proba(model: MotionClassifier, flow_small: np.ndarray, feats: np.ndarray) -> np.ndarray:
     """Probabilities for a batch ``(B, 3, h, w)``, ``(B, 4)`` (or one unbatched sample)."""
     single = flow_small.ndim == 3
     f = torch.from_numpy(np.asarray(flow_small[None] if single else flow_small, np.float32))
@@ -101,8 +109,9 @@ def predict_proba(model: MotionClassifier, flow_small: np.ndarray, feats: np.nda
     return p[0:1] if single else p
 
 
-def train_classifier(samples: list[ClassifierSample], cfg: LabelerConfig, seed: int = 0
-                     ) -> tuple[MotionClassifier, dict[str, float]]:
+def train_classifier(
+    samples: list[ClassifierSample], cfg: LabelerConfig, seed: int = 0
+) -> tuple[MotionClassifier, dict[str, float]]:
     """Train on a shuffled split, report precision/recall/AUC on the held-out part."""
     if len(samples) < 4:
         raise ValueError(f"need at least 4 samples to train and hold out, got {len(samples)}")
@@ -124,7 +133,7 @@ def train_classifier(samples: list[ClassifierSample], cfg: LabelerConfig, seed: 
         model.train()
         perm = torch.randperm(len(train), generator=gen)
         for start in range(0, len(train), cfg.clf_batch_size):
-            idx = perm[start:start + cfg.clf_batch_size]
+            idx = perm[start : start + cfg.clf_batch_size]
             loss = loss_fn(model(flows[idx], feats[idx]), labels[idx])
             opt.zero_grad()
             loss.backward()
@@ -139,13 +148,18 @@ def binary_metrics(prob: np.ndarray, labels: np.ndarray, threshold: float) -> di
     pred = prob >= threshold
     pos = labels == 1
     tp = float((pred & pos).sum())
-    return {"precision": tp / max(float(pred.sum()), 1.0),
-            "recall": tp / max(float(pos.sum()), 1.0),
-            "accuracy": float((pred == pos).mean()),
-            "auc": roc_auc(prob, labels), "n_val": float(len(labels)),
-            # the confusion matrix at ``threshold`` (positive: exactly one object moved)
-            "tp": tp, "fp": float((pred & ~pos).sum()), "tn": float((~pred & ~pos).sum()),
-            "fn": float((~pred & pos).sum())}
+    return {
+        "precision": tp / max(float(pred.sum()), 1.0),
+        "recall": tp / max(float(pos.sum()), 1.0),
+        "accuracy": float((pred == pos).mean()),
+        "auc": roc_auc(prob, labels),
+        "n_val": float(len(labels)),
+        # the confusion matrix at ``threshold`` (positive: exactly one object moved)
+        "tp": tp,
+        "fp": float((pred & ~pos).sum()),
+        "tn": float((~pred & ~pos).sum()),
+        "fn": float((~pred & pos).sum()),
+    }
 
 
 def save_classifier(model: MotionClassifier, path: str) -> None:

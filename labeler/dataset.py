@@ -1,4 +1,5 @@
 """Join the per-worker datasets and read the classifier's training shards."""
+
 from __future__ import annotations
 
 import json

@@ -4,6 +4,7 @@ A small interface: :func:`compute_flow` dispatches on a method name to one of th
 :class:`FlowMethod` implementations (OpenCV DIS "medium" by default, Farneback as the
 slower, slightly more accurate alternative; see ``shared/reference/measured-here.md``).
 """
+
 from __future__ import annotations
 
 from typing import Callable, Protocol
@@ -25,8 +26,8 @@ def _dis(gray0: np.ndarray, gray1: np.ndarray) -> np.ndarray:
 
 def _farneback(gray0: np.ndarray, gray1: np.ndarray) -> np.ndarray:
     return cv2.calcOpticalFlowFarneback(
-        gray0, gray1, None, pyr_scale=0.5, levels=5, winsize=15, iterations=3,
-        poly_n=5, poly_sigma=1.2, flags=0)
+        gray0, gray1, None, pyr_scale=0.5, levels=5, winsize=15, iterations=3, poly_n=5, poly_sigma=1.2, flags=0
+    )
 
 
 METHODS: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {

@@ -8,6 +8,7 @@
 ``sag labeler experiment`` (the segmentation comparison end to end) is a tool, not the role:
 :mod:`lab.segmentation_experiment`, which ``sag.cli`` dispatches to.
 """
+
 from __future__ import annotations
 
 import json
@@ -35,8 +36,9 @@ def run_worker(cfg: Config) -> int:
 
     consumer = cfg.labeler.consumer or f"{socket.gethostname()}-{os.getpid()}"
     with role_process(cfg, "labeler", consumer, bus=False) as rp:
-        worker = Worker(cfg.labeler, FrameStream(cfg.redis, cfg.run.run_id), labels_dir(cfg), consumer,
-                        LabelerMetrics(rp.metrics))
+        worker = Worker(
+            cfg.labeler, FrameStream(cfg.redis, cfg.run.run_id), labels_dir(cfg), consumer, LabelerMetrics(rp.metrics)
+        )
         try:
             worker.run(rp.stop)
         finally:
@@ -51,8 +53,9 @@ def train_classifier(cfg: Config, out: str, as_json: str) -> int:
 
     samples = classifier_samples(labels_dir(cfg))
     if len(samples) < 8:
-        print(f"only {len(samples)} classifier samples under {labels_dir(cfg)}: run the cluster longer",
-              file=sys.stderr)
+        print(
+            f"only {len(samples)} classifier samples under {labels_dir(cfg)}: run the cluster longer", file=sys.stderr
+        )
         return 1
     model, metrics = train(samples, cfg.labeler, seed=cfg.run.seed)
     path = out or str(labels_dir(cfg) / "classifier.pt")
@@ -76,23 +79,38 @@ def finetune(cfg: Config, out: str, init: str, sources: str, device: str, as_jso
     path = out or str(cfg.run.run_dir / "segmenter.pt")
     res = run_finetune(str(merged), cfg.labeler, init or None, path, device=device, seed=cfg.run.seed)
     losses = res.get("losses", [])
-    print(f"fine-tuned {cfg.labeler.maskrcnn_variant} on {n} images for {len(losses)} iterations; "
-          f"loss {losses[0]:.3f} -> {losses[-1]:.3f}; checkpoint {path}" if losses else f"checkpoint {path}")
+    print(
+        f"fine-tuned {cfg.labeler.maskrcnn_variant} on {n} images for {len(losses)} iterations; "
+        f"loss {losses[0]:.3f} -> {losses[-1]:.3f}; checkpoint {path}"
+        if losses
+        else f"checkpoint {path}"
+    )
     if as_json:
         Path(as_json).write_text(json.dumps({"images": n, **{k: v for k, v in res.items()}}, indent=2, default=str))
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = role_parser("sag labeler", "Turn logged frame pairs into object masks (optical flow, single-object-motion "
-                    "classifier, normalized cut, motion cues), a COCO dataset and a fine-tuned Mask R-CNN.")
-    p.add_argument("action", nargs="?", default="run", choices=["run", "train-classifier", "finetune"],
-                   help="run: the worker; train-classifier / finetune: offline steps on a run's labels "
-                        "(`sag labeler experiment --help`: the segmentation comparison)")
+    p = role_parser(
+        "sag labeler",
+        "Turn logged frame pairs into object masks (optical flow, single-object-motion "
+        "classifier, normalized cut, motion cues), a COCO dataset and a fine-tuned Mask R-CNN.",
+    )
+    p.add_argument(
+        "action",
+        nargs="?",
+        default="run",
+        choices=["run", "train-classifier", "finetune"],
+        help="run: the worker; train-classifier / finetune: offline steps on a run's labels "
+        "(`sag labeler experiment --help`: the segmentation comparison)",
+    )
     p.add_argument("--out", default="", help="output checkpoint path (train-classifier, finetune)")
     p.add_argument("--init", default="", help="finetune: initial Mask R-CNN checkpoint (default: from scratch)")
-    p.add_argument("--sources", default="push,grasp,carried",
-                   help="finetune: label kinds to train on (drop 'carried' for the ablation)")
+    p.add_argument(
+        "--sources",
+        default="push,grasp,carried",
+        help="finetune: label kinds to train on (drop 'carried' for the ablation)",
+    )
     p.add_argument("--device", default="cpu", help="finetune: torch device")
     p.add_argument("--json", default="", metavar="FILE", help="also write the figures to FILE")
     args = p.parse_args(argv)

@@ -20,6 +20,7 @@ foreground (pixels in front of the fitted table plane), open/close, fill holes, 
 largest component, drop pixels whose depth is more than ``depth_tolerance_m`` from the
 mask's median depth, then re-check the size.
 """
+
 from __future__ import annotations
 
 import time
@@ -56,8 +57,7 @@ class MaskResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def table_depth(depth: np.ndarray, cfg: LabelerConfig, out_shape: tuple[int, int] | None = None
-                ) -> np.ndarray | None:
+def table_depth(depth: np.ndarray, cfg: LabelerConfig, out_shape: tuple[int, int] | None = None) -> np.ndarray | None:
     """Fit the table plane (1/z linear in pixel coordinates, robustly) and return its depth.
 
     The plane is fitted on ``depth`` and evaluated on a grid of ``out_shape`` (same field
@@ -126,10 +126,11 @@ def connected_segments(seg: np.ndarray) -> np.ndarray:
     return (measure.label(seg + 1, background=0, connectivity=1) - 1).astype(np.int32)
 
 
-def select_segment(seg: np.ndarray, mag_w: np.ndarray, action_px_w: np.ndarray,
-                   scale: float, cfg: LabelerConfig) -> tuple[int | None, str]:
+def select_segment(
+    seg: np.ndarray, mag_w: np.ndarray, action_px_w: np.ndarray, scale: float, cfg: LabelerConfig
+) -> tuple[int | None, str]:
     """Pick the segment id by the module's constraints; returns (id or None, reason)."""
-    ys, xs = np.mgrid[0:seg.shape[0], 0:seg.shape[1]]
+    ys, xs = np.mgrid[0 : seg.shape[0], 0 : seg.shape[1]]
     dist = np.hypot(xs - action_px_w[0], ys - action_px_w[1]) * scale
     best, best_mag, fails = None, -1.0, {"static": 0, "far": 0, "size": 0}
     for s in np.unique(seg[seg >= 0]):
@@ -148,8 +149,7 @@ def select_segment(seg: np.ndarray, mag_w: np.ndarray, action_px_w: np.ndarray,
     return best, f"segment {best}: mean flow {best_mag:.1f} px"
 
 
-def merge_similar(seg: np.ndarray, flow_w: np.ndarray, best: int, cfg: LabelerConfig
-                  ) -> np.ndarray:
+def merge_similar(seg: np.ndarray, flow_w: np.ndarray, best: int, cfg: LabelerConfig) -> np.ndarray:
     """The chosen segment plus touching segments that move like it (transitively)."""
     ids = seg + 1
     means = mean_per_label(ids, flow_w)
@@ -167,8 +167,9 @@ def merge_similar(seg: np.ndarray, flow_w: np.ndarray, best: int, cfg: LabelerCo
     return np.isin(ids, sorted(members))
 
 
-def _refine(coarse: np.ndarray, pair: FramePair, cfg: LabelerConfig, fg_full: np.ndarray,
-            scale: float) -> tuple[np.ndarray | None, str]:
+def _refine(
+    coarse: np.ndarray, pair: FramePair, cfg: LabelerConfig, fg_full: np.ndarray, scale: float
+) -> tuple[np.ndarray | None, str]:
     h, w = pair.depth_before.shape
     up = cv2.resize(coarse.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
     grow = max(1, int(round(scale)))
@@ -218,18 +219,15 @@ def grasp_mask(pair: FramePair, cfg: LabelerConfig) -> MaskResult:
     fg = foreground(pair.depth_before, table_depth(depth_w, cfg, pair.depth_before.shape), cfg)
     changed = clean_mask((deeper | (dcol > cfg.grasp_color_change)) & fg, cfg)
     m = component_near(changed, pair.action_px)
-    m = component_near(clean_mask(depth_consistent(m, pair.depth_before, cfg.depth_tolerance_m),
-                                  cfg))
+    m = component_near(clean_mask(depth_consistent(m, pair.depth_before, cfg.depth_tolerance_m), cfg))
     timings = {"cut": 0.0, "post": time.perf_counter() - t0}
     area = int(m.sum())
     if not cfg.min_mask_area_px <= area <= cfg.max_mask_area_px:
-        return MaskResult(None, GRASP_SOURCE, f"removed-object area {area} px outside the limits",
-                          timings)
+        return MaskResult(None, GRASP_SOURCE, f"removed-object area {area} px outside the limits", timings)
     return MaskResult(m, GRASP_SOURCE, "removed object from the depth/colour change", timings)
 
 
-def warp_mask(mask: np.ndarray, flow: np.ndarray, depth_after: np.ndarray,
-              cfg: LabelerConfig) -> np.ndarray:
+def warp_mask(mask: np.ndarray, flow: np.ndarray, depth_after: np.ndarray, cfg: LabelerConfig) -> np.ndarray:
     """Transport a mask of I_t into I_t+1 along the forward flow (then close and gate).
 
     Used to carry the mask of an object that just moved; pixels that land on the table
@@ -242,8 +240,7 @@ def warp_mask(mask: np.ndarray, flow: np.ndarray, depth_after: np.ndarray,
     ok = (tx >= 0) & (tx < w) & (ty >= 0) & (ty < h)
     out = np.zeros((h, w), bool)
     out[ty[ok], tx[ok]] = True
-    depth_w = cv2.resize(depth_after, (cfg.work_width, cfg.work_height),
-                         interpolation=cv2.INTER_NEAREST)
+    depth_w = cv2.resize(depth_after, (cfg.work_width, cfg.work_height), interpolation=cv2.INTER_NEAREST)
     fg = foreground(depth_after, table_depth(depth_w, cfg, (h, w)), cfg)
     return component_near(clean_mask(out, cfg) & fg)
 
@@ -252,7 +249,6 @@ def generate_mask(pair: FramePair, flow: np.ndarray, cfg: LabelerConfig) -> Mask
     """Mask of the object the primitive moved (push) or removed (successful grasp)."""
     if pair.action.primitive == GRASP:
         if not pair.success:
-            return MaskResult(None, GRASP_SOURCE, "failed grasp: no object removed",
-                              {"cut": 0.0, "post": 0.0})
+            return MaskResult(None, GRASP_SOURCE, "failed grasp: no object removed", {"cut": 0.0, "post": 0.0})
         return grasp_mask(pair, cfg)
     return push_mask(pair, flow, cfg)

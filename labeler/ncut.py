@@ -5,6 +5,7 @@ edges come from horizontally and vertically adjacent label pairs and their mean-
 differences (numpy, not skimage's per-pixel ``rag_mean_color``); skimage's
 ``cut_normalized`` then splits the graph into segments of coherent motion.
 """
+
 from __future__ import annotations
 
 import cv2
@@ -16,8 +17,7 @@ from skimage.segmentation import slic
 from sag.sections.labeler import LabelerConfig
 
 
-def superpixels(flow_w: np.ndarray, rgb_w: np.ndarray, foreground: np.ndarray,
-                cfg: LabelerConfig) -> np.ndarray:
+def superpixels(flow_w: np.ndarray, rgb_w: np.ndarray, foreground: np.ndarray, cfg: LabelerConfig) -> np.ndarray:
     """SLIC labels ``(h, w)`` int32 on the work grid: 0 outside ``foreground``, else 1..n.
 
     ``flow_w`` must be in full-resolution pixels (so ``slic_flow_weight`` does not depend
@@ -27,9 +27,16 @@ def superpixels(flow_w: np.ndarray, rgb_w: np.ndarray, foreground: np.ndarray,
         return np.zeros(foreground.shape, np.int32)
     lab = cv2.cvtColor(rgb_w.astype(np.float32) / 255.0, cv2.COLOR_RGB2LAB)
     feats = np.concatenate([flow_w * cfg.slic_flow_weight, lab * cfg.slic_color_weight], axis=2)
-    labels = slic(feats, n_segments=cfg.n_superpixels, compactness=cfg.slic_compactness,
-                  mask=foreground.astype(bool), channel_axis=-1, convert2lab=False,
-                  start_label=1, enforce_connectivity=True)
+    labels = slic(
+        feats,
+        n_segments=cfg.n_superpixels,
+        compactness=cfg.slic_compactness,
+        mask=foreground.astype(bool),
+        channel_axis=-1,
+        convert2lab=False,
+        start_label=1,
+        enforce_connectivity=True,
+    )
     return labels.astype(np.int32)
 
 
@@ -50,8 +57,9 @@ def mean_per_label(labels: np.ndarray, values: np.ndarray) -> np.ndarray:
     flat = labels.ravel()
     counts = np.maximum(np.bincount(flat, minlength=n), 1).astype(np.float64)
     chans = values.reshape(-1, values.shape[-1])
-    return np.stack([np.bincount(flat, weights=chans[:, c], minlength=n) / counts
-                     for c in range(chans.shape[1])], axis=1)
+    return np.stack(
+        [np.bincount(flat, weights=chans[:, c], minlength=n) / counts for c in range(chans.shape[1])], axis=1
+    )
 
 
 def build_rag(labels: np.ndarray, flow_w: np.ndarray, sigma_px: float) -> RAG:
@@ -64,9 +72,8 @@ def build_rag(labels: np.ndarray, flow_w: np.ndarray, sigma_px: float) -> RAG:
     pairs = adjacent_pairs(labels)
     if len(pairs):
         diff = means[pairs[:, 0]] - means[pairs[:, 1]]
-        weights = np.exp(-(diff ** 2).sum(axis=1) / sigma_px ** 2)
-        rag.add_weighted_edges_from(
-            (int(a), int(b), float(w)) for (a, b), w in zip(pairs, weights))
+        weights = np.exp(-(diff**2).sum(axis=1) / sigma_px**2)
+        rag.add_weighted_edges_from((int(a), int(b), float(w)) for (a, b), w in zip(pairs, weights))
     return rag
 
 
@@ -75,8 +82,7 @@ def _coherent(means: np.ndarray, sigma_px: float) -> bool:
     return bool(np.linalg.norm(means - means.mean(axis=0), axis=1).max() <= 0.5 * sigma_px)
 
 
-def ncut_segments(labels: np.ndarray, flow_w: np.ndarray, cfg: LabelerConfig,
-                  seed: int = 0) -> np.ndarray:
+def ncut_segments(labels: np.ndarray, flow_w: np.ndarray, cfg: LabelerConfig, seed: int = 0) -> np.ndarray:
     """Normalized-cut segment ids ``(h, w)`` int32; -1 where ``labels`` is 0 (background).
 
     The cut runs per connected component of the RAG (disjoint objects are separate
@@ -97,8 +103,7 @@ def ncut_segments(labels: np.ndarray, flow_w: np.ndarray, cfg: LabelerConfig,
             next_id += 1
             continue
         sub = rag.subgraph(nodes).copy()
-        cut_normalized(labels, sub, thresh=cfg.ncut_threshold, num_cuts=cfg.ncut_num_cuts,
-                       in_place=True, rng=seed)
+        cut_normalized(labels, sub, thresh=cfg.ncut_threshold, num_cuts=cfg.ncut_num_cuts, in_place=True, rng=seed)
         cut_ids: dict[int, int] = {}
         for node, data in sub.nodes(data=True):
             if data["ncut label"] not in cut_ids:

@@ -5,6 +5,7 @@
 ``accepted=False`` and the reason, so the caller records them instead of dropping them.
 Also the SBI frame-difference baseline and the simulator-oracle IoU.
 """
+
 from __future__ import annotations
 
 import math
@@ -49,16 +50,20 @@ class LabelResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _classify(pair: FramePair, flow: np.ndarray, classifier: MotionClassifier | None,
-              cfg: LabelerConfig) -> float:
+def _classify(pair: FramePair, flow: np.ndarray, classifier: MotionClassifier | None, cfg: LabelerConfig) -> float:
     if classifier is None:
         return math.nan
     flow_small, feats = features_from_pair(pair, flow, cfg)
     return float(predict_proba(classifier, flow_small, feats)[0])
 
 
-def label_pair(pair: FramePair, classifier: MotionClassifier | None, cfg: LabelerConfig,
-               carry_state: CarryState | None = None, flow: np.ndarray | None = None) -> LabelResult:
+def label_pair(
+    pair: FramePair,
+    classifier: MotionClassifier | None,
+    cfg: LabelerConfig,
+    carry_state: CarryState | None = None,
+    flow: np.ndarray | None = None,
+) -> LabelResult:
     """Label frame I_t of ``pair``; updates ``carry_state`` when given and enabled.
 
     ``flow``: the optical flow I_t -> I_t+1 if the caller computed it already.
@@ -89,8 +94,7 @@ def label_pair(pair: FramePair, classifier: MotionClassifier | None, cfg: Labele
     return out
 
 
-def _carry(pair: FramePair, flow: np.ndarray, out: LabelResult, state: CarryState,
-           cfg: LabelerConfig) -> None:
+def _carry(pair: FramePair, flow: np.ndarray, out: LabelResult, state: CarryState, cfg: LabelerConfig) -> None:
     key = (pair.actor_id, str(pair.meta.get("incarnation", "")), pair.episode)
     held = state.current(key, pair.step)
     if out.accepted:
@@ -98,14 +102,14 @@ def _carry(pair: FramePair, flow: np.ndarray, out: LabelResult, state: CarryStat
             if all(mask_iou(h.mask, m) < state.dedupe_iou for m in out.masks):
                 out.masks.append(h.mask)
                 out.sources.append(CARRIED_SOURCE)
-    moved_after = [warp_mask(m, flow, pair.depth_after, cfg)
-                   for m, s in zip(out.masks, out.sources) if s == PUSH_SOURCE]
+    moved_after = [
+        warp_mask(m, flow, pair.depth_after, cfg) for m, s in zip(out.masks, out.sources) if s == PUSH_SOURCE
+    ]
     moved_after = [m for m in moved_after if m.sum() >= cfg.min_mask_area_px]
     state.advance(key, pair.step, flow, moved_after, pair.frame_id)
 
 
-def frame_difference_mask(pair: FramePair, cfg: LabelerConfig | None = None
-                          ) -> np.ndarray | None:
+def frame_difference_mask(pair: FramePair, cfg: LabelerConfig | None = None) -> np.ndarray | None:
     """SBI baseline: the cleaned grey-level frame difference component nearest the action."""
     cfg = cfg or LabelerConfig()
     g0 = cv2.cvtColor(pair.rgb_before, cv2.COLOR_RGB2GRAY).astype(np.int16)

@@ -1,5 +1,6 @@
 """Segmentation metrics: COCO mask AP (pycocotools) and the overlap / boundary P/R/F of
 Dave et al. with Hungarian matching (paper section 5.1)."""
+
 from __future__ import annotations
 
 import contextlib
@@ -36,8 +37,7 @@ def _prf(tp_p: float, n_p: float, tp_r: float, n_r: float) -> PRF:
     return PRF(p, r, 2 * p * r / (p + r) if p + r else 0.0)
 
 
-def coco_mask_ap(preds: list[tuple[list[np.ndarray], list[float]]],
-                 gts: list[list[np.ndarray]]) -> dict[str, float]:
+def coco_mask_ap(preds: list[tuple[list[np.ndarray], list[float]]], gts: list[list[np.ndarray]]) -> dict[str, float]:
     """AP50, AP75 and AP (50:95) of predicted masks+scores against ground truth, per image."""
     if len(preds) != len(gts):
         raise ValueError(f"{len(preds)} predicted images but {len(gts)} ground-truth images")
@@ -47,12 +47,19 @@ def coco_mask_ap(preds: list[tuple[list[np.ndarray], list[float]]],
         images.append({"id": i, "height": int(shape[0]), "width": int(shape[1])})
         for m in gt_masks:
             rle = encode_mask(m)
-            anns.append({"id": len(anns) + 1, "image_id": i, "category_id": 1,
-                         "segmentation": rle, "area": float(m.sum()), "iscrowd": 0,
-                         "bbox": _bbox(m)})
+            anns.append(
+                {
+                    "id": len(anns) + 1,
+                    "image_id": i,
+                    "category_id": 1,
+                    "segmentation": rle,
+                    "area": float(m.sum()),
+                    "iscrowd": 0,
+                    "bbox": _bbox(m),
+                }
+            )
         for m, s in zip(masks, scores):
-            dets.append({"image_id": i, "category_id": 1, "segmentation": encode_mask(m),
-                         "score": float(s)})
+            dets.append({"image_id": i, "category_id": 1, "segmentation": encode_mask(m), "score": float(s)})
     if not dets or not anns:
         return {"AP50": 0.0, "AP75": 0.0, "AP": 0.0}
     with contextlib.redirect_stdout(io.StringIO()):
@@ -70,8 +77,7 @@ def _bbox(m: np.ndarray) -> list[float]:
     ys, xs = np.nonzero(m)
     if len(xs) == 0:
         return [0.0, 0.0, 0.0, 0.0]
-    return [float(xs.min()), float(ys.min()), float(xs.max() - xs.min() + 1),
-            float(ys.max() - ys.min() + 1)]
+    return [float(xs.min()), float(ys.min()), float(xs.max() - xs.min() + 1), float(ys.max() - ys.min() + 1)]
 
 
 def iou_matrix(preds: list[np.ndarray], gts: list[np.ndarray]) -> np.ndarray:
@@ -105,8 +111,9 @@ def overlap_prf(preds: list[np.ndarray], gts: list[np.ndarray]) -> PRF:
 def boundary(mask: np.ndarray) -> np.ndarray:
     """The mask's inner boundary: pixels of the mask with a 4-neighbour outside it."""
     m = mask.astype(np.uint8)
-    eroded = cv2.erode(m, np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8),
-                       borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    eroded = cv2.erode(
+        m, np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0
+    )
     return (m > 0) & (eroded == 0)
 
 

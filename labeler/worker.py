@@ -7,6 +7,7 @@ keyed by frame id, so a pair processed twice (claimed after a crash between
 write and ack) gives one label.  Each worker writes under
 ``<output_dir>/<consumer>/``; :func:`labeler.dataset.merge` joins them.
 """
+
 from __future__ import annotations
 
 import json
@@ -41,12 +42,16 @@ class LabelerMetrics:
         self.labels = m.counter("labels_total", "Masks written to the dataset", ["source"])
         self.claimed = m.counter("claimed_total", "Entries claimed from a dead labeler")
         self.stage_seconds = m.histogram("stage_seconds", "Time per labelling stage", ["stage"])
-        self.iou = m.histogram("mask_iou", "IoU of generated masks against the simulator's",
-                               buckets=(0.1, 0.3, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0))
+        self.iou = m.histogram(
+            "mask_iou",
+            "IoU of generated masks against the simulator's",
+            buckets=(0.1, 0.3, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 1.0),
+        )
         self.pending = m.gauge("pending", "Entries pending in the consumer group")
         self.outages = m.counter("outages_total", "Times Redis was unreachable")
-        self.dead_letters = m.counter("dead_letters_total",
-                                      "Frame pairs that failed to label twice, moved to the dead-letter stream")
+        self.dead_letters = m.counter(
+            "dead_letters_total", "Frame pairs that failed to label twice, moved to the dead-letter stream"
+        )
 
 
 class Manifest:
@@ -83,8 +88,12 @@ class ClassifierShards:
             return
         path = self.dir / f"shard-{time.time_ns()}.npz"
         tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, flow=np.stack([s.flow_small for s in self.buf]), feats=np.stack([s.feats for s in self.buf]),
-                 label=np.array([s.label for s in self.buf], dtype=np.int64))
+        np.savez(
+            tmp,
+            flow=np.stack([s.flow_small for s in self.buf]),
+            feats=np.stack([s.feats for s in self.buf]),
+            label=np.array([s.label for s in self.buf], dtype=np.int64),
+        )
         os.replace(tmp, path)
         self.buf = []
 
@@ -92,8 +101,9 @@ class ClassifierShards:
 class Worker:
     """One labeler process."""
 
-    def __init__(self, cfg: LabelerConfig, stream: FrameStream, out_dir: Path, consumer: str,
-                 mx: LabelerMetrics) -> None:
+    def __init__(
+        self, cfg: LabelerConfig, stream: FrameStream, out_dir: Path, consumer: str, mx: LabelerMetrics
+    ) -> None:
         self.cfg, self.stream, self.mx, self.consumer = cfg, stream, mx, consumer
         self.dir = out_dir / consumer
         self.writer = CocoWriter(str(self.dir / "coco"))
@@ -102,8 +112,12 @@ class Worker:
         self.carry = CarryState(cfg.carry_flow_threshold_px, cfg.carry_max_moving_fraction, cfg.carry_max_age)
         clf_path = Path(cfg.classifier_path) if cfg.classifier_path else out_dir / "classifier.pt"
         self.classifier = load_classifier(str(clf_path)) if clf_path.exists() else None
-        log.info("labeler %s: classifier %s; writing %s", consumer,
-                 clf_path if self.classifier else "off (none trained yet)", self.dir)
+        log.info(
+            "labeler %s: classifier %s; writing %s",
+            consumer,
+            clf_path if self.classifier else "off (none trained yet)",
+            self.dir,
+        )
 
     def process(self, entry: Entry) -> None:
         """Label one entry and write the result; the caller acks after this returns."""
@@ -112,8 +126,14 @@ class Worker:
         except WireError as exc:
             self.mx.m.bad_message(exc.reason)
             self.mx.pairs.labels(result="bad").inc()
-            self.manifest.write({"frame_id": entry.frame_id, "entry": entry.entry_id, "accepted": False,
-                                 "reason": f"bad message: {exc}"})
+            self.manifest.write(
+                {
+                    "frame_id": entry.frame_id,
+                    "entry": entry.entry_id,
+                    "accepted": False,
+                    "reason": f"bad message: {exc}",
+                }
+            )
             return
         flow = compute_flow(pair.rgb_before, pair.rgb_after, self.cfg.flow_method)
         res = label_pair(pair, self.classifier, self.cfg, self.carry, flow=flow)
@@ -121,9 +141,19 @@ class Worker:
             self.mx.stage_seconds.labels(stage=stage).observe(secs)
         ious = [mask_iou_vs_gt(pair, m) for m, s in zip(res.masks, res.sources) if s != "carried"]
         if res.masks:
-            self.writer.add(pair.frame_id, pair.rgb_before, res.masks, res.sources,
-                            {"actor": pair.actor_id, "episode": pair.episode, "step": pair.step,
-                             "primitive": pair.action.primitive, "probability": res.probability})
+            self.writer.add(
+                pair.frame_id,
+                pair.rgb_before,
+                res.masks,
+                res.sources,
+                {
+                    "actor": pair.actor_id,
+                    "episode": pair.episode,
+                    "step": pair.step,
+                    "primitive": pair.action.primitive,
+                    "probability": res.probability,
+                },
+            )
             for s in res.sources:
                 self.mx.labels.labels(source=s).inc()
         for v in ious:
@@ -132,11 +162,21 @@ class Worker:
         flow_small, feats = features_from_pair(pair, flow, self.cfg)
         truth = label_from_pair(pair, self.cfg.move_threshold_m)
         self.shards.add(ClassifierSample(flow_small, feats, truth))
-        self.manifest.write({"frame_id": pair.frame_id, "entry": entry.entry_id, "accepted": res.accepted,
-                             "reason": res.reason, "probability": None if math.isnan(res.probability)
-                             else res.probability, "primitive": pair.action.primitive,
-                             "success": pair.success, "single_object_moved": truth, "iou": ious,
-                             "sources": res.sources, "consumer": self.consumer})
+        self.manifest.write(
+            {
+                "frame_id": pair.frame_id,
+                "entry": entry.entry_id,
+                "accepted": res.accepted,
+                "reason": res.reason,
+                "probability": None if math.isnan(res.probability) else res.probability,
+                "primitive": pair.action.primitive,
+                "success": pair.success,
+                "single_object_moved": truth,
+                "iou": ious,
+                "sources": res.sources,
+                "consumer": self.consumer,
+            }
+        )
         self.mx.pairs.labels(result="accepted" if res.accepted else "rejected").inc()
 
     def process_or_dead_letter(self, entry: Entry) -> bool:
@@ -156,8 +196,9 @@ class Worker:
         self.mx.dead_letters.inc()
         self.mx.m.bad_message("poison_frame_pair")
         self.mx.pairs.labels(result="dead-letter").inc()
-        self.manifest.write({"frame_id": entry.frame_id, "entry": entry.entry_id, "accepted": False,
-                             "reason": f"dead letter: {reason}"})
+        self.manifest.write(
+            {"frame_id": entry.frame_id, "entry": entry.entry_id, "accepted": False, "reason": f"dead letter: {reason}"}
+        )
         return False
 
     def run(self, stop: threading.Event) -> None:

@@ -8,6 +8,7 @@ incomplete.  Loading verifies the digest on the bytes it then parses, and parses
 ``torch.load(weights_only=True)``: only tensors and plain containers/scalars are
 accepted, a file carrying any other pickled object is refused.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -71,8 +72,7 @@ def save(path: str | os.PathLike[str], trainer_state: dict[str, Any]) -> Path:
     return path
 
 
-def save_step(directory: str | os.PathLike[str], trainer_state: dict[str, Any],
-              keep_last: int = 3) -> Path:
+def save_step(directory: str | os.PathLike[str], trainer_state: dict[str, Any], keep_last: int = 3) -> Path:
     """Save as ``ckpt-<step>.pt`` in ``directory`` and keep only the ``keep_last`` newest."""
     if keep_last < 1:
         raise ValueError(f"keep_last must be >= 1, got {keep_last}")
@@ -109,8 +109,7 @@ def load(path: str | os.PathLike[str], map_location: str = "cpu") -> dict[str, A
     try:
         state = torch.load(io.BytesIO(data), map_location=map_location, weights_only=True)
     except Exception as e:  # torch raises UnpicklingError, RuntimeError, EOFError, ...
-        raise CheckpointError(f"torch.load(weights_only=True) refused it: "
-                              f"{type(e).__name__}: {_summary(e)}") from e
+        raise CheckpointError(f"torch.load(weights_only=True) refused it: " f"{type(e).__name__}: {_summary(e)}") from e
     if not isinstance(state, dict):
         raise CheckpointError(f"not a state dict but a {type(state).__name__}")
     missing = [k for k in REQUIRED_KEYS if k not in state]
@@ -119,8 +118,9 @@ def load(path: str | os.PathLike[str], map_location: str = "cpu") -> dict[str, A
     return state
 
 
-def find_latest(directory: str | os.PathLike[str], map_location: str = "cpu"
-                ) -> tuple[dict[str, Any] | None, Path | None, list[Skipped]]:
+def find_latest(
+    directory: str | os.PathLike[str], map_location: str = "cpu"
+) -> tuple[dict[str, Any] | None, Path | None, list[Skipped]]:
     """The newest usable checkpoint as ``(state, path, skipped)``; ``(None, None, skipped)``
     when there is none.  Unusable files are logged and listed in ``skipped`` with why."""
     skipped: list[Skipped] = []
@@ -133,8 +133,9 @@ def find_latest(directory: str | os.PathLike[str], map_location: str = "cpu"
     return None, None, skipped
 
 
-def load_latest(directory: str | os.PathLike[str], map_location: str = "cpu"
-                ) -> tuple[dict[str, Any] | None, Path | None]:
+def load_latest(
+    directory: str | os.PathLike[str], map_location: str = "cpu"
+) -> tuple[dict[str, Any] | None, Path | None]:
     """``(state, path)`` of the newest usable checkpoint, ``(None, None)`` if none
     (see :func:`find_latest` for the skipped files and reasons)."""
     state, path, _ = find_latest(directory, map_location)

@@ -13,6 +13,7 @@ For a batch of transitions (s, a, r, s', done) with a = (primitive, row, col, ro
 * loss: the mean over the batch of ``w_i * huber(Q_i - y_i)`` with the replay's
   importance weights ``w_i``; ``|y_i - Q_i|`` (executed orientation) are the new priorities.
 """
+
 from __future__ import annotations
 
 from contextlib import contextmanager
@@ -113,20 +114,26 @@ def check_primitives(primitive: Tensor, stage: int) -> None:
     bad = [i for i, p in enumerate(primitive.tolist()) if p not in allowed]
     if bad:
         names = [_NAMES.get(p, str(p)) for p in allowed]
-        raise ValueError(f"stage {stage} trains only {names} transitions; batch indices {bad} "
-                         f"hold other primitives")
+        raise ValueError(
+            f"stage {stage} trains only {names} transitions; batch indices {bad} " f"hold other primitives"
+        )
 
 
 def changed_mask(batch: Batch) -> Tensor:
     """``(B,)`` float32: 1 where the step changed the scene (VPG's detector on the heights)."""
-    return scene_changed(batch.states[:, HEIGHT_CHANNEL],
-                         batch.next_states[:, HEIGHT_CHANNEL]).to(torch.float32)
+    return scene_changed(batch.states[:, HEIGHT_CHANNEL], batch.next_states[:, HEIGHT_CHANNEL]).to(torch.float32)
 
 
 @torch.no_grad()
-def td_targets(target_net: nn.Module, batch: Batch, stage: int, gamma: float,
-               online_net: nn.Module | None = None, no_change_zero_future: bool = False,
-               use_actor_q: bool = False) -> Tensor:
+def td_targets(
+    target_net: nn.Module,
+    batch: Batch,
+    stage: int,
+    gamma: float,
+    online_net: nn.Module | None = None,
+    no_change_zero_future: bool = False,
+    use_actor_q: bool = False,
+) -> Tensor:
     """``y = r + gamma * (1 - done) * changed * max Q_target(s')`` over the stage's heads.
 
     With ``online_net`` given (double DQN) the argmax is the online network's;
@@ -176,38 +183,56 @@ def expand_rows(batch: Batch, num_rotations: int, opposite: bool) -> Rows:
     return Rows(sample, rotation, primary)
 
 
-def pixel_q(push_q: Tensor, grasp_q: Tensor, map_index: Tensor, channel: Tensor, row: Tensor,
-            col: Tensor, is_grasp: Tensor) -> Tensor:
+def pixel_q(
+    push_q: Tensor, grasp_q: Tensor, map_index: Tensor, channel: Tensor, row: Tensor, col: Tensor, is_grasp: Tensor
+) -> Tensor:
     """Q of each row read at ``[map_index, channel, row, col]`` of its primitive's map."""
     q_push = push_q[map_index, channel, row, col]
     q_grasp = grasp_q[map_index, channel, row, col]
     return torch.where(is_grasp, q_grasp, q_push)
 
 
-def weighted_huber(pred: Tensor, target: Tensor, weights: Tensor, delta: float,
-                   batch_size: int) -> Tensor:
+def weighted_huber(pred: Tensor, target: Tensor, weights: Tensor, delta: float, batch_size: int) -> Tensor:
     """``sum_i w_i huber(pred_i - target_i) / batch_size``."""
     per_row = F.huber_loss(pred, target, reduction="none", delta=delta)
     return (weights * per_row).sum() / batch_size
 
 
-def dqn_loss(net: nn.Module, target_net: nn.Module, batch: Batch, cfg: LearnerConfig,
-             stage: int) -> LossOutput:
+def dqn_loss(net: nn.Module, target_net: nn.Module, batch: Batch, cfg: LearnerConfig, stage: int) -> LossOutput:
     """Forward the executed orientations, compute targets and the weighted Huber loss."""
     check_primitives(batch.primitive, stage)
     k = net.cfg.num_rotations
     online = net if cfg.double_dqn else None
-    targets = td_targets(target_net, batch, stage, cfg.gamma, online_net=online,
-                         no_change_zero_future=cfg.no_change_zero_future,
-                         use_actor_q=cfg.target == "actor")
+    targets = td_targets(
+        target_net,
+        batch,
+        stage,
+        cfg.gamma,
+        online_net=online,
+        no_change_zero_future=cfg.no_change_zero_future,
+        use_actor_q=cfg.target == "actor",
+    )
     rows = expand_rows(batch, k, cfg.grasp_opposite_rotation)
     s = rows.sample
     push_maps, grasp_maps = net(batch.states.index_select(0, s), rows.rotation)
     zeros = torch.zeros_like(s)
-    pred = pixel_q(push_maps, grasp_maps, torch.arange(len(s), device=s.device), zeros,
-                   batch.row[s], batch.col[s], batch.primitive[s] == GRASP_ID)
-    loss = weighted_huber(pred, targets[s], batch.weights[s], cfg.huber_delta,
-                          batch.primitive.shape[0])
+    pred = pixel_q(
+        push_maps,
+        grasp_maps,
+        torch.arange(len(s), device=s.device),
+        zeros,
+        batch.row[s],
+        batch.col[s],
+        batch.primitive[s] == GRASP_ID,
+    )
+    loss = weighted_huber(pred, targets[s], batch.weights[s], cfg.huber_delta, batch.primitive.shape[0])
     q_pred = pred[rows.primary].detach()
-    return LossOutput(loss=loss, td_abs=(targets - q_pred).abs(), q_pred=q_pred,
-                      targets=targets, push_maps=push_maps, grasp_maps=grasp_maps, rows=rows)
+    return LossOutput(
+        loss=loss,
+        td_abs=(targets - q_pred).abs(),
+        q_pred=q_pred,
+        targets=targets,
+        push_maps=push_maps,
+        grasp_maps=grasp_maps,
+        rows=rows,
+    )

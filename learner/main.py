@@ -5,6 +5,7 @@ batches and decodes them ahead of time, a second thread sends the new
 priorities, and the :class:`~sag.variables.WeightsServer` answers the actors'
 weight fetches from its own threads.  The loop itself only trains.
 """
+
 from __future__ import annotations
 
 import logging
@@ -38,8 +39,9 @@ class LearnerMetrics:
         self.m = m
         self.steps = m.counter("steps_total", "Gradient steps taken")
         self.loss = m.gauge("loss", "Loss of the last step")
-        self.td = m.histogram("td_error", "|TD error| of trained samples",
-                              buckets=(0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0))
+        self.td = m.histogram(
+            "td_error", "|TD error| of trained samples", buckets=(0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0)
+        )
         self.q_mean = m.gauge("q_mean", "Mean Q(s,a) at executed actions of the last batch")
         self.q_max = m.gauge("q_max", "Max Q(s,a) at executed actions of the last batch")
         self.steps_per_s = m.gauge("steps_per_second", "Gradient steps per second (last 10 s)")
@@ -47,12 +49,15 @@ class LearnerMetrics:
         self.step_seconds = m.histogram("step_seconds", "Time of one gradient step")
         self.version = m.gauge("weight_version", "Latest weight version published")
         self.broadcast_bytes = m.counter("broadcast_bytes_total", "Bytes of weights published")
-        self.broadcast_seconds = m.histogram("broadcast_seconds", "Time to serialise and announce a version "
-                                             "(on the publisher thread)")
-        self.snapshot_seconds = m.histogram("weights_snapshot_seconds", "Time the training loop spends copying "
-                                            "the network for a new version")
-        self.superseded = m.gauge("weights_superseded", "Snapshots replaced by a newer one before they were "
-                                  "published")
+        self.broadcast_seconds = m.histogram(
+            "broadcast_seconds", "Time to serialise and announce a version " "(on the publisher thread)"
+        )
+        self.snapshot_seconds = m.histogram(
+            "weights_snapshot_seconds", "Time the training loop spends copying " "the network for a new version"
+        )
+        self.superseded = m.gauge(
+            "weights_superseded", "Snapshots replaced by a newer one before they were " "published"
+        )
         self.not_ready = m.counter("not_ready_total", "Sample requests replay answered 'not ready'")
         self.stage = m.gauge("stage", "Training stage")
         self.checkpoints = m.counter("checkpoints_total", "Checkpoints written")
@@ -67,8 +72,7 @@ def tables_for(stage: int) -> list[str]:
 class Prefetcher:
     """Fetch and collate batches ahead of the training loop."""
 
-    def __init__(self, client: ReplayClient, trainer: Trainer, batch_size: int, depth: int,
-                 mx: LearnerMetrics) -> None:
+    def __init__(self, client: ReplayClient, trainer: Trainer, batch_size: int, depth: int, mx: LearnerMetrics) -> None:
         self.client, self.trainer, self.n, self.mx = client, trainer, batch_size, mx
         self.q: queue.Queue = queue.Queue(maxsize=max(1, depth))
         self.stop = threading.Event()
@@ -172,8 +176,9 @@ class Learner:
             self.trainer.sync_target()
             self.trainer.set_stage(want)
             self.trainer.step = int(state["step"])
-            log.info("stage %d starts from %s (stage %s, step %d)", want, resume_from, state["stage"],
-                     self.trainer.step)
+            log.info(
+                "stage %d starts from %s (stage %s, step %d)", want, resume_from, state["stage"], self.trainer.step
+            )
             return
         self.trainer.load_state_dict(state)
         log.info("resumed from %s at step %d", resume_from, self.trainer.step)
@@ -249,24 +254,39 @@ class Learner:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = role_parser("sag learner", "Train the SaG Q-network (PushNet, GraspNet) on batches from replay and "
-                    "broadcast each new weight version to the actors.")
+    p = role_parser(
+        "sag learner",
+        "Train the SaG Q-network (PushNet, GraspNet) on batches from replay and "
+        "broadcast each new weight version to the actors.",
+    )
     p.add_argument("--stage", type=int, choices=[1, 2, 3], help="override learner.stage")
-    p.add_argument("--from", dest="resume_from", default="",
-                   help="start from this checkpoint when the run has none of its own (e.g. a Stage I "
-                        "checkpoint for --stage 2); same as learner.init_from")
+    p.add_argument(
+        "--from",
+        dest="resume_from",
+        default="",
+        help="start from this checkpoint when the run has none of its own (e.g. a Stage I "
+        "checkpoint for --stage 2); same as learner.init_from",
+    )
     p.add_argument("--max-steps", type=int, help="override learner.max_steps")
     p.add_argument("--device", help="override learner.device (cpu or cuda)")
     args = p.parse_args(argv)
-    extra = [f"learner.{k}={v}" for k, v in (("stage", args.stage), ("max_steps", args.max_steps),
-                                            ("device", args.device)) if v is not None]
+    extra = [
+        f"learner.{k}={v}"
+        for k, v in (("stage", args.stage), ("max_steps", args.max_steps), ("device", args.device))
+        if v is not None
+    ]
     cfg = resolve(args, extra)
     check_and_exit(args, "learner")
     torch.set_num_threads(cfg.learner.torch_threads)
     with role_process(cfg, "learner") as rp:
         learner = Learner(cfg, rp.bus, LearnerMetrics(rp.metrics), args.resume_from)
-        log.info("learner: stage %d, trunk %s, device %s, batch %d", learner.trainer.stage, cfg.net.trunk,
-                 cfg.learner.device, cfg.learner.batch_size)
+        log.info(
+            "learner: stage %d, trunk %s, device %s, batch %d",
+            learner.trainer.stage,
+            cfg.net.trunk,
+            cfg.learner.device,
+            cfg.learner.batch_size,
+        )
         learner.run(rp.stop)
     log.info("learner stopped at step %d", learner.trainer.step)
     return 0

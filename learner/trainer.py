@@ -1,4 +1,5 @@
 """The learner's optimisation step: online and target Q-networks, per-stage freezing."""
+
 from __future__ import annotations
 
 import copy
@@ -48,8 +49,7 @@ class StepStats:
 
 
 def _as_tensor(x: Any, device: torch.device, dtype: torch.dtype) -> Tensor:
-    return torch.as_tensor(np.asarray(x) if not isinstance(x, Tensor) else x,
-                           dtype=dtype).to(device)
+    return torch.as_tensor(np.asarray(x) if not isinstance(x, Tensor) else x, dtype=dtype).to(device)
 
 
 def actions_to_tensor(actions: Sequence[Action] | Tensor | np.ndarray) -> Tensor:
@@ -62,28 +62,41 @@ def actions_to_tensor(actions: Sequence[Action] | Tensor | np.ndarray) -> Tensor
     for a in actions:
         if a.primitive not in _PRIMITIVE_IDS:
             raise ValueError(f"unknown primitive {a.primitive!r}; expected 'push' or 'grasp'")
-    return torch.tensor([[_PRIMITIVE_IDS[a.primitive], a.row, a.col, a.rotation] for a in actions],
-                        dtype=torch.long)
+    return torch.tensor([[_PRIMITIVE_IDS[a.primitive], a.row, a.col, a.rotation] for a in actions], dtype=torch.long)
 
 
-def make_batch(states: Any, actions: Any, rewards: Any, next_states: Any, dones: Any,
-               weights: Any = None, device: str | torch.device = "cpu", next_q: Any = None) -> Batch:
+def make_batch(
+    states: Any,
+    actions: Any,
+    rewards: Any,
+    next_states: Any,
+    dones: Any,
+    weights: Any = None,
+    device: str | torch.device = "cpu",
+    next_q: Any = None,
+) -> Batch:
     """Build a :class:`Batch` from arrays, tensors or lists."""
     dev = torch.device(device)
     act = actions_to_tensor(actions).to(dev)
     b = act.shape[0]
     w = torch.ones(b) if weights is None else weights
-    return Batch(states=_as_tensor(states, dev, torch.float32),
-                 next_states=_as_tensor(next_states, dev, torch.float32),
-                 primitive=act[:, 0], row=act[:, 1], col=act[:, 2], rotation=act[:, 3],
-                 rewards=_as_tensor(rewards, dev, torch.float32),
-                 dones=_as_tensor(dones, dev, torch.float32),
-                 weights=_as_tensor(w, dev, torch.float32),
-                 next_q=None if next_q is None else _as_tensor(next_q, dev, torch.float32))
+    return Batch(
+        states=_as_tensor(states, dev, torch.float32),
+        next_states=_as_tensor(next_states, dev, torch.float32),
+        primitive=act[:, 0],
+        row=act[:, 1],
+        col=act[:, 2],
+        rotation=act[:, 3],
+        rewards=_as_tensor(rewards, dev, torch.float32),
+        dones=_as_tensor(dones, dev, torch.float32),
+        weights=_as_tensor(w, dev, torch.float32),
+        next_q=None if next_q is None else _as_tensor(next_q, dev, torch.float32),
+    )
 
 
-def collate(transitions: Sequence[Transition], device: str | torch.device = "cpu",
-            weights: Sequence[float] | None = None) -> Batch:
+def collate(
+    transitions: Sequence[Transition], device: str | torch.device = "cpu", weights: Sequence[float] | None = None
+) -> Batch:
     """Stack transitions into a :class:`Batch` (importance weights default to 1)."""
     if not transitions:
         raise ValueError("collate needs at least one transition")
@@ -92,8 +105,11 @@ def collate(transitions: Sequence[Transition], device: str | torch.device = "cpu
         actions=[t.action for t in transitions],
         rewards=[float(t.reward) for t in transitions],
         next_states=np.stack([t.next_state.as_network_input() for t in transitions]),
-        dones=[float(t.done) for t in transitions], weights=weights, device=device,
-        next_q=[float("nan") if t.next_q is None else float(t.next_q) for t in transitions])
+        dones=[float(t.done) for t in transitions],
+        weights=weights,
+        device=device,
+        next_q=[float("nan") if t.next_q is None else float(t.next_q) for t in transitions],
+    )
 
 
 class Trainer:
@@ -120,8 +136,11 @@ class Trainer:
         self.set_stage(learner_cfg.stage)
 
     def _groups(self) -> dict[str, list[nn.Module]]:
-        return {"push": [self.net.push_head], "grasp": [self.net.grasp_head],
-                "shared": [self.net.extractor, self.net.trunk]}
+        return {
+            "push": [self.net.push_head],
+            "grasp": [self.net.grasp_head],
+            "shared": [self.net.extractor, self.net.trunk],
+        }
 
     def _trainable_groups(self, stage: int) -> set[str]:
         if stage == 1:
@@ -134,10 +153,12 @@ class Trainer:
         if not params:
             params = [nn.Parameter(torch.zeros(1, device=self.device))]
         if self.cfg.optimizer == "sgd":
-            return torch.optim.SGD(params, lr=self.cfg.lr, momentum=self.cfg.momentum,
-                                   weight_decay=self.cfg.weight_decay)
-        return torch.optim.Adam(params, lr=self.cfg.lr, betas=(self.cfg.momentum, 0.999),
-                                weight_decay=self.cfg.weight_decay)
+            return torch.optim.SGD(
+                params, lr=self.cfg.lr, momentum=self.cfg.momentum, weight_decay=self.cfg.weight_decay
+            )
+        return torch.optim.Adam(
+            params, lr=self.cfg.lr, betas=(self.cfg.momentum, 0.999), weight_decay=self.cfg.weight_decay
+        )
 
     def set_stage(self, stage: int) -> None:
         """Switch stage: (un)freeze the heads and rebuild the optimiser over what trains."""
@@ -170,11 +191,11 @@ class Trainer:
         if self.target_net is not self.net:
             self.target_net.load_state_dict(self.net.state_dict())
 
-    def train_step(self, states: Any, actions: Any, rewards: Any, next_states: Any,
-                   dones: Any, weights: Any = None) -> StepStats:
+    def train_step(
+        self, states: Any, actions: Any, rewards: Any, next_states: Any, dones: Any, weights: Any = None
+    ) -> StepStats:
         """One gradient step on a batch given as tensors/arrays (see :func:`make_batch`)."""
-        return self.train_batch(make_batch(states, actions, rewards, next_states, dones,
-                                           weights, self.device))
+        return self.train_batch(make_batch(states, actions, rewards, next_states, dones, weights, self.device))
 
     def train_batch(self, batch: Batch) -> StepStats:
         """One gradient step on a :class:`Batch`."""
@@ -191,25 +212,39 @@ class Trainer:
         synced = sync > 0 and self.step % sync == 0
         if synced:
             self.sync_target()
-        return StepStats(step=self.step, stage=self.stage, loss=float(out.loss.detach()),
-                         td_errors=out.td_abs.cpu().numpy(), q_mean=float(out.q_pred.mean()),
-                         q_max=float(out.q_pred.max()), target_mean=float(out.targets.mean()),
-                         grad_norm=float(grad_norm), target_synced=synced)
+        return StepStats(
+            step=self.step,
+            stage=self.stage,
+            loss=float(out.loss.detach()),
+            td_errors=out.td_abs.cpu().numpy(),
+            q_mean=float(out.q_pred.mean()),
+            q_max=float(out.q_pred.max()),
+            target_mean=float(out.targets.mean()),
+            grad_norm=float(grad_norm),
+            target_synced=synced,
+        )
 
     def state_dict(self) -> dict[str, Any]:
         """Everything to resume: model, target, optimiser, stage, step, configs, extra."""
-        return {"model": self.net.state_dict(), "target": self.target_net.state_dict(),
-                "optimizer": self.optimizer.state_dict(), "stage": int(self.stage),
-                "step": int(self.step), "extra": dict(self.extra),
-                "net_config": asdict(self.net_cfg), "learner_config": asdict(self.cfg)}
+        return {
+            "model": self.net.state_dict(),
+            "target": self.target_net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "stage": int(self.stage),
+            "step": int(self.step),
+            "extra": dict(self.extra),
+            "net_config": asdict(self.net_cfg),
+            "learner_config": asdict(self.cfg),
+        }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore from :meth:`state_dict`; the network architecture must agree."""
         saved = state.get("net_config", {})
         for name in _ARCH_FIELDS:
             if name in saved and saved[name] != getattr(self.net_cfg, name):
-                raise ValueError(f"checkpoint has NetConfig.{name}={saved[name]!r}, this trainer "
-                                 f"{getattr(self.net_cfg, name)!r}")
+                raise ValueError(
+                    f"checkpoint has NetConfig.{name}={saved[name]!r}, this trainer " f"{getattr(self.net_cfg, name)!r}"
+                )
         self.net.load_state_dict(state["model"])
         if self.target_net is not self.net:
             self.target_net.load_state_dict(state["target"])
@@ -233,16 +268,16 @@ def _timed_ms(fn: Any, repeats: int, device: torch.device) -> float:
     return statistics.median(times)
 
 
-def bench_net(trunk: str, device: str = "cpu", size: int = 224, repeats: int = 3,
-              pad_for_rotation: bool = True) -> dict[str, float]:
+def bench_net(
+    trunk: str, device: str = "cpu", size: int = 224, repeats: int = 3, pad_for_rotation: bool = True
+) -> dict[str, float]:
     """Median milliseconds of: a no-grad forward of one state at all 16 orientations
     (``forward_16_ms``, what an actor pays per action); a full stage-3 train step on one
     grasp transition (``train_step_ms``: target max over 16 orientations of s' plus the
     forward/backward of 2 orientations); and ``update_1_ms``, forward + backward +
     optimiser step of one orientation without the target."""
     net_cfg = NetConfig(trunk=trunk, heightmap_size=size, pad_for_rotation=pad_for_rotation)
-    trainer = Trainer(net_cfg,
-                      LearnerConfig(stage=3, device=device, batch_size=1, target_sync_steps=100))
+    trainer = Trainer(net_cfg, LearnerConfig(stage=3, device=device, batch_size=1, target_sync_steps=100))
     dev = trainer.device
     gen = torch.Generator().manual_seed(0)
     s = torch.rand(1, 6, size, size, generator=gen).to(dev)
@@ -261,8 +296,9 @@ def bench_net(trunk: str, device: str = "cpu", size: int = 224, repeats: int = 3
         grasp[0, 0, size // 2, size // 3].backward()
         trainer.optimizer.step()
 
-    return {"forward_16_ms": _timed_ms(forward, repeats, dev),
-            "train_step_ms": _timed_ms(lambda: trainer.train_step(s, act, [1.0], s2, [0.0]),
-                                       repeats, dev),
-            "update_1_ms": _timed_ms(update, repeats, dev),
-            "parameters_m": sum(p.numel() for p in trainer.net.parameters()) / 1e6}
+    return {
+        "forward_16_ms": _timed_ms(forward, repeats, dev),
+        "train_step_ms": _timed_ms(lambda: trainer.train_step(s, act, [1.0], s2, [0.0]), repeats, dev),
+        "update_1_ms": _timed_ms(update, repeats, dev),
+        "parameters_m": sum(p.numel() for p in trainer.net.parameters()) / 1e6,
+    }

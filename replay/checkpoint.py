@@ -14,6 +14,7 @@ stays ``bytes``. Writes are atomic: a temporary file in the same folder, fsync, 
 checkpoints or the new one. :func:`load_latest` walks the checkpoints newest first and
 skips (with the reason) any that is truncated, bit-flipped or otherwise unreadable.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -48,8 +49,9 @@ def _encode(obj: Any) -> Any:
         if obj.dtype.hasobject:
             raise TypeError("object arrays cannot be checkpointed")
         arr = np.ascontiguousarray(obj)
-        return msgpack.ExtType(_NDARRAY_EXT, msgpack.packb(
-            [arr.dtype.str, list(arr.shape), arr.tobytes()], use_bin_type=True))
+        return msgpack.ExtType(
+            _NDARRAY_EXT, msgpack.packb([arr.dtype.str, list(arr.shape), arr.tobytes()], use_bin_type=True)
+        )
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot checkpoint a {type(obj).__name__}")
@@ -65,8 +67,7 @@ def _decode_ext(code: int, payload: bytes) -> Any:
 def encode_checkpoint(tables: Mapping[str, Table]) -> bytes:
     """The bytes of a checkpoint of ``tables`` (header + body)."""
     states = {name: table.state() for name, table in tables.items()}
-    packed = msgpack.packb({"created_unix": time.time(), "tables": states},
-                           default=_encode, use_bin_type=True)
+    packed = msgpack.packb({"created_unix": time.time(), "tables": states}, default=_encode, use_bin_type=True)
     body = zstandard.ZstdCompressor(level=3).compress(packed)
     header = _HEADER.pack(MAGIC, FORMAT_VERSION, len(body), hashlib.sha256(body).digest())
     return header + body
@@ -81,7 +82,7 @@ def decode_checkpoint(blob: bytes) -> dict[str, Any]:
         raise CheckpointError(f"bad magic {magic!r} (expected {MAGIC!r})")
     if version != FORMAT_VERSION:
         raise CheckpointError(f"unsupported version {version} (expected {FORMAT_VERSION})")
-    body = blob[_HEADER.size:]
+    body = blob[_HEADER.size :]
     if len(body) != length:
         raise CheckpointError(f"truncated body: {len(body)} of {length} bytes")
     if hashlib.sha256(body).digest() != digest:
@@ -127,13 +128,11 @@ def list_checkpoints(directory: str | os.PathLike) -> list[Path]:
     directory = Path(directory)
     if not directory.is_dir():
         return []
-    found = [(int(m.group(1)), p) for p in directory.iterdir()
-             if (m := _NAME.match(p.name)) and p.is_file()]
+    found = [(int(m.group(1)), p) for p in directory.iterdir() if (m := _NAME.match(p.name)) and p.is_file()]
     return [p for _, p in sorted(found, reverse=True)]
 
 
-def write_checkpoint(directory: str | os.PathLike, tables: Mapping[str, Table],
-                     keep: int = 3) -> Path:
+def write_checkpoint(directory: str | os.PathLike, tables: Mapping[str, Table], keep: int = 3) -> Path:
     """Save the next numbered checkpoint in ``directory`` and keep only the newest ``keep``."""
     if keep < 1:
         raise ValueError(f"keep must be >= 1, got {keep}")
@@ -160,8 +159,9 @@ def _config_from_state(state: Mapping[str, Any]) -> TableConfig:
     return TableConfig(**{k: v for k, v in state["config"].items() if k in known})
 
 
-def read_tables(path: str | os.PathLike,
-                cfg: ReplayConfig | Mapping[str, TableConfig] | None = None) -> dict[str, Table]:
+def read_tables(
+    path: str | os.PathLike, cfg: ReplayConfig | Mapping[str, TableConfig] | None = None
+) -> dict[str, Table]:
     """Load every table of one checkpoint file (CheckpointError when unusable).
 
     A table named in ``cfg`` is rebuilt with that config (the running service's);
@@ -183,9 +183,9 @@ def read_tables(path: str | os.PathLike,
     return tables
 
 
-def load_latest(directory: str | os.PathLike,
-                cfg: ReplayConfig | Mapping[str, TableConfig] | None = None
-                ) -> tuple[dict[str, Table], Path | None, list[tuple[Path, str]]]:
+def load_latest(
+    directory: str | os.PathLike, cfg: ReplayConfig | Mapping[str, TableConfig] | None = None
+) -> tuple[dict[str, Table], Path | None, list[tuple[Path, str]]]:
     """Restore from the newest good checkpoint of ``directory``.
 
     Returns:

@@ -16,6 +16,7 @@ process's resident memory is ``nbytes`` from the start and is never given back, 
 service with a byte budget holds anyway once its tables are full. :func:`tune` alone (which
 ``sag replay`` always applies) keeps what was freed without faulting anything in ahead.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -75,9 +76,10 @@ def available_bytes() -> int | None:
                     out.append(int(line.split()[1]) * 1024)
     except (OSError, ValueError, IndexError):
         pass
-    for limit, usage in (("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),  # cgroup v2
-                         ("/sys/fs/cgroup/memory/memory.limit_in_bytes",
-                          "/sys/fs/cgroup/memory/memory.usage_in_bytes")):  # v1
+    for limit, usage in (
+        ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory.current"),  # cgroup v2
+        ("/sys/fs/cgroup/memory/memory.limit_in_bytes", "/sys/fs/cgroup/memory/memory.usage_in_bytes"),
+    ):  # v1
         try:
             with open(limit) as f:
                 cap = f.read().strip()
@@ -105,8 +107,11 @@ def tune() -> bool:
         if libc is None:
             log.warning("malloc is not glibc's here: replay's heap is not tuned")
             return False
-        for param, value in ((M_MMAP_THRESHOLD, MMAP_THRESHOLD), (M_TOP_PAD, TOP_PAD),
-                             (M_TRIM_THRESHOLD, TRIM_THRESHOLD)):
+        for param, value in (
+            (M_MMAP_THRESHOLD, MMAP_THRESHOLD),
+            (M_TOP_PAD, TOP_PAD),
+            (M_TRIM_THRESHOLD, TRIM_THRESHOLD),
+        ):
             if libc.mallopt(param, value) != 1:
                 log.warning("mallopt(%d, %d) refused: replay's heap is not tuned", param, value)
                 return False

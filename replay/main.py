@@ -1,4 +1,5 @@
 """``sag replay``: the prioritized replay service."""
+
 from __future__ import annotations
 
 import logging
@@ -14,8 +15,11 @@ log = logging.getLogger("sag.replay")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = role_parser("sag replay", "Run the prioritized replay service: store transitions from every actor, "
-                    "answer sample requests, apply priority updates, checkpoint and restore.")
+    p = role_parser(
+        "sag replay",
+        "Run the prioritized replay service: store transitions from every actor, "
+        "answer sample requests, apply priority updates, checkpoint and restore.",
+    )
     p.add_argument("--checkpoint-dir", help="override replay.checkpoint_dir (default runs/<run_id>/replay)")
     args = p.parse_args(argv)
     cfg = resolve(args, [f"replay.checkpoint_dir={args.checkpoint_dir}"] if args.checkpoint_dir else [])

@@ -20,6 +20,7 @@ until the inequality holds, the timeout passes (:class:`RateLimited` or
 :class:`NotReady`) or :meth:`RateLimiter.close` is called. Whoever changes the counters
 (``on_insert`` / ``on_sample`` / ``on_delete``) notifies the condition.
 """
+
 from __future__ import annotations
 
 import threading
@@ -47,8 +48,7 @@ class RateLimited(NotReady):
     """A :class:`NotReady` caused by the samples-per-insert ratio (not by the min size)."""
 
 
-_COUNTERS = ("inserts", "samples", "deletes", "insert_waits", "sample_waits",
-             "insert_timeouts", "sample_timeouts")
+_COUNTERS = ("inserts", "samples", "deletes", "insert_waits", "sample_waits", "insert_timeouts", "sample_timeouts")
 
 
 class RateLimiter:
@@ -62,16 +62,20 @@ class RateLimiter:
             limiter.on_insert(1)
     """
 
-    def __init__(self, min_size_to_sample: int, samples_per_insert: float | None,
-                 error_buffer: float, condition: threading.Condition | None = None) -> None:
+    def __init__(
+        self,
+        min_size_to_sample: int,
+        samples_per_insert: float | None,
+        error_buffer: float,
+        condition: threading.Condition | None = None,
+    ) -> None:
         if min_size_to_sample < 1:
             raise ValueError(f"min_size_to_sample must be >= 1, got {min_size_to_sample}")
         if samples_per_insert is not None:
             if not samples_per_insert > 0:
                 raise ValueError(f"samples_per_insert must be > 0, got {samples_per_insert}")
             if error_buffer < max(1.0, samples_per_insert):
-                raise ValueError(f"error_buffer must be >= max(1, samples_per_insert), "
-                                 f"got {error_buffer}")
+                raise ValueError(f"error_buffer must be >= max(1, samples_per_insert), " f"got {error_buffer}")
         self.min_size_to_sample = int(min_size_to_sample)
         self.samples_per_insert = samples_per_insert
         self.error_buffer = float(error_buffer)
@@ -105,18 +109,24 @@ class RateLimiter:
     def check_sample_size(self, n: int) -> None:
         """Refuse a batch that no number of inserts could ever allow (ValueError)."""
         if self.samples_per_insert is not None and n > 2 * self.error_buffer:
-            raise ValueError(f"a batch of {n} can never be sampled with error_buffer="
-                             f"{self.error_buffer} (at most 2 * error_buffer per request)")
+            raise ValueError(
+                f"a batch of {n} can never be sampled with error_buffer="
+                f"{self.error_buffer} (at most 2 * error_buffer per request)"
+            )
 
     def _sample_reason(self, n: int) -> tuple[str, bool]:
         if self.size < self.min_size_to_sample:
             return f"below min size ({self.size} < {self.min_size_to_sample})", False
-        return (f"ratio: sampling {n} would take inserts*spi - samples below "
-                f"{self.min_diff:g} (inserts={self.inserts}, samples={self.samples})"), True
+        return (
+            f"ratio: sampling {n} would take inserts*spi - samples below "
+            f"{self.min_diff:g} (inserts={self.inserts}, samples={self.samples})"
+        ), True
 
     def _insert_reason(self, k: int) -> tuple[str, bool]:
-        return (f"ratio: inserting {k} would take inserts*spi - samples above "
-                f"{self.max_diff:g} (inserts={self.inserts}, samples={self.samples})"), True
+        return (
+            f"ratio: inserting {k} would take inserts*spi - samples above "
+            f"{self.max_diff:g} (inserts={self.inserts}, samples={self.samples})"
+        ), True
 
     def await_can_insert(self, timeout: float | None, k: int = 1) -> None:
         """Wait (lock held) until ``k`` inserts may proceed; None waits without bound."""

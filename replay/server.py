@@ -27,6 +27,7 @@
   is counted in ``sag_replay_lost_items_total`` and logged (an actor that forgot
   beyond ``actor.resend_mb``); a new actor process is no loss.
 """
+
 from __future__ import annotations
 
 import logging
@@ -43,10 +44,25 @@ from replay.ratelimiter import NotReady
 from replay.table import Table
 from sag.bus import Bus, BusError, Message
 from sag.metrics import Metrics
-from sag.wire import (MAGIC, FlowControl, PriorityUpdate, SampleBatch, SampledItem, SampleRequest, TransitionMsg,
-                      ActionLimits, WireError, decode, default_limits, encode, encode_sample_batch_parts,
-                      check_body_matches_header, parse_transition_header, split_seq,
-                      validate_transition_header)
+from sag.wire import (
+    MAGIC,
+    FlowControl,
+    PriorityUpdate,
+    SampleBatch,
+    SampledItem,
+    SampleRequest,
+    TransitionMsg,
+    ActionLimits,
+    WireError,
+    decode,
+    default_limits,
+    encode,
+    encode_sample_batch_parts,
+    check_body_matches_header,
+    parse_transition_header,
+    split_seq,
+    validate_transition_header,
+)
 
 log = logging.getLogger("sag.replay")
 #: how long the server waits for its ingest thread to restore the tables (and reserve its heap)
@@ -71,27 +87,37 @@ class ReplayMetrics:
         self.checkpoints = m.counter("checkpoints_total", "Checkpoints written")
         self.restored = m.gauge("restored_items", "Items restored from the checkpoint at start")
         self.lost = m.counter("lost_items_total", "Transitions an actor sent that a crash lost (sequence gaps)")
-        self.duplicates = m.counter("duplicates_total", "Transitions received again (an actor's resend after a "
-                                    "restart) and dropped by seq")
+        self.duplicates = m.counter(
+            "duplicates_total", "Transitions received again (an actor's resend after a " "restart) and dropped by seq"
+        )
         self.insert_bytes = m.counter("insert_bytes_total", "Bytes of item data received", ["table"])
-        self.overshoot = m.counter("admitted_while_paused_total",
-                                   "Items stored although the rate limiter refused inserts (sent before the pause)",
-                                   ["table"])
+        self.overshoot = m.counter(
+            "admitted_while_paused_total",
+            "Items stored although the rate limiter refused inserts (sent before the pause)",
+            ["table"],
+        )
         self.paused = m.gauge("paused", "1 while the table refuses inserts (actors hold back)", ["table"])
         self.flow_messages = m.counter("flow_messages_total", "FlowControl messages published")
-        self.reserved = m.gauge("reserved_bytes",
-                                "Heap faulted in at start for the ingest thread (replay.reserve_bytes)")
+        self.reserved = m.gauge(
+            "reserved_bytes", "Heap faulted in at start for the ingest thread (replay.reserve_bytes)"
+        )
 
 
 class ReplayServer:
     """Owns the tables and serves them over the bus."""
 
-    def __init__(self, cfg: ReplayConfig, bus: Bus, metrics: ReplayMetrics, checkpoint_dir: str,
-                 limits: ActionLimits | None = None) -> None:
+    def __init__(
+        self,
+        cfg: ReplayConfig,
+        bus: Bus,
+        metrics: ReplayMetrics,
+        checkpoint_dir: str,
+        limits: ActionLimits | None = None,
+    ) -> None:
         self.cfg, self.bus, self.mx = cfg, bus, metrics
         self.limits = limits or default_limits()  # what an action may index (the run's env)
         self.checkpoint_dir = Path(checkpoint_dir) if checkpoint_dir else None
-        self._last_seq: dict[str, int] = {}   # per actor, the highest seq admitted
+        self._last_seq: dict[str, int] = {}  # per actor, the highest seq admitted
         self._stored_seq: dict[str, int] = {}  # per actor, the highest seq inserted into a table
         self._checkpointed: dict[str, int] = {}  # per actor, the highest seq the newest checkpoint holds
         self._restored_seq: set[str] = set()  # actors whose last seq came from the checkpoint
@@ -106,16 +132,26 @@ class ReplayServer:
         self._started, self._ready = threading.Event(), threading.Event()
         self._start_error: BaseException | None = None
         try:
-            bus.subscribe(bus.key("transitions", actor="*"), self._on_transitions, queue_size=64,
-                          batch=cfg.ingest_batch, on_start=self._start_ingest)
+            bus.subscribe(
+                bus.key("transitions", actor="*"),
+                self._on_transitions,
+                queue_size=64,
+                batch=cfg.ingest_batch,
+                on_start=self._start_ingest,
+            )
             if not self._started.wait(START_TIMEOUT_S):  # transitions queue (actors block) meanwhile
                 raise RuntimeError(f"replay: the ingest thread did not restore the tables in {START_TIMEOUT_S:.0f} s")
             if self._start_error is not None:
                 raise self._start_error
-            self._table_mx = {name: {"inserts": metrics.inserts.labels(table=name),
-                                     "bytes": metrics.insert_bytes.labels(table=name),
-                                     "waits": metrics.waits.labels(table=name),
-                                     "overshoot": metrics.overshoot.labels(table=name)} for name in self.tables}
+            self._table_mx = {
+                name: {
+                    "inserts": metrics.inserts.labels(table=name),
+                    "bytes": metrics.insert_bytes.labels(table=name),
+                    "waits": metrics.waits.labels(table=name),
+                    "overshoot": metrics.overshoot.labels(table=name),
+                }
+                for name in self.tables
+            }
             self._flow_pub = bus.publisher(bus.key("flow"))
             self._flow_wake = threading.Event()
             for name in self.tables:
@@ -139,8 +175,11 @@ class ReplayServer:
             if self.cfg.reserve_bytes > 0 and want > 0:
                 self.reservation = heap.reserve(want)
                 self.mx.reserved.set(self.reservation.nbytes)
-                log.info("reserved %d MiB of heap for ingest in %.2f s", self.reservation.nbytes >> 20,
-                         self.reservation.seconds)
+                log.info(
+                    "reserved %d MiB of heap for ingest in %.2f s",
+                    self.reservation.nbytes >> 20,
+                    self.reservation.seconds,
+                )
         except BaseException as exc:  # raised again by __init__, on its thread
             self._start_error = exc
         finally:
@@ -207,8 +246,11 @@ class ReplayServer:
             acked = self._checkpointed
             if now != last or acked is not last_acked or time.monotonic() - last_t >= self.cfg.flow_period_s:
                 try:
-                    self._flow_pub(encode(FlowControl(time=time.time(), paused=now, incarnation=self.incarnation,
-                                                      checkpointed=acked)))
+                    self._flow_pub(
+                        encode(
+                            FlowControl(time=time.time(), paused=now, incarnation=self.incarnation, checkpointed=acked)
+                        )
+                    )
                     self.mx.flow_messages.inc()
                 except Exception as exc:  # the router is away: actors see stale flow and go on
                     log.warning("cannot publish flow control: %s", exc)
@@ -265,8 +307,10 @@ class ReplayServer:
             if msg.attachment is not None:
                 h = parse_transition_header(msg.attachment, self.limits)
                 if h.nbytes != len(msg.payload) or msg.payload[:2] != MAGIC:
-                    raise WireError("header_mismatch", f"header says a {h.nbytes}-byte message, "
-                                                       f"the body has {len(msg.payload)} bytes")
+                    raise WireError(
+                        "header_mismatch",
+                        f"header says a {h.nbytes}-byte message, " f"the body has {len(msg.payload)} bytes",
+                    )
                 # nothing is stored unchecked: the body is decoded (its heightmaps stay compressed;
                 # their shapes are checked where they are opened, in the learner) and must agree
                 body = decode(msg.payload, TransitionMsg)
@@ -287,11 +331,20 @@ class ReplayServer:
             return None
         if len(msg.payload) > table.cfg.max_bytes:
             self.mx.m.bad_message("too_large")
-            log.warning("refused transition of %d bytes (table %s holds at most %d)", len(msg.payload), prim,
-                        table.cfg.max_bytes)
+            log.warning(
+                "refused transition of %d bytes (table %s holds at most %d)",
+                len(msg.payload),
+                prim,
+                table.cfg.max_bytes,
+            )
             return None
-        meta = {"reward": float(h.reward), "actor": h.actor_id, "stage": h.stage, "version": h.weight_version,
-                "seq": h.seq}
+        meta = {
+            "reward": float(h.reward),
+            "actor": h.actor_id,
+            "stage": h.stage,
+            "version": h.weight_version,
+            "seq": h.seq,
+        }
         return prim, (msg.payload, meta, None if h.priority is None else float(h.priority)), h.actor_id, h.seq
 
     def _track_seqs(self, seqs: list[tuple[str, int]]) -> list[bool]:
@@ -346,8 +399,17 @@ class ReplayServer:
         except NotReady as exc:
             self.mx.batches.labels(table=req.table, ready="false").inc()
             return encode(SampleBatch(table=req.table, ready=False, reason=str(exc), table_size=table.size))
-        items = [SampledItem(key=s.key, probability=s.probability, priority=s.priority,
-                             times_sampled=s.times_sampled, weight=s.weight, data=s.data) for s in samples]
+        items = [
+            SampledItem(
+                key=s.key,
+                probability=s.probability,
+                priority=s.priority,
+                times_sampled=s.times_sampled,
+                weight=s.weight,
+                data=s.data,
+            )
+            for s in samples
+        ]
         batch = SampleBatch(table=req.table, ready=True, reason="", table_size=table.size, items=items)
         out = encode_sample_batch_parts(batch, self.cfg.reply_part_bytes)
         self.mx.samples.labels(table=req.table).inc(len(items))

@@ -9,6 +9,7 @@ Batched operations loop over the ``log2(size)`` tree levels, never over the item
 :meth:`SumTree.update_many` and :meth:`SumTree.find_prefix_sums` cost
 ``O(batch log n)`` in a handful of numpy calls per level.
 """
+
 from __future__ import annotations
 
 import time
@@ -66,7 +67,7 @@ class SumTree:
 
     def values(self, idxs: np.ndarray | list[int] | None = None) -> np.ndarray:
         """Leaf values at ``idxs`` (all leaves when None), as a new array."""
-        leaves = self._sum[self._size:self._size + self._capacity]
+        leaves = self._sum[self._size : self._size + self._capacity]
         if idxs is None:
             return leaves.copy()
         return leaves[self._check_indices(idxs)]
@@ -161,8 +162,7 @@ class SumTree:
         return arr
 
 
-def bench_sumtree(n: int = 10**6, ops: int = 200_000, batch: int = 256,
-                  seed: int = 0) -> dict[str, float]:
+def bench_sumtree(n: int = 10**6, ops: int = 200_000, batch: int = 256, seed: int = 0) -> dict[str, float]:
     """Measure a ``SumTree(n)`` in-process: updates/s (single and batched) and samples/s.
 
     Args:
@@ -191,7 +191,7 @@ def bench_sumtree(n: int = 10**6, ops: int = 200_000, batch: int = 256,
 
     t0 = time.perf_counter()
     for s in range(0, ops, batch):
-        tree.update_many(idxs[s:s + batch], vals[s:s + batch])
+        tree.update_many(idxs[s : s + batch], vals[s : s + batch])
     batched = ops / (time.perf_counter() - t0)
 
     small = {}  # batches of 8, as replay's ingest takes them when it keeps up: walked, and vectorised
@@ -202,7 +202,7 @@ def bench_sumtree(n: int = 10**6, ops: int = 200_000, batch: int = 256,
             LOOP_MAX = loop_max
             t0 = time.perf_counter()
             for s in range(0, singles, 8):
-                tree.update_many(idxs[s:s + 8], vals[s:s + 8])
+                tree.update_many(idxs[s : s + 8], vals[s : s + 8])
             small[name] = singles / (time.perf_counter() - t0)
     finally:
         LOOP_MAX = keep
@@ -210,8 +210,14 @@ def bench_sumtree(n: int = 10**6, ops: int = 200_000, batch: int = 256,
     draws = rng.random(ops)
     t0 = time.perf_counter()
     for s in range(0, ops, batch):
-        tree.find_prefix_sums(draws[s:s + batch] * tree.total)
+        tree.find_prefix_sums(draws[s : s + batch] * tree.total)
     samples = ops / (time.perf_counter() - t0)
-    return {"n": float(n), "batch": float(batch), "single_updates_per_s": single,
-            "batched_updates_per_s": batched, "batch8_updates_per_s": small["walked"],
-            "batch8_vectorised_updates_per_s": small["vectorised"], "samples_per_s": samples}
+    return {
+        "n": float(n),
+        "batch": float(batch),
+        "single_updates_per_s": single,
+        "batched_updates_per_s": batched,
+        "batch8_updates_per_s": small["walked"],
+        "batch8_vectorised_updates_per_s": small["vectorised"],
+        "samples_per_s": samples,
+    }

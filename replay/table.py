@@ -17,6 +17,7 @@ Sampling (``TableConfig.sampler``):
   by priority (|TD|) ascending; each draw takes index ``round(X (m - 1))`` with
   X ~ ``numpy power(2)``, so high-surprise items come first; weight 1.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -69,7 +70,7 @@ _PLAIN = (str, float, bool, type(None))
 
 
 def _plain(v: Any) -> bool:
-    return type(v) in _PLAIN or (type(v) is int and -2**63 <= v < 2**64)
+    return type(v) in _PLAIN or (type(v) is int and -(2**63) <= v < 2**64)
 
 
 def _last_wins(slots: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -103,8 +104,7 @@ class Table:
         self._rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         cap = cfg.max_items
         self._cond = threading.Condition(threading.Lock())
-        self._limiter = RateLimiter(cfg.min_size_to_sample, cfg.samples_per_insert,
-                                    cfg.error_buffer, self._cond)
+        self._limiter = RateLimiter(cfg.min_size_to_sample, cfg.samples_per_insert, cfg.error_buffer, self._cond)
         self._tree = SumTree(cap)
         # slots insert_many stored or evicted whose sum-tree leaves it has not set yet: the tree
         # is brought up to date from the priority column before it is read (_synced_tree), so
@@ -119,8 +119,9 @@ class Table:
         self._sizes = np.zeros(cap, dtype=np.int64)
         # Python-number views of the same memory: a scalar read or write through one costs a
         # fraction of numpy's (ingest writes seven columns per item and per eviction)
-        self._cols = tuple(map(memoryview, (self._keys, self._priority, self._times_sampled, self._reward,
-                                            self._sizes)))
+        self._cols = tuple(
+            map(memoryview, (self._keys, self._priority, self._times_sampled, self._reward, self._sizes))
+        )
         self._first_key = 0
         self._next_key = 0
         self._bytes = 0
@@ -129,8 +130,14 @@ class Table:
         self._priority_updates = 0
 
     # ---------------------------------------------------------------- insert
-    def insert(self, data: bytes, meta: dict[str, Any] | None = None,
-               priority: float | None = None, timeout: float | None = None, force: bool = False) -> int:
+    def insert(
+        self,
+        data: bytes,
+        meta: dict[str, Any] | None = None,
+        priority: float | None = None,
+        timeout: float | None = None,
+        force: bool = False,
+    ) -> int:
         """Store one item and return its key.
 
         Args:
@@ -159,8 +166,9 @@ class Table:
             self._limiter.on_insert(1)
         return key
 
-    def insert_many(self, items: list[tuple[bytes, dict[str, Any] | None, float | None]],
-                    trusted: bool = False) -> tuple[list[int], int]:
+    def insert_many(
+        self, items: list[tuple[bytes, dict[str, Any] | None, float | None]], trusted: bool = False
+    ) -> tuple[list[int], int]:
         """Store ``(data, meta, priority)`` items under one lock, in order, without waiting for
         the rate limiter (it still counts them): the replay service's ingest, which never blocks
         a bus handler. Returns their keys and how many of them the limiter would have refused
@@ -174,8 +182,11 @@ class Table:
             ValueError: an item is invalid (nothing is stored then).
             NotReady: the table is closed (the service is stopping).
         """
-        checked = ([(data, meta, meta["reward"], priority) for data, meta, priority in items] if trusted
-                   else [self._checked(data, meta, priority) for data, meta, priority in items])
+        checked = (
+            [(data, meta, meta["reward"], priority) for data, meta, priority in items]
+            if trusted
+            else [self._checked(data, meta, priority) for data, meta, priority in items]
+        )
         keys, refused, lagging = [], 0, self._lagging
         limiter, cap, initial = self._limiter, self.cfg.max_items, self.cfg.initial_priority
         with self._cond:
@@ -198,14 +209,16 @@ class Table:
                 self._limiter.on_insert(0)
         return keys, refused
 
-    def _checked(self, data: bytes, meta: dict[str, Any] | None,
-                 priority: float | None) -> tuple[bytes, dict[str, Any], float, float | None]:
+    def _checked(
+        self, data: bytes, meta: dict[str, Any] | None, priority: float | None
+    ) -> tuple[bytes, dict[str, Any], float, float | None]:
         """``(data as bytes, meta, reward, priority)`` of an item to store; ValueError if it is
         too large or its metadata or priority is invalid."""
         data = data if isinstance(data, bytes) else bytes(data)
         if len(data) > self.cfg.max_bytes:
-            raise ValueError(f"item of {len(data)} bytes exceeds table {self.cfg.name!r} "
-                             f"max_bytes={self.cfg.max_bytes}")
+            raise ValueError(
+                f"item of {len(data)} bytes exceeds table {self.cfg.name!r} " f"max_bytes={self.cfg.max_bytes}"
+            )
         meta, reward = self._check_meta(meta)
         return data, meta, reward, None if priority is None else _check_priority(priority)
 
@@ -227,8 +240,9 @@ class Table:
             raise ValueError(f"meta['reward'] must be a number, got {reward!r}")
         return meta, float(reward)
 
-    def _store(self, key: int, data: bytes, meta: dict[str, Any], reward: float,
-               priority: float, times_sampled: int) -> None:
+    def _store(
+        self, key: int, data: bytes, meta: dict[str, Any], reward: float, priority: float, times_sampled: int
+    ) -> None:
         slot = key % self.cfg.max_items
         n = len(data)
         self._data[slot] = data
@@ -289,9 +303,17 @@ class Table:
             out = []
             for slot, prob, weight in zip(slots.tolist(), probs.tolist(), weights.tolist()):
                 self._times_sampled[slot] += 1
-                out.append(Sample(int(self._keys[slot]), prob, float(self._priority[slot]),
-                                  int(self._times_sampled[slot]), weight,
-                                  self._data[slot], self._meta[slot]))
+                out.append(
+                    Sample(
+                        int(self._keys[slot]),
+                        prob,
+                        float(self._priority[slot]),
+                        int(self._times_sampled[slot]),
+                        weight,
+                        self._data[slot],
+                        self._meta[slot],
+                    )
+                )
             self._limiter.on_sample(int(n))
         return out
 
@@ -322,8 +344,7 @@ class Table:
         latest = self._reward[(self._next_key - 1) % cap] > 0
         cands = live[(self._reward[live] > 0) != latest]
         if cands.size == 0:
-            raise NotReady("vpg: no item whose reward outcome differs from the latest item's",
-                           "sample", 0.0)
+            raise NotReady("vpg: no item whose reward outcome differs from the latest item's", "sample", 0.0)
         ranked = cands[np.argsort(self._priority[cands], kind="stable")]
         m = ranked.size
         picks = np.rint(self._rng.power(2.0, n) * (m - 1)).astype(np.int64)
@@ -332,12 +353,11 @@ class Table:
         else:  # P(round(X (m-1)) = i) with P(X <= x) = x^2
             hi = np.minimum(1.0, (picks + 0.5) / (m - 1))
             lo = np.maximum(0.0, (picks - 0.5) / (m - 1))
-            probs = hi ** 2 - lo ** 2
+            probs = hi**2 - lo**2
         return ranked[picks], probs, np.ones(n)
 
     # ------------------------------------------------------------ priorities
-    def update_priorities(self, keys: list[int] | np.ndarray,
-                          priorities: list[float] | np.ndarray) -> int:
+    def update_priorities(self, keys: list[int] | np.ndarray, priorities: list[float] | np.ndarray) -> int:
         """Set the priorities of the live ``keys``; return how many were applied.
 
         Keys already evicted (or never issued) are ignored and counted as
@@ -408,16 +428,26 @@ class Table:
         with self._cond:
             lim = self._limiter.state()
             return {
-                "name": self.cfg.name, "sampler": self.cfg.sampler, "items": self.size,
-                "bytes": self._bytes, "max_items": self.cfg.max_items,
-                "max_bytes": self.cfg.max_bytes, "first_key": self._first_key,
-                "next_key": self._next_key, "inserts": lim["inserts"],
-                "samples": lim["samples"], "evictions": lim["deletes"],
+                "name": self.cfg.name,
+                "sampler": self.cfg.sampler,
+                "items": self.size,
+                "bytes": self._bytes,
+                "max_items": self.cfg.max_items,
+                "max_bytes": self.cfg.max_bytes,
+                "first_key": self._first_key,
+                "next_key": self._next_key,
+                "inserts": lim["inserts"],
+                "samples": lim["samples"],
+                "evictions": lim["deletes"],
                 "priority_updates": self._priority_updates,
-                "stale_updates": self._stale_updates, "insert_waits": lim["insert_waits"],
-                "sample_waits": lim["sample_waits"], "insert_timeouts": lim["insert_timeouts"],
-                "sample_timeouts": lim["sample_timeouts"], "rate_limiter_wait_s": lim["wait_s"],
-                "max_priority": self._max_priority, "priority_total": self._synced_tree().total,
+                "stale_updates": self._stale_updates,
+                "insert_waits": lim["insert_waits"],
+                "sample_waits": lim["sample_waits"],
+                "insert_timeouts": lim["insert_timeouts"],
+                "sample_timeouts": lim["sample_timeouts"],
+                "rate_limiter_wait_s": lim["wait_s"],
+                "max_priority": self._max_priority,
+                "priority_total": self._synced_tree().total,
                 "beta": self.beta(),
                 "can_sample": self._limiter.can_sample(1),
                 "can_insert": self._limiter.can_insert(1),
@@ -432,22 +462,26 @@ class Table:
         with self._cond:
             slots = np.arange(self._first_key, self._next_key) % self.cfg.max_items
             return {
-                "format": STATE_FORMAT, "config": dataclasses.asdict(self.cfg),
-                "first_key": self._first_key, "next_key": self._next_key,
+                "format": STATE_FORMAT,
+                "config": dataclasses.asdict(self.cfg),
+                "first_key": self._first_key,
+                "next_key": self._next_key,
                 "data": [self._data[s] for s in slots.tolist()],
                 "meta": [self._meta[s] for s in slots.tolist()],
                 "priorities": self._priority[slots].copy(),
                 "leaves": self._synced_tree().values(slots),
                 "times_sampled": self._times_sampled[slots].copy(),
-                "max_priority": self._max_priority, "stale_updates": self._stale_updates,
+                "max_priority": self._max_priority,
+                "stale_updates": self._stale_updates,
                 "priority_updates": self._priority_updates,
                 "limiter": self._limiter.state(),
                 "rng": json.dumps(self._rng.bit_generator.state),
             }
 
     @classmethod
-    def from_state(cls, cfg: TableConfig, state: dict[str, Any],
-                   rng: np.random.Generator | int | None = None) -> "Table":
+    def from_state(
+        cls, cfg: TableConfig, state: dict[str, Any], rng: np.random.Generator | int | None = None
+    ) -> "Table":
         """Rebuild a table from :meth:`state`.
 
         ``rng`` None continues the saved generator's stream; a seed or generator
@@ -460,12 +494,15 @@ class Table:
         n = nxt - first
         cols = ("data", "meta", "priorities", "times_sampled")
         if first < 0 or n < 0 or any(len(state[c]) != n for c in cols):
-            raise ValueError(f"table state: keys [{first}, {nxt}) do not match the columns' "
-                             f"lengths {[len(state[c]) for c in cols]}")
+            raise ValueError(
+                f"table state: keys [{first}, {nxt}) do not match the columns' "
+                f"lengths {[len(state[c]) for c in cols]}"
+            )
         lim = state["limiter"]
         if lim["inserts"] - lim["deletes"] != n:
-            raise ValueError(f"table state: limiter says {lim['inserts'] - lim['deletes']} "
-                             f"items but {n} are stored")
+            raise ValueError(
+                f"table state: limiter says {lim['inserts'] - lim['deletes']} " f"items but {n} are stored"
+            )
         table = cls(cfg, rng=rng)
         if rng is None and state.get("rng"):
             table._rng.bit_generator.state = json.loads(state["rng"])
@@ -477,8 +514,14 @@ class Table:
         table._first_key = table._next_key = first + start
         for i in range(start, n):
             meta, reward = table._check_meta(state["meta"][i])
-            table._store(first + i, bytes(state["data"][i]), meta, reward,
-                         _check_priority(state["priorities"][i]), int(state["times_sampled"][i]))
+            table._store(
+                first + i,
+                bytes(state["data"][i]),
+                meta,
+                reward,
+                _check_priority(state["priorities"][i]),
+                int(state["times_sampled"][i]),
+            )
             table._next_key += 1
         slots = np.arange(first + start, nxt) % cfg.max_items
         same_alpha = state["config"].get("alpha") == cfg.alpha and "leaves" in state

@@ -10,6 +10,7 @@ block or call the bus again.
 
 ``run_router`` runs a Zenoh router from Python (no zenohd needed).
 """
+
 from __future__ import annotations
 
 import json
@@ -28,16 +29,16 @@ log = logging.getLogger(__name__)
 
 #: key expressions, relative to ``sag/<run_id>/``
 KEYS = {
-    "transitions": "transitions/{actor}",       # actors publish TransitionMsg
-    "sample": "replay/sample/{table}",          # replay answers SampleRequest with SampleBatch
+    "transitions": "transitions/{actor}",  # actors publish TransitionMsg
+    "sample": "replay/sample/{table}",  # replay answers SampleRequest with SampleBatch
     "priorities": "replay/priorities/{table}",  # learner publishes PriorityUpdate
-    "replay_info": "replay/info",               # replay answers with a Heartbeat of its counters
-    "flow": "replay/flow",                      # replay publishes FlowControl (tables refusing inserts)
-    "weights_announce": "weights/announce",     # learner publishes WeightsAnnouncement, then its chunk frames
-    "weights": "weights/data",                  # learner answers ?version=V&chunk=I with a chunk frame
+    "replay_info": "replay/info",  # replay answers with a Heartbeat of its counters
+    "flow": "replay/flow",  # replay publishes FlowControl (tables refusing inserts)
+    "weights_announce": "weights/announce",  # learner publishes WeightsAnnouncement, then its chunk frames
+    "weights": "weights/data",  # learner answers ?version=V&chunk=I with a chunk frame
     "heartbeat": "heartbeat/{role}/{instance}",  # every role publishes Heartbeat
-    "alive": "alive/{role}/{instance}",         # liveliness tokens
-    "control": "control/{role}",                # launcher -> role commands (JSON)
+    "alive": "alive/{role}/{instance}",  # liveliness tokens
+    "control": "control/{role}",  # launcher -> role commands (JSON)
 }
 
 
@@ -63,12 +64,15 @@ def _session_config(cfg: BusConfig, mode: str, endpoints: Iterable[str], listen:
     # DROP publishers (the pushed weight chunks) of multi-MB messages over TCP: a fragmented
     # message waits this long for queue room before it is dropped (Zenoh's default, 50 ms, lost
     # most pushed 4 MiB chunks on the way to 4 actors; the client then queried them)
-    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/max_wait_before_drop_fragments",
-                      json.dumps(int(cfg.drop_fragments_wait_s * 1e6)))
+    conf.insert_json5(
+        "transport/link/tx/queue/congestion_control/drop/max_wait_before_drop_fragments",
+        json.dumps(int(cfg.drop_fragments_wait_s * 1e6)),
+    )
     # ... and a message's first fragment (or a whole small one) this long (Zenoh's 1 ms lost a
     # pushed 1 MiB chunk now and then)
-    conf.insert_json5("transport/link/tx/queue/congestion_control/drop/wait_before_drop",
-                      json.dumps(int(cfg.drop_wait_s * 1e6)))
+    conf.insert_json5(
+        "transport/link/tx/queue/congestion_control/drop/wait_before_drop", json.dumps(int(cfg.drop_wait_s * 1e6))
+    )
     conf.insert_json5("transport/link/tx/queue/size/data", "16")  # batches of 64 KB (Zenoh's default: 2)
     conf.insert_json5("listen/endpoints" if listen else "connect/endpoints", json.dumps(list(endpoints)))
     if not listen:
@@ -108,8 +112,15 @@ def _message(sample: object) -> Message:
 class Subscription:
     """A subscriber whose handler runs on its own thread."""
 
-    def __init__(self, sub: object, handler: Callable, name: str, raw: bool = False, batch: int = 0,
-                 on_start: Callable[[], object] | None = None) -> None:
+    def __init__(
+        self,
+        sub: object,
+        handler: Callable,
+        name: str,
+        raw: bool = False,
+        batch: int = 0,
+        on_start: Callable[[], object] | None = None,
+    ) -> None:
         self._sub = sub
         self._on_start = on_start
         self._raw = raw
@@ -183,8 +194,9 @@ class Service:
     """A queryable whose handler returns the reply bytes, or a list of them (one reply each,
     read with :meth:`Bus.request_parts`), or raises BusError to reply an error."""
 
-    def __init__(self, qable: object, handler: Callable[[Message], bytes | list[bytes] | None], name: str,
-                 workers: int = 1) -> None:
+    def __init__(
+        self, qable: object, handler: Callable[[Message], bytes | list[bytes] | None], name: str, workers: int = 1
+    ) -> None:
         self._q = qable
         self._handler = handler
         self._threads = [threading.Thread(target=self._run, name=f"{name}-{i}", daemon=True) for i in range(workers)]
@@ -202,7 +214,7 @@ class Service:
                 msg = Message(str(query.key_expr), payload, dict(query.parameters))
                 try:
                     out = self._handler(msg)
-                    for part in ([] if out is None else out if isinstance(out, list) else [out]):
+                    for part in [] if out is None else out if isinstance(out, list) else [out]:
                         query.reply(query.key_expr, part)
                 except BusError as exc:
                     query.reply_err(str(exc).encode())
@@ -230,8 +242,9 @@ class Bus:
         bus.close()
     """
 
-    def __init__(self, cfg: BusConfig, run_id: str, role: str, instance: str = "0",
-                 session: zenoh.Session | None = None) -> None:
+    def __init__(
+        self, cfg: BusConfig, run_id: str, role: str, instance: str = "0", session: zenoh.Session | None = None
+    ) -> None:
         self.cfg = cfg
         self.run_id = run_id
         self.role = role
@@ -258,8 +271,14 @@ class Bus:
         cc = zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP
         self._session.put(key, data, congestion_control=cc)
 
-    def subscribe(self, key: str, handler: Callable, queue_size: int = 256, batch: int = 0,
-                  on_start: Callable[[], object] | None = None) -> Subscription:
+    def subscribe(
+        self,
+        key: str,
+        handler: Callable,
+        queue_size: int = 256,
+        batch: int = 0,
+        on_start: Callable[[], object] | None = None,
+    ) -> Subscription:
         """Call ``handler(Message)`` on a bus thread for every sample on ``key`` (a key expression).
 
         ``batch`` > 0: call ``handler(list[Message])`` with every sample already waiting (at most
@@ -273,21 +292,24 @@ class Bus:
         return s
 
     # ------------------------------------------------------------ query/reply
-    def serve(self, key: str, handler: Callable[[Message], bytes | list[bytes] | None], workers: int = 1,
-              queue_size: int = 64) -> Service:
+    def serve(
+        self, key: str, handler: Callable[[Message], bytes | list[bytes] | None], workers: int = 1, queue_size: int = 64
+    ) -> Service:
         """Answer queries on ``key``; ``handler`` returns the reply payload."""
         q = self._session.declare_queryable(key, zenoh.handlers.FifoChannel(queue_size))
         s = Service(q, handler, f"srv:{key}", workers)
         self._closables.append(s)
         return s
 
-    def request(self, key: str, payload: bytes | None = None, params: dict[str, str] | None = None,
-                timeout: float | None = None) -> bytes:
+    def request(
+        self, key: str, payload: bytes | None = None, params: dict[str, str] | None = None, timeout: float | None = None
+    ) -> bytes:
         """Send a query and return the first successful reply's payload."""
         return self.request_many(key, [params or {}], payload=payload, timeout=timeout)[0]
 
-    def request_many(self, key: str, params_list: list[dict[str, str]], payload: bytes | None = None,
-                     timeout: float | None = None) -> list[bytes]:
+    def request_many(
+        self, key: str, params_list: list[dict[str, str]], payload: bytes | None = None, timeout: float | None = None
+    ) -> list[bytes]:
         """Send one query per ``params`` at once (they travel in parallel); replies in order.
 
         Raises BusError if any of them gets no successful reply.
@@ -295,14 +317,22 @@ class Bus:
         timeout = self.cfg.request_timeout_s if timeout is None else timeout
         selectors = [_selector(key, params) for params in params_list]
         try:
-            pending = [self._session.get(sel, payload=payload, timeout=timeout,
-                                         consolidation=zenoh.ConsolidationMode.NONE) for sel in selectors]
+            pending = [
+                self._session.get(sel, payload=payload, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE)
+                for sel in selectors
+            ]
         except zenoh.ZError as exc:  # e.g. "session closed" while the role stops
             raise BusError(f"request {selectors[0]}: {exc}") from exc
         return [self._first_ok(sel, replies, timeout) for sel, replies in zip(selectors, pending)]
 
-    def request_parts(self, key: str, payload: bytes | None = None, params: dict[str, str] | None = None,
-                      timeout: float | None = None, max_parts: int = 1024) -> list[bytes]:
+    def request_parts(
+        self,
+        key: str,
+        payload: bytes | None = None,
+        params: dict[str, str] | None = None,
+        timeout: float | None = None,
+        max_parts: int = 1024,
+    ) -> list[bytes]:
         """Send one query and return the payloads of all its replies, in arrival order (a
         service that answers in parts). Raises BusError on an error reply, on no reply, or on
         more than ``max_parts`` replies."""
@@ -310,8 +340,9 @@ class Bus:
         sel = _selector(key, params)
         parts: list[bytes] = []
         try:
-            for reply in self._session.get(sel, payload=payload, timeout=timeout,
-                                           consolidation=zenoh.ConsolidationMode.NONE):
+            for reply in self._session.get(
+                sel, payload=payload, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE
+            ):
                 if reply.ok is None:
                     raise BusError(f"request {sel}: " + reply.err.payload.to_bytes().decode(errors="replace"))
                 parts.append(reply.ok.payload.to_bytes())
@@ -348,7 +379,8 @@ class Bus:
     def watch_alive(self, handler: Callable[[str, str, bool], None]) -> Subscription:
         """Call ``handler(role, instance, alive)`` on joins and leaves (with history)."""
         sub = self._session.liveliness().declare_subscriber(
-            self.key("alive", role="*", instance="*"), zenoh.handlers.FifoChannel(256), history=True)
+            self.key("alive", role="*", instance="*"), zenoh.handlers.FifoChannel(256), history=True
+        )
 
         def on_sample(sample: object) -> None:
             parts = str(sample.key_expr).split("/")

@@ -7,6 +7,7 @@ learner uses it for VPG's no-change rule (a step that changed nothing has no fut
 
 Works on numpy arrays and torch tensors alike (the same operators).
 """
+
 from __future__ import annotations
 
 CHANGE_PIXELS = 300  #: VPG: a step changed the scene if more height pixels changed

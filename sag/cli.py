@@ -4,6 +4,7 @@
 (``--config``), overridden by ``SAG_<SECTION>_<FIELD>`` environment variables
 and by ``--set section.field=value``.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -38,8 +39,11 @@ SUBCOMMANDS: dict[tuple[str, str], str] = {
 def usage() -> str:
     lines = ["usage: sag <command> [options]   (sag <command> --help for each)", "", "commands:"]
     lines += [f"  {name:<10} {desc}" for name, (_, desc) in COMMANDS.items()]
-    lines += ["", "Configuration: --config FILE, SAG_<SECTION>_<FIELD>=value, --set section.field=value.",
-              "`sag config show` prints the effective configuration."]
+    lines += [
+        "",
+        "Configuration: --config FILE, SAG_<SECTION>_<FIELD>=value, --set section.field=value.",
+        "`sag config show` prints the effective configuration.",
+    ]
     return "\n".join(lines)
 
 

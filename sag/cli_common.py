@@ -1,4 +1,5 @@
 """Flags every role shares, and turning them into the effective configuration."""
+
 from __future__ import annotations
 
 import argparse
@@ -12,14 +13,22 @@ from sag.integrity import IntegrityError, verified_bytes
 
 def role_parser(prog: str, description: str) -> argparse.ArgumentParser:
     """An argument parser with the common flags: --config, --set, --run-id, --check-config."""
-    p = argparse.ArgumentParser(prog=prog, description=description,
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     p.add_argument("--config", metavar="FILE", help="YAML configuration file (sections as in `sag config show`)")
-    p.add_argument("--set", dest="sets", action="append", default=[], metavar="SECTION.FIELD=VALUE",
-                   help="override one configuration value (repeatable); beats the file and SAG_* variables")
+    p.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override one configuration value (repeatable); beats the file and SAG_* variables",
+    )
     p.add_argument("--run-id", help="shorthand for --set run.run_id=ID")
-    p.add_argument("--check-config", action="store_true",
-                   help="parse the configuration and the command line, print OK and exit")
+    p.add_argument(
+        "--check-config", action="store_true", help="parse the configuration and the command line, print OK and exit"
+    )
     return p
 
 
@@ -34,8 +43,11 @@ def resolve(args: argparse.Namespace, extra_sets: Sequence[str] = ()) -> Config:
     except (ConfigError, OSError) as exc:
         print(f"configuration error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
-    logging.basicConfig(level=getattr(logging, cfg.run.log_level.upper(), logging.INFO),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=getattr(logging, cfg.run.log_level.upper(), logging.INFO),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
     return cfg
 
 

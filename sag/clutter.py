@@ -14,6 +14,7 @@ Conventions, where the paper is silent:
 * the most cluttered node is the one with the most edges, ties to the lowest index; it is
   -1 only when there are no nodes (a single blob is its own most cluttered mask).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -30,7 +31,7 @@ def pairwise_distances(centers: np.ndarray) -> np.ndarray:
     """Return the ``(n, n)`` Euclidean distance matrix of ``(n, 2)`` centres."""
     c = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
     diff = c[:, None, :] - c[None, :, :]
-    return np.sqrt((diff ** 2).sum(-1))
+    return np.sqrt((diff**2).sum(-1))
 
 
 def adjacency(centers: np.ndarray, p: float) -> np.ndarray:
@@ -64,14 +65,22 @@ def clutter_features(centers: np.ndarray, p: float) -> ClutterFeatures:
     if n >= 3:
         cov_det = float(np.linalg.det(np.cov(c.T, ddof=0)))
     return ClutterFeatures(
-        n=n, edges=edges, density=2.0 * edges / (n * (n - 1)),
-        mean_dist=float(d.mean()), var_dist=float(d.var()), cov_det=cov_det,
-        most_cluttered=most)
+        n=n,
+        edges=edges,
+        density=2.0 * edges / (n * (n - 1)),
+        mean_dist=float(d.mean()),
+        var_dist=float(d.var()),
+        cov_det=cov_det,
+        most_cluttered=most,
+    )
 
 
-def border_occupancy(mask: np.ndarray, heightmap: np.ndarray,
-                     iterations: int = BORDER_DILATION_ITERATIONS,
-                     height_range: tuple[float, float] = BORDER_HEIGHT_RANGE) -> float:
+def border_occupancy(
+    mask: np.ndarray,
+    heightmap: np.ndarray,
+    iterations: int = BORDER_DILATION_ITERATIONS,
+    height_range: tuple[float, float] = BORDER_HEIGHT_RANGE,
+) -> float:
     """Return r_b of a mask (grasping-the-invisible): occupied ring pixels / ring pixels.
 
     The ring is ``dilate(mask, iterations) - mask`` with a 3x3 square kernel (as
@@ -82,8 +91,7 @@ def border_occupancy(mask: np.ndarray, heightmap: np.ndarray,
     m = np.asarray(mask).astype(bool)
     if not m.any():
         return 0.0
-    ring = ndimage.binary_dilation(m, structure=np.ones((3, 3), bool),
-                                   iterations=iterations) & ~m
+    ring = ndimage.binary_dilation(m, structure=np.ones((3, 3), bool), iterations=iterations) & ~m
     total = int(ring.sum())
     if total == 0:
         return 0.0

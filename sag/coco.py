@@ -7,6 +7,7 @@ episode, step, classifier probability, label sources, reason) and each annotatio
 The JSON is rewritten through a temporary file and ``os.replace`` after every
 ``flush_every`` adds; adding a frame id again replaces its image and annotations.
 """
+
 from __future__ import annotations
 
 import json
@@ -61,8 +62,14 @@ class CocoWriter:
     def __len__(self) -> int:
         return len(self._images)
 
-    def add(self, frame_id: str, rgb: np.ndarray, masks: list[np.ndarray],
-            sources: list[str], info: dict[str, Any] | None = None) -> int:
+    def add(
+        self,
+        frame_id: str,
+        rgb: np.ndarray,
+        masks: list[np.ndarray],
+        sources: list[str],
+        info: dict[str, Any] | None = None,
+    ) -> int:
         """Add (or replace) the image ``frame_id`` with its instance masks; returns its id."""
         if len(masks) != len(sources):
             raise ValueError(f"{len(masks)} masks but {len(sources)} sources")
@@ -76,11 +83,15 @@ class CocoWriter:
         old = self._images.get(frame_id)
         image_id = old["id"] if old else self._next_image
         self._next_image += 0 if old else 1
-        meta = {k: (_finite_or_none(v) if isinstance(v, float) else v)
-                for k, v in (info or {}).items()}
+        meta = {k: (_finite_or_none(v) if isinstance(v, float) else v) for k, v in (info or {}).items()}
         meta.update(frame_id=frame_id, sources=list(sources))
-        self._images[frame_id] = {"id": image_id, "file_name": file_name, "width": int(w),
-                                  "height": int(h), "sag": meta}
+        self._images[frame_id] = {
+            "id": image_id,
+            "file_name": file_name,
+            "width": int(w),
+            "height": int(h),
+            "sag": meta,
+        }
         self._anns[frame_id] = [self._annotation(image_id, m, s) for m, s in zip(masks, sources)]
         self._pending += 1
         if self._pending >= self.flush_every:
@@ -89,20 +100,27 @@ class CocoWriter:
 
     def _annotation(self, image_id: int, mask: np.ndarray, source: str) -> dict[str, Any]:
         rle = encode_mask(mask)
-        ann = {"id": self._next_ann, "image_id": image_id, "category_id": CATEGORY["id"],
-               "segmentation": rle, "area": float(mask_util.area(encode_rle_bytes(rle))),
-               "bbox": [float(x) for x in mask_util.toBbox(encode_rle_bytes(rle))],
-               "iscrowd": 0, "sag_source": source}
+        ann = {
+            "id": self._next_ann,
+            "image_id": image_id,
+            "category_id": CATEGORY["id"],
+            "segmentation": rle,
+            "area": float(mask_util.area(encode_rle_bytes(rle))),
+            "bbox": [float(x) for x in mask_util.toBbox(encode_rle_bytes(rle))],
+            "iscrowd": 0,
+            "sag_source": source,
+        }
         self._next_ann += 1
         return ann
 
     def flush(self) -> None:
         """Write the JSON atomically (temporary file + fsync + os.replace)."""
-        data = {"info": {"description": "SaG self-labelled instances"},
-                "categories": [CATEGORY],
-                "images": sorted(self._images.values(), key=lambda i: i["id"]),
-                "annotations": sorted((a for v in self._anns.values() for a in v),
-                                      key=lambda a: a["id"])}
+        data = {
+            "info": {"description": "SaG self-labelled instances"},
+            "categories": [CATEGORY],
+            "images": sorted(self._images.values(), key=lambda i: i["id"]),
+            "annotations": sorted((a for v in self._anns.values() for a in v), key=lambda a: a["id"]),
+        }
         tmp = self.path + ".tmp"
         with open(tmp, "w", encoding="utf-8") as fh:
             json.dump(data, fh)
@@ -115,8 +133,7 @@ class CocoWriter:
 def encode_rle_bytes(rle: dict[str, Any]) -> dict[str, Any]:
     """The RLE with ``counts`` as bytes, as pycocotools' C functions want it."""
     counts = rle["counts"]
-    return {"size": rle["size"], "counts": counts.encode("ascii") if isinstance(counts, str)
-            else counts}
+    return {"size": rle["size"], "counts": counts.encode("ascii") if isinstance(counts, str) else counts}
 
 
 def load_json(path: str) -> dict[str, Any]:

@@ -15,6 +15,7 @@ the machinery:
 Values from the environment and ``--set`` are parsed as YAML scalars
 (``true``, ``3``, ``0.5``, ``[1, 2]``) and then type-checked like the file.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -103,8 +104,11 @@ class BusConfig:
             raise ConfigError(f"bus.mode must be 'client' or 'peer', got {self.mode!r}")
         if not (isinstance(self.drop_fragments_wait_s, (int, float)) and 0 <= self.drop_fragments_wait_s <= 60):
             raise ConfigError(f"bus.drop_fragments_wait_s must be 0-60 s, got {self.drop_fragments_wait_s!r}")
-        if not (isinstance(self.drop_wait_s, (int, float)) and not isinstance(self.drop_wait_s, bool)
-                and 0 <= self.drop_wait_s <= 60):
+        if not (
+            isinstance(self.drop_wait_s, (int, float))
+            and not isinstance(self.drop_wait_s, bool)
+            and 0 <= self.drop_wait_s <= 60
+        ):
             raise ConfigError(f"bus.drop_wait_s must be 0-60 s, got {self.drop_wait_s!r}")
 
 
@@ -162,9 +166,18 @@ def _section_types() -> dict[str, type]:
     from sag.sections.replay import ReplayConfig
     from sag.netconfig import NetConfig
 
-    return {"run": RunConfig, "bus": BusConfig, "redis": RedisConfig, "metrics": MetricsConfig,
-            "env": EnvConfig, "net": NetConfig, "actor": ActorConfig, "replay": ReplayConfig,
-            "learner": LearnerConfig, "labeler": LabelerConfig}
+    return {
+        "run": RunConfig,
+        "bus": BusConfig,
+        "redis": RedisConfig,
+        "metrics": MetricsConfig,
+        "env": EnvConfig,
+        "net": NetConfig,
+        "actor": ActorConfig,
+        "replay": ReplayConfig,
+        "learner": LearnerConfig,
+        "labeler": LabelerConfig,
+    }
 
 
 @dataclass(frozen=True)
@@ -189,8 +202,7 @@ class Config:
         merged = _from_mapping(type(current), {**to_dict(current), **changes}, name)
         out = {**self.sections, name: merged}
         if name == "env" and "net" in out:  # the network follows the scene (SCENE_FIELDS)
-            out["net"] = replace(out["net"], num_rotations=merged.num_rotations,
-                                 heightmap_size=merged.heightmap_size)
+            out["net"] = replace(out["net"], num_rotations=merged.num_rotations, heightmap_size=merged.heightmap_size)
         return Config(out)
 
     def to_dict(self) -> dict[str, Any]:
@@ -303,7 +315,7 @@ def _env_overrides(environ: Mapping[str, str], sections: dict[str, type]) -> lis
         rest = name[4:].lower()
         for section, cls in sections.items():
             if rest.startswith(section + "_"):
-                fname = rest[len(section) + 1:]
+                fname = rest[len(section) + 1 :]
                 if fname in {f.name for f in fields(cls)}:
                     out.append((f"{section}.{fname}", _parse_scalar(value)))
                 else:
@@ -312,8 +324,11 @@ def _env_overrides(environ: Mapping[str, str], sections: dict[str, type]) -> lis
     return out
 
 
-def load_config(path: str | os.PathLike | None = None, sets: tuple[str, ...] | list[str] = (),
-                environ: Mapping[str, str] | None = None) -> Config:
+def load_config(
+    path: str | os.PathLike | None = None,
+    sets: tuple[str, ...] | list[str] = (),
+    environ: Mapping[str, str] | None = None,
+) -> Config:
     """Build the effective configuration (defaults < file < environment < ``--set``).
 
     Raises:
@@ -356,14 +371,17 @@ def load_config(path: str | os.PathLike | None = None, sets: tuple[str, ...] | l
                 if key in data:
                     raise ConfigError(f"net.{key} follows the scene's {owner}: set that one instead")
         built[name] = _from_mapping(cls, data, name)
-    built["net"] = replace(built["net"], num_rotations=built["env"].num_rotations,
-                           heightmap_size=built["env"].heightmap_size)
+    built["net"] = replace(
+        built["net"], num_rotations=built["env"].num_rotations, heightmap_size=built["env"].heightmap_size
+    )
     return Config(built)
 
 
 #: the network's fields that the scene owns (one value each: the loader copies them into ``net``)
-SCENE_FIELDS = {"num_rotations": "env.num_rotations",
-                "heightmap_size": "env.heightmap_resolution (the workspace's pixels per side)"}
+SCENE_FIELDS = {
+    "num_rotations": "env.num_rotations",
+    "heightmap_size": "env.heightmap_resolution (the workspace's pixels per side)",
+}
 
 
 SECRET_FIELDS = ("password",)
@@ -380,5 +398,16 @@ def dump_yaml(cfg: Config, redact: bool = True) -> str:
     return yaml.safe_dump(tree, sort_keys=False)
 
 
-__all__ = ["BusConfig", "Config", "ConfigError", "MetricsConfig", "RedisConfig", "RunConfig",
-           "dump_yaml", "load_config", "replace", "to_dict", "dataclasses"]
+__all__ = [
+    "BusConfig",
+    "Config",
+    "ConfigError",
+    "MetricsConfig",
+    "RedisConfig",
+    "RunConfig",
+    "dump_yaml",
+    "load_config",
+    "replace",
+    "to_dict",
+    "dataclasses",
+]

@@ -1,4 +1,5 @@
 """``sag config show|check``: print or validate the effective configuration."""
+
 from __future__ import annotations
 
 from typing import Sequence
@@ -8,8 +9,11 @@ from sag.config import dump_yaml
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = role_parser("sag config", "Show (or check) the effective configuration: defaults < --config file "
-                    "< SAG_<SECTION>_<FIELD> environment variables < --set.")
+    p = role_parser(
+        "sag config",
+        "Show (or check) the effective configuration: defaults < --config file "
+        "< SAG_<SECTION>_<FIELD> environment variables < --set.",
+    )
     p.add_argument("action", choices=["show", "check"], nargs="?", default="show")
     p.add_argument("--show-secrets", action="store_true", help="print passwords instead of <redacted>")
     args = p.parse_args(argv)

@@ -14,6 +14,7 @@ Usage::
     sag history record runs/stage1-cpu --every 30
     sag history memory runs/stage1-cpu --warmup 600 --json memory.json
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,14 +28,33 @@ from sag.metrics import scrape, total
 
 #: role -> metrics recorded (sums over their label sets)
 HISTORY_METRICS: dict[str, tuple[str, ...]] = {
-    "actor": ("sag_actor_transitions_total", "sag_actor_episodes_total", "sag_actor_reward_total",
-              "sag_actor_singulated_total", "sag_actor_grasp_success_total", "sag_actor_epsilon",
-              "sag_actor_weight_version", "sag_actor_flow_wait_seconds_total"),
-    "learner": ("sag_learner_steps_total", "sag_learner_loss", "sag_learner_td_error_sum",
-                "sag_learner_td_error_count", "sag_learner_q_mean", "sag_learner_q_max",
-                "sag_learner_weight_version", "sag_learner_batch_wait_seconds_sum"),
-    "replay": ("sag_replay_items", "sag_replay_inserts_total", "sag_replay_samples_total",
-               "sag_replay_bytes", "sag_replay_lost_items_total"),
+    "actor": (
+        "sag_actor_transitions_total",
+        "sag_actor_episodes_total",
+        "sag_actor_reward_total",
+        "sag_actor_singulated_total",
+        "sag_actor_grasp_success_total",
+        "sag_actor_epsilon",
+        "sag_actor_weight_version",
+        "sag_actor_flow_wait_seconds_total",
+    ),
+    "learner": (
+        "sag_learner_steps_total",
+        "sag_learner_loss",
+        "sag_learner_td_error_sum",
+        "sag_learner_td_error_count",
+        "sag_learner_q_mean",
+        "sag_learner_q_max",
+        "sag_learner_weight_version",
+        "sag_learner_batch_wait_seconds_sum",
+    ),
+    "replay": (
+        "sag_replay_items",
+        "sag_replay_inserts_total",
+        "sag_replay_samples_total",
+        "sag_replay_bytes",
+        "sag_replay_lost_items_total",
+    ),
     "labeler": ("sag_labeler_acked_total", "sag_labeler_labels_total", "sag_labeler_rejected_total"),
     "router": (),
 }
@@ -44,8 +64,11 @@ COMMON_METRICS = ("process_resident_memory_bytes", "process_cpu_seconds_total", 
 
 def row(name: str, role: str, metrics: dict[str, float], t: float) -> dict[str, object]:
     """One history line: the process, seconds since the run started, its recorded values."""
-    values = {m: total(metrics, m) for m in HISTORY_METRICS.get(role, ()) + COMMON_METRICS if any(
-        k == m or k.startswith(m + "{") for k in metrics)}
+    values = {
+        m: total(metrics, m)
+        for m in HISTORY_METRICS.get(role, ()) + COMMON_METRICS
+        if any(k == m or k.startswith(m + "{") for k in metrics)
+    }
     return {"t": round(t, 2), "proc": name, "role": role, "values": values}
 
 
@@ -74,8 +97,9 @@ def record(run_dir: Path, every_s: float, stop: threading.Event) -> None:
             if role_of(name) not in HISTORY_METRICS:
                 continue
             try:
-                rows.append(row(name, role_of(name), scrape(f"http://127.0.0.1:{port}/metrics", 1.0),
-                                time.monotonic() - t0))
+                rows.append(
+                    row(name, role_of(name), scrape(f"http://127.0.0.1:{port}/metrics", 1.0), time.monotonic() - t0)
+                )
             except OSError:
                 continue
         append(out, rows)
@@ -109,8 +133,9 @@ def series(rows: list[dict], role: str, metric: str) -> tuple[list[float], list[
         if metric.endswith("_total") and v < last.get(p, 0.0):
             offset[p] = offset.get(p, 0.0) + last[p]
         last[p] = v
-        by_t.setdefault(round(float(r["t"]) / 5.0) * 5.0, {})[p] = v + (offset.get(p, 0.0)
-                                                                         if metric.endswith("_total") else 0.0)
+        by_t.setdefault(round(float(r["t"]) / 5.0) * 5.0, {})[p] = v + (
+            offset.get(p, 0.0) if metric.endswith("_total") else 0.0
+        )
     ts = sorted(by_t)
     agg: dict[str, float] = {}
     out_t, out_v = [], []
@@ -121,8 +146,9 @@ def series(rows: list[dict], role: str, metric: str) -> tuple[list[float], list[
     return out_t, out_v
 
 
-def rate_per(num: tuple[list[float], list[float]], den: tuple[list[float], list[float]],
-             window: float = 300.0) -> tuple[list[float], list[float]]:
+def rate_per(
+    num: tuple[list[float], list[float]], den: tuple[list[float], list[float]], window: float = 300.0
+) -> tuple[list[float], list[float]]:
     """d(num)/d(den) over a trailing window of ``window`` seconds (e.g. reward per push)."""
     import numpy as np
 
@@ -164,25 +190,34 @@ def memory(rows: list[dict], warmup_s: float = 600.0) -> dict[str, dict[str, flo
     for proc, samples in sorted(lives.items()):
         prof = growth_profile(samples, warmup_s)
         g, mean = prof["mb_per_h"], prof["mean_mb"]
-        out[proc] = {**prof, "first_mb": samples[0][2] / 1024, "last_mb": samples[-1][2] / 1024,
-                     "pct_per_h": None if g is None or not mean else 100.0 * g / mean,
-                     "restarts": (prof["lives"] or 1.0) - 1.0}
+        out[proc] = {
+            **prof,
+            "first_mb": samples[0][2] / 1024,
+            "last_mb": samples[-1][2] / 1024,
+            "pct_per_h": None if g is None or not mean else 100.0 * g / mean,
+            "restarts": (prof["lives"] or 1.0) - 1.0,
+        }
     return out
 
 
 def memory_table(mem: dict[str, dict[str, float | None]]) -> str:
     def f(v: float | None, spec: str) -> str:
         return "-" if v is None else format(v, spec)
+
     from sag.memory import peak_pct
 
-    lines = ["| process | first MB | last MB | peak MB | MB/h | % per h | MB/h, 2nd half | peak MB/h | peak % per h "
-             "| minutes measured | restarts |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        "| process | first MB | last MB | peak MB | MB/h | % per h | MB/h, 2nd half | peak MB/h | peak % per h "
+        "| minutes measured | restarts |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for proc, m in mem.items():
-        lines.append(f"| {proc} | {f(m['first_mb'], '.0f')} | {f(m['last_mb'], '.0f')} | {f(m['peak_mb'], '.0f')} | "
-                     f"{f(m['mb_per_h'], '+.1f')} | {f(m['pct_per_h'], '+.1f')} | {f(m['late_mb_per_h'], '+.1f')} | "
-                     f"{f(m['peak_mb_per_h'], '+.1f')} | {f(peak_pct(m), '+.1f')} | "
-                     f"{f((m['measured_s'] or 0) / 60, '.0f')} | {f(m['restarts'], '.0f')} |")
+        lines.append(
+            f"| {proc} | {f(m['first_mb'], '.0f')} | {f(m['last_mb'], '.0f')} | {f(m['peak_mb'], '.0f')} | "
+            f"{f(m['mb_per_h'], '+.1f')} | {f(m['pct_per_h'], '+.1f')} | {f(m['late_mb_per_h'], '+.1f')} | "
+            f"{f(m['peak_mb_per_h'], '+.1f')} | {f(peak_pct(m), '+.1f')} | "
+            f"{f((m['measured_s'] or 0) / 60, '.0f')} | {f(m['restarts'], '.0f')} |"
+        )
     return "\n".join(lines)
 
 
@@ -204,16 +239,22 @@ def plot(run_dir: Path, out: Path | None = None) -> Path:
     loss = series(rows, "learner", "sag_learner_loss")
     ax[0, 0].plot(m(loss[0]), loss[1])
     ax[0, 0].set(title="learner loss (Huber, last batch)", xlabel="minutes", yscale="log")
-    td = rate_per(series(rows, "learner", "sag_learner_td_error_sum"),
-                  series(rows, "learner", "sag_learner_td_error_count"))
+    td = rate_per(
+        series(rows, "learner", "sag_learner_td_error_sum"), series(rows, "learner", "sag_learner_td_error_count")
+    )
     ax[0, 1].plot(m(td[0]), td[1])
     ax[0, 1].set(title="mean |TD error| (trailing 5 min)", xlabel="minutes")
     rew = rate_per(series(rows, "actor", "sag_actor_reward_total"), trans)
     ax[1, 0].plot(m(rew[0]), rew[1], label="reward per action")
     sing = series(rows, "actor", "sag_actor_singulated_total")
     if sing[0]:
-        ax[1, 0].plot(*[m(v) if i == 0 else v for i, v in enumerate(
-            rate_per(sing, series(rows, "actor", "sag_actor_episodes_total")))], label="episodes singulated")
+        ax[1, 0].plot(
+            *[
+                m(v) if i == 0 else v
+                for i, v in enumerate(rate_per(sing, series(rows, "actor", "sag_actor_episodes_total")))
+            ],
+            label="episodes singulated",
+        )
     ax[1, 0].set(title="actors (trailing 5 min, exploration included)", xlabel="minutes")
     ax[1, 0].legend()
     ax[1, 1].plot(m(trans[0]), trans[1], label="transitions")
@@ -222,13 +263,18 @@ def plot(run_dir: Path, out: Path | None = None) -> Path:
     ax[1, 1].legend()
     procs = sorted({r["proc"] for r in rows if "process_resident_memory_bytes" in r.get("values", {})})
     for proc in procs:
-        pts = [(float(r["t"]), r["values"]) for r in rows if r["proc"] == proc
-               and "process_resident_memory_bytes" in r.get("values", {})]
-        ax[0, 2].plot(m([t for t, _ in pts]), [v["process_resident_memory_bytes"] / 2**20 for _, v in pts],
-                      label=proc)
+        pts = [
+            (float(r["t"]), r["values"])
+            for r in rows
+            if r["proc"] == proc and "process_resident_memory_bytes" in r.get("values", {})
+        ]
+        ax[0, 2].plot(m([t for t, _ in pts]), [v["process_resident_memory_bytes"] / 2**20 for _, v in pts], label=proc)
         cpu = [(t, v["process_cpu_seconds_total"]) for t, v in pts if "process_cpu_seconds_total" in v]
-        ax[1, 2].plot(m([b[0] for b in cpu[1:]]), [max(0.0, (b[1] - a[1]) / max(b[0] - a[0], 1e-9))
-                                                   for a, b in zip(cpu, cpu[1:])], label=proc)
+        ax[1, 2].plot(
+            m([b[0] for b in cpu[1:]]),
+            [max(0.0, (b[1] - a[1]) / max(b[0] - a[0], 1e-9)) for a, b in zip(cpu, cpu[1:])],
+            label=proc,
+        )
     ax[0, 2].set(title="resident memory (MB)", xlabel="minutes")
     ax[1, 2].set(title="CPU (cores used)", xlabel="minutes")
     if procs:
@@ -236,8 +282,15 @@ def plot(run_dir: Path, out: Path | None = None) -> Path:
         ax[1, 2].legend(fontsize=7)
     else:  # a history written before the roles exported process_* metrics
         for a in (ax[0, 2], ax[1, 2]):
-            a.text(0.5, 0.5, "no process_* metrics\nin this history", ha="center", va="center",
-                   transform=a.transAxes, color="grey")
+            a.text(
+                0.5,
+                0.5,
+                "no process_* metrics\nin this history",
+                ha="center",
+                va="center",
+                transform=a.transAxes,
+                color="grey",
+            )
     fig.suptitle(f"run {run_dir.name}")
     fig.tight_layout()
     fig.savefig(out, dpi=90)
@@ -246,8 +299,9 @@ def plot(run_dir: Path, out: Path | None = None) -> Path:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="sag history", description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="sag history", description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     sub = p.add_subparsers(dest="cmd", required=True)
     pr = sub.add_parser("record", help="scrape a running `sag up` into runs/<id>/history.jsonl")
     pr.add_argument("run_dir", type=Path)

@@ -1,5 +1,6 @@
 """A file beside its ``.sha256`` sidecar: present, complete, unchanged. Torch-free, so that a
 command can check a checkpoint before any role starts (``sag up``, ``sag eval``)."""
+
 from __future__ import annotations
 
 import hashlib
@@ -25,6 +26,8 @@ def verified_bytes(path: str | os.PathLike[str]) -> bytes:
     expected = words[0] if words else ""  # the hash alone, or `sha256sum`'s "hash  name"
     actual = hashlib.sha256(data).hexdigest()
     if actual != expected:
-        raise IntegrityError(f"{path}: checksum mismatch ({len(data)} bytes, sha256 {actual[:12]}..., "
-                             f"sidecar {expected[:12]}...): truncated or corrupt")
+        raise IntegrityError(
+            f"{path}: checksum mismatch ({len(data)} bytes, sha256 {actual[:12]}..., "
+            f"sidecar {expected[:12]}...): truncated or corrupt"
+        )
     return data

@@ -10,6 +10,7 @@ their logs with a prefix (and keeps a copy under ``runs/<run_id>/logs/``); resta
 SIGUSR2 removes one); stops everything on Ctrl-C, SIGTERM or the end of
 ``--duration`` and prints what every role did.
 """
+
 from __future__ import annotations
 
 import json
@@ -62,8 +63,10 @@ class RedisServer:
     def __init__(self, run_dir: Path, port: int, password: str) -> None:
         exe = shutil.which("redis-server")
         if exe is None:
-            raise SystemExit("redis-server is not installed: `sudo apt-get install -y redis-server` "
-                             "(or run `make`, which installs it when run as root)")
+            raise SystemExit(
+                "redis-server is not installed: `sudo apt-get install -y redis-server` "
+                "(or run `make`, which installs it when run as root)"
+            )
         self.data = run_dir / "redis"
         self.data.mkdir(parents=True, exist_ok=True)
         self.exe, self.port, self.password = exe, port, password
@@ -74,18 +77,40 @@ class RedisServer:
 
     def _start(self) -> subprocess.Popen:
         return subprocess.Popen(
-            [self.exe, "--port", str(self.port), "--bind", "127.0.0.1", "--dir", str(self.data.resolve()),
-             "--appendonly", "yes", "--save", "", "--requirepass", self.password, "--protected-mode", "yes",
-             "--logfile", "redis.log"],
-            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+            [
+                self.exe,
+                "--port",
+                str(self.port),
+                "--bind",
+                "127.0.0.1",
+                "--dir",
+                str(self.data.resolve()),
+                "--appendonly",
+                "yes",
+                "--save",
+                "",
+                "--requirepass",
+                self.password,
+                "--protected-mode",
+                "yes",
+                "--logfile",
+                "redis.log",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.STDOUT,
+        )
 
     def restart_if_dead(self) -> bool:
         """Start redis-server again on the same port, password and AOF (the stream's entries
         come back from it) when it has exited; True when it did. Supervised like every role."""
         if self.popen.poll() is None:
             return False
-        log.warning("redis-server exited with code %s; restarting it on port %d (AOF in %s)",
-                    self.popen.returncode, self.port, self.data)
+        log.warning(
+            "redis-server exited with code %s; restarting it on port %d (AOF in %s)",
+            self.popen.returncode,
+            self.port,
+            self.data,
+        )
         self.restarts += 1
         self.popen = self._start()
         if not wait_port(self.port, 10):
@@ -122,8 +147,7 @@ def write_bus_credentials(folder: Path) -> BusAuth:
         raise SystemExit(f"sag up: the router's ACL {ACL_FILE} is missing (or run with --no-auth)")
     passwords = {user: secrets.token_hex(16) for user in BUS_USERS}
     users, acl = folder / "zenoh-users.txt", folder / "zenoh-acl.json5"
-    for path, text in ((users, "".join(f"{u}:{pw}\n" for u, pw in passwords.items())),
-                       (acl, ACL_FILE.read_text())):
+    for path, text in ((users, "".join(f"{u}:{pw}\n" for u, pw in passwords.items())), (acl, ACL_FILE.read_text())):
         path.unlink(missing_ok=True)
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
         with os.fdopen(fd, "w") as fh:
@@ -147,8 +171,16 @@ def read_bus_credentials(run_dir: Path, user: str) -> tuple[str, str]:
 class Cluster:
     """The processes of one ``sag up`` run."""
 
-    def __init__(self, cfg: Config, config_path: str | None, sets: list[str], actors: int, labelers: int,
-                 max_restarts: int, auth: bool = True) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        config_path: str | None,
+        sets: list[str],
+        actors: int,
+        labelers: int,
+        max_restarts: int,
+        auth: bool = True,
+    ) -> None:
         self.cfg = cfg
         self.run_dir = cfg.run.run_dir
         (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
@@ -179,14 +211,19 @@ class Cluster:
 
     def _base_env(self, config_path: str | None, sets: list[str]) -> dict[str, str]:
         env = {k: v for k, v in os.environ.items() if not k.startswith("SAG_")}
-        env.update({
-            "SAG_RUN_RUN_ID": self.cfg.run.run_id, "SAG_RUN_RUNS_DIR": str(Path(self.cfg.run.runs_dir).resolve()),
-            "SAG_BUS_CONNECT": f"[tcp/127.0.0.1:{self.router_port}]",
-            "SAG_BUS_LISTEN": f"[tcp/127.0.0.1:{self.router_port}]",
-            "SAG_REDIS_HOST": "127.0.0.1", "SAG_REDIS_PORT": str(self.redis.port),
-            "SAG_REDIS_PASSWORD": self.redis.password, "SAG_METRICS_HOST": "127.0.0.1",
-            "PYTHONUNBUFFERED": "1",
-        })
+        env.update(
+            {
+                "SAG_RUN_RUN_ID": self.cfg.run.run_id,
+                "SAG_RUN_RUNS_DIR": str(Path(self.cfg.run.runs_dir).resolve()),
+                "SAG_BUS_CONNECT": f"[tcp/127.0.0.1:{self.router_port}]",
+                "SAG_BUS_LISTEN": f"[tcp/127.0.0.1:{self.router_port}]",
+                "SAG_REDIS_HOST": "127.0.0.1",
+                "SAG_REDIS_PORT": str(self.redis.port),
+                "SAG_REDIS_PASSWORD": self.redis.password,
+                "SAG_METRICS_HOST": "127.0.0.1",
+                "PYTHONUNBUFFERED": "1",
+            }
+        )
         # the launcher's own --config/--set reach every role the same way
         if config_path:
             env["SAG_CONFIG_FILE"] = str(Path(config_path).resolve())
@@ -236,9 +273,15 @@ class Cluster:
         self.m_actors.set(sum(1 for p in live if p.role == "actor"))
         pids = {p.name: p.popen.pid for p in live if p.popen is not None}
         restarts = {p.name: p.restarts for p in live}
-        doc = {"metrics": ports, "pids": pids, "restarts": restarts, "launcher_pid": os.getpid(),
-               "router": f"tcp/127.0.0.1:{self.router_port}", "redis_port": self.redis.port,
-               "bus_users": str(self.bus_auth.users_file) if self.bus_auth else None}
+        doc = {
+            "metrics": ports,
+            "pids": pids,
+            "restarts": restarts,
+            "launcher_pid": os.getpid(),
+            "router": f"tcp/127.0.0.1:{self.router_port}",
+            "redis_port": self.redis.port,
+            "bus_users": str(self.bus_auth.users_file) if self.bus_auth else None,
+        }
         tmp = self.run_dir / "ports.json.tmp"
         tmp.write_text(json.dumps(doc, indent=1))
         os.replace(tmp, self.run_dir / "ports.json")
@@ -246,8 +289,15 @@ class Cluster:
     def _spawn(self, proc: Proc) -> None:
         if proc.final_file is not None:
             proc.final_file.unlink(missing_ok=True)  # a file left by an earlier life is not this one's
-        proc.popen = subprocess.Popen(self._command(proc.role), env=proc.env, stdout=subprocess.PIPE,
-                                      stderr=subprocess.STDOUT, text=True, bufsize=1, start_new_session=True)
+        proc.popen = subprocess.Popen(
+            self._command(proc.role),
+            env=proc.env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+        )
         threading.Thread(target=self._pump, args=(proc, proc.popen), daemon=True).start()
 
     def _pump(self, proc: Proc, popen: subprocess.Popen) -> None:
@@ -311,8 +361,7 @@ class Cluster:
             if p.next_start == 0.0:
                 if rc == 0 and p.role == "learner" and self.cfg.learner.max_steps > 0:
                     # the learner stops itself at learner.max_steps: the run is done
-                    log.info("learner reached learner.max_steps = %d; stopping the run",
-                             self.cfg.learner.max_steps)
+                    log.info("learner reached learner.max_steps = %d; stopping the run", self.cfg.learner.max_steps)
                     p.stopping = True
                     self.stop.set()
                     return
@@ -320,7 +369,7 @@ class Cluster:
                     self.failed = f"{p.name} exited with code {rc} ({p.restarts} restarts used)"
                     log.error("%s", self.failed)
                     return
-                p.next_start = now + min(2 ** p.restarts, 30)
+                p.next_start = now + min(2**p.restarts, 30)
                 log.warning("%s exited with code %s; restarting in %.0fs", p.name, rc, p.next_start - now)
             elif now >= p.next_start:
                 p.restarts += 1
@@ -351,9 +400,14 @@ class Cluster:
         from sag.history import append, row
 
         t = time.monotonic() - self.started_at
-        append(self.run_dir / "history.jsonl",
-               [row(p.name, p.role, p.last_metrics, t) for p in self.procs
-                if p.last_metrics and p.popen and p.popen.poll() is None])
+        append(
+            self.run_dir / "history.jsonl",
+            [
+                row(p.name, p.role, p.last_metrics, t)
+                for p in self.procs
+                if p.last_metrics and p.popen and p.popen.poll() is None
+            ],
+        )
 
     def shutdown(self) -> None:
         self._scrape_all()
@@ -407,15 +461,28 @@ def summary(cluster: Cluster) -> str:
     return "\n".join(rows)
 
 
-def run(cfg: Config, config_path: str | None, sets: list[str], actors: int, labelers: int, duration: float,
-        max_restarts: int, auth: bool = True) -> int:
+def run(
+    cfg: Config,
+    config_path: str | None,
+    sets: list[str],
+    actors: int,
+    labelers: int,
+    duration: float,
+    max_restarts: int,
+    auth: bool = True,
+) -> int:
     cluster = Cluster(cfg, config_path, sets, actors, labelers, max_restarts, auth)
     signal.signal(signal.SIGTERM, lambda *_: cluster.stop.set())
     signal.signal(signal.SIGINT, lambda *_: cluster.stop.set())
     signal.signal(signal.SIGUSR1, lambda *_: cluster.scale_file.write_text(str(_actor_count(cluster) + 1)))
     signal.signal(signal.SIGUSR2, lambda *_: cluster.scale_file.write_text(str(max(0, _actor_count(cluster) - 1))))
-    log.info("run %s: outputs under %s; router tcp/127.0.0.1:%d; redis 127.0.0.1:%d",
-             cfg.run.run_id, cluster.run_dir, cluster.router_port, cluster.redis.port)
+    log.info(
+        "run %s: outputs under %s; router tcp/127.0.0.1:%d; redis 127.0.0.1:%d",
+        cfg.run.run_id,
+        cluster.run_dir,
+        cluster.router_port,
+        cluster.redis.port,
+    )
     try:
         cluster.start()
         cluster.supervise(duration)
@@ -423,8 +490,9 @@ def run(cfg: Config, config_path: str | None, sets: list[str], actors: int, labe
         cluster.shutdown()
     text = summary(cluster)
     (cluster.run_dir / "summary.txt").write_text(text + "\n")
-    (cluster.run_dir / "summary.json").write_text(json.dumps(
-        {p.name: {"restarts": p.restarts, "metrics": p.last_metrics} for p in cluster.procs}, indent=1))
+    (cluster.run_dir / "summary.json").write_text(
+        json.dumps({p.name: {"restarts": p.restarts, "metrics": p.last_metrics} for p in cluster.procs}, indent=1)
+    )
     print("\n=== sag up: summary of run %s ===\n%s" % (cfg.run.run_id, text), flush=True)
     if cluster.failed:
         print(f"sag up: FAILED: {cluster.failed}", file=sys.stderr)

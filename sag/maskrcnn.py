@@ -4,6 +4,7 @@ No pretrained weights exist offline, so both variants start from random weights 
 one of this project's checkpoints.  Checkpoints are plain state dicts plus a metadata
 dict of scalars, loadable with ``torch.load(..., weights_only=True)``.
 """
+
 from __future__ import annotations
 
 import logging
@@ -26,30 +27,41 @@ from sag.sections.labeler import MASKRCNN_VARIANTS, LabelerConfig
 log = logging.getLogger(__name__)
 
 
-def build_model(variant: str = "resnet50_fpn", num_classes: int = 2, min_size: int = 480,
-                max_size: int = 640, detections: int = 100, proposals: int = 2000,
-                roi_batch: int = 512) -> MaskRCNN:
+def build_model(
+    variant: str = "resnet50_fpn",
+    num_classes: int = 2,
+    min_size: int = 480,
+    max_size: int = 640,
+    detections: int = 100,
+    proposals: int = 2000,
+    roi_batch: int = 512,
+) -> MaskRCNN:
     """A randomly initialised Mask R-CNN (``weights=None, weights_backbone=None``).
 
     ``proposals`` / ``roi_batch``: RPN proposals after NMS while training (half at test
     time) and RoIs sampled per image for the heads (torchvision's defaults: 2000 / 512).
     """
-    kw = dict(min_size=min_size, max_size=max_size, box_detections_per_img=detections,
-              rpn_pre_nms_top_n_train=proposals, rpn_post_nms_top_n_train=proposals,
-              rpn_pre_nms_top_n_test=max(1, proposals // 2), rpn_post_nms_top_n_test=max(1, proposals // 2),
-              box_batch_size_per_image=roi_batch)
+    kw = dict(
+        min_size=min_size,
+        max_size=max_size,
+        box_detections_per_img=detections,
+        rpn_pre_nms_top_n_train=proposals,
+        rpn_post_nms_top_n_train=proposals,
+        rpn_pre_nms_top_n_test=max(1, proposals // 2),
+        rpn_post_nms_top_n_test=max(1, proposals // 2),
+        box_batch_size_per_image=roi_batch,
+    )
     if variant == "resnet50_fpn":
-        return maskrcnn_resnet50_fpn(weights=None, weights_backbone=None,
-                                     num_classes=num_classes, **kw)
+        return maskrcnn_resnet50_fpn(weights=None, weights_backbone=None, num_classes=num_classes, **kw)
     if variant == "mobilenet_v3_fpn":
         # torchvision freezes BatchNorm by default (FrozenBatchNorm2d: identity statistics for
         # random weights), which suits a pretrained backbone only: trained from scratch it
         # collapsed to one constant score. Train the normalisation, as torchvision does for
         # maskrcnn_resnet50_fpn without weights.
-        backbone = mobilenet_backbone(backbone_name="mobilenet_v3_large", weights=None, fpn=True,
-                                      trainable_layers=6, norm_layer=nn.BatchNorm2d)
-        anchors = AnchorGenerator(sizes=((32, 64, 128, 256, 512),) * 3,
-                                  aspect_ratios=((0.5, 1.0, 2.0),) * 3)
+        backbone = mobilenet_backbone(
+            backbone_name="mobilenet_v3_large", weights=None, fpn=True, trainable_layers=6, norm_layer=nn.BatchNorm2d
+        )
+        anchors = AnchorGenerator(sizes=((32, 64, 128, 256, 512),) * 3, aspect_ratios=((0.5, 1.0, 2.0),) * 3)
         return MaskRCNN(backbone, num_classes=num_classes, rpn_anchor_generator=anchors, **kw)
     raise ValueError(f"unknown variant {variant!r}; choose one of {MASKRCNN_VARIANTS}")
 
@@ -63,8 +75,7 @@ class CocoDataset(torch.utils.data.Dataset):
         for ann in data["annotations"]:
             by_image.setdefault(ann["image_id"], []).append(ann)
         self.coco_dir = coco_dir
-        self.items = [(img, by_image[img["id"]]) for img in data["images"]
-                      if by_image.get(img["id"])]
+        self.items = [(img, by_image[img["id"]]) for img in data["images"] if by_image.get(img["id"])]
 
     def __len__(self) -> int:
         return len(self.items)
@@ -76,11 +87,12 @@ class CocoDataset(torch.utils.data.Dataset):
             raise FileNotFoundError(os.path.join(self.coco_dir, img["file_name"]))
         rgb = torch.from_numpy(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)).permute(2, 0, 1)
         masks = np.stack([mask_util.decode(encode_rle_bytes(a["segmentation"])) for a in anns])
-        boxes = [[x, y, x + max(w, 1.0), y + max(h, 1.0)] for x, y, w, h in
-                 (a["bbox"] for a in anns)]
-        target = {"boxes": torch.tensor(boxes, dtype=torch.float32),
-                  "labels": torch.tensor([a["category_id"] for a in anns], dtype=torch.int64),
-                  "masks": torch.from_numpy(masks.astype(np.uint8))}
+        boxes = [[x, y, x + max(w, 1.0), y + max(h, 1.0)] for x, y, w, h in (a["bbox"] for a in anns)]
+        target = {
+            "boxes": torch.tensor(boxes, dtype=torch.float32),
+            "labels": torch.tensor([a["category_id"] for a in anns], dtype=torch.int64),
+            "masks": torch.from_numpy(masks.astype(np.uint8)),
+        }
         return rgb.float() / 255.0, target
 
 
@@ -91,23 +103,30 @@ def save_checkpoint(model: MaskRCNN, path: str, meta: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: str, device: str = "cpu", proposals: int | None = None,
-                    roi_batch: int | None = None) -> tuple[MaskRCNN, dict[str, Any]]:
+def load_checkpoint(
+    path: str, device: str = "cpu", proposals: int | None = None, roi_batch: int | None = None
+) -> tuple[MaskRCNN, dict[str, Any]]:
     """Rebuild the model a checkpoint describes and load its weights (weights_only=True).
 
     ``proposals`` / ``roi_batch`` override the checkpoint's (they shape no weights)."""
     blob = torch.load(path, map_location=device, weights_only=True)
     meta = blob["meta"]
-    model = build_model(meta["variant"], int(meta["num_classes"]), int(meta["min_size"]),
-                        int(meta["max_size"]), int(meta.get("detections", 100)),
-                        int(proposals or meta.get("proposals", 2000)),
-                        int(roi_batch or meta.get("roi_batch", 512)))
+    model = build_model(
+        meta["variant"],
+        int(meta["num_classes"]),
+        int(meta["min_size"]),
+        int(meta["max_size"]),
+        int(meta.get("detections", 100)),
+        int(proposals or meta.get("proposals", 2000)),
+        int(roi_batch or meta.get("roi_batch", 512)),
+    )
     model.load_state_dict(blob["state_dict"])
     return model.to(device), meta
 
 
-def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out_path: str,
-             device: str = "cpu", seed: int = 0) -> dict[str, Any]:
+def finetune(
+    coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out_path: str, device: str = "cpu", seed: int = 0
+) -> dict[str, Any]:
     """Fine-tune with SGD (the paper's lr/momentum/weight decay); returns the loss log."""
     torch.manual_seed(seed)
     data = CocoDataset(coco_dir)
@@ -118,14 +137,22 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
         model, init_meta = load_checkpoint(init_checkpoint, device, cfg.maskrcnn_proposals, cfg.maskrcnn_roi_batch)
         variant = str(init_meta["variant"])
     else:
-        model = build_model(cfg.maskrcnn_variant, 2, cfg.maskrcnn_min_size, cfg.maskrcnn_max_size,
-                            cfg.maskrcnn_detections, cfg.maskrcnn_proposals, cfg.maskrcnn_roi_batch).to(device)
+        model = build_model(
+            cfg.maskrcnn_variant,
+            2,
+            cfg.maskrcnn_min_size,
+            cfg.maskrcnn_max_size,
+            cfg.maskrcnn_detections,
+            cfg.maskrcnn_proposals,
+            cfg.maskrcnn_roi_batch,
+        ).to(device)
     if cfg.maskrcnn_trainable == "mask_head":
         for name, p in model.named_parameters():
             p.requires_grad_(name.startswith(("roi_heads.mask_head.", "roi_heads.mask_predictor.")))
     params = [p for p in model.parameters() if p.requires_grad]
-    opt = torch.optim.SGD(params, lr=cfg.maskrcnn_lr, momentum=cfg.maskrcnn_momentum,
-                          weight_decay=cfg.maskrcnn_weight_decay)
+    opt = torch.optim.SGD(
+        params, lr=cfg.maskrcnn_lr, momentum=cfg.maskrcnn_momentum, weight_decay=cfg.maskrcnn_weight_decay
+    )
     warmup = max(1, cfg.maskrcnn_warmup)  # linear warm-up from lr/1000, as torchvision's references
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda it: min(1.0, 1e-3 + (1 - 1e-3) * it / warmup))
     rng = np.random.default_rng(seed)
@@ -155,18 +182,34 @@ def finetune(coco_dir: str, cfg: LabelerConfig, init_checkpoint: str | None, out
         opt.step()
         sched.step()
         losses.append(loss.item())
-        log.info("finetune iteration %d/%d loss %.4f %s", it + 1, cfg.maskrcnn_iterations,
-                 losses[-1], {k: round(v.item(), 4) for k, v in loss_dict.items()})
-    meta = {"variant": variant, "num_classes": 2,
-            "min_size": int(model.transform.min_size[0]),
-            "max_size": int(model.transform.max_size),
-            "detections": int(model.roi_heads.detections_per_img), "iterations": cfg.maskrcnn_iterations,
-            "proposals": int(model.rpn._post_nms_top_n["training"]), "trainable": cfg.maskrcnn_trainable,
-            "roi_batch": int(model.roi_heads.fg_bg_sampler.batch_size_per_image),
-            "images": len(data), "final_loss": losses[-1] if losses else float("nan")}
+        log.info(
+            "finetune iteration %d/%d loss %.4f %s",
+            it + 1,
+            cfg.maskrcnn_iterations,
+            losses[-1],
+            {k: round(v.item(), 4) for k, v in loss_dict.items()},
+        )
+    meta = {
+        "variant": variant,
+        "num_classes": 2,
+        "min_size": int(model.transform.min_size[0]),
+        "max_size": int(model.transform.max_size),
+        "detections": int(model.roi_heads.detections_per_img),
+        "iterations": cfg.maskrcnn_iterations,
+        "proposals": int(model.rpn._post_nms_top_n["training"]),
+        "trainable": cfg.maskrcnn_trainable,
+        "roi_batch": int(model.roi_heads.fg_bg_sampler.batch_size_per_image),
+        "images": len(data),
+        "final_loss": losses[-1] if losses else float("nan"),
+    }
     save_checkpoint(model, out_path, meta)
-    return {"losses": losses, "seconds": time.perf_counter() - t0, "images": len(data),
-            "checkpoint": out_path, "skipped_steps": skipped}
+    return {
+        "losses": losses,
+        "seconds": time.perf_counter() - t0,
+        "images": len(data),
+        "checkpoint": out_path,
+        "skipped_steps": skipped,
+    }
 
 
 class Segmenter:

@@ -1,11 +1,13 @@
 """Memory growth of a process from RSS samples: the soak's and the history's one measure."""
+
 from __future__ import annotations
 
 import numpy as np
 
 
-def rss_growth(samples: dict[str, list[tuple[float, int, int]]],
-               warmup_s: float = 60.0) -> tuple[dict[str, float | None], dict[str, float]]:
+def rss_growth(
+    samples: dict[str, list[tuple[float, int, int]]], warmup_s: float = 60.0
+) -> tuple[dict[str, float | None], dict[str, float]]:
     """Per role: MB/h of its longest-lived pid (least-squares slope of RSS over time); the last RSS (MB).
 
     The first ``warmup_s`` of each process (imports, model, first batches) are left out: start-up is
@@ -42,8 +44,15 @@ def growth_profile(rows: list[tuple[float, int, int]], warmup_s: float) -> dict[
     near 0 for a process that has plateaued), the rise of the second half's peak over the
     first half's per hour (``peak_mb_per_h``: robust to a sawtooth), the mean and the peak (MB)."""
     if not rows:
-        return {"mb_per_h": None, "late_mb_per_h": None, "peak_mb_per_h": None, "mean_mb": None, "peak_mb": None,
-                "measured_s": 0.0, "lives": 0.0}
+        return {
+            "mb_per_h": None,
+            "late_mb_per_h": None,
+            "peak_mb_per_h": None,
+            "mean_mb": None,
+            "peak_mb": None,
+            "measured_s": 0.0,
+            "lives": 0.0,
+        }
     counts: dict[int, int] = {}
     for _, life, _ in rows:
         counts[life] = counts.get(life, 0) + 1
@@ -60,10 +69,15 @@ def growth_profile(rows: list[tuple[float, int, int]], warmup_s: float) -> dict[
         first, second = [r[2] for r in measured if r[0] < mid], [r[2] for r in measured if r[0] >= mid]
         if first and second:
             peak_growth = (max(second) - max(first)) / 1024 / ((measured[-1][0] - measured[0][0]) / 2 / 3600)
-    return {"mb_per_h": growth, "late_mb_per_h": late, "peak_mb_per_h": peak_growth,
-            "mean_mb": sum(r[2] for r in measured) / len(measured) / 1024 if measured else None,
-            "peak_mb": max(r[2] for r in measured) / 1024 if measured else None,
-            "measured_s": measured[-1][0] - measured[0][0] if measured else 0.0, "lives": float(len(counts))}
+    return {
+        "mb_per_h": growth,
+        "late_mb_per_h": late,
+        "peak_mb_per_h": peak_growth,
+        "mean_mb": sum(r[2] for r in measured) / len(measured) / 1024 if measured else None,
+        "peak_mb": max(r[2] for r in measured) / 1024 if measured else None,
+        "measured_s": measured[-1][0] - measured[0][0] if measured else 0.0,
+        "lives": float(len(counts)),
+    }
 
 
 def peak_pct(prof: dict[str, float | None]) -> float | None:

@@ -7,6 +7,7 @@ wire format or a handler) and ``sag_role_up{role,instance}`` (1 while running); 
 role also serves the standard ``process_*`` metrics (resident memory, CPU seconds, open
 file descriptors, start time) that Prometheus' client libraries export.
 """
+
 from __future__ import annotations
 
 import logging
@@ -14,13 +15,19 @@ import os
 import threading
 from typing import Iterable
 
-from prometheus_client import (CollectorRegistry, Counter, Gauge, Histogram, ProcessCollector, generate_latest,
-                               start_http_server)
+from prometheus_client import (
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    Histogram,
+    ProcessCollector,
+    generate_latest,
+    start_http_server,
+)
 
 log = logging.getLogger(__name__)
 
-DEFAULT_PORTS = {"router": 9100, "replay": 9101, "learner": 9102, "labeler": 9103, "launcher": 9104,
-                 "actor": 9110}
+DEFAULT_PORTS = {"router": 9100, "replay": 9101, "learner": 9102, "labeler": 9103, "launcher": 9104, "actor": 9110}
 LATENCY_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
 
 
@@ -41,10 +48,13 @@ class Metrics:
         self.instance = instance
         self.registry = CollectorRegistry()
         self._lock = threading.Lock()
-        self._bad = Counter("sag_bad_messages_total", "Messages rejected as malformed or hostile",
-                            ["role", "reason"], registry=self.registry)
-        self._up = Gauge("sag_role_up", "1 while the role is running", ["role", "instance"],
-                         registry=self.registry)
+        self._bad = Counter(
+            "sag_bad_messages_total",
+            "Messages rejected as malformed or hostile",
+            ["role", "reason"],
+            registry=self.registry,
+        )
+        self._up = Gauge("sag_role_up", "1 while the role is running", ["role", "instance"], registry=self.registry)
         self._up.labels(role=role, instance=instance).set(1)
         ProcessCollector(registry=self.registry)  # process_resident_memory_bytes, ... (Linux /proc)
         self._server = None
@@ -58,8 +68,9 @@ class Metrics:
     def gauge(self, name: str, doc: str, labels: Iterable[str] = ()) -> Gauge:
         return Gauge(self._name(name), doc, list(labels), registry=self.registry)
 
-    def histogram(self, name: str, doc: str, labels: Iterable[str] = (),
-                  buckets: tuple[float, ...] = LATENCY_BUCKETS) -> Histogram:
+    def histogram(
+        self, name: str, doc: str, labels: Iterable[str] = (), buckets: tuple[float, ...] = LATENCY_BUCKETS
+    ) -> Histogram:
         return Histogram(self._name(name), doc, list(labels), buckets=buckets, registry=self.registry)
 
     def bad_message(self, reason: str) -> None:

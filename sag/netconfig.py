@@ -1,5 +1,6 @@
 """The Q-network's architecture settings, importable without torch (every role reads the
 configuration; only the learner and the actors load the network itself: :mod:`sag.qnet`)."""
+
 from __future__ import annotations
 
 import math
@@ -77,7 +78,6 @@ class NetConfig:
     def input_channels(self) -> tuple[int, ...]:
         """Indices of the State.as_network_input channels this network reads."""
         return (0, 1, 2, 3) + ((4,) if self.use_mask_h else ()) + ((5,) if self.use_mask_m else ())
-
 
     @property
     def padded_size(self) -> int:

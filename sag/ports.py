@@ -1,4 +1,5 @@
 """Local ports: pick a free one, wait until something listens on one."""
+
 from __future__ import annotations
 
 import socket

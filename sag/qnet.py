@@ -21,6 +21,7 @@ The state is rotated by ``-theta`` before the trunk, so a primitive whose direct
 frame; the push stroke and the grasp's closing axis are therefore defined along +x of
 the rotated frame.  The affine matrices are VPG's.
 """
+
 from __future__ import annotations
 
 import math
@@ -32,7 +33,6 @@ from torchvision.models import densenet121, resnet18
 from torchvision.models.resnet import BasicBlock
 
 from sag.netconfig import TRUNKS, NetConfig  # noqa: F401  (re-exported: sag.qnet.NetConfig)
-
 
 
 def rotation_matrices(angles: Tensor) -> tuple[Tensor, Tensor]:
@@ -51,8 +51,7 @@ def rotate(x: Tensor, theta: Tensor) -> Tensor:
 
 
 def _conv_bn_relu(cin: int, cout: int, stride: int) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout),
-                         nn.ReLU(inplace=True))
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
 
 
 class FeatureExtractor(nn.Module):
@@ -112,8 +111,12 @@ class SmallTrunk(nn.Module):
 
     def __init__(self, cin: int, w: int = 32) -> None:
         super().__init__()
-        self.body = nn.Sequential(_conv_bn_relu(cin, w, 2), _conv_bn_relu(w, 2 * w, 2),
-                                  _conv_bn_relu(2 * w, 4 * w, 2), _conv_bn_relu(4 * w, 4 * w, 1))
+        self.body = nn.Sequential(
+            _conv_bn_relu(cin, w, 2),
+            _conv_bn_relu(w, 2 * w, 2),
+            _conv_bn_relu(2 * w, 4 * w, 2),
+            _conv_bn_relu(4 * w, 4 * w, 1),
+        )
         self.out_channels, self.stride = 4 * w, 8
 
     def forward(self, x: Tensor) -> Tensor:
@@ -141,8 +144,10 @@ def load_trunk_weights(trunk: nn.Module, path: str) -> list[str]:
     own = trunk.state_dict()
     take = {k: v for k, v in loaded.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
     if not take:
-        raise ValueError(f"NetConfig.trunk_weights {path!r} has no tensor matching the "
-                         f"{type(trunk).__name__} (wrong file or key names)")
+        raise ValueError(
+            f"NetConfig.trunk_weights {path!r} has no tensor matching the "
+            f"{type(trunk).__name__} (wrong file or key names)"
+        )
     trunk.load_state_dict(take, strict=False)
     return sorted(set(own) - set(take))
 
@@ -154,9 +159,14 @@ class QHead(nn.Module):
         super().__init__()
         w2 = max(1, width // 4)
         self.body = nn.Sequential(
-            nn.Conv2d(cin, width, 3, 1, 1, bias=False), nn.BatchNorm2d(width), nn.ReLU(inplace=True),
-            nn.Conv2d(width, w2, 1, bias=False), nn.BatchNorm2d(w2), nn.ReLU(inplace=True),
-            nn.Conv2d(w2, 1, 1))
+            nn.Conv2d(cin, width, 3, 1, 1, bias=False),
+            nn.BatchNorm2d(width),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(width, w2, 1, bias=False),
+            nn.BatchNorm2d(w2),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(w2, 1, 1),
+        )
 
     def forward(self, x: Tensor) -> Tensor:
         return self.body(x)
@@ -233,5 +243,5 @@ class SagQNet(nn.Module):
         back = rotate(fine, after)
         if ds > 1:
             back = F.interpolate(back, size=(side, side), mode="bilinear", align_corners=False)
-        back = back[:, :, lo:lo + h, lo:lo + h]
+        back = back[:, :, lo : lo + h, lo : lo + h]
         return back[:, 0], back[:, 1]

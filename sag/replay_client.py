@@ -9,6 +9,7 @@ Usage::
     writer = TransitionWriter(bus, "actor-0")   # an actor (an adder, as Acme's and Reverb's)
     writer.write(transition)                    # waits while replay pauses the table
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -23,10 +24,24 @@ import numpy as np
 
 from sag.bus import Bus
 from sag.types import Transition
-from sag.wire import (MAX_SAMPLE_PARTS, ActionLimits, FlowControl, PriorityUpdate, SampleRequest, TransitionMsg,
-                      WireError, check_flow_control, make_seq,
-                      check_sampled_transition, decode, decode_sample_batch_parts, encode, encode_transition,
-                      msg_to_transition, transition_to_msg)
+from sag.wire import (
+    MAX_SAMPLE_PARTS,
+    ActionLimits,
+    FlowControl,
+    PriorityUpdate,
+    SampleRequest,
+    TransitionMsg,
+    WireError,
+    check_flow_control,
+    make_seq,
+    check_sampled_transition,
+    decode,
+    decode_sample_batch_parts,
+    encode,
+    encode_transition,
+    msg_to_transition,
+    transition_to_msg,
+)
 
 
 class NotReadyError(RuntimeError):
@@ -65,8 +80,9 @@ class Sample:
             size = self.limits.heightmap_size
             for s in (t.state, t.next_state):
                 if s.depth.shape != (size, size) or s.color.shape != (size, size, 3):
-                    raise WireError("bad_shape", f"heightmaps {s.depth.shape} / {s.color.shape}, "
-                                                 f"this run's are {size} x {size}")
+                    raise WireError(
+                        "bad_shape", f"heightmaps {s.depth.shape} / {s.color.shape}, " f"this run's are {size} x {size}"
+                    )
         return t
 
 
@@ -80,21 +96,27 @@ class ReplayClient:
 
     def sample(self, table: str, n: int, timeout: float = 1.0) -> list[Sample]:
         req = encode(SampleRequest(table=table, n=n, timeout_s=timeout))
-        batch = decode_sample_batch_parts(self.bus.request_parts(self.bus.key("sample", table=table), payload=req,
-                                                                 timeout=timeout + 5.0, max_parts=MAX_SAMPLE_PARTS))
+        batch = decode_sample_batch_parts(
+            self.bus.request_parts(
+                self.bus.key("sample", table=table), payload=req, timeout=timeout + 5.0, max_parts=MAX_SAMPLE_PARTS
+            )
+        )
         if not batch.ready:
             raise NotReadyError(batch.reason)
-        return [Sample(SampleInfo(i.key, i.probability, i.priority, i.times_sampled, i.weight), i.data, table,
-                       self.limits)
-                for i in batch.items]
+        return [
+            Sample(SampleInfo(i.key, i.probability, i.priority, i.times_sampled, i.weight), i.data, table, self.limits)
+            for i in batch.items
+        ]
 
     def update_priorities(self, table: str, keys: list[int] | np.ndarray, priorities: np.ndarray) -> None:
         key = self.bus.key("priorities", table=table)
         if key not in self._pubs:
             self._pubs[key] = self.bus.publisher(key)
-        msg = PriorityUpdate(table=table, keys=np.asarray(keys, dtype=np.int64),
-                             priorities=np.asarray(priorities, dtype=np.float32))
+        msg = PriorityUpdate(
+            table=table, keys=np.asarray(keys, dtype=np.int64), priorities=np.asarray(priorities, dtype=np.float32)
+        )
         self._pubs[key](encode(msg))  # type: ignore[operator]
+
 
 log = logging.getLogger(__name__)
 
@@ -131,22 +153,28 @@ class TransitionWriter:
 
     POLL_S = 0.02
 
-    def __init__(self, bus: Bus, actor_id: str, flow_stale_s: float = 10.0,
-                 unreachable_wait_s: float = 30.0, on_bad: Callable[[str], None] | None = None,
-                 resend_bytes: int = 64 << 20) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        actor_id: str,
+        flow_stale_s: float = 10.0,
+        unreachable_wait_s: float = 30.0,
+        on_bad: Callable[[str], None] | None = None,
+        resend_bytes: int = 64 << 20,
+    ) -> None:
         self.actor_id = actor_id
         self.flow_stale_s = flow_stale_s
         self.unreachable_wait_s = unreachable_wait_s
         self.on_bad = on_bad
         self.resend_bytes = resend_bytes
         self.incarnation = time.time_ns() // 1_000_000
-        self.n = 0                # transitions written by this process
-        self.resent = 0           # transitions sent again after replay came back
-        self.forgotten = 0        # unacknowledged transitions dropped beyond resend_bytes
+        self.n = 0  # transitions written by this process
+        self.resent = 0  # transitions sent again after replay came back
+        self.forgotten = 0  # unacknowledged transitions dropped beyond resend_bytes
         self._unacked: deque[tuple[int, bytes, bytes]] = deque()  # (seq, body, header), oldest first
         self._unacked_bytes = 0
         self._lock = threading.Lock()
-        self._resend = False      # replay came back: send the unacknowledged again before new ones
+        self._resend = False  # replay came back: send the unacknowledged again before new ones
         self._replay_incarnation: int | None = None
         self._flow: dict[str, bool] = {}
         self._flow_at = 0.0  # monotonic time of the last FlowControl
@@ -205,15 +233,14 @@ class TransitionWriter:
         self._was_reachable = now
         return now or not self._seen_subscriber
 
-    def hold(self, table: str, stop: threading.Event | None = None,
-             idle: Callable[[], None] | None = None) -> float:
+    def hold(self, table: str, stop: threading.Event | None = None, idle: Callable[[], None] | None = None) -> float:
         """Wait while replay pauses ``table`` or cannot be reached; return the seconds held."""
         if not self.paused(table) and self.reachable():
             return 0.0
         t0 = time.monotonic()
-        while (self.paused(table) or (not self.reachable()
-                                      and time.monotonic() - t0 < self.unreachable_wait_s)) \
-                and not (stop is not None and stop.is_set()):
+        while (
+            self.paused(table) or (not self.reachable() and time.monotonic() - t0 < self.unreachable_wait_s)
+        ) and not (stop is not None and stop.is_set()):
             time.sleep(self.POLL_S)
             if idle is not None:
                 idle()
@@ -228,8 +255,9 @@ class TransitionWriter:
         if again:
             log.info("sent %d unacknowledged transitions again", len(again))
 
-    def write(self, t: Transition, stop: threading.Event | None = None,
-              idle: Callable[[], None] | None = None) -> Written:
+    def write(
+        self, t: Transition, stop: threading.Event | None = None, idle: Callable[[], None] | None = None
+    ) -> Written:
         """Encode ``t`` with the next seq, hold while its table is paused, publish it (after
         what replay may have lost, when it came back) and keep it until a checkpoint has it."""
         t0 = time.perf_counter()

@@ -10,6 +10,7 @@ SIGTERM and SIGINT set ``rp.stop``; the metrics server listens on ``metrics.port
 role's default port, :data:`sag.metrics.DEFAULT_PORTS`; ``port`` overrides that default);
 ``bus=False`` for a role that speaks only to Redis (the labeler).
 """
+
 from __future__ import annotations
 
 import signal
@@ -31,8 +32,9 @@ class RoleProcess:
 
 
 @contextmanager
-def role_process(cfg: Config, role: str, instance: str = "", bus: bool = True, default_port: int = 0,
-                 bus_instance: str = "") -> Iterator[RoleProcess]:
+def role_process(
+    cfg: Config, role: str, instance: str = "", bus: bool = True, default_port: int = 0, bus_instance: str = ""
+) -> Iterator[RoleProcess]:
     """``instance`` names the process in its metrics, ``bus_instance`` (default: the same) on the
     bus (its liveliness token)."""
     stop = threading.Event()

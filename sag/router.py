@@ -1,4 +1,5 @@
 """``sag router``: a Zenoh router run from Python (no zenohd binary needed)."""
+
 from __future__ import annotations
 
 import logging

@@ -10,6 +10,7 @@ with MAXLEN (which would drop unread frames).  When the stream holds
 length check and the XADD run as one server-side script, so many producers
 together never take the stream past ``max_len``.
 """
+
 from __future__ import annotations
 
 import logging
@@ -50,11 +51,16 @@ class Entry:
 
 def connect(cfg: RedisConfig) -> redis.Redis:
     """A Redis client that retries briefly on connection errors."""
-    return redis.Redis(host=cfg.host, port=cfg.port, password=cfg.password or None,
-                       username=cfg.username or None, socket_timeout=cfg.connect_timeout_s,
-                       socket_connect_timeout=cfg.connect_timeout_s,
-                       retry=Retry(ExponentialBackoff(cap=1.0, base=0.05), 3),
-                       retry_on_error=[redis.ConnectionError, redis.TimeoutError])
+    return redis.Redis(
+        host=cfg.host,
+        port=cfg.port,
+        password=cfg.password or None,
+        username=cfg.username or None,
+        socket_timeout=cfg.connect_timeout_s,
+        socket_connect_timeout=cfg.connect_timeout_s,
+        retry=Retry(ExponentialBackoff(cap=1.0, base=0.05), 3),
+        retry_on_error=[redis.ConnectionError, redis.TimeoutError],
+    )
 
 
 class FrameStream:
@@ -105,8 +111,7 @@ class FrameStream:
 
     def claim_stale(self, consumer: str, min_idle_ms: int, count: int = 8) -> list[Entry]:
         """Take over entries pending on another consumer for longer than ``min_idle_ms``."""
-        res = self.r.xautoclaim(self.key, self.group, consumer, min_idle_time=min_idle_ms,
-                                start_id="0-0", count=count)
+        res = self.r.xautoclaim(self.key, self.group, consumer, min_idle_time=min_idle_ms, start_id="0-0", count=count)
         return [e for e in map(_entry, res[1]) if e is not None]
 
     def ack(self, entry_ids: list[str]) -> int:
@@ -123,8 +128,10 @@ class FrameStream:
         """Move ``entry`` to the dead-letter stream ``<key>:dead`` with ``reason`` (its bytes
         kept for a post-mortem), then acknowledge and delete it: one MULTI/EXEC."""
         pipe = self.r.pipeline(transaction=True)
-        pipe.xadd(self.dead_key, {"frame_id": entry.frame_id, "entry": entry.entry_id,
-                                  "reason": reason[:500], "data": entry.data})
+        pipe.xadd(
+            self.dead_key,
+            {"frame_id": entry.frame_id, "entry": entry.entry_id, "reason": reason[:500], "data": entry.data},
+        )
         pipe.xack(self.key, self.group, entry.entry_id)
         pipe.xdel(self.key, entry.entry_id)
         pipe.execute()
@@ -146,5 +153,8 @@ def _entry(raw: tuple) -> Entry | None:
     if fields is None:  # deleted while pending
         return None
     fid = fields.get(b"frame_id", b"")
-    return Entry(entry_id.decode() if isinstance(entry_id, bytes) else entry_id,
-                 fid.decode(errors="replace"), fields.get(b"data", b""))
+    return Entry(
+        entry_id.decode() if isinstance(entry_id, bytes) else entry_id,
+        fid.decode(errors="replace"),
+        fields.get(b"data", b""),
+    )

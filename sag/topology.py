@@ -4,6 +4,7 @@
 ``tests/test_deploy.py`` checks that docker-compose.yml does the same, so the
 local cluster that CI runs is what compose runs.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

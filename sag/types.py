@@ -12,6 +12,7 @@ Conventions (VPG's, see ``shared/reference/prior-work-facts.md``):
   ``r * 360 / k`` degrees about the z axis (k = 16: 22.5 degrees);
 * heights are metres above the table.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -63,8 +64,14 @@ class State:
         """
         rgb = self.color.astype(np.float32).transpose(2, 0, 1) / 255.0
         return np.concatenate(
-            [rgb, self.depth[None].astype(np.float32), self.mask[None].astype(np.float32),
-             self.cluttered[None].astype(np.float32)], axis=0)
+            [
+                rgb,
+                self.depth[None].astype(np.float32),
+                self.mask[None].astype(np.float32),
+                self.cluttered[None].astype(np.float32),
+            ],
+            axis=0,
+        )
 
 
 @dataclass

@@ -21,6 +21,7 @@ switches between steps; versions only go up.  It lays a chunked version into a m
 it reuses for a later version of the same size once nothing refers to the old arrays (new
 memory is faulted in page by page: for resnet18 that cost as much as the copy itself).
 """
+
 from __future__ import annotations
 
 import logging
@@ -74,16 +75,26 @@ def _frame_crc(version: int, index: int, data: bytes | memoryview) -> int:
 def chunk_frame(version: int, index: int, data: bytes | memoryview) -> bytes:
     """One chunk as it is pushed and served: 20 bytes of header (magic, version, index, the
     CRC-32 of them and the data), then the raw bytes."""
-    return b"".join((CHUNK_MAGIC, version.to_bytes(8, "little"), index.to_bytes(4, "little"),
-                     _frame_crc(version, index, data).to_bytes(4, "little"), data))
+    return b"".join(
+        (
+            CHUNK_MAGIC,
+            version.to_bytes(8, "little"),
+            index.to_bytes(4, "little"),
+            _frame_crc(version, index, data).to_bytes(4, "little"),
+            data,
+        )
+    )
 
 
 def inline_header(ann: WeightsAnnouncement) -> bytes:
     """The attachment of an inline version: magic, then the announcement as fixed fields
     (:data:`_INLINE_HEAD`) and its CRC-32s, 4 bytes each (the payload is the version's bytes).
     Fixed fields, as a chunk frame's: an actor reads them with one ``unpack``."""
-    return (INLINE_MAGIC + _INLINE_HEAD.pack(ann.version, ann.stage, ann.learner_step, ann.nbytes, ann.num_chunks,
-                                             ann.chunk_bytes) + struct.pack(f"<{len(ann.crc32)}I", *ann.crc32))
+    return (
+        INLINE_MAGIC
+        + _INLINE_HEAD.pack(ann.version, ann.stage, ann.learner_step, ann.nbytes, ann.num_chunks, ann.chunk_bytes)
+        + struct.pack(f"<{len(ann.crc32)}I", *ann.crc32)
+    )
 
 
 def _parse_inline(header: bytes, payload: bytes) -> tuple[WeightsAnnouncement, memoryview]:
@@ -96,8 +107,15 @@ def _parse_inline(header: bytes, payload: bytes) -> tuple[WeightsAnnouncement, m
     version, stage, step, nbytes, n, size = _INLINE_HEAD.unpack_from(head, len(INLINE_MAGIC))
     if not 1 <= n <= 4096 or len(head) != start + 4 * n:
         raise WireError("bad_shape", f"inline weights: {n} checksums in an attachment of {len(head)} bytes")
-    ann = WeightsAnnouncement(version=version, stage=stage, learner_step=step, nbytes=nbytes, num_chunks=n,
-                              chunk_bytes=size, crc32=list(struct.unpack_from(f"<{n}I", head, start)))
+    ann = WeightsAnnouncement(
+        version=version,
+        stage=stage,
+        learner_step=step,
+        nbytes=nbytes,
+        num_chunks=n,
+        chunk_bytes=size,
+        crc32=list(struct.unpack_from(f"<{n}I", head, start)),
+    )
     _check_layout(ann)
     data = memoryview(payload)
     if len(data) != ann.nbytes:
@@ -122,8 +140,9 @@ class Published:
 class WeightsServer:
     """Serve the latest weight versions and announce each new one."""
 
-    def __init__(self, bus: Bus, on_bad: Callable[[str], None] = lambda r: None, keep: int = 2,
-                 base_version: int = 0) -> None:
+    def __init__(
+        self, bus: Bus, on_bad: Callable[[str], None] = lambda r: None, keep: int = 2, base_version: int = 0
+    ) -> None:
         self.bus = bus
         self._base = int(base_version)  # a restarted learner continues its numbering (actors only go up)
         self._lock = threading.Lock()
@@ -143,8 +162,9 @@ class WeightsServer:
         with self._lock:
             return max(self._versions, default=self._base)
 
-    def publish(self, arrays: dict[str, np.ndarray] | bytes | bytearray, stage: int,
-                learner_step: int) -> WeightsAnnouncement:
+    def publish(
+        self, arrays: dict[str, np.ndarray] | bytes | bytearray, stage: int, learner_step: int
+    ) -> WeightsAnnouncement:
         """Make ``arrays`` the next version and announce it; returns the announcement.
 
         ``arrays``: ``{name: array}``, or those arrays already encoded (``encode_arrays(...,
@@ -153,19 +173,25 @@ class WeightsServer:
         # float weights barely compress
         blob = arrays if isinstance(arrays, (bytes, bytearray)) else encode_arrays(arrays, level=0)
         size, view = self.chunk_bytes, memoryview(blob)
-        pieces = [view[i:i + size] for i in range(0, len(blob), size)] or [view[:0]]
+        pieces = [view[i : i + size] for i in range(0, len(blob), size)] or [view[:0]]
         inline = len(blob) <= self.inline_bytes
         with self._lock:
             version = self._next_version = max(self._next_version, self._base) + 1
         # an inline version's CRC-32s ride in its announcement; a chunked one's in each frame,
         # so it is announced before any is computed
-        ann = WeightsAnnouncement(version=version, stage=stage, learner_step=learner_step, nbytes=len(blob),
-                                  num_chunks=len(pieces), chunk_bytes=size,
-                                  crc32=[zlib.crc32(c) for c in pieces] if inline else [])
+        ann = WeightsAnnouncement(
+            version=version,
+            stage=stage,
+            learner_step=learner_step,
+            nbytes=len(blob),
+            num_chunks=len(pieces),
+            chunk_bytes=size,
+            crc32=[zlib.crc32(c) for c in pieces] if inline else [],
+        )
         pub = Published(ann, [], blob)  # served to queries meanwhile (a late joiner asks for "latest")
         with self._lock:  # chunk queries are answered meanwhile: the lock is held for the swap only
             self._versions[version] = pub
-            for old in sorted(self._versions)[:-self._keep]:
+            for old in sorted(self._versions)[: -self._keep]:
                 del self._versions[old]
         if inline:
             self._announce(blob, inline_header(ann))
@@ -209,7 +235,7 @@ class WeightsServer:
                 return pub.chunks[chunk]
             blob = pub.blob  # an inline version, or a chunk the publish has not framed yet
         size = pub.announcement.chunk_bytes
-        return chunk_frame(version, chunk, memoryview(blob)[chunk * size:(chunk + 1) * size])
+        return chunk_frame(version, chunk, memoryview(blob)[chunk * size : (chunk + 1) * size])
 
 
 class BackgroundPublisher:
@@ -222,8 +248,9 @@ class BackgroundPublisher:
     ``on_published(announcement, seconds)`` runs on the thread after each publish.
     """
 
-    def __init__(self, server: WeightsServer,
-                 on_published: Callable[[WeightsAnnouncement, float], None] = lambda a, s: None) -> None:
+    def __init__(
+        self, server: WeightsServer, on_published: Callable[[WeightsAnnouncement, float], None] = lambda a, s: None
+    ) -> None:
         self.server = server
         self.superseded = 0
         self._on_published = on_published
@@ -300,7 +327,7 @@ class _Assembly:
             if self._buf is None:
                 self._buf = self._mapping(self.ann.nbytes)
             at = index * self.ann.chunk_bytes
-            self._buf[at:at + len(data)] = data
+            self._buf[at : at + len(data)] = data
         self.have.add(index)
         if len(self.have) == self.ann.num_chunks:
             self.done.set()
@@ -308,8 +335,9 @@ class _Assembly:
     def data(self) -> memoryview:
         """The whole version; ValueError if a chunk is missing."""
         if len(self.have) != self.ann.num_chunks:
-            raise ValueError(f"weights version {self.ann.version}: {len(self.have)} of "
-                             f"{self.ann.num_chunks} chunks")
+            raise ValueError(
+                f"weights version {self.ann.version}: {len(self.have)} of " f"{self.ann.num_chunks} chunks"
+            )
         return self._single if self._single is not None else memoryview(self._buf)  # type: ignore[arg-type]
 
     @property
@@ -337,14 +365,18 @@ class WeightsClient:
     the arrival of its announcement (or the start of a "latest" query) to ready.
     """
 
-    def __init__(self, bus: Bus, on_bad: Callable[[str], None] = lambda r: None,
-                 on_fetch: Callable[[int, float, int], None] = lambda v, s, n: None) -> None:
+    def __init__(
+        self,
+        bus: Bus,
+        on_bad: Callable[[str], None] = lambda r: None,
+        on_fetch: Callable[[int, float, int], None] = lambda v, s, n: None,
+    ) -> None:
         self.bus = bus
-        self.version = 0          # the version the actor acts with
-        self.stage = 0            # the stage the learner announced
-        self.learner_step = 0     # the learner's step when it published the version last polled
+        self.version = 0  # the version the actor acts with
+        self.stage = 0  # the stage the learner announced
+        self.learner_step = 0  # the learner's step when it published the version last polled
         self.latest_announced = 0
-        self.queried_chunks = 0   # chunks that had to be queried (not pushed, or lost)
+        self.queried_chunks = 0  # chunks that had to be queried (not pushed, or lost)
         self._pending: WeightsAnnouncement | None = None  # the newest announcement not yet fetched
         self._assembly: _Assembly | None = None
         self._ready: tuple[int, int, ArrayViews] | None = None
@@ -365,7 +397,7 @@ class WeightsClient:
         self._wake.set()  # fetch "latest" at once: a late joiner gets the current weights
 
     def _on_message(self, msg: Message) -> None:
-        if msg.attachment is None and bytes(msg.payload[:len(CHUNK_MAGIC)]) == CHUNK_MAGIC:
+        if msg.attachment is None and bytes(msg.payload[: len(CHUNK_MAGIC)]) == CHUNK_MAGIC:
             self._on_chunk(msg.payload)
         else:
             self._on_announce(msg, time.monotonic())
@@ -376,7 +408,7 @@ class WeightsClient:
         inline = None
         try:
             if msg.attachment is not None:
-                if bytes(msg.attachment[:len(INLINE_MAGIC)]) != INLINE_MAGIC:
+                if bytes(msg.attachment[: len(INLINE_MAGIC)]) != INLINE_MAGIC:
                     raise WireError("bad_frame", "weights: an attachment that is no inline announcement")
                 ann, inline = _parse_inline(msg.attachment, msg.payload)
             else:
@@ -467,8 +499,7 @@ class WeightsClient:
         t0 = time.monotonic()
         asm = None
         if ann is None:
-            ann = decode(self.bus.request(self.bus.key("weights"), params={"version": "latest"}),
-                         WeightsAnnouncement)
+            ann = decode(self.bus.request(self.bus.key("weights"), params={"version": "latest"}), WeightsAnnouncement)
             _check_layout(ann)  # (an announced one was checked on arrival)
         else:
             with self._lock:
@@ -486,8 +517,9 @@ class WeightsClient:
         missing = [i for i in range(ann.num_chunks) if i not in asm.have]
         if missing:
             self.queried_chunks += len(missing)
-            replies = self.bus.request_many(self.bus.key("weights"), [
-                {"version": str(ann.version), "chunk": str(i)} for i in missing])
+            replies = self.bus.request_many(
+                self.bus.key("weights"), [{"version": str(ann.version), "chunk": str(i)} for i in missing]
+            )
             for i, raw in zip(missing, replies):
                 parsed = _parse_frame(raw)
                 if parsed is None or parsed[0] != ann.version or parsed[1] != i:
@@ -511,8 +543,7 @@ class WeightsClient:
                     return self._spares.pop(i)
         return mmap.mmap(-1, nbytes)
 
-    def _verified(self, ann: WeightsAnnouncement, index: int, data: memoryview,
-                  crc: int | None = None) -> memoryview:
+    def _verified(self, ann: WeightsAnnouncement, index: int, data: memoryview, crc: int | None = None) -> memoryview:
         """``data`` if it is chunk ``index`` of ``ann`` by range, length and CRC-32 (``crc``,
         from its frame, and the announcement's if it lists one); else the failure is counted
         and raised as ValueError."""
@@ -523,8 +554,7 @@ class WeightsClient:
             raise
         return data
 
-    def _install(self, ann: WeightsAnnouncement, data: memoryview, t0: float,
-                 mapping: mmap.mmap | None = None) -> None:
+    def _install(self, ann: WeightsAnnouncement, data: memoryview, t0: float, mapping: mmap.mmap | None = None) -> None:
         """Decode one version (its chunks each already checked, and the announcement's layout)
         and make the arrays ready for :meth:`poll`; ``mapping`` holds ``data`` (a chunked
         version), kept for reuse once a newer version is installed."""
@@ -558,17 +588,21 @@ class WeightsClient:
 
 def _pieces(ann: WeightsAnnouncement, view: memoryview) -> list[memoryview]:
     """Inline weights cut as their chunks were checksummed."""
-    return [view[i * ann.chunk_bytes:(i + 1) * ann.chunk_bytes] for i in range(ann.num_chunks)]
+    return [view[i * ann.chunk_bytes : (i + 1) * ann.chunk_bytes] for i in range(ann.num_chunks)]
 
 
 def _parse_frame(payload: bytes) -> tuple[int, int, int, memoryview] | None:
     """``(version, index, crc32, data)`` of a chunk frame (data a view, not a copy), None if it
     is not one."""
-    if len(payload) < _HEAD or bytes(payload[:len(CHUNK_MAGIC)]) != CHUNK_MAGIC:
+    if len(payload) < _HEAD or bytes(payload[: len(CHUNK_MAGIC)]) != CHUNK_MAGIC:
         return None
     view = memoryview(payload)
-    return (int.from_bytes(view[4:12], "little"), int.from_bytes(view[12:16], "little"),
-            int.from_bytes(view[16:20], "little"), view[_HEAD:])
+    return (
+        int.from_bytes(view[4:12], "little"),
+        int.from_bytes(view[12:16], "little"),
+        int.from_bytes(view[16:20], "little"),
+        view[_HEAD:],
+    )
 
 
 def _check_chunk(ann: WeightsAnnouncement, index: int, data: bytes | memoryview, crc: int | None = None) -> None:
@@ -576,23 +610,37 @@ def _check_chunk(ann: WeightsAnnouncement, index: int, data: bytes | memoryview,
     (``crc``: over the frame's version, index and data) and the one the announcement lists
     for it (over the data; inline versions), whichever it has; at least one is needed."""
     last = ann.nbytes - ann.chunk_bytes * (ann.num_chunks - 1)
-    ok = 0 <= index < ann.num_chunks and len(data) == (ann.chunk_bytes if index < ann.num_chunks - 1 else last) \
+    ok = (
+        0 <= index < ann.num_chunks
+        and len(data) == (ann.chunk_bytes if index < ann.num_chunks - 1 else last)
         and (crc is not None or bool(ann.crc32))
+    )
     if ok and crc is not None:
         ok = _frame_crc(ann.version, index, data) == crc
     if ok and ann.crc32:
         ok = index < len(ann.crc32) and zlib.crc32(data) == ann.crc32[index]
     if not ok:
-        raise ValueError(f"weights version {ann.version}: chunk {index} of {ann.num_chunks} "
-                         f"fails its range, length or CRC-32 check")
+        raise ValueError(
+            f"weights version {ann.version}: chunk {index} of {ann.num_chunks} "
+            f"fails its range, length or CRC-32 check"
+        )
 
 
 def _check_layout(ann: WeightsAnnouncement) -> None:
     """The announcement's numbers are sane and its chunk arithmetic consistent (else a
     WireError, counted): a forged one can neither stall a client nor make it hold much."""
     n, size, nbytes = ann.num_chunks, ann.chunk_bytes, ann.nbytes
-    if not (0 < ann.version < 2**62 and 0 <= nbytes <= MAX_WEIGHTS_BYTES and 1 <= size <= MAX_CHUNK_BYTES
-            and 1 <= n <= 4096 and len(ann.crc32) in (0, n) and size * (n - 1) < max(nbytes, 1) <= size * n
-            and all(0 <= c < 2**32 for c in ann.crc32)):
-        raise WireError("bad_params", f"weights version {ann.version}: {n} chunks of {size} bytes "
-                                      f"({len(ann.crc32)} checksums) cannot hold {nbytes} bytes")
+    if not (
+        0 < ann.version < 2**62
+        and 0 <= nbytes <= MAX_WEIGHTS_BYTES
+        and 1 <= size <= MAX_CHUNK_BYTES
+        and 1 <= n <= 4096
+        and len(ann.crc32) in (0, n)
+        and size * (n - 1) < max(nbytes, 1) <= size * n
+        and all(0 <= c < 2**32 for c in ann.crc32)
+    ):
+        raise WireError(
+            "bad_params",
+            f"weights version {ann.version}: {n} chunks of {size} bytes "
+            f"({len(ann.crc32)} checksums) cannot hold {nbytes} bytes",
+        )

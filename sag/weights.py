@@ -8,6 +8,7 @@ float32 tensors.  Integer buffers (BatchNorm's ``num_batches_tracked``) keep the
 :func:`pack_arrays` makes one ``.npz`` blob (no pickle) and :func:`chunk` / :func:`join`
 split it into messages of bounded size, checked with a SHA-256 of the whole blob.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -39,12 +40,12 @@ class Chunk:
     data: bytes
 
 
-def state_dict_to_arrays(module_or_state_dict: nn.Module | Mapping[str, Tensor],
-                         float_dtype: np.dtype | type = np.float32) -> dict[str, np.ndarray]:
+def state_dict_to_arrays(
+    module_or_state_dict: nn.Module | Mapping[str, Tensor], float_dtype: np.dtype | type = np.float32
+) -> dict[str, np.ndarray]:
     """``{name: ndarray}`` on the CPU; floating tensors cast to ``float_dtype``
     (``np.float32`` or ``np.float16``), others kept as they are."""
-    sd = module_or_state_dict.state_dict() if isinstance(module_or_state_dict, nn.Module) \
-        else module_or_state_dict
+    sd = module_or_state_dict.state_dict() if isinstance(module_or_state_dict, nn.Module) else module_or_state_dict
     dtype = np.dtype(float_dtype)
     if dtype not in (np.dtype(np.float32), np.dtype(np.float16)):
         raise ValueError(f"float_dtype must be float32 or float16, got {dtype}")
@@ -55,13 +56,13 @@ def state_dict_to_arrays(module_or_state_dict: nn.Module | Mapping[str, Tensor],
     return out
 
 
-def encode_state(module_or_state_dict: nn.Module | Mapping[str, Tensor],
-                 float_dtype: np.dtype | type = np.float32) -> bytearray:
+def encode_state(
+    module_or_state_dict: nn.Module | Mapping[str, Tensor], float_dtype: np.dtype | type = np.float32
+) -> bytearray:
     """The bytes of ``encode_arrays(state_dict_to_arrays(m, float_dtype), level=0)``, written
     straight from the tensors (one copy each, cast as it copies; off a GPU by ``copy_``): the
     learner's weight snapshot, ready to publish without an encode."""
-    sd = module_or_state_dict.state_dict() if isinstance(module_or_state_dict, nn.Module) \
-        else module_or_state_dict
+    sd = module_or_state_dict.state_dict() if isinstance(module_or_state_dict, nn.Module) else module_or_state_dict
     fdt = np.dtype(float_dtype)
     if fdt not in (np.dtype(np.float32), np.dtype(np.float16)):
         raise ValueError(f"float_dtype must be float32 or float16, got {fdt}")
@@ -78,7 +79,7 @@ def encode_state(module_or_state_dict: nn.Module | Mapping[str, Tensor],
         if not n:
             continue
         if a.dtype == d:  # a NumPy array of the message's dtype (a strided one is copied first)
-            dst[o:o + n] = memoryview(np.ascontiguousarray(a).reshape(-1)).cast("B")
+            dst[o : o + n] = memoryview(np.ascontiguousarray(a).reshape(-1)).cast("B")
         elif isinstance(a, np.ndarray):
             np.frombuffer(dst, dtype=d, count=a.size, offset=o)[:] = a.reshape(-1)  # cast as it copies
         else:  # on a GPU, or a dtype NumPy lacks (bfloat16): torch casts and moves it
@@ -86,8 +87,17 @@ def encode_state(module_or_state_dict: nn.Module | Mapping[str, Tensor],
     return out
 
 
-_NUMPY_DTYPES = {torch.float16, torch.float32, torch.float64, torch.int8, torch.int16, torch.int32, torch.int64,
-                 torch.uint8, torch.bool}
+_NUMPY_DTYPES = {
+    torch.float16,
+    torch.float32,
+    torch.float64,
+    torch.int8,
+    torch.int16,
+    torch.int32,
+    torch.int64,
+    torch.uint8,
+    torch.bool,
+}
 
 
 def _numpy_dtype(dtype: torch.dtype) -> np.dtype:
@@ -108,8 +118,11 @@ def load_arrays(module: nn.Module, arrays: Mapping[str, np.ndarray]) -> None:
     bad = [name for (name, t), (_, a) in zip(sd.items(), pairs) if tuple(a.shape) != tuple(t.shape)]
     if bad:
         raise ValueError(f"load_arrays: shapes differ for {bad[:5]}")
-    kinds = [name for (name, t), (_, a) in zip(sd.items(), pairs)
-             if t.is_floating_point() != (np.asarray(a).dtype.kind == "f")]
+    kinds = [
+        name
+        for (name, t), (_, a) in zip(sd.items(), pairs)
+        if t.is_floating_point() != (np.asarray(a).dtype.kind == "f")
+    ]
     if kinds:
         raise ValueError(f"load_arrays: float and integer arrays swapped for {kinds[:5]}")
     with torch.no_grad():
@@ -150,7 +163,7 @@ def chunk(blob: bytes, size: int) -> list[Chunk]:
         raise ValueError(f"chunk size must be >= 1, got {size}")
     digest = hashlib.sha256(blob).hexdigest()
     count = max(1, -(-len(blob) // size))
-    return [Chunk(i, count, digest, blob[i * size:(i + 1) * size]) for i in range(count)]
+    return [Chunk(i, count, digest, blob[i * size : (i + 1) * size]) for i in range(count)]
 
 
 def join(chunks: Sequence[Chunk]) -> bytes:

@@ -23,6 +23,7 @@ zstd blob (:class:`PackedStates`) so that the replay service can validate and
 store a transition without decompressing it; the learner unpacks it
 (:func:`unpack_states`).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -50,8 +51,7 @@ MAX_ZSTD_WINDOW = 1 << 27
 MAX_ARRAY_ELEMENTS = 64 * 1024 * 1024
 MAX_STR = 4096
 MAX_LIST = 1_000_000
-DTYPES = frozenset({"uint8", "int8", "int16", "uint16", "int32", "int64", "float16", "float32",
-                    "float64", "bool"})
+DTYPES = frozenset({"uint8", "int8", "int16", "uint16", "int32", "int64", "float16", "float32", "float64", "bool"})
 _ZC = zstandard.ZstdCompressor(level=3)
 
 
@@ -214,13 +214,28 @@ def check_flow_control(fc: "FlowControl") -> None:
     if type(fc.incarnation) is not int or fc.incarnation < 0:
         raise WireError("bad_type", "flow control: incarnation must be an int >= 0")
     if type(fc.checkpointed) is not dict or not all(
-            type(k) is str and type(v) is int and 0 <= v < 1 << 63 for k, v in fc.checkpointed.items()):
+        type(k) is str and type(v) is int and 0 <= v < 1 << 63 for k, v in fc.checkpointed.items()
+    ):
         raise WireError("bad_type", "flow control: checkpointed must map actor ids to seqs (ints >= 0)")
 
 
-KINDS: dict[str, type] = {cls.__name__: cls for cls in (
-    TransitionMsg, SampleRequest, SampleBatch, PriorityUpdate, WeightsAnnouncement,
-    FramePair, Heartbeat, FlowControl, State, Action, PackedStates, SampledItem)}
+KINDS: dict[str, type] = {
+    cls.__name__: cls
+    for cls in (
+        TransitionMsg,
+        SampleRequest,
+        SampleBatch,
+        PriorityUpdate,
+        WeightsAnnouncement,
+        FramePair,
+        Heartbeat,
+        FlowControl,
+        State,
+        Action,
+        PackedStates,
+        SampledItem,
+    )
+}
 
 #: per (class name, field): (allowed dtypes, ndim or None)
 ARRAY_RULES: dict[tuple[str, str], tuple[frozenset[str], int | None]] = {
@@ -281,8 +296,11 @@ def _check_dtype(dtype: Any, where: str) -> None:
 
 
 def _check_shape(shape: Any, where: str) -> None:
-    if not isinstance(shape, list) or not all(isinstance(s, int) and not isinstance(s, bool)
-                                              and 0 <= s for s in shape) or len(shape) > 8:
+    if (
+        not isinstance(shape, list)
+        or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s for s in shape)
+        or len(shape) > 8
+    ):
         raise WireError("bad_shape", f"{where}: shape {shape!r}")
 
 
@@ -346,9 +364,13 @@ def _schema(cls: type) -> tuple[frozenset[str], tuple[tuple[str, Any, bool], ...
     """``(field names, ((name, type hint, required), ...))`` of a message class, computed once."""
     hints = typing.get_type_hints(cls)
     fs = dataclasses.fields(cls)
-    return (frozenset(f.name for f in fs),
-            tuple((f.name, hints[f.name], f.default is dataclasses.MISSING
-                   and f.default_factory is dataclasses.MISSING) for f in fs))
+    return (
+        frozenset(f.name for f in fs),
+        tuple(
+            (f.name, hints[f.name], f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+            for f in fs
+        ),
+    )
 
 
 def _dec(tp: Any, obj: Any, where: str, owner: str) -> Any:
@@ -418,12 +440,16 @@ def _decompress(body: bytes) -> bytes:
     except zstandard.ZstdError as exc:
         raise WireError("bad_compression", str(exc)) from None
     declared = params.content_size
-    if declared != zstandard.CONTENTSIZE_UNKNOWN and declared > MAX_DECOMPRESSED_BYTES \
-            or params.window_size > MAX_ZSTD_WINDOW:
+    if (
+        declared != zstandard.CONTENTSIZE_UNKNOWN
+        and declared > MAX_DECOMPRESSED_BYTES
+        or params.window_size > MAX_ZSTD_WINDOW
+    ):
         raise WireError("too_large", f"zstd frame declares {declared} bytes, window {params.window_size}")
     try:
         return zstandard.ZstdDecompressor(max_window_size=MAX_ZSTD_WINDOW).decompress(
-            body, max_output_size=MAX_DECOMPRESSED_BYTES)
+            body, max_output_size=MAX_DECOMPRESSED_BYTES
+        )
     except zstandard.ZstdError as exc:
         raise WireError("bad_compression", str(exc)) from None
     except MemoryError:
@@ -434,9 +460,15 @@ def decode(data: bytes, expect: type | tuple[type, ...] | None = None) -> Any:
     """Parse and validate one message; raise :class:`WireError` on anything wrong."""
     body = _unframe(data)
     try:
-        top = msgpack.unpackb(body, raw=False, strict_map_key=True, max_bin_len=MAX_MESSAGE_BYTES,
-                              max_str_len=MAX_MESSAGE_BYTES, max_array_len=MAX_LIST,
-                              max_map_len=MAX_LIST)
+        top = msgpack.unpackb(
+            body,
+            raw=False,
+            strict_map_key=True,
+            max_bin_len=MAX_MESSAGE_BYTES,
+            max_str_len=MAX_MESSAGE_BYTES,
+            max_array_len=MAX_LIST,
+            max_map_len=MAX_LIST,
+        )
     except Exception as exc:  # msgpack raises several unrelated types
         raise WireError("bad_msgpack", f"{type(exc).__name__}: {exc}") from None
     if not isinstance(top, dict) or set(top) != {"v", "kind", "body"}:
@@ -464,9 +496,14 @@ def pack_states(state: State, next_state: State, level: int = 3) -> PackedStates
 
 
 def _compact(state: State) -> State:
-    return dataclasses.replace(state, depth=state.depth.astype(np.float16),
-                               mask=state.mask.astype(np.uint8), cluttered=state.cluttered.astype(np.uint8),
-                               labels=state.labels.astype(np.int16), centers=state.centers.astype(np.float32))
+    return dataclasses.replace(
+        state,
+        depth=state.depth.astype(np.float16),
+        mask=state.mask.astype(np.uint8),
+        cluttered=state.cluttered.astype(np.uint8),
+        labels=state.labels.astype(np.int16),
+        centers=state.centers.astype(np.float32),
+    )
 
 
 def unpack_states(packed: PackedStates) -> tuple[State, State]:
@@ -487,17 +524,38 @@ def unpack_states(packed: PackedStates) -> tuple[State, State]:
 
 
 def transition_to_msg(t: Transition, seq: int = 0) -> TransitionMsg:
-    return TransitionMsg(action=t.action, reward=float(t.reward), done=bool(t.done), stage=int(t.stage),
-                         weight_version=int(t.weight_version), actor_id=t.actor_id, episode=int(t.episode),
-                         step=int(t.step), states=pack_states(t.state, t.next_state), priority=t.priority,
-                         next_q=None if t.next_q is None else float(t.next_q), seq=int(seq))
+    return TransitionMsg(
+        action=t.action,
+        reward=float(t.reward),
+        done=bool(t.done),
+        stage=int(t.stage),
+        weight_version=int(t.weight_version),
+        actor_id=t.actor_id,
+        episode=int(t.episode),
+        step=int(t.step),
+        states=pack_states(t.state, t.next_state),
+        priority=t.priority,
+        next_q=None if t.next_q is None else float(t.next_q),
+        seq=int(seq),
+    )
 
 
 def msg_to_transition(m: TransitionMsg) -> Transition:
     s, s2 = unpack_states(m.states)
-    return Transition(state=s, action=m.action, reward=m.reward, next_state=s2, done=m.done, stage=m.stage,
-                      weight_version=m.weight_version, actor_id=m.actor_id, episode=m.episode, step=m.step,
-                      priority=m.priority, next_q=m.next_q)
+    return Transition(
+        state=s,
+        action=m.action,
+        reward=m.reward,
+        next_state=s2,
+        done=m.done,
+        stage=m.stage,
+        weight_version=m.weight_version,
+        actor_id=m.actor_id,
+        episode=m.episode,
+        step=m.step,
+        priority=m.priority,
+        next_q=m.next_q,
+    )
 
 
 #: the reward table's range: the lowest and highest reward any case pays (a lost object -1.0,
@@ -528,13 +586,17 @@ def default_limits() -> ActionLimits:
 def validate_transition_header(m: TransitionMsg, limits: ActionLimits | None = None) -> None:
     """Semantic checks replay applies before storing (beyond the types)."""
     a = m.action
-    if not (type(a.rotation) is type(a.row) is type(a.col) is type(m.stage) is type(m.seq) is int
-            and type(m.done) is bool and type(m.reward) in (float, int)):
+    if not (
+        type(a.rotation) is type(a.row) is type(a.col) is type(m.stage) is type(m.seq) is int
+        and type(m.done) is bool
+        and type(m.reward) in (float, int)
+    ):
         raise WireError("bad_type", "transition: an int or bool field has the wrong type")
     if not math.isfinite(m.reward) or (m.next_q is not None and not math.isfinite(m.next_q)):
         raise WireError("not_finite", "transition: reward or next_q is NaN or infinite")
-    _check_ranges(a.primitive, a.rotation, a.row, a.col, m.stage, m.priority, m.seq, m.reward,
-                  limits or default_limits())
+    _check_ranges(
+        a.primitive, a.rotation, a.row, a.col, m.stage, m.priority, m.seq, m.reward, limits or default_limits()
+    )
 
 
 def check_body_matches_header(m: TransitionMsg, h: "TransitionHeader") -> None:
@@ -544,15 +606,27 @@ def check_body_matches_header(m: TransitionMsg, h: "TransitionHeader") -> None:
         raise WireError("header_mismatch", "the transition's body and its header disagree")
 
 
-def _check_ranges(primitive: str, rotation: int, row: int, col: int, stage: int, priority: float | None,
-                  seq: int, reward: float, limits: ActionLimits) -> None:
+def _check_ranges(
+    primitive: str,
+    rotation: int,
+    row: int,
+    col: int,
+    stage: int,
+    priority: float | None,
+    seq: int,
+    reward: float,
+    limits: ActionLimits,
+) -> None:
     """The value checks shared by a decoded transition and a transition header."""
     if primitive not in ("push", "grasp"):
         raise WireError("bad_value", f"action.primitive {primitive[:40]!r}")
     size = limits.heightmap_size
     if not (0 <= rotation < limits.num_rotations and 0 <= row < size and 0 <= col < size):
-        raise WireError("bad_value", f"action out of range: rotation {rotation} of {limits.num_rotations}, "
-                                     f"row {row}, col {col} of a {size} x {size} heightmap")
+        raise WireError(
+            "bad_value",
+            f"action out of range: rotation {rotation} of {limits.num_rotations}, "
+            f"row {row}, col {col} of a {size} x {size} heightmap",
+        )
     if not REWARD_RANGE[0] <= reward <= REWARD_RANGE[1]:
         raise WireError("bad_value", f"reward {reward} outside the reward table's {REWARD_RANGE}")
     if stage not in (1, 2, 3):
@@ -574,10 +648,12 @@ MAX_HEADER_BYTES = 1024
 #: the action's, then every field of TransitionMsg but the action, the heightmaps and next_q
 #: (the learner's), then the body's length
 HEADER_ACTION_FIELDS = ("primitive", "rotation", "row", "col")
-HEADER_MSG_FIELDS = tuple(f.name for f in dataclasses.fields(TransitionMsg)
-                          if f.name not in ("action", "states", "next_q"))
-TransitionHeader = NamedTuple("TransitionHeader", [
-    *((n, Any) for n in HEADER_ACTION_FIELDS + HEADER_MSG_FIELDS), ("nbytes", int)])
+HEADER_MSG_FIELDS = tuple(
+    f.name for f in dataclasses.fields(TransitionMsg) if f.name not in ("action", "states", "next_q")
+)
+TransitionHeader = NamedTuple(
+    "TransitionHeader", [*((n, Any) for n in HEADER_ACTION_FIELDS + HEADER_MSG_FIELDS), ("nbytes", int)]
+)
 TransitionHeader.__doc__ = """What replay files a transition by: travels as the Zenoh attachment of the
 message (:func:`encode_transition`). Replay also decodes the body (its heightmaps stay compressed)
 and refuses one that disagrees (:func:`check_body_matches_header`), then stores the bytes as they
@@ -605,28 +681,44 @@ def parse_transition_header(data: bytes, limits: ActionLimits | None = None) -> 
     if len(data) > MAX_HEADER_BYTES:
         raise WireError("too_large", f"transition header of {len(data)} bytes (at most {MAX_HEADER_BYTES})")
     try:
-        v = msgpack.unpackb(data, raw=False, max_str_len=MAX_STR, max_bin_len=0, max_array_len=32,
-                            max_map_len=0, max_ext_len=0)
+        v = msgpack.unpackb(
+            data, raw=False, max_str_len=MAX_STR, max_bin_len=0, max_array_len=32, max_map_len=0, max_ext_len=0
+        )
     except Exception as exc:
         raise WireError("bad_msgpack", f"transition header: {type(exc).__name__}: {exc}") from None
     if type(v) is not list or not v or v[0] != TRANSITION_HEADER_V:
         got = v[0] if type(v) is list and v else type(v).__name__
-        raise WireError("bad_version", f"transition header version {str(got)[:40]}, this build reads "
-                                       f"{TRANSITION_HEADER_V}")
+        raise WireError(
+            "bad_version", f"transition header version {str(got)[:40]}, this build reads " f"{TRANSITION_HEADER_V}"
+        )
     if len(v) != len(TransitionHeader._fields) + 1:
-        raise WireError("bad_body", f"transition header has {len(v) - 1} fields, "
-                                    f"expected {len(TransitionHeader._fields)}")
+        raise WireError(
+            "bad_body", f"transition header has {len(v) - 1} fields, " f"expected {len(TransitionHeader._fields)}"
+        )
     h = TransitionHeader(*v[1:])
-    if not (type(h.rotation) is type(h.row) is type(h.col) is type(h.stage) is type(h.weight_version)
-            is type(h.episode) is type(h.step) is type(h.seq) is type(h.nbytes) is int  # bool is no int here
-            and type(h.primitive) is str and type(h.actor_id) is str
-            and type(h.done) is bool and type(h.reward) in (float, int)
-            and (h.priority is None or type(h.priority) in (float, int))):
+    if not (
+        type(h.rotation)
+        is type(h.row)
+        is type(h.col)
+        is type(h.stage)
+        is type(h.weight_version)
+        is type(h.episode)
+        is type(h.step)
+        is type(h.seq)
+        is type(h.nbytes)
+        is int  # bool is no int here
+        and type(h.primitive) is str
+        and type(h.actor_id) is str
+        and type(h.done) is bool
+        and type(h.reward) in (float, int)
+        and (h.priority is None or type(h.priority) in (float, int))
+    ):
         raise WireError("bad_type", "transition header: a field has the wrong type")
     if not math.isfinite(h.reward) or (h.priority is not None and not math.isfinite(h.priority)):
         raise WireError("not_finite", "transition header: reward or priority is NaN or infinite")
-    _check_ranges(h.primitive, h.rotation, h.row, h.col, h.stage, h.priority, h.seq, h.reward,
-                  limits or default_limits())
+    _check_ranges(
+        h.primitive, h.rotation, h.row, h.col, h.stage, h.priority, h.seq, h.reward, limits or default_limits()
+    )
     if not 0 < h.nbytes <= MAX_MESSAGE_BYTES:
         raise WireError("bad_value", f"nbytes {h.nbytes}")
     return h
@@ -656,8 +748,13 @@ def encode_sample_batch(batch: SampleBatch) -> bytes:
 
 def _batch_head(batch: SampleBatch) -> bytes:
     """The encoded batch with empty item data and the items' lengths in ``sizes``."""
-    return encode(dataclasses.replace(batch, items=[dataclasses.replace(i, data=b"") for i in batch.items],
-                                      sizes=[len(i.data) for i in batch.items]))
+    return encode(
+        dataclasses.replace(
+            batch,
+            items=[dataclasses.replace(i, data=b"") for i in batch.items],
+            sizes=[len(i.data) for i in batch.items],
+        )
+    )
 
 
 #: the first bytes of the first part of a batch sent in parts, and of each other part
@@ -690,8 +787,9 @@ def encode_sample_batch_parts(batch: SampleBatch, part_bytes: int) -> list[bytes
     if len(groups) == 1:
         return [encode_sample_batch(batch)]
     head = _batch_head(batch)
-    first = b"".join([SAMPLE_PARTS_MAGIC, len(head).to_bytes(4, "little"), head,
-                      len(groups).to_bytes(4, "little"), *groups[0]])
+    first = b"".join(
+        [SAMPLE_PARTS_MAGIC, len(head).to_bytes(4, "little"), head, len(groups).to_bytes(4, "little"), *groups[0]]
+    )
     return [first] + [b"".join([SAMPLE_PART_MAGIC, i.to_bytes(4, "little"), *g]) for i, g in enumerate(groups) if i]
 
 
@@ -709,11 +807,11 @@ def decode_sample_batch_parts(parts: Sequence[bytes]) -> SampleBatch:
     n = int.from_bytes(first[4:8], "little") if len(first) >= 8 else -1
     if not 0 < n <= len(first) - 12:
         raise WireError("bad_shape", f"sample batch: header of {n} bytes in a {len(first)}-byte first part")
-    batch = decode(first[8:8 + n], SampleBatch)
-    k = int.from_bytes(first[8 + n:12 + n], "little")
+    batch = decode(first[8 : 8 + n], SampleBatch)
+    k = int.from_bytes(first[8 + n : 12 + n], "little")
     if not 0 < k == len(views):
         raise WireError("bad_shape", f"sample batch: {len(views)} parts of a batch in {k}")
-    ordered: list[memoryview | None] = [first[12 + n:]] + [None] * (k - 1)
+    ordered: list[memoryview | None] = [first[12 + n :]] + [None] * (k - 1)
     for v in views:
         if v is first:
             continue
@@ -730,7 +828,7 @@ def decode_sample_batch_parts(parts: Sequence[bytes]) -> SampleBatch:
             part, pos = part + 1, 0
         if pos + size > len(ordered[part]):  # type: ignore[arg-type]
             raise WireError("bad_shape", f"sample batch: an item of {size} bytes runs past part {part}")
-        item.data = ordered[part][pos:pos + size]  # type: ignore[index]
+        item.data = ordered[part][pos : pos + size]  # type: ignore[index]
         pos += size
     if part != k - 1 or pos != len(ordered[part]):  # type: ignore[arg-type]
         raise WireError("bad_shape", f"sample batch: bytes left after the items (part {part} of {k})")
@@ -746,14 +844,17 @@ def decode_sample_batch(data: bytes) -> SampleBatch:
     n = int.from_bytes(view[4:8], "little") if len(view) >= 8 else -1
     if not 0 < n <= len(view) - 8:
         raise WireError("bad_shape", f"sample batch: header of {n} bytes in a {len(view)}-byte buffer")
-    batch = decode(view[8:8 + n], SampleBatch)
+    batch = decode(view[8 : 8 + n], SampleBatch)
     sizes = batch.sizes
     if len(sizes) != len(batch.items) or any(s < 0 for s in sizes) or 8 + n + sum(sizes) != len(view):
-        raise WireError("bad_shape", f"sample batch: {len(batch.items)} items, {len(sizes)} sizes summing to "
-                                     f"{sum(sizes)}, {len(view) - 8 - n} bytes after the header")
+        raise WireError(
+            "bad_shape",
+            f"sample batch: {len(batch.items)} items, {len(sizes)} sizes summing to "
+            f"{sum(sizes)}, {len(view) - 8 - n} bytes after the header",
+        )
     pos = 8 + n
     for item, size in zip(batch.items, sizes):
-        item.data = view[pos:pos + size]
+        item.data = view[pos : pos + size]
         pos += size
     return batch
 
@@ -774,12 +875,13 @@ def encode_arrays(arrays: dict[str, np.ndarray], level: int = 1) -> bytes | byte
     skips the cost). :func:`sag.weights.encode_state` writes the same bytes from a network's
     tensors without the arrays in between.
     """
-    items = [(k, a if a.flags.c_contiguous and a.dtype.isnative else np.array(a, dtype=a.dtype.newbyteorder("="),
-                                                                               order="C"))
-             for k, a in ((k, np.asarray(v)) for k, v in arrays.items())]  # (ascontiguousarray makes 0-d 1-d)
+    items = [
+        (k, a if a.flags.c_contiguous and a.dtype.isnative else np.array(a, dtype=a.dtype.newbyteorder("="), order="C"))
+        for k, a in ((k, np.asarray(v)) for k, v in arrays.items())
+    ]  # (ascontiguousarray makes 0-d 1-d)
     out, dst, spans = arrays_buffer([(k, a.dtype, a.shape) for k, a in items])
     for i, o, n in spans:
-        dst[o:o + n] = memoryview(items[i][1].reshape(-1)).cast("B")
+        dst[o : o + n] = memoryview(items[i][1].reshape(-1)).cast("B")
     return zstandard.ZstdCompressor(level=level).compress(out) if level > 0 else out
 
 
@@ -808,12 +910,18 @@ def arrays_buffer(specs: list[tuple[str, np.dtype, tuple]]) -> tuple[bytearray, 
             raise ValueError(f"encode_arrays: {total} bytes of arrays do not fit one message (4 GiB at most)")
         # msgpack {"index": [...], "data": <bin 32>} written by hand, so the arrays are copied
         # once, straight into the message (msgpack.unpackb reads it as any other map)
-        head = (b"\x82" + msgpack.packb("index") + msgpack.packb(index, use_bin_type=True) + msgpack.packb("data")
-                + b"\xc6" + total.to_bytes(4, "big"))
+        head = (
+            b"\x82"
+            + msgpack.packb("index")
+            + msgpack.packb(index, use_bin_type=True)
+            + msgpack.packb("data")
+            + b"\xc6"
+            + total.to_bytes(4, "big")
+        )
         _last_encode = (signature, head, spans, total)
     out = bytearray(len(head) + total)
-    out[:len(head)] = head
-    return out, memoryview(out)[len(head):], spans
+    out[: len(head)] = head
+    return out, memoryview(out)[len(head) :], spans
 
 
 def decode_arrays(blob: bytes) -> dict[str, np.ndarray]:
@@ -839,13 +947,15 @@ class ArrayViews(Mapping):
     def views(self) -> dict[str, np.ndarray]:
         """Every array, as a dict of views into the message."""
         if self._views is None:
-            bases = {dtype: np.frombuffer(self._data, dtype=dtype, count=len(self._data) // np.dtype(dtype).itemsize)
-                     for dtype in {e[1] for e in self._entries}}
+            bases = {
+                dtype: np.frombuffer(self._data, dtype=dtype, count=len(self._data) // np.dtype(dtype).itemsize)
+                for dtype in {e[1] for e in self._entries}
+            }
             out = {}
             for name, dtype, count, offset, shape in self._entries:
                 base = bases[dtype]
                 start = offset // base.itemsize  # offsets are multiples of the item size (_layout)
-                out[name] = base[start:start + count].reshape(shape)
+                out[name] = base[start : start + count].reshape(shape)
             self._views = out
         return self._views
 
@@ -865,22 +975,27 @@ def check_arrays(blob: bytes) -> ArrayViews:
     raw = _decompress(blob) if bytes(blob[:4]) == ZSTD_MAGIC else blob
     cached = _last_layout  # one read: another thread may decode another network
     view = memoryview(raw).cast("B")
-    if cached is not None and len(view) == len(cached[0]) + cached[1][2] and bytes(view[:len(cached[0])]) == cached[0]:
+    if cached is not None and len(view) == len(cached[0]) + cached[1][2] and bytes(view[: len(cached[0])]) == cached[0]:
         prefix, layout = cached
-        data = view[len(prefix):]
+        data = view[len(prefix) :]
     else:
         prefix, layout, data = b"", None, None
         obj = _split_arrays(view)
         if obj is None:  # not laid out as encode_arrays writes it: parse the whole map
             try:
-                obj = msgpack.unpackb(raw, raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES, max_array_len=MAX_LIST,
-                                      max_map_len=MAX_LIST)
+                obj = msgpack.unpackb(
+                    raw, raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES, max_array_len=MAX_LIST, max_map_len=MAX_LIST
+                )
             except Exception as exc:
                 raise WireError("bad_msgpack", f"arrays: {exc}") from None
         else:
-            prefix = bytes(view[:len(view) - len(obj["data"])])
-        if not isinstance(obj, dict) or set(obj) != {"index", "data"} or not isinstance(obj["index"], list) \
-                or not isinstance(obj["data"], (bytes, memoryview)):
+            prefix = bytes(view[: len(view) - len(obj["data"])])
+        if (
+            not isinstance(obj, dict)
+            or set(obj) != {"index", "data"}
+            or not isinstance(obj["index"], list)
+            or not isinstance(obj["data"], (bytes, memoryview))
+        ):
             raise WireError("bad_body", "arrays: expected {index: [...], data: bytes}")
         data = obj["data"]
         layout = _layout(obj["index"], len(data))
@@ -903,15 +1018,20 @@ def _split_arrays(raw: bytes | bytearray | memoryview) -> dict[str, Any] | None:
     begins as :func:`encode_arrays` writes it (the index first, then the data as bin 32);
     None for any other layout (then the caller parses the whole map)."""
     view = memoryview(raw).cast("B")
-    if view[:len(_ARRAYS_HEAD)] != _ARRAYS_HEAD:
+    if view[: len(_ARRAYS_HEAD)] != _ARRAYS_HEAD:
         return None
-    unp = msgpack.Unpacker(raw=False, max_bin_len=MAX_DECOMPRESSED_BYTES, max_array_len=MAX_LIST,
-                           max_map_len=MAX_LIST, max_buffer_size=len(view))
+    unp = msgpack.Unpacker(
+        raw=False,
+        max_bin_len=MAX_DECOMPRESSED_BYTES,
+        max_array_len=MAX_LIST,
+        max_map_len=MAX_LIST,
+        max_buffer_size=len(view),
+    )
     # the index is small: feed it a piece at a time rather than the whole buffer (a copy)
     pos, step = len(_ARRAYS_HEAD), 1 << 16
     got: list[Any] = []  # the index, then the key "data": kept across the feeds
     while True:
-        unp.feed(view[pos:pos + step])
+        unp.feed(view[pos : pos + step])
         pos += step
         try:
             while len(got) < 2:
@@ -925,12 +1045,12 @@ def _split_arrays(raw: bytes | bytearray | memoryview) -> dict[str, Any] | None:
         except Exception as exc:
             raise WireError("bad_msgpack", f"arrays: {exc}") from None
     at = len(_ARRAYS_HEAD) + unp.tell()
-    if key != "data" or bytes(view[at:at + 1]) != b"\xc6" or len(view) < at + 5:
+    if key != "data" or bytes(view[at : at + 1]) != b"\xc6" or len(view) < at + 5:
         return None
-    n = int.from_bytes(view[at + 1:at + 5], "big")
+    n = int.from_bytes(view[at + 1 : at + 5], "big")
     if len(view) != at + 5 + n:
         raise WireError("bad_shape", f"arrays: the data claims {n} bytes, the buffer holds {len(view) - at - 5}")
-    return {"index": index, "data": view[at + 5:]}
+    return {"index": index, "data": view[at + 5 :]}
 
 
 #: the bytes before the data of the last buffer :func:`decode_arrays` validated (the index and
@@ -957,10 +1077,16 @@ def _layout(index: list, nbytes: int) -> tuple[list[tuple], list[tuple[str, int,
         _check_dtype(dtype, name)
         _check_shape(shape, name)
         count, itemsize = _element_count(shape, name), np.dtype(dtype).itemsize
-        if not isinstance(offset, int) or isinstance(offset, bool) or offset < 0 or offset % itemsize \
-                or offset + count * itemsize > nbytes:
-            raise WireError("bad_shape", f"{name}: {count} x {dtype} at offset {offset!r} "
-                                         f"outside the {nbytes}-byte buffer")
+        if (
+            not isinstance(offset, int)
+            or isinstance(offset, bool)
+            or offset < 0
+            or offset % itemsize
+            or offset + count * itemsize > nbytes
+        ):
+            raise WireError(
+                "bad_shape", f"{name}: {count} x {dtype} at offset {offset!r} " f"outside the {nbytes}-byte buffer"
+            )
         end = max(end, offset + count * itemsize)
         entries.append((name, dtype, count, offset, tuple(shape)))
         if np.dtype(dtype).kind == "f" and count:

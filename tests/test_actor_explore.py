@@ -1,4 +1,5 @@
 """Who takes the actor's exploratory actions (actor.explore_heuristic), on a real SagEnv."""
+
 from __future__ import annotations
 
 import pytest
@@ -16,9 +17,15 @@ def test_exploration_is_random_or_scripted(make_bus, share, want):
     from sag.config import load_config
     from sag.types import Stage
 
-    cfg = load_config("deploy/configs/demo.yaml", [
-        "actor.epsilon_start=1.0", "actor.epsilon_min=1.0", f"actor.explore_heuristic={share}",
-        "actor.frame_pairs=false"])
+    cfg = load_config(
+        "deploy/configs/demo.yaml",
+        [
+            "actor.epsilon_start=1.0",
+            "actor.epsilon_min=1.0",
+            f"actor.explore_heuristic={share}",
+            "actor.frame_pairs=false",
+        ],
+    )
     m = Metrics("actor")
     actor = Actor(cfg, make_bus("actor", want), None, ActorMetrics(m))
     try:
@@ -47,9 +54,17 @@ def test_the_learner_clock_resumes_exploration_with_the_learners_step(make_bus):
     from sag.variables import WeightsServer
     from sag.weights import encode_state
 
-    cfg = load_config("deploy/configs/demo.yaml", [
-        "actor.epsilon_start=0.5", "actor.epsilon_decay=0.999", "actor.epsilon_min=0.01",
-        "actor.epsilon_clock=learner", "actor.frame_pairs=false", "actor.weights_wait_s=0"])
+    cfg = load_config(
+        "deploy/configs/demo.yaml",
+        [
+            "actor.epsilon_start=0.5",
+            "actor.epsilon_decay=0.999",
+            "actor.epsilon_min=0.01",
+            "actor.epsilon_clock=learner",
+            "actor.frame_pairs=false",
+            "actor.weights_wait_s=0",
+        ],
+    )
     m = Metrics("actor")
     actor = Actor(cfg, make_bus("actor", "clock"), None, ActorMetrics(m))
     srv = WeightsServer(make_bus("learner"))
@@ -61,7 +76,7 @@ def test_the_learner_clock_resumes_exploration_with_the_learners_step(make_bus):
         assert wait_for(lambda: (actor._maybe_switch_weights(), actor.acting_version)[1] >= 1, 10)
         assert actor.acting_step == 1000
         actor.choose(obs, int(Stage.SINGULATION))
-        assert m.registry.get_sample_value("sag_actor_epsilon") == pytest.approx(0.5 * 0.999 ** 1000)
+        assert m.registry.get_sample_value("sag_actor_epsilon") == pytest.approx(0.5 * 0.999**1000)
     finally:
         actor.close()
 
@@ -84,8 +99,10 @@ def test_push_mask_movable_keeps_the_greedy_push_and_its_bootstrap_among_movable
     from sag.config import load_config
     from sag.types import Stage
 
-    cfg = load_config("deploy/configs/demo.yaml", [
-        "actor.epsilon_start=0.0", "actor.epsilon_min=0.0", "actor.push_mask=movable", "actor.frame_pairs=false"])
+    cfg = load_config(
+        "deploy/configs/demo.yaml",
+        ["actor.epsilon_start=0.0", "actor.epsilon_min=0.0", "actor.push_mask=movable", "actor.frame_pairs=false"],
+    )
     actor = Actor(cfg, make_bus("actor", "movable"), None, ActorMetrics(Metrics("actor")))
     try:
         obs = actor.env.reset(Stage.SINGULATION)

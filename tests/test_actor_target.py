@@ -1,5 +1,6 @@
 """The actor-side target (``learner.target: actor``): the actor attaches max Q(s') to each
 transition, the wire carries it, the learner bootstraps from it and runs no network on s'."""
+
 from __future__ import annotations
 
 import math

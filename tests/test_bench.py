@@ -2,6 +2,7 @@
 
 No timed assertions: the figures are only checked for presence and type.
 """
+
 from __future__ import annotations
 
 import json
@@ -25,8 +26,14 @@ EXPECTED = {
 
 def _run(name: str, out: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-m", "sag.cli", "bench", name, "--quick", "--json", str(out)],
-                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "sag.cli", "bench", name, "--quick", "--json", str(out)],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "targets" in proc.stdout
     return json.loads(out.read_text())
@@ -43,15 +50,22 @@ def test_bench_quick(name: str, tmp_path: Path) -> None:
         assert fig["status"] in ("met", "MISSED")
     if name == "actor":
         b = data["breakdown"][0]
-        assert {"physics", "render", "projection", "segmentation", "forward", "encode", "publish",
-                "total"} <= set(b["mean_s"])
+        assert {"physics", "render", "projection", "segmentation", "forward", "encode", "publish", "total"} <= set(
+            b["mean_s"]
+        )
         assert [s["processes"] for s in data["scaling"]] == [1, 2]
         assert all(s["received"] >= s["transitions"] for s in data["scaling"])
     if name == "replay":
         assert [round(r["item_bytes"], -5) for r in data["service"]] == [100_000, 600_000]
         for r in data["service"]:
-            assert {"inserts_per_s", "raw_pubsub_per_s", "insert_ratio", "full_insert_ratio", "batch_p50_ms",
-                    "batch_p99_ms"} <= set(r)
+            assert {
+                "inserts_per_s",
+                "raw_pubsub_per_s",
+                "insert_ratio",
+                "full_insert_ratio",
+                "batch_p50_ms",
+                "batch_p99_ms",
+            } <= set(r)
             for t in (r["filling_table"], r["full_table"], r["reserved_table"]):  # median and best rounds
                 assert len(t["insert_rounds_per_s"]) == len(t["raw_rounds_per_s"]) == r["rounds"]
                 assert t["ratio"] == t["inserts_per_s"] / t["raw_pubsub_per_s"] and t["best_ratio"] > 0
@@ -67,12 +81,20 @@ def test_bench_quick(name: str, tmp_path: Path) -> None:
         assert {"flow", "classifier", "cut", "post"} <= set(data["runs"][0]["stage_ms"])
     if name == "churn":
         assert [r["shared_memory"] for r in data["runs"]] == [False, True]
-        assert all(len(r["router_rss_mb"]) == r["sessions"] + 1 and r["received"] == r["sessions"] * r["messages"]
-                   for r in data["runs"])
+        assert all(
+            len(r["router_rss_mb"]) == r["sessions"] + 1 and r["received"] == r["sessions"] * r["messages"]
+            for r in data["runs"]
+        )
 
 
 def test_bench_usage() -> None:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-m", "sag.cli", "bench", "nope"], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, "-m", "sag.cli", "bench", "nope"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2 and "unknown benchmark" in proc.stderr

@@ -1,4 +1,5 @@
 """Contract tests of the transport against a real Zenoh router on a free port."""
+
 from __future__ import annotations
 
 import threading
@@ -90,10 +91,14 @@ def test_shared_memory_is_off_unless_configured():
     from sag.config import BusConfig
 
     for mode, listen in (("client", False), ("router", True)):
-        off = json.loads(_session_config(BusConfig(), mode, ["tcp/127.0.0.1:1"], listen).get_json(
-            "transport/shared_memory/enabled"))
-        on = json.loads(_session_config(BusConfig(shared_memory=True), mode, ["tcp/127.0.0.1:1"], listen).get_json(
-            "transport/shared_memory/enabled"))
+        off = json.loads(
+            _session_config(BusConfig(), mode, ["tcp/127.0.0.1:1"], listen).get_json("transport/shared_memory/enabled")
+        )
+        on = json.loads(
+            _session_config(BusConfig(shared_memory=True), mode, ["tcp/127.0.0.1:1"], listen).get_json(
+                "transport/shared_memory/enabled"
+            )
+        )
         assert (off, on) == (False, True)
 
 
@@ -105,10 +110,13 @@ def test_pushed_chunks_may_wait_for_queue_room():
     from sag.bus import _session_config
     from sag.config import BusConfig, ConfigError
 
-    conf = _session_config(BusConfig(drop_fragments_wait_s=0.25, drop_wait_s=0.015), "client",
-                           ["tcp/127.0.0.1:1"], False)
-    assert json.loads(conf.get_json("transport/link/tx/queue/congestion_control/drop/"
-                                    "max_wait_before_drop_fragments")) == 250_000
+    conf = _session_config(
+        BusConfig(drop_fragments_wait_s=0.25, drop_wait_s=0.015), "client", ["tcp/127.0.0.1:1"], False
+    )
+    assert (
+        json.loads(conf.get_json("transport/link/tx/queue/congestion_control/drop/" "max_wait_before_drop_fragments"))
+        == 250_000
+    )
     assert json.loads(conf.get_json("transport/link/tx/queue/congestion_control/drop/wait_before_drop")) == 15_000
     with pytest.raises(ConfigError):
         BusConfig(drop_wait_s=-1)

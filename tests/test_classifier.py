@@ -1,29 +1,56 @@
 """The single-object-motion classifier: labels from poses, features, training, save/load."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
 
-from labeler.classifier import (ClassifierSample, MotionClassifier, features_from_pair,
-                                label_from_pair, load_classifier, predict_proba, roc_auc,
-                                save_classifier, train_classifier)
+from labeler.classifier import (
+    ClassifierSample,
+    MotionClassifier,
+    features_from_pair,
+    label_from_pair,
+    load_classifier,
+    predict_proba,
+    roc_auc,
+    save_classifier,
+    train_classifier,
+)
 from sag.sections.labeler import LabelerConfig
 from sag.types import Action, FramePair
 
 torch.set_num_threads(1)
 
 
-def _pair(poses_before: np.ndarray, poses_after: np.ndarray, h: int = 48, w: int = 64
-          ) -> FramePair:
+def _pair(poses_before: np.ndarray, poses_after: np.ndarray, h: int = 48, w: int = 64) -> FramePair:
     z = np.zeros((h, w, 3), np.uint8)
     d = np.ones((h, w), np.float32)
     n = len(poses_before)
-    return FramePair("a-0-1", "a", 0, 1, Action("push", 0, 0, 0), False, z, z, d, d,
-                     0.5, 0.1, 0.02, 0.3, np.zeros(2, np.float32), np.eye(3, dtype=np.float32),
-                     np.eye(4, dtype=np.float32), np.arange(n, dtype=np.int32),
-                     poses_before.astype(np.float32), poses_after.astype(np.float32),
-                     np.zeros((h, w), np.int32), np.zeros((h, w), np.int32))
+    return FramePair(
+        "a-0-1",
+        "a",
+        0,
+        1,
+        Action("push", 0, 0, 0),
+        False,
+        z,
+        z,
+        d,
+        d,
+        0.5,
+        0.1,
+        0.02,
+        0.3,
+        np.zeros(2, np.float32),
+        np.eye(3, dtype=np.float32),
+        np.eye(4, dtype=np.float32),
+        np.arange(n, dtype=np.int32),
+        poses_before.astype(np.float32),
+        poses_after.astype(np.float32),
+        np.zeros((h, w), np.int32),
+        np.zeros((h, w), np.int32),
+    )
 
 
 def test_label_from_pair_counts_objects_moved_beyond_threshold():
@@ -68,8 +95,8 @@ def _synthetic(n: int, seed: int) -> list[ClassifierSample]:
             y, x = rng.integers(0, 18), rng.integers(0, 26)
             v = rng.uniform(-2, 2, 2)
             v *= rng.uniform(1.0, 2.5) / max(np.linalg.norm(v), 1e-3)
-            flow[0, y:y + 6, x:x + 6] = v[0]
-            flow[1, y:y + 6, x:x + 6] = v[1]
+            flow[0, y : y + 6, x : x + 6] = v[0]
+            flow[1, y : y + 6, x : x + 6] = v[1]
         flow[2] = np.hypot(flow[0], flow[1])
         feats = rng.uniform(0, 1, 4).astype(np.float32)
         out.append(ClassifierSample(flow, feats, int(k == 1)))
@@ -88,8 +115,7 @@ def test_training_separates_single_object_motion(tmp_path):
     test = _synthetic(20, 1)
     flows = np.stack([s.flow_small for s in test])
     feats = np.stack([s.feats for s in test])
-    np.testing.assert_allclose(predict_proba(model, flows, feats),
-                               predict_proba(loaded, flows, feats), rtol=1e-6)
+    np.testing.assert_allclose(predict_proba(model, flows, feats), predict_proba(loaded, flows, feats), rtol=1e-6)
     assert predict_proba(loaded, test[0].flow_small, test[0].feats).shape == (1,)
 
 

@@ -1,4 +1,5 @@
 """Integration: `sag up --actors 2` moves real data through every role, and survives bad input."""
+
 from __future__ import annotations
 
 import json
@@ -34,9 +35,11 @@ def _send_garbage(run_dir: Path, router: str, run_id: str, redis_port: int) -> N
 
     with pytest.raises(BusError, match="cannot reach"):
         Bus(BusConfig(connect=(router,), connect_retry_s=2), run_id, "attacker", "0").close()
-    keys = {"actor": lambda b: [b.key("transitions", actor="evil")],
-            "learner": lambda b: [b.key("priorities", table="push"), b.key("weights_announce")],
-            "replay": lambda b: [b.key("flow")]}
+    keys = {
+        "actor": lambda b: [b.key("transitions", actor="evil")],
+        "learner": lambda b: [b.key("priorities", table="push"), b.key("weights_announce")],
+        "replay": lambda b: [b.key("flow")],
+    }
     for role, role_keys in keys.items():
         user, password = read_bus_credentials(run_dir, role)
         assert user == role and password
@@ -60,6 +63,7 @@ def _send_garbage(run_dir: Path, router: str, run_id: str, redis_port: int) -> N
 
 def _scale_up_and_down(run_dir: Path, run_id: str, runs_dir: Path) -> None:
     """`sag scale`: a new actor joins, gets the current weights and publishes; then two leave."""
+
     def ports() -> dict:
         return json.loads((run_dir / "ports.json").read_text())["metrics"]
 
@@ -72,8 +76,11 @@ def _scale_up_and_down(run_dir: Path, run_id: str, runs_dir: Path) -> None:
         p = ports()
         m2 = _metrics(p, "actor-2") if "actor-2" in p else {}
         learner_v = total(_metrics(p, "learner"), "sag_learner_weight_version")
-        joined = (total(m2, "sag_actor_transitions_total") > 0 and total(m2, "sag_actor_weight_version") >= 2
-                  and total(_metrics(p, "launcher"), "sag_launcher_actors") == 3)
+        joined = (
+            total(m2, "sag_actor_transitions_total") > 0
+            and total(m2, "sag_actor_weight_version") >= 2
+            and total(_metrics(p, "launcher"), "sag_launcher_actors") == 3
+        )
     assert joined, "a third actor did not join, fetch weights and publish"
     assert learner_v - total(m2, "sag_actor_weight_version") <= 5
     assert subprocess.run(scale + ["1"], cwd=ROOT).returncode == 0
@@ -92,9 +99,24 @@ def _scale_up_and_down(run_dir: Path, run_id: str, runs_dir: Path) -> None:
 
 def test_sag_up_moves_every_data_path(tmp_path):
     run_id = "itest"
-    cmd = [sys.executable, "-m", "sag.cli", "up", "--config", str(ROOT / "tests/data/cluster.yaml"),
-           "--actors", "2", "--duration", "420", "--run-id", run_id,
-           "--set", f"run.runs_dir={tmp_path}", "--set", "redis.password=cluster-test"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sag.cli",
+        "up",
+        "--config",
+        str(ROOT / "tests/data/cluster.yaml"),
+        "--actors",
+        "2",
+        "--duration",
+        "420",
+        "--run-id",
+        run_id,
+        "--set",
+        f"run.runs_dir={tmp_path}",
+        "--set",
+        "redis.password=cluster-test",
+    ]
     log = open(tmp_path / "up.log", "w")
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     run_dir = tmp_path / run_id
@@ -113,29 +135,51 @@ def test_sag_up_moves_every_data_path(tmp_path):
         deadline = time.monotonic() + 140
         while time.monotonic() < deadline and proc.poll() is None:
             m = {name: _metrics(ports, name) for name in ports}
-            if not garbage_sent and total(m["learner"], "sag_learner_weight_version") >= 1 \
-                    and all(total(m[a], "sag_actor_transitions_total") > 0 for a in ("actor-0", "actor-1")):
+            if (
+                not garbage_sent
+                and total(m["learner"], "sag_learner_weight_version") >= 1
+                and all(total(m[a], "sag_actor_transitions_total") > 0 for a in ("actor-0", "actor-1"))
+            ):
                 _send_garbage(run_dir, doc["router"], run_id, doc["redis_port"])
                 garbage_sent = True
-            ok = garbage_sent and all([
-                all(total(m[a], "sag_actor_transitions_total") > 0 for a in ("actor-0", "actor-1")),
-                total(m["replay"], "sag_replay_inserts_total") > 0,
-                total(m["replay"], "sag_replay_samples_total") > 0,
-                total(m["learner"], "sag_learner_steps_total") > 0,
-                all(total(m[a], "sag_actor_weight_version") >= 2 for a in ("actor-0", "actor-1")),
-                total(m["labeler-0"], "sag_labeler_acked_total") > 0,
-                total(m["replay"], "sag_bad_messages_total") >= 7,  # 3 transitions + 3 priorities + 1 sample request
-                total(m["learner"], "sag_bad_messages_total") >= 2,
-                all(total(m[a], "sag_bad_messages_total") >= 6 for a in ("actor-0", "actor-1")),  # + 3 flow
-                total(m["labeler-0"], "sag_bad_messages_total") >= 1,
-            ])
+            ok = garbage_sent and all(
+                [
+                    all(total(m[a], "sag_actor_transitions_total") > 0 for a in ("actor-0", "actor-1")),
+                    total(m["replay"], "sag_replay_inserts_total") > 0,
+                    total(m["replay"], "sag_replay_samples_total") > 0,
+                    total(m["learner"], "sag_learner_steps_total") > 0,
+                    all(total(m[a], "sag_actor_weight_version") >= 2 for a in ("actor-0", "actor-1")),
+                    total(m["labeler-0"], "sag_labeler_acked_total") > 0,
+                    total(m["replay"], "sag_bad_messages_total")
+                    >= 7,  # 3 transitions + 3 priorities + 1 sample request
+                    total(m["learner"], "sag_bad_messages_total") >= 2,
+                    all(total(m[a], "sag_bad_messages_total") >= 6 for a in ("actor-0", "actor-1")),  # + 3 flow
+                    total(m["labeler-0"], "sag_bad_messages_total") >= 1,
+                ]
+            )
             if ok:
                 break
             time.sleep(3)
         assert ok, "data paths did not all move; last metrics: " + json.dumps(
-            {k: {n: v for n, v in d.items() if n.startswith(("sag_actor_t", "sag_actor_w", "sag_replay_in",
-                                                              "sag_replay_sa", "sag_learner_st", "sag_labeler_ack",
-                                                              "sag_bad"))} for k, d in m.items()})
+            {
+                k: {
+                    n: v
+                    for n, v in d.items()
+                    if n.startswith(
+                        (
+                            "sag_actor_t",
+                            "sag_actor_w",
+                            "sag_replay_in",
+                            "sag_replay_sa",
+                            "sag_learner_st",
+                            "sag_labeler_ack",
+                            "sag_bad",
+                        )
+                    )
+                }
+                for k, d in m.items()
+            }
+        )
         _scale_up_and_down(run_dir, run_id, tmp_path)
         proc.send_signal(2)  # Ctrl-C: a clean stop
         assert proc.wait(90) == 0, (tmp_path / "up.log").read_text()[-3000:]
@@ -163,5 +207,7 @@ def test_sag_up_moves_every_data_path(tmp_path):
     assert effective.startswith("# sag up ") and "learner:" in effective
     from sag.config import load_config
 
-    assert load_config(run_dir / "config.yaml", environ={}).learner.stage == load_config(
-        str(ROOT / "tests" / "data" / "cluster.yaml"), environ={}).learner.stage
+    assert (
+        load_config(run_dir / "config.yaml", environ={}).learner.stage
+        == load_config(str(ROOT / "tests" / "data" / "cluster.yaml"), environ={}).learner.stage
+    )

@@ -1,4 +1,5 @@
 """Clutter features on constructed layouts with hand-computed values."""
+
 import numpy as np
 import pytest
 

@@ -1,4 +1,5 @@
 """CocoWriter: pycocotools round trip, replace-by-frame-id, resume, manifest, AP = 1."""
+
 from __future__ import annotations
 
 import json
@@ -21,9 +22,11 @@ def _rect(h: int, w: int, y0: int, y1: int, x0: int, x1: int) -> np.ndarray:
 def _frames():
     rng = np.random.default_rng(0)
     rgb = [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for _ in range(3)]
-    masks = [[_rect(48, 64, 5, 20, 5, 25), _rect(48, 64, 25, 40, 30, 60)],
-             [_rect(48, 64, 10, 30, 10, 30)],
-             [_rect(48, 64, 0, 48, 50, 64), _rect(48, 64, 2, 9, 2, 9)]]
+    masks = [
+        [_rect(48, 64, 5, 20, 5, 25), _rect(48, 64, 25, 40, 30, 60)],
+        [_rect(48, 64, 10, 30, 10, 30)],
+        [_rect(48, 64, 0, 48, 50, 64), _rect(48, 64, 2, 9, 2, 9)],
+    ]
     return rgb, masks
 
 
@@ -31,8 +34,13 @@ def test_writer_loads_in_pycocotools_and_self_ap_is_one(tmp_path):
     rgb, masks = _frames()
     w = CocoWriter(str(tmp_path))
     for i, (im, ms) in enumerate(zip(rgb, masks)):
-        w.add(f"a-0-{i}", im, ms, ["push"] + ["carried"] * (len(ms) - 1),
-              {"actor": "a", "step": i, "probability": 0.9, "episode": 0})
+        w.add(
+            f"a-0-{i}",
+            im,
+            ms,
+            ["push"] + ["carried"] * (len(ms) - 1),
+            {"actor": "a", "step": i, "probability": 0.9, "episode": 0},
+        )
     coco = load_coco(str(tmp_path))
     assert len(coco.getImgIds()) == 3 and len(coco.getAnnIds()) == 5
     assert coco.loadCats(coco.getCatIds())[0]["name"] == "object"
@@ -43,10 +51,8 @@ def test_writer_loads_in_pycocotools_and_self_ap_is_one(tmp_path):
             m = coco.annToMask(ann).astype(bool)
             assert ann["area"] == m.sum()
             ys, xs = np.nonzero(m)
-            assert ann["bbox"] == [xs.min(), ys.min(), xs.max() - xs.min() + 1,
-                                   ys.max() - ys.min() + 1]
-    gts = [[coco.annToMask(a).astype(bool) for a in coco.loadAnns(coco.getAnnIds(imgIds=i))]
-           for i in coco.getImgIds()]
+            assert ann["bbox"] == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
+    gts = [[coco.annToMask(a).astype(bool) for a in coco.loadAnns(coco.getAnnIds(imgIds=i))] for i in coco.getImgIds()]
     ap = coco_mask_ap([(g, [1.0] * len(g)) for g in gts], gts)
     assert ap == {"AP50": 1.0, "AP75": 1.0, "AP": 1.0}
     first = coco.loadImgs(coco.getImgIds())[0]
@@ -64,7 +70,7 @@ def test_same_frame_id_replaces_and_writer_resumes(tmp_path):
     anns = [a for a in data["annotations"] if a["image_id"] == image_id]
     assert len(anns) == 1 and anns[0]["sag_source"] == "push"
     assert len({a["id"] for a in data["annotations"]}) == len(data["annotations"]) == 2
-    again = CocoWriter(str(tmp_path))                      # a restarted labeler
+    again = CocoWriter(str(tmp_path))  # a restarted labeler
     assert len(again) == 2
     again.add("a-0-2", rgb[0], masks[0], ["push", "push"])
     coco = load_coco(str(tmp_path / "annotations.json"))
@@ -84,5 +90,7 @@ def test_flush_every_batches_writes(tmp_path):
     with pytest.raises(ValueError):
         w.add("../evil", rgb[1], masks[1], ["push"])
     rle = load_coco(str(tmp_path)).loadAnns(1)[0]["segmentation"]
-    assert isinstance(rle["counts"], str) and mask_util.area(
-        {"size": rle["size"], "counts": rle["counts"].encode()}) == masks[0][0].sum()
+    assert (
+        isinstance(rle["counts"], str)
+        and mask_util.area({"size": rle["size"], "counts": rle["counts"].encode()}) == masks[0][0].sum()
+    )

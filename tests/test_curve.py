@@ -1,4 +1,5 @@
 """Where ``sag eval curve`` places each checkpoint: transitions and wall time, over resumed runs."""
+
 from __future__ import annotations
 
 import json
@@ -13,9 +14,13 @@ def _run(folder: Path, rows: list[tuple[float, str, str, str, float]], steps: li
     (folder / "logs" / "learner.log").write_text(log)
     for s in steps:
         (folder / "checkpoints" / f"ckpt-{s:010d}.pt").write_bytes(b"")
-    (folder / "history.jsonl").write_text("".join(
-        json.dumps({"t": t, "proc": proc, "role": role, "values": {metric: v}}) + "\n"
-        for t, proc, role, metric, v in rows) + '{"t": 1')  # and a line cut by a kill
+    (folder / "history.jsonl").write_text(
+        "".join(
+            json.dumps({"t": t, "proc": proc, "role": role, "values": {metric: v}}) + "\n"
+            for t, proc, role, metric, v in rows
+        )
+        + '{"t": 1'
+    )  # and a line cut by a kill
     return folder
 
 
@@ -24,16 +29,33 @@ def test_checkpoints_are_placed_by_the_history_of_their_run_and_summed_over_runs
 
     steps, trans = "sag_learner_steps_total", "sag_actor_transitions_total"
     a, b = "actor-0", "actor-1"
-    first = _run(tmp_path / "a", [
-        (10, "learner", "learner", steps, 0), (10, a, "actor", trans, 5), (10, b, "actor", trans, 5),
-        (20, "learner", "learner", steps, 100), (20, a, "actor", trans, 40), (20, b, "actor", trans, 60),
-        # actor-1 restarted: its counter begins again, the 60 it published stay counted
-        (30, "learner", "learner", steps, 200), (30, a, "actor", trans, 80), (30, b, "actor", trans, 20),
-    ], [100, 200])
-    second = _run(tmp_path / "b", [
-        (5, "learner", "learner", steps, 0), (5, "actor-0", "actor", trans, 10),
-        (15, "learner", "learner", steps, 50), (15, "actor-0", "actor", trans, 30),
-    ], [250, 260], log="INFO sag.learner: resumed from results/a/ckpt-0000000200.pt at step 200\n")
+    first = _run(
+        tmp_path / "a",
+        [
+            (10, "learner", "learner", steps, 0),
+            (10, a, "actor", trans, 5),
+            (10, b, "actor", trans, 5),
+            (20, "learner", "learner", steps, 100),
+            (20, a, "actor", trans, 40),
+            (20, b, "actor", trans, 60),
+            # actor-1 restarted: its counter begins again, the 60 it published stay counted
+            (30, "learner", "learner", steps, 200),
+            (30, a, "actor", trans, 80),
+            (30, b, "actor", trans, 20),
+        ],
+        [100, 200],
+    )
+    second = _run(
+        tmp_path / "b",
+        [
+            (5, "learner", "learner", steps, 0),
+            (5, "actor-0", "actor", trans, 10),
+            (15, "learner", "learner", steps, 50),
+            (15, "actor-0", "actor", trans, 30),
+        ],
+        [250, 260],
+        log="INFO sag.learner: resumed from results/a/ckpt-0000000200.pt at step 200\n",
+    )
     pts = plan([str(first), str(second)], every=1)
     assert [p["step"] for p in pts] == [100, 200, 250, 260]
     assert [p["transitions"] for p in pts] == [100, 160, 190, 190]

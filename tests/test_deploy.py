@@ -7,6 +7,7 @@ Compose specification (tests/data/compose-spec.schema.json), their commands agai
 ``promtool``; the dashboard's metric names are checked against the names the roles'
 real registries export.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -37,8 +38,13 @@ DASHBOARDS = sorted((ROOT / "deploy" / "grafana" / "dashboards").glob("*.json"))
 K8S = sorted((ROOT / "deploy" / "k8s").glob("*.yaml"))
 ROLES = {spec.name: spec for spec in TOPOLOGY}
 #: the module each role's command imports (sag/cli.py COMMANDS)
-ROLE_MODULES = {"router": "sag.router", "replay": "replay.main", "learner": "learner.main",
-                "actor": "actors.main", "labeler": "labeler.main"}
+ROLE_MODULES = {
+    "router": "sag.router",
+    "replay": "replay.main",
+    "learner": "learner.main",
+    "actor": "actors.main",
+    "labeler": "labeler.main",
+}
 SAG_IMAGE_SERVICES = set(ROLES)  # every compose service built from deploy/Dockerfile is a role
 
 
@@ -60,8 +66,10 @@ def read_env_file(path: Path) -> dict[str, str]:
     return env
 
 
-_VAR = re.compile(r"\$(?:\$|\{(?P<braced>[A-Za-z_][A-Za-z0-9_]*)(?P<op>:?[-?])?(?P<arg>[^}]*)\}"
-                  r"|(?P<plain>[A-Za-z_][A-Za-z0-9_]*))")
+_VAR = re.compile(
+    r"\$(?:\$|\{(?P<braced>[A-Za-z_][A-Za-z0-9_]*)(?P<op>:?[-?])?(?P<arg>[^}]*)\}"
+    r"|(?P<plain>[A-Za-z_][A-Za-z0-9_]*))"
+)
 
 
 def interpolate(value: Any, env: dict[str, str]) -> Any:
@@ -134,8 +142,14 @@ def check_config(command: list[str], env: dict[str, str]) -> subprocess.Complete
     cfg_file = full_env.get("SAG_CONFIG_FILE", "")
     if cfg_file.startswith("/etc/sag/configs/"):
         full_env["SAG_CONFIG_FILE"] = str(ROOT / "deploy" / "configs" / cfg_file.rsplit("/", 1)[1])
-    return subprocess.run([sys.executable, "-m", "sag.cli", *command, "--check-config"], env=full_env,
-                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "sag.cli", *command, "--check-config"],
+        env=full_env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
 
 
 def promtool() -> str:
@@ -172,8 +186,8 @@ def test_compose_command_is_topology_command(role: str) -> None:
     command = svc["command"]
     assert isinstance(command, list), "use the exec (list) form of command"
     want = list(ROLES[role].command)
-    assert command[:len(want)] == want, f"{role}: command {command} does not start with {want}"
-    extra = command[len(want):]
+    assert command[: len(want)] == want, f"{role}: command {command} does not start with {want}"
+    extra = command[len(want) :]
     assert not extra or extra[0].startswith("--"), f"{role}: only flags may follow the topology command"
 
 
@@ -254,8 +268,9 @@ def test_compose_check_config(role: str, files: tuple[str, ...]) -> None:
     paths = [COMPOSE] + ([COMPOSE_GPU] if "gpu" in files else [])
     svc = compose_model(*paths)["services"][role]
     proc = check_config(svc["command"], service_env(svc))
-    assert proc.returncode == 0, f"{role}: `sag {' '.join(svc['command'])} --check-config` failed:\n" \
-                                 f"{proc.stdout}\n{proc.stderr}"
+    assert proc.returncode == 0, (
+        f"{role}: `sag {' '.join(svc['command'])} --check-config` failed:\n" f"{proc.stdout}\n{proc.stderr}"
+    )
     assert "configuration OK" in proc.stdout
 
 
@@ -292,10 +307,12 @@ def _registries() -> dict[str, bytes]:
     m = Metrics("router")
     m.bad_message("example")
     out["router"] = m.text()
-    for role, module, cls in (("replay", "replay.server", "ReplayMetrics"),
-                              ("learner", "learner.main", "LearnerMetrics"),
-                              ("actor", "actors.main", "ActorMetrics"),
-                              ("labeler", "labeler.worker", "LabelerMetrics")):
+    for role, module, cls in (
+        ("replay", "replay.server", "ReplayMetrics"),
+        ("learner", "learner.main", "LearnerMetrics"),
+        ("actor", "actors.main", "ActorMetrics"),
+        ("labeler", "labeler.worker", "LabelerMetrics"),
+    ):
         try:
             mod = importlib.import_module(module)
         except ImportError:
@@ -363,6 +380,7 @@ def dashboard_exprs() -> list[tuple[str, str]]:
                 for t in p.get("targets", []):
                     out.append((p["title"], t["expr"]))
                 walk(p.get("panels", []))
+
         walk(dash["panels"])
     return out
 
@@ -406,18 +424,36 @@ def test_dashboard_structure() -> None:
             if p["type"] != "row":
                 assert p["datasource"]["uid"] in uids and p["targets"], p["title"]
     exprs = " ".join(e for _, e in dashboard_exprs())
-    for needed in ("rate(sag_actor_transitions_total[1m])", "sag_actor_weight_version_lag",
-                   'count(sag_role_up{role="actor"} == 1)', "sag_replay_items", "sag_replay_samples_total",
-                   "sag_learner_steps_total", "sag_learner_loss", "sag_learner_td_error", "sag_labeler_pairs_total",
-                   "sag_bad_messages_total", "sag_role_up"):
+    for needed in (
+        "rate(sag_actor_transitions_total[1m])",
+        "sag_actor_weight_version_lag",
+        'count(sag_role_up{role="actor"} == 1)',
+        "sag_replay_items",
+        "sag_replay_samples_total",
+        "sag_learner_steps_total",
+        "sag_learner_loss",
+        "sag_learner_td_error",
+        "sag_labeler_pairs_total",
+        "sag_bad_messages_total",
+        "sag_role_up",
+    ):
         assert needed in exprs, f"the dashboard has no panel using {needed}"
 
 
 def test_dashboard_queries_parse() -> None:
     """Every dashboard query is valid PromQL (promtool check rules on recording rules made of them)."""
     exe = promtool()
-    rules = {"groups": [{"name": "dashboard", "rules": [
-        {"record": f"sag_dashboard:check_{i}", "expr": expr} for i, (_, expr) in enumerate(dashboard_exprs())]}]}
+    rules = {
+        "groups": [
+            {
+                "name": "dashboard",
+                "rules": [
+                    {"record": f"sag_dashboard:check_{i}", "expr": expr}
+                    for i, (_, expr) in enumerate(dashboard_exprs())
+                ],
+            }
+        ]
+    }
     import tempfile
 
     with tempfile.NamedTemporaryFile("w", suffix=".yml", delete=False) as fh:
@@ -452,8 +488,12 @@ def test_dashboard_labeler_metrics_exist(registries: dict[str, bytes]) -> None:
         names = labeler_names()
     if names is None:
         pytest.skip("labeler/main.py and labeler/worker.py do not exist yet: labeler metric names not checked")
-    missing = [f"{t}: {n}" for t, e in dashboard_exprs() for n in METRIC.findall(e)
-               if n.startswith("sag_labeler_") and n not in names]
+    missing = [
+        f"{t}: {n}"
+        for t, e in dashboard_exprs()
+        for n in METRIC.findall(e)
+        if n.startswith("sag_labeler_") and n not in names
+    ]
     assert not missing, "dashboard queries name labeler metrics it does not export:\n" + "\n".join(missing)
 
 
@@ -472,12 +512,22 @@ def test_acl_enforced_by_router() -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    users = {u: p for u, _, p in (line.partition(":") for line in
-                                  (ROOT / "deploy" / "zenoh" / "users.example").read_text().split())}
+    users = {
+        u: p
+        for u, _, p in (
+            line.partition(":") for line in (ROOT / "deploy" / "zenoh" / "users.example").read_text().split()
+        )
+    }
     stop = threading.Event()
-    router = threading.Thread(target=run_router, args=(BusConfig(listen=(f"tcp/127.0.0.1:{port}",)), stop),
-                              kwargs={"auth_file": str(ROOT / "deploy/zenoh/users.example"),
-                                      "acl_file": str(ROOT / "deploy/zenoh/acl.json5")}, daemon=True)
+    router = threading.Thread(
+        target=run_router,
+        args=(BusConfig(listen=(f"tcp/127.0.0.1:{port}",)), stop),
+        kwargs={
+            "auth_file": str(ROOT / "deploy/zenoh/users.example"),
+            "acl_file": str(ROOT / "deploy/zenoh/acl.json5"),
+        },
+        daemon=True,
+    )
     router.start()
 
     def bus(user: str, instance: str = "0") -> Bus:
@@ -494,11 +544,11 @@ def test_acl_enforced_by_router() -> None:
         actor.subscribe(actor.key("weights_announce"), lambda m: got["announce"].append(m.payload))
         learner.serve(learner.key("weights"), lambda m: b"learner-weights")
         replay.serve(replay.key("sample", table="push"), lambda m: b"batch")
-        rogue.serve(rogue.key("weights"), lambda m: b"rogue-weights")        # denied: actors cannot answer weights
+        rogue.serve(rogue.key("weights"), lambda m: b"rogue-weights")  # denied: actors cannot answer weights
         time.sleep(1.0)
         actor.publish(actor.key("transitions", actor="a0"), b"t")
-        rogue.publish(rogue.key("weights_announce"), b"rogue")              # denied
-        rogue.publish(rogue.key("priorities", table="push"), b"rogue")      # denied
+        rogue.publish(rogue.key("weights_announce"), b"rogue")  # denied
+        rogue.publish(rogue.key("priorities", table="push"), b"rogue")  # denied
         learner.publish(learner.key("weights_announce"), b"v1")
         learner.publish(learner.key("priorities", table="push"), b"p")
         deadline = time.monotonic() + 5
@@ -512,7 +562,7 @@ def test_acl_enforced_by_router() -> None:
             assert actor.request(actor.key("weights"), timeout=3) == b"learner-weights"
         assert learner.request(learner.key("sample", table="push"), timeout=3) == b"batch"
         with pytest.raises(BusError):
-            actor.request(actor.key("sample", table="push"), timeout=1.5)   # actors do not sample replay
+            actor.request(actor.key("sample", table="push"), timeout=1.5)  # actors do not sample replay
         from sag.bus import open_session
 
         for user, password in (("actor", "wrong-password"), ("", "")):  # no way in without the users file
@@ -560,8 +610,10 @@ def test_k8s_manifests_parse_and_kinds() -> None:
     try:
         import kubernetes_validate  # type: ignore[import-not-found]
     except ImportError:
-        print("kubernetes_validate is not installed: schema validation of the manifests skipped "
-              "(structural checks only)")
+        print(
+            "kubernetes_validate is not installed: schema validation of the manifests skipped "
+            "(structural checks only)"
+        )
     else:
         for d in k8s_docs():
             if d["kind"] != "ServiceMonitor":
@@ -575,9 +627,14 @@ def test_k8s_selectors_match_templates() -> None:
             for k, v in d["spec"]["selector"]["matchLabels"].items():
                 assert labels.get(k) == v, f"{d['kind']} {d['metadata']['name']}: selector does not match"
         if d["kind"] == "Service":
-            pods = [x for x in k8s_docs() if x["kind"] in ("Deployment", "StatefulSet")
-                    and all(x["spec"]["template"]["metadata"]["labels"].get(k) == v
-                            for k, v in d["spec"]["selector"].items())]
+            pods = [
+                x
+                for x in k8s_docs()
+                if x["kind"] in ("Deployment", "StatefulSet")
+                and all(
+                    x["spec"]["template"]["metadata"]["labels"].get(k) == v for k, v in d["spec"]["selector"].items()
+                )
+            ]
             assert pods, f"Service {d['metadata']['name']} selects no pods"
 
 
@@ -597,8 +654,8 @@ def test_k8s_commands_are_topology_commands() -> None:
         assert "command" not in c, f"{name}: keep the image's ENTRYPOINT (sag); put the role in args"
         args = c["args"]
         spec = ROLES[name]
-        assert args[:len(spec.command)] == list(spec.command), f"{name}: args {args} is not `{spec.command}`"
-        assert all(a.startswith("--") for a in args[len(spec.command):][::2])
+        assert args[: len(spec.command)] == list(spec.command), f"{name}: args {args} is not `{spec.command}`"
+        assert all(a.startswith("--") for a in args[len(spec.command) :][::2])
         seen.add(name)
     assert seen == set(ROLES), f"k8s manifests run {sorted(seen)}, topology has {sorted(ROLES)}"
 

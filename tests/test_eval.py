@@ -1,4 +1,5 @@
 """sag eval / sag show / sag report: outputs, interval arithmetic, metric wiring."""
+
 from __future__ import annotations
 
 import json
@@ -9,15 +10,18 @@ from lab.evaluation.stats import wilson
 
 
 # ------------------------------------------------------------------ Wilson interval
-@pytest.mark.parametrize("k, n, lo, hi", [
-    # hand-computed with z = 1.96: centre = (k/n + z^2/2n) / (1 + z^2/n),
-    # half = z sqrt(p(1-p)/n + z^2/4n^2) / (1 + z^2/n)
-    (8, 10, 0.4902, 0.9433),
-    (0, 10, 0.0, 0.2775),
-    (10, 10, 0.7225, 1.0),
-    (50, 100, 0.4038, 0.5962),
-    (1, 3, 0.0615, 0.7923),
-])
+@pytest.mark.parametrize(
+    "k, n, lo, hi",
+    [
+        # hand-computed with z = 1.96: centre = (k/n + z^2/2n) / (1 + z^2/n),
+        # half = z sqrt(p(1-p)/n + z^2/4n^2) / (1 + z^2/n)
+        (8, 10, 0.4902, 0.9433),
+        (0, 10, 0.0, 0.2775),
+        (10, 10, 0.7225, 1.0),
+        (50, 100, 0.4038, 0.5962),
+        (1, 3, 0.0615, 0.7923),
+    ],
+)
 def test_wilson_matches_hand_computed(k, n, lo, hi):
     got = wilson(k, n)
     assert got == pytest.approx((lo, hi), abs=1e-4)
@@ -58,8 +62,26 @@ def singulation_runs(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("sing")
     for policy in ("random", "heuristic"):
-        assert main(["singulation", "--policy", policy, "--trials", "3", "--workers", "1",
-                     "--max-pushes", str(PUSHES), "--out", str(out), "--seed", "1"]) == 0
+        assert (
+            main(
+                [
+                    "singulation",
+                    "--policy",
+                    policy,
+                    "--trials",
+                    "3",
+                    "--workers",
+                    "1",
+                    "--max-pushes",
+                    str(PUSHES),
+                    "--out",
+                    str(out),
+                    "--seed",
+                    "1",
+                ]
+            )
+            == 0
+        )
     return out
 
 
@@ -97,8 +119,7 @@ def test_singulation_resume_reuses_logged_trials(singulation_runs):
 
     log = singulation_runs / "singulation-heuristic.trials.jsonl"
     before = json.loads((singulation_runs / "singulation-heuristic.json").read_text())
-    again = evaluate(PolicySpec("heuristic"), trials=3, seed=1, log_path=str(log), resume=True,
-                     max_pushes=PUSHES)
+    again = evaluate(PolicySpec("heuristic"), trials=3, seed=1, log_path=str(log), resume=True, max_pushes=PUSHES)
     assert again["resumed_trials"] == 3
     assert again["summary"] == before["summary"]
 
@@ -210,8 +231,9 @@ def test_compare_two_grasp_results(tmp_path, capsys):
     from lab.evaluation.stats import fisher_greater
 
     for name, k in (("a", 117), ("b", 79)):
-        (tmp_path / f"{name}.json").write_text(json.dumps({"kind": "grasp", "policy": name, "objects": 6,
-                                                           "summary": {"k": k, "n": 200}}))
+        (tmp_path / f"{name}.json").write_text(
+            json.dumps({"kind": "grasp", "policy": name, "objects": 6, "summary": {"k": k, "n": 200}})
+        )
     assert main(["compare", f"tuned={tmp_path / 'a.json'}", str(tmp_path / "b.json")]) == 0
     out = capsys.readouterr().out
     assert "| 6 / 6 | 117/200 | 79/200 |" in out

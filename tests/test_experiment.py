@@ -1,6 +1,7 @@
 """``sag labeler experiment --quick``: the segmentation comparison end to end, tiny, for real
 (PyBullet scenes and frame pairs, DIS flow, the classifier, normalized cut, Mask R-CNN
 training and pycocotools evaluation)."""
+
 from __future__ import annotations
 
 import json
@@ -26,8 +27,15 @@ def test_every_step_writes_its_outputs(quick_run):
     accepted = {v: r["accepted"] for v, r in steps["labels"]["variants"].items()}
     trained = [v for v in VARIANTS if accepted[v] > 0]  # a variant without labels trains nothing
     assert "sag-noopf" in trained
-    for name in ["initial.pt", "classifier.pt", "labels.json", "segmentation.json", "segmentation.md",
-                 "summary.json", "labels.md"] + [f"{v}.pt" for v in trained]:
+    for name in [
+        "initial.pt",
+        "classifier.pt",
+        "labels.json",
+        "segmentation.json",
+        "segmentation.md",
+        "summary.json",
+        "labels.md",
+    ] + [f"{v}.pt" for v in trained]:
         assert (out / name).exists(), name
     for v in set(VARIANTS) - set(trained):
         assert not (out / f"{v}.pt").exists() and steps["finetune"][v]["checkpoint"] is None

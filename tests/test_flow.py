@@ -1,4 +1,5 @@
 """Optical flow on known shifts, the flow helpers, and the config's validation."""
+
 from __future__ import annotations
 
 import cv2

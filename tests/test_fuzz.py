@@ -8,6 +8,7 @@ must not raise (query handlers raise only BusError, which the bus turns into an
 error reply).  The atheris harness in ``fuzz/fuzz_wire.py`` drives the same
 handlers with coverage guidance (``pip install .[fuzz]``).
 """
+
 from __future__ import annotations
 
 import zlib
@@ -22,7 +23,7 @@ from sag import wire
 from sag.bus import BusError, Message
 from sag.metrics import Metrics
 from sag.types import Action, FramePair, State, Transition
-from sag.wire import (FlowControl, PriorityUpdate, SampleRequest, WeightsAnnouncement, encode, transition_to_msg)
+from sag.wire import FlowControl, PriorityUpdate, SampleRequest, WeightsAnnouncement, encode, transition_to_msg
 
 SETTINGS = settings(max_examples=80, deadline=None, suppress_health_check=list(HealthCheck))
 
@@ -55,39 +56,71 @@ class FakeBus:
 
 
 def _state(rng: np.random.Generator, n: int = 8) -> State:
-    return State(color=rng.integers(0, 255, (n, n, 3), dtype=np.uint8),
-                 depth=rng.random((n, n)).astype(np.float32) * 0.1,
-                 mask=np.ones((n, n), np.uint8), cluttered=np.zeros((n, n), np.uint8),
-                 labels=np.zeros((n, n), np.int16), centers=np.zeros((2, 2), np.float32))
+    return State(
+        color=rng.integers(0, 255, (n, n, 3), dtype=np.uint8),
+        depth=rng.random((n, n)).astype(np.float32) * 0.1,
+        mask=np.ones((n, n), np.uint8),
+        cluttered=np.zeros((n, n), np.uint8),
+        labels=np.zeros((n, n), np.int16),
+        centers=np.zeros((2, 2), np.float32),
+    )
 
 
 def transition_bytes() -> bytes:
     rng = np.random.default_rng(0)
-    t = Transition(state=_state(rng), action=Action("push", 1, 2, 3), reward=0.5, next_state=_state(rng),
-                   done=False, stage=1, weight_version=1, actor_id="a", episode=0, step=0)
+    t = Transition(
+        state=_state(rng),
+        action=Action("push", 1, 2, 3),
+        reward=0.5,
+        next_state=_state(rng),
+        done=False,
+        stage=1,
+        weight_version=1,
+        actor_id="a",
+        episode=0,
+        step=0,
+    )
     return encode(transition_to_msg(t, seq=1))
 
 
 def frame_pair() -> FramePair:
     h, w = 12, 16
     z = np.zeros
-    return FramePair(frame_id="a-0-0", actor_id="a", episode=0, step=0, action=Action("push", 1, 2, 3),
-                     success=False, rgb_before=z((h, w, 3), np.uint8), rgb_after=z((h, w, 3), np.uint8),
-                     depth_before=z((h, w), np.float32), depth_after=z((h, w), np.float32), density=0.1,
-                     mean_dist=0.1, var_dist=0.1, border_occupancy=0.0, action_px=z(2, np.float32),
-                     intrinsics=np.eye(3, dtype=np.float32), cam_pose=np.eye(4, dtype=np.float32),
-                     gt_ids=np.arange(2, dtype=np.int32), gt_poses_before=z((2, 7), np.float32),
-                     gt_poses_after=z((2, 7), np.float32), gt_seg_before=z((h, w), np.int32),
-                     gt_seg_after=z((h, w), np.int32))
+    return FramePair(
+        frame_id="a-0-0",
+        actor_id="a",
+        episode=0,
+        step=0,
+        action=Action("push", 1, 2, 3),
+        success=False,
+        rgb_before=z((h, w, 3), np.uint8),
+        rgb_after=z((h, w, 3), np.uint8),
+        depth_before=z((h, w), np.float32),
+        depth_after=z((h, w), np.float32),
+        density=0.1,
+        mean_dist=0.1,
+        var_dist=0.1,
+        border_occupancy=0.0,
+        action_px=z(2, np.float32),
+        intrinsics=np.eye(3, dtype=np.float32),
+        cam_pose=np.eye(4, dtype=np.float32),
+        gt_ids=np.arange(2, dtype=np.int32),
+        gt_poses_before=z((2, 7), np.float32),
+        gt_poses_after=z((2, 7), np.float32),
+        gt_seg_before=z((h, w), np.int32),
+        gt_seg_after=z((h, w), np.int32),
+    )
 
 
 REAL = {
     "transition": transition_bytes(),
     "sample": encode(SampleRequest(table="push", n=2, timeout_s=0.0)),
-    "priorities": encode(PriorityUpdate(table="push", keys=np.arange(3, dtype=np.int64),
-                                        priorities=np.ones(3, np.float32))),
-    "announce": encode(WeightsAnnouncement(version=1, stage=1, learner_step=0, nbytes=1, num_chunks=1,
-                                           chunk_bytes=1, crc32=[0])),
+    "priorities": encode(
+        PriorityUpdate(table="push", keys=np.arange(3, dtype=np.int64), priorities=np.ones(3, np.float32))
+    ),
+    "announce": encode(
+        WeightsAnnouncement(version=1, stage=1, learner_step=0, nbytes=1, num_chunks=1, chunk_bytes=1, crc32=[0])
+    ),
     "framepair": encode(frame_pair(), compress=True),
     "flow": encode(FlowControl(time=1.0, paused={"push": True, "grasp": False})),
 }
@@ -97,6 +130,7 @@ def _top(data: bytes) -> dict:
     body = data[3:]
     if data[2:3] == b"Z":
         import zstandard
+
         body = zstandard.ZstdDecompressor().decompress(body)
     return msgpack.unpackb(body, raw=False)
 
@@ -141,18 +175,44 @@ def hostile(draw, name: str) -> bytes:
     """One malformed variant of the real message ``name``."""
     real = REAL[name]
     top = _top(real)
-    kind = draw(st.sampled_from(["random", "truncated", "version", "dtype", "short_data", "huge_shape",
-                                 "not_finite", "extra_key", "missing_key", "non_str_key", "wrong_kind",
-                                 "wrong_type"]))
+    kind = draw(
+        st.sampled_from(
+            [
+                "random",
+                "truncated",
+                "version",
+                "dtype",
+                "short_data",
+                "huge_shape",
+                "not_finite",
+                "extra_key",
+                "missing_key",
+                "non_str_key",
+                "wrong_kind",
+                "wrong_type",
+            ]
+        )
+    )
     if kind == "random":
-        return draw(st.one_of(st.binary(max_size=300), st.binary(max_size=200).map(lambda b: b"SGM" + b),
-                              st.binary(max_size=200).map(lambda b: b"SGZ" + b)))
+        return draw(
+            st.one_of(
+                st.binary(max_size=300),
+                st.binary(max_size=200).map(lambda b: b"SGM" + b),
+                st.binary(max_size=200).map(lambda b: b"SGZ" + b),
+            )
+        )
     if kind == "truncated":
         plain = _pack(top)
-        return plain[:draw(st.integers(0, len(plain) - 1))]
+        return plain[: draw(st.integers(0, len(plain) - 1))]
     if kind == "version":
-        top["v"] = draw(st.one_of(st.integers(-2 ** 63, 2 ** 64 - 1).filter(lambda v: v != wire.SCHEMA_VERSION),
-                                  st.text(max_size=4), st.none(), st.floats(allow_nan=True)))
+        top["v"] = draw(
+            st.one_of(
+                st.integers(-(2**63), 2**64 - 1).filter(lambda v: v != wire.SCHEMA_VERSION),
+                st.text(max_size=4),
+                st.none(),
+                st.floats(allow_nan=True),
+            )
+        )
         return _pack(top)
     if kind == "wrong_kind":
         top["kind"] = draw(st.sampled_from(["Pickle", "Heartbeat" if name != "heartbeat" else "State", 7, None]))
@@ -161,9 +221,23 @@ def hostile(draw, name: str) -> bytes:
         top["body"][draw(st.sampled_from(["__reduce__", "evil", "x"]))] = 1
         return _pack(top)
     if kind == "missing_key":
-        required = [k for k in top["body"] if k not in ("priority", "meta", "timeout_s", "seq", "items", "data",
-                                                         "paused", "next_q", "incarnation",
-                                                         "checkpointed")]  # optional fields
+        required = [
+            k
+            for k in top["body"]
+            if k
+            not in (
+                "priority",
+                "meta",
+                "timeout_s",
+                "seq",
+                "items",
+                "data",
+                "paused",
+                "next_q",
+                "incarnation",
+                "checkpointed",
+            )
+        ]  # optional fields
         del top["body"][draw(st.sampled_from(required))]
         return _pack(top)
     if kind == "non_str_key":
@@ -172,8 +246,16 @@ def hostile(draw, name: str) -> bytes:
     if kind == "wrong_type":
         field = draw(st.sampled_from(sorted(top["body"])))
         # (a float where the real value is None, as next_q, would be a valid value: text there)
-        top["body"][field] = draw(st.sampled_from([[1, 2], {"a": [1]}, b"\x00" * 3, -1.5 if not isinstance(
-            top["body"][field], (float, type(None))) else "text"]))
+        top["body"][field] = draw(
+            st.sampled_from(
+                [
+                    [1, 2],
+                    {"a": [1]},
+                    b"\x00" * 3,
+                    -1.5 if not isinstance(top["body"][field], (float, type(None))) else "text",
+                ]
+            )
+        )
         if top["body"][field] == _top(real)["body"][field]:
             top["body"][field] = [[[]]]
         return _pack(top)
@@ -208,8 +290,13 @@ def hostile(draw, name: str) -> bytes:
 
 
 def bad_count(m: Metrics) -> float:
-    return sum(s.value for fam in m.registry.collect() if fam.name == "sag_bad_messages"
-               for s in fam.samples if s.name == "sag_bad_messages_total")
+    return sum(
+        s.value
+        for fam in m.registry.collect()
+        if fam.name == "sag_bad_messages"
+        for s in fam.samples
+        if s.name == "sag_bad_messages_total"
+    )
 
 
 # ---------------------------------------------------------------- replay
@@ -219,8 +306,10 @@ def replay():
     from replay.server import ReplayMetrics, ReplayServer
 
     m = Metrics("replay")
-    cfg = ReplayConfig(tables=(TableConfig(name="push", min_size_to_sample=1),
-                               TableConfig(name="grasp", min_size_to_sample=1)), checkpoint_period_s=3600)
+    cfg = ReplayConfig(
+        tables=(TableConfig(name="push", min_size_to_sample=1), TableConfig(name="grasp", min_size_to_sample=1)),
+        checkpoint_period_s=3600,
+    )
     server = ReplayServer(cfg, FakeBus(), ReplayMetrics(m), "")
     yield server, m
     server.stop()
@@ -246,10 +335,16 @@ def test_replay_transition_handler(replay, data):
 
 
 @SETTINGS
-@given(data=st.one_of(hostile("sample"), st.builds(
-    lambda n, t: encode(SampleRequest(table=t, n=n)),
-    st.one_of(st.integers(min_value=-2 ** 63, max_value=0), st.integers(min_value=10 ** 6, max_value=2 ** 62)),
-    st.sampled_from(["push", "nope", "", "../etc"]))))
+@given(
+    data=st.one_of(
+        hostile("sample"),
+        st.builds(
+            lambda n, t: encode(SampleRequest(table=t, n=n)),
+            st.one_of(st.integers(min_value=-(2**63), max_value=0), st.integers(min_value=10**6, max_value=2**62)),
+            st.sampled_from(["push", "nope", "", "../etc"]),
+        ),
+    )
+)
 def test_replay_sample_handler(replay, data):
     server, m = replay
     before = bad_count(m)
@@ -259,10 +354,14 @@ def test_replay_sample_handler(replay, data):
 
 
 @SETTINGS
-@given(data=st.one_of(hostile("priorities"), st.just(encode(PriorityUpdate(
-    table="push", keys=np.arange(3, dtype=np.int64), priorities=-np.ones(3)))), st.just(encode(PriorityUpdate(
-    table="nope", keys=np.arange(3, dtype=np.int64), priorities=np.ones(3)))), st.just(encode(PriorityUpdate(
-    table="push", keys=np.arange(3, dtype=np.int64), priorities=np.ones(2))))))
+@given(
+    data=st.one_of(
+        hostile("priorities"),
+        st.just(encode(PriorityUpdate(table="push", keys=np.arange(3, dtype=np.int64), priorities=-np.ones(3)))),
+        st.just(encode(PriorityUpdate(table="nope", keys=np.arange(3, dtype=np.int64), priorities=np.ones(3)))),
+        st.just(encode(PriorityUpdate(table="push", keys=np.arange(3, dtype=np.int64), priorities=np.ones(2)))),
+    )
+)
 def test_replay_priorities_handler(replay, data):
     server, m = replay
     before = bad_count(m)
@@ -287,12 +386,23 @@ _param_text = st.text(alphabet=st.characters(codec="utf-8"), max_size=12)
 
 
 @SETTINGS
-@given(params=st.one_of(
-    st.fixed_dictionaries({"version": _param_text.filter(lambda s: s.strip().lstrip("+-").isdigit() is False
-                                                         and s != "latest")}),
-    st.fixed_dictionaries({"version": st.just("1"), "chunk": st.one_of(
-        st.integers(max_value=-1).map(str), st.integers(min_value=1).map(str),
-        _param_text.filter(lambda s: not s.strip().lstrip("+-").isdigit()))})))
+@given(
+    params=st.one_of(
+        st.fixed_dictionaries(
+            {"version": _param_text.filter(lambda s: s.strip().lstrip("+-").isdigit() is False and s != "latest")}
+        ),
+        st.fixed_dictionaries(
+            {
+                "version": st.just("1"),
+                "chunk": st.one_of(
+                    st.integers(max_value=-1).map(str),
+                    st.integers(min_value=1).map(str),
+                    _param_text.filter(lambda s: not s.strip().lstrip("+-").isdigit()),
+                ),
+            }
+        ),
+    )
+)
 def test_weights_server_handler(weights, params):
     srv, m, _, _ = weights
     before = bad_count(m)
@@ -341,8 +451,15 @@ def test_weights_client_installs_an_inline_version_and_refuses_a_cut_one(weights
     _, _, cli, m = weights
     arrays = {"w": np.arange(12, dtype=np.float32).reshape(3, 4)}
     blob = encode_arrays(arrays, level=0)
-    ann = WeightsAnnouncement(version=cli.latest_announced + 5, stage=1, learner_step=0, nbytes=len(blob),
-                              num_chunks=1, chunk_bytes=4 << 20, crc32=[zlib.crc32(blob)])
+    ann = WeightsAnnouncement(
+        version=cli.latest_announced + 5,
+        stage=1,
+        learner_step=0,
+        nbytes=len(blob),
+        num_chunks=1,
+        chunk_bytes=4 << 20,
+        crc32=[zlib.crc32(blob)],
+    )
     before = bad_count(m)
     cli._on_announce(Message("k", bytes(blob)[:-1], {}, inline_header(ann)))
     assert bad_count(m) == before + 1
@@ -375,14 +492,19 @@ def labeler(tmp_path_factory):
     from labeler.worker import LabelerMetrics, Worker
 
     m = Metrics("labeler")
-    w = Worker(LabelerConfig(), stream=None, out_dir=Path(tmp_path_factory.mktemp("labels")), consumer="fuzz",
-               mx=LabelerMetrics(m))
+    w = Worker(
+        LabelerConfig(),
+        stream=None,
+        out_dir=Path(tmp_path_factory.mktemp("labels")),
+        consumer="fuzz",
+        mx=LabelerMetrics(m),
+    )
     yield w, m
     w.close()
 
 
 @SETTINGS
-@given(data=hostile("framepair"), n=st.integers(0, 10 ** 6))
+@given(data=hostile("framepair"), n=st.integers(0, 10**6))
 def test_labeler_process(labeler, data, n):
     from sag.store import Entry
 

@@ -4,6 +4,7 @@ Counted, not timed: the minor page faults (``getrusage(RUSAGE_THREAD)``) of the 
 copies 150 items of 100 KB into new ``bytes``, as replay's ingest thread copies samples out of
 Zenoh. Each check runs in its own interpreter: the malloc tuning is process-wide.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,6 +34,7 @@ t.start(); t.join()
 print(json.dumps(out))
 """ % {"item": ITEM, "items": ITEMS}
 
+
 def _thp_always() -> bool:
     try:
         return "[always]" in Path("/sys/kernel/mm/transparent_hugepage/enabled").read_text()
@@ -46,16 +48,26 @@ def _glibc() -> bool:
     return heap._libc() is not None
 
 
-pytestmark = [pytest.mark.skipif(not sys.platform.startswith("linux") or not _glibc(),
-                                 reason="mallopt's parameters and RUSAGE_THREAD are glibc's and Linux's"),
-              # huge pages back the heap 2 MiB at a time: far fewer faults to count either way
-              pytest.mark.skipif(_thp_always(), reason="transparent huge pages are always on")]
+pytestmark = [
+    pytest.mark.skipif(
+        not sys.platform.startswith("linux") or not _glibc(),
+        reason="mallopt's parameters and RUSAGE_THREAD are glibc's and Linux's",
+    ),
+    # huge pages back the heap 2 MiB at a time: far fewer faults to count either way
+    pytest.mark.skipif(_thp_always(), reason="transparent huge pages are always on"),
+]
 
 
 def _interpreter(script: str, *args: str) -> dict:
     """Run ``script`` in a fresh interpreter (the malloc tuning is process-wide); its last line's JSON."""
-    r = subprocess.run([sys.executable, "-c", script, *args], cwd=ROOT, capture_output=True, text=True,
-                       timeout=120, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+    r = subprocess.run(
+        [sys.executable, "-c", script, *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+    )
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -128,8 +140,10 @@ def test_the_replay_server_reserves_on_its_ingest_thread_and_still_stores(make_b
     from sag.metrics import Metrics
     from sag.wire import TransitionMsg, decode, encode_transition
 
-    cfg = ReplayConfig(tables=(TableConfig(name="push", max_bytes=12 << 20),
-                               TableConfig(name="grasp", max_bytes=4 << 20)), reserve_bytes=1 << 30)
+    cfg = ReplayConfig(
+        tables=(TableConfig(name="push", max_bytes=12 << 20), TableConfig(name="grasp", max_bytes=4 << 20)),
+        reserve_bytes=1 << 30,
+    )
     m = Metrics("replay")
     server = ReplayServer(cfg, make_bus("replay"), ReplayMetrics(m), "")
     try:
@@ -156,8 +170,10 @@ def test_a_restored_table_is_counted_against_the_reservation(make_bus, tmp_path)
     from replay.server import ReplayMetrics, ReplayServer
     from sag.metrics import Metrics
 
-    cfg = ReplayConfig(tables=(TableConfig(name="push", max_bytes=12 << 20),
-                               TableConfig(name="grasp", max_bytes=4 << 20)), reserve_bytes=1 << 30)
+    cfg = ReplayConfig(
+        tables=(TableConfig(name="push", max_bytes=12 << 20), TableConfig(name="grasp", max_bytes=4 << 20)),
+        reserve_bytes=1 << 30,
+    )
     first = ReplayServer(cfg, make_bus("replay", "a"), ReplayMetrics(Metrics("replay")), str(tmp_path))
     try:
         for i in range(5):

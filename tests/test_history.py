@@ -1,4 +1,5 @@
 """The metric history of a run (sag/history.py): counters across restarts, rates, the plot."""
+
 from __future__ import annotations
 
 import json
@@ -10,10 +11,22 @@ def _rows():
     rows = []
     # two actors; actor-1 restarts after t=60 (its counter begins again at 0)
     for t, a0, a1 in [(0, 0, 0), (30, 10, 12), (60, 20, 25), (90, 30, 3), (120, 40, 13)]:
-        rows.append(row("actor-0", "actor", {"sag_actor_transitions_total": a0,
-                                              'sag_actor_reward_total{primitive="push"}': a0 / 2}, t))
-        rows.append(row("actor-1", "actor", {"sag_actor_transitions_total": a1,
-                                              'sag_actor_reward_total{primitive="push"}': a1 / 2}, t))
+        rows.append(
+            row(
+                "actor-0",
+                "actor",
+                {"sag_actor_transitions_total": a0, 'sag_actor_reward_total{primitive="push"}': a0 / 2},
+                t,
+            )
+        )
+        rows.append(
+            row(
+                "actor-1",
+                "actor",
+                {"sag_actor_transitions_total": a1, 'sag_actor_reward_total{primitive="push"}': a1 / 2},
+                t,
+            )
+        )
         rows.append(row("learner", "learner", {"sag_learner_loss": 1.0 / (1 + t)}, t))
     return rows
 
@@ -32,8 +45,9 @@ def test_gauges_are_averaged_not_summed():
 
 def test_rate_per_gives_reward_per_action_over_a_window():
     rows = _rows()
-    t, v = rate_per(series(rows, "actor", "sag_actor_reward_total"),
-                    series(rows, "actor", "sag_actor_transitions_total"), window=60)
+    t, v = rate_per(
+        series(rows, "actor", "sag_actor_reward_total"), series(rows, "actor", "sag_actor_transitions_total"), window=60
+    )
     assert t[0] == 30 and all(abs(x - 0.5) < 1e-9 for x in v)
 
 
@@ -67,11 +81,26 @@ def test_memory_growth_per_process_takes_the_longest_life_and_shows_a_plateau():
     rows = []
     for t in range(0, 3600, 30):
         # replay: +100 MB/h for the whole hour; learner: grows in the first half hour, then flat
-        rows.append(row("replay", "replay", {"process_resident_memory_bytes": (200 + 100 * t / 3600) * 2**20,
-                                             "process_start_time_seconds": 1000.0}, t))
+        rows.append(
+            row(
+                "replay",
+                "replay",
+                {"process_resident_memory_bytes": (200 + 100 * t / 3600) * 2**20, "process_start_time_seconds": 1000.0},
+                t,
+            )
+        )
         lmb = 500 + min(t, 1800) * 100 / 1800
-        rows.append(row("learner", "learner", {"process_resident_memory_bytes": lmb * 2**20,
-                                               "process_start_time_seconds": 1000.0 if t < 600 else 1700.0}, t))
+        rows.append(
+            row(
+                "learner",
+                "learner",
+                {
+                    "process_resident_memory_bytes": lmb * 2**20,
+                    "process_start_time_seconds": 1000.0 if t < 600 else 1700.0,
+                },
+                t,
+            )
+        )
     mem = memory(rows, warmup_s=0.0)
     assert abs(mem["replay"]["mb_per_h"] - 100.0) < 1.0
     assert abs(mem["replay"]["late_mb_per_h"] - 100.0) < 1.0
@@ -99,8 +128,13 @@ def test_soak_profile_separates_a_plateau_from_growth_and_the_table_prints_it():
     assert prof["late_mb_per_h"] is not None and abs(prof["late_mb_per_h"]) < 1.0 < prof["mb_per_h"]
     assert abs(prof["peak_mb"] - 500.0) < 0.1 and prof["lives"] == 1.0
     assert abs(prof["peak_mb_per_h"]) < 1e-6  # the second half's peak is the first half's
-    res = SoakResult(duration_s=1800, kills=[Kill("replay", 5, 120.0, 3.0)],
-                     rss_mb_per_h={"replay": prof["mb_per_h"]}, rss_last_mb={"replay": 500.0},
-                     rss_profile={"replay": prof}, warmup_s=60.0)
+    res = SoakResult(
+        duration_s=1800,
+        kills=[Kill("replay", 5, 120.0, 3.0)],
+        rss_mb_per_h={"replay": prof["mb_per_h"]},
+        rss_last_mb={"replay": 500.0},
+        rss_profile={"replay": prof},
+        warmup_s=60.0,
+    )
     text = table(res)
     assert "after its first 60 s" in text and "replay" in text and "0.0\n" in text

@@ -1,6 +1,7 @@
 """The honest singulation task in real PyBullet: lost objects fail, pushes start on free
 table and move what lies in their way, the oracle's lookahead leaves no trace, and VPG's
 no-change rule in the learner's target."""
+
 import numpy as np
 import pytest
 import torch
@@ -24,9 +25,12 @@ CUBE = 0.03
 
 
 def cubes(xy, size=CUBE):
-    return TestCase("hand", objects=[
-        ObjectSpec("cube", (size,) * 3, (0.2, 0.6, 0.3), (x, y, size / 2 + 1e-4), (0, 0, 0, 1))
-        for x, y in xy])
+    return TestCase(
+        "hand",
+        objects=[
+            ObjectSpec("cube", (size,) * 3, (0.2, 0.6, 0.3), (x, y, size / 2 + 1e-4), (0, 0, 0, 1)) for x, y in xy
+        ],
+    )
 
 
 def pixel(x, y):
@@ -64,10 +68,10 @@ def test_lost_trial_fails_at_every_p_in_the_evaluation():
     reached = {"6": 2, "7": 3, "8": None, "9": None, "10": None}
     assert honest_firsts(reached, lost=0) == reached
     assert honest_firsts(reached, lost=1) == {k: None for k in reached}
-    trials = [{"first_success": honest_firsts(reached, 1), "objects_lost": 1,
-               "changed_per_push": [True, False]},
-              {"first_success": honest_firsts(reached, 0), "objects_lost": 0,
-               "changed_per_push": [True, True, True]}]
+    trials = [
+        {"first_success": honest_firsts(reached, 1), "objects_lost": 1, "changed_per_push": [True, False]},
+        {"first_success": honest_firsts(reached, 0), "objects_lost": 0, "changed_per_push": [True, True, True]},
+    ]
     s = aggregate(trials)
     assert s["thresholds"]["6"]["final"]["k"] == 1 and s["thresholds"]["8"]["final"]["k"] == 0
     assert s["object_lost"] == 1
@@ -135,6 +139,7 @@ def test_oracle_lookahead_leaves_the_scene_as_it_was(env):
     obs = env.reset(Stage.SINGULATION)
     before = env.observation.object_poses.copy()
     import pybullet as pb
+
     poses0 = np.array([env.client.getBasePositionAndOrientation(b)[0] for b in env.bodies])
     oracle = OraclePolicy(env.cfg, candidates=4)
     a = oracle.act(obs, Stage.SINGULATION, np.random.default_rng(0), env)
@@ -155,8 +160,7 @@ def test_oracle_score_never_prefers_a_lost_object():
 
 def _batch(states, next_states):
     b = states.shape[0]
-    return make_batch(states, [Action("push", 1, 1, 0)] * b, torch.ones(b), next_states,
-                      torch.zeros(b))
+    return make_batch(states, [Action("push", 1, 1, 0)] * b, torch.ones(b), next_states, torch.zeros(b))
 
 
 def test_no_change_zeroes_the_future_term():

@@ -1,5 +1,6 @@
 """Well-formed but wrong inputs are refused where they arrive, counted, and cost nothing else:
 bodies whose fields or heightmaps do not fit the run, weights of another network."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -18,8 +19,7 @@ from sag.qnet import NetConfig, SagQNet
 from sag.replay_client import Sample, SampleInfo
 from sag.types import Action
 from sag.weights import state_dict_to_arrays
-from sag.wire import (REWARD_RANGE, ActionLimits, TransitionMsg, WireError, decode, encode,
-                      validate_transition_header)
+from sag.wire import REWARD_RANGE, ActionLimits, TransitionMsg, WireError, decode, encode, validate_transition_header
 
 
 def _msg() -> TransitionMsg:
@@ -29,18 +29,26 @@ def _msg() -> TransitionMsg:
 
 
 def bad_count(m: Metrics, reason: str) -> float:
-    return sum(s.value for fam in m.registry.collect() if fam.name == "sag_bad_messages"
-               for s in fam.samples if s.name.endswith("_total") and s.labels.get("reason") == reason)
+    return sum(
+        s.value
+        for fam in m.registry.collect()
+        if fam.name == "sag_bad_messages"
+        for s in fam.samples
+        if s.name.endswith("_total") and s.labels.get("reason") == reason
+    )
 
 
-@pytest.mark.parametrize("change, reason", [
-    (dict(action=Action("push", 10 ** 6, 10 ** 6, 0)), "bad_value"),
-    (dict(action=Action("push", 1.0, 2, 0)), "bad_type"),
-    (dict(action=Action("push", 1, 2, True)), "bad_type"),
-    (dict(reward=3.0), "bad_value"),
-    (dict(done=0), "bad_type"),
-    (dict(stage=True), "bad_type"),
-])
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        (dict(action=Action("push", 10**6, 10**6, 0)), "bad_value"),
+        (dict(action=Action("push", 1.0, 2, 0)), "bad_type"),
+        (dict(action=Action("push", 1, 2, True)), "bad_type"),
+        (dict(reward=3.0), "bad_value"),
+        (dict(done=0), "bad_type"),
+        (dict(stage=True), "bad_type"),
+    ],
+)
 def test_a_body_that_does_not_fit_the_run_is_refused(change, reason):
     m = dataclasses.replace(_msg(), **change)
     with pytest.raises(WireError) as err:
@@ -60,8 +68,17 @@ def test_sampled_heightmaps_of_another_size_are_refused():
 
 
 def test_every_reward_case_lies_in_the_wire_range():
-    values = [rewards.LOST_OBJECT_REWARD, rewards.GRASP_SUCCESS_REWARD, rewards.VPG_PUSH_REWARD,
-              rewards.grasp_reward(False), -0.5, 1.0, 0.5, 0.25, 0.0]
+    values = [
+        rewards.LOST_OBJECT_REWARD,
+        rewards.GRASP_SUCCESS_REWARD,
+        rewards.VPG_PUSH_REWARD,
+        rewards.grasp_reward(False),
+        -0.5,
+        1.0,
+        0.5,
+        0.25,
+        0.0,
+    ]
     assert min(values) == REWARD_RANGE[0] and max(values) == REWARD_RANGE[1]
 
 
@@ -71,13 +88,16 @@ def test_weights_of_another_network_are_refused_and_counted():
     other = SagQNet(NetConfig(trunk="small", heightmap_size=64, num_rotations=4, small_width=8))
     before = {k: v.clone() for k, v in net.state_dict().items()}
     m = Metrics("actor")
-    queue = [(5, state_dict_to_arrays(other.state_dict())),
-             (6, {k: np.asarray(v) for k, v in net.state_dict().items() if "bias" not in k})]
+    queue = [
+        (5, state_dict_to_arrays(other.state_dict())),
+        (6, {k: np.asarray(v) for k, v in net.state_dict().items() if "bias" not in k}),
+    ]
     fake = SimpleNamespace(
-        net=net, acting_version=0,
+        net=net,
+        acting_version=0,
         weights=SimpleNamespace(poll=lambda: queue.pop(0) if queue else None, latest_announced=6, learner_step=0),
-        mx=SimpleNamespace(m=m, version=SimpleNamespace(set=lambda v: None),
-                           lag=SimpleNamespace(set=lambda v: None)))
+        mx=SimpleNamespace(m=m, version=SimpleNamespace(set=lambda v: None), lag=SimpleNamespace(set=lambda v: None)),
+    )
     Actor._maybe_switch_weights(fake)  # other shapes
     Actor._maybe_switch_weights(fake)  # names missing
     assert fake.acting_version == 0 and bad_count(m, "weights_mismatch") == 2
@@ -95,11 +115,24 @@ def test_flow_control_with_a_string_for_a_flag_is_refused():
     from sag.wire import FlowControl
 
     m = Metrics("actor")
-    fake = SimpleNamespace(on_bad=m.bad_message, _flow={"push": False}, _flow_at=0.0, _lock=threading.Lock(),
-                           _replay_incarnation=None, _unacked=deque(), _unacked_bytes=0, actor_id="a")
-    bad = [FlowControl(time=1.0, paused={"push": "false"}), FlowControl(time=1.0, paused={"push": 1}),
-           FlowControl(time=1.0, checkpointed={"a": 1.0}), FlowControl(time=1.0, checkpointed={"a": True}),
-           FlowControl(time=1.0, checkpointed={"a": -1}), FlowControl(time=1.0, incarnation=True)]
+    fake = SimpleNamespace(
+        on_bad=m.bad_message,
+        _flow={"push": False},
+        _flow_at=0.0,
+        _lock=threading.Lock(),
+        _replay_incarnation=None,
+        _unacked=deque(),
+        _unacked_bytes=0,
+        actor_id="a",
+    )
+    bad = [
+        FlowControl(time=1.0, paused={"push": "false"}),
+        FlowControl(time=1.0, paused={"push": 1}),
+        FlowControl(time=1.0, checkpointed={"a": 1.0}),
+        FlowControl(time=1.0, checkpointed={"a": True}),
+        FlowControl(time=1.0, checkpointed={"a": -1}),
+        FlowControl(time=1.0, incarnation=True),
+    ]
     for fc in bad:
         TransitionWriter.on_flow(fake, Message("sag/t/replay/flow", encode(fc), {}))
     assert fake._flow == {"push": False} and bad_count(m, "bad_type") == len(bad)
@@ -115,10 +148,17 @@ def _run(args: list[str]):
     return subprocess.run([sys.executable, "-m", "sag.cli", *args], capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("args", [
-    ["up", "--actors", "-1"], ["up", "--labelers", "-1"], ["up", "--duration", "-5"],
-    ["up", "--duration", "0"], ["scale", "-2"], ["eval", "singulation", "--policy", "random", "--trials", "0"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["up", "--actors", "-1"],
+        ["up", "--labelers", "-1"],
+        ["up", "--duration", "-5"],
+        ["up", "--duration", "0"],
+        ["scale", "-2"],
+        ["eval", "singulation", "--policy", "random", "--trials", "0"],
+    ],
+)
 def test_commands_refuse_nonsense_counts(args):
     r = _run(args)
     assert r.returncode == 2 and "Traceback" not in r.stderr
@@ -149,8 +189,9 @@ def test_a_poison_frame_pair_is_dead_lettered_acked_and_counted(redis_server, tm
     from test_fuzz import frame_pair
 
     good = frame_pair()
-    poison = dataclasses.replace(good, frame_id="a-0-1", step=1,
-                                 rgb_after=np.zeros((24, 32, 3), np.uint8))  # twice the size
+    poison = dataclasses.replace(
+        good, frame_id="a-0-1", step=1, rgb_after=np.zeros((24, 32, 3), np.uint8)
+    )  # twice the size
     producer = FrameStream(redis_server.config(), "poison")
     producer.ensure_group()
     producer.push(poison.frame_id, encode(poison))

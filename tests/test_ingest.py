@@ -1,5 +1,6 @@
 """Header-only ingest: transitions carry a small header as their Zenoh attachment, replay
 stores the body unread (batched inserts), the learner checks the body when it samples it."""
+
 from __future__ import annotations
 
 import math
@@ -15,8 +16,7 @@ from conftest import wait_for
 from sag.sections.replay import TableConfig
 from replay.table import Table
 from sag.bus import BusError
-from sag.wire import (TRANSITION_HEADER_V, TransitionMsg, WireError, decode, encode_transition,
-                      parse_transition_header)
+from sag.wire import TRANSITION_HEADER_V, TransitionMsg, WireError, decode, encode_transition, parse_transition_header
 
 
 def _msg(primitive: str = "push", seq: int = 1, nbytes: int = 5_000, seed: int = 0) -> TransitionMsg:
@@ -28,8 +28,22 @@ def _msg(primitive: str = "push", seq: int = 1, nbytes: int = 5_000, seed: int =
 
 
 def _header(**change) -> bytes:
-    fields = dict(primitive="push", rotation=3, row=10, col=20, reward=0.5, done=False, stage=1, weight_version=2,
-                  actor_id="actor-0", episode=0, step=1, priority=None, seq=1, nbytes=100)
+    fields = dict(
+        primitive="push",
+        rotation=3,
+        row=10,
+        col=20,
+        reward=0.5,
+        done=False,
+        stage=1,
+        weight_version=2,
+        actor_id="actor-0",
+        episode=0,
+        step=1,
+        priority=None,
+        seq=1,
+        nbytes=100,
+    )
     fields.update(change)
     return msgpack.packb([TRANSITION_HEADER_V, *fields.values()])
 
@@ -39,32 +53,45 @@ def test_header_round_trip_matches_the_body():
     m = _msg("grasp", seq=7)
     body, header = encode_transition(m)
     h = parse_transition_header(header)
-    assert (h.primitive, h.rotation, h.row, h.col) == (m.action.primitive, m.action.rotation, m.action.row,
-                                                      m.action.col)
-    assert (h.reward, h.done, h.stage, h.actor_id, h.seq, h.nbytes) == (m.reward, m.done, m.stage, m.actor_id, 7,
-                                                                        len(body))
+    assert (h.primitive, h.rotation, h.row, h.col) == (
+        m.action.primitive,
+        m.action.rotation,
+        m.action.row,
+        m.action.col,
+    )
+    assert (h.reward, h.done, h.stage, h.actor_id, h.seq, h.nbytes) == (
+        m.reward,
+        m.done,
+        m.stage,
+        m.actor_id,
+        7,
+        len(body),
+    )
     assert decode(body, TransitionMsg).seq == 7
 
 
-@pytest.mark.parametrize("change, reason", [
-    (dict(primitive="throw"), "bad_value"),
-    (dict(rotation=16), "bad_value"),
-    (dict(row=-1), "bad_value"),
-    (dict(stage=4), "bad_value"),
-    (dict(priority=-1.0), "bad_value"),
-    (dict(nbytes=0), "bad_value"),
-    (dict(reward=math.nan), "not_finite"),
-    (dict(priority=math.inf), "not_finite"),
-    (dict(rotation=True), "bad_type"),
-    (dict(seq=1.5), "bad_type"),
-    (dict(actor_id=7), "bad_type"),
-    (dict(row=10 ** 6, col=10 ** 6), "bad_value"),  # beyond the 224 x 224 heightmap
-    (dict(col=224), "bad_value"),
-    (dict(row=1.0), "bad_type"),
-    (dict(done=1), "bad_type"),
-    (dict(reward=7.0), "bad_value"),  # beyond the reward table
-    (dict(reward=-2.0), "bad_value"),
-])
+@pytest.mark.parametrize(
+    "change, reason",
+    [
+        (dict(primitive="throw"), "bad_value"),
+        (dict(rotation=16), "bad_value"),
+        (dict(row=-1), "bad_value"),
+        (dict(stage=4), "bad_value"),
+        (dict(priority=-1.0), "bad_value"),
+        (dict(nbytes=0), "bad_value"),
+        (dict(reward=math.nan), "not_finite"),
+        (dict(priority=math.inf), "not_finite"),
+        (dict(rotation=True), "bad_type"),
+        (dict(seq=1.5), "bad_type"),
+        (dict(actor_id=7), "bad_type"),
+        (dict(row=10**6, col=10**6), "bad_value"),  # beyond the 224 x 224 heightmap
+        (dict(col=224), "bad_value"),
+        (dict(row=1.0), "bad_type"),
+        (dict(done=1), "bad_type"),
+        (dict(reward=7.0), "bad_value"),  # beyond the reward table
+        (dict(reward=-2.0), "bad_value"),
+    ],
+)
 def test_bad_header_fields_are_rejected(change, reason):
     with pytest.raises(WireError) as err:
         parse_transition_header(_header(**change))
@@ -102,20 +129,26 @@ def test_insert_many_leaves_the_table_as_single_inserts_do(trusted):
     """Same keys, priorities, sum tree and eviction (within one batch too) as one by one, with
     the per-item checks or without them (the server's trusted path)."""
     rng = np.random.default_rng(0)
-    items = [(bytes(rng.integers(0, 255, int(rng.integers(10, 100)), dtype=np.uint8)), {"reward": float(i % 2)},
-              None if i % 3 else float(i)) for i in range(50)]
+    items = [
+        (
+            bytes(rng.integers(0, 255, int(rng.integers(10, 100)), dtype=np.uint8)),
+            {"reward": float(i % 2)},
+            None if i % 3 else float(i),
+        )
+        for i in range(50)
+    ]
     one, many = Table(_cfg(max_items=16, max_bytes=1200), rng=1), Table(_cfg(max_items=16, max_bytes=1200), rng=1)
     for data, meta, p in items:
         one.insert(data, meta, priority=p)
     keys = []
     for i in range(0, 50, 7):
-        keys += many.insert_many(items[i:i + 7], trusted=trusted)[0]
+        keys += many.insert_many(items[i : i + 7], trusted=trusted)[0]
     assert keys == list(range(50))
     assert one.info() == many.info()
     s1, s2 = one.state(), many.state()
     for k in s1:
         a, b = s1[k], s2[k]
-        assert (np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b), k
+        assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b, k
     assert math.isclose(one._tree.total, many._tree.total)
 
 
@@ -146,7 +179,7 @@ def test_insert_many_sum_tree_lags_until_read_and_then_matches_single_inserts(al
     for data, meta, p in items:
         one.insert(data, meta, priority=p)
     for i in range(0, 60, 4):
-        many.insert_many(items[i:i + 4])
+        many.insert_many(items[i : i + 4])
     assert many._lagging and many._tree.total != one._tree.total  # behind, as designed
     got, want = many.sample(200), one.sample(200)
     assert not many._lagging
@@ -239,8 +272,10 @@ def test_batch_subscriber_hands_over_waiting_samples_with_attachments(make_bus):
 def _batch(n: int = 3):
     from sag.wire import SampleBatch, SampledItem
 
-    items = [SampledItem(key=i, probability=0.1, priority=1.0 + i, times_sampled=i, weight=0.5,
-                         data=bytes([i]) * (10 + i)) for i in range(n)]
+    items = [
+        SampledItem(key=i, probability=0.1, priority=1.0 + i, times_sampled=i, weight=0.5, data=bytes([i]) * (10 + i))
+        for i in range(n)
+    ]
     return SampleBatch(table="push", ready=True, reason="", table_size=9, items=items)
 
 
@@ -251,8 +286,9 @@ def test_sample_batch_frame_round_trip_gives_views():
     got = decode_sample_batch(encode_sample_batch(b))
     assert [bytes(i.data) for i in got.items] == [i.data for i in b.items]
     assert all(isinstance(i.data, memoryview) for i in got.items)
-    assert [(i.key, i.priority, i.times_sampled) for i in got.items] == [(i.key, i.priority, i.times_sampled)
-                                                                          for i in b.items]
+    assert [(i.key, i.priority, i.times_sampled) for i in got.items] == [
+        (i.key, i.priority, i.times_sampled) for i in b.items
+    ]
     assert decode_sample_batch(encode(b)).items[2].data == b.items[2].data  # a plain message still reads
 
 
@@ -296,15 +332,22 @@ def test_sample_batch_parts_round_trip_in_any_order(part_bytes):
 
 
 def test_empty_items_and_many_small_items_round_trip_in_parts():
-    from sag.wire import (MAX_SAMPLE_PARTS, SampleBatch, SampledItem, decode_sample_batch_parts,
-                          encode_sample_batch_parts)
+    from sag.wire import (
+        MAX_SAMPLE_PARTS,
+        SampleBatch,
+        SampledItem,
+        decode_sample_batch_parts,
+        encode_sample_batch_parts,
+    )
 
     b = _batch(2)
     b.items[1].data = b""  # an empty item after a full part
     got = decode_sample_batch_parts(encode_sample_batch_parts(b, 5))
     assert [bytes(i.data) for i in got.items] == [i.data for i in b.items]
-    items = [SampledItem(key=i, probability=0.1, priority=1.0, times_sampled=0, weight=1.0, data=b"x" * 10)
-             for i in range(3 * MAX_SAMPLE_PARTS)]
+    items = [
+        SampledItem(key=i, probability=0.1, priority=1.0, times_sampled=0, weight=1.0, data=b"x" * 10)
+        for i in range(3 * MAX_SAMPLE_PARTS)
+    ]
     big = SampleBatch(table="push", ready=True, reason="", table_size=1, items=items)
     parts = encode_sample_batch_parts(big, 1)  # one item a part would be more than a client accepts
     assert len(parts) <= MAX_SAMPLE_PARTS
@@ -365,8 +408,10 @@ def test_replay_serves_a_big_batch_in_parts(make_bus):
     from replay.server import ReplayMetrics, ReplayServer
     from sag.metrics import Metrics
 
-    cfg = dataclasses.replace(ReplayConfig(tables=(TableConfig(name="push"), TableConfig(name="grasp")),
-                                           checkpoint_period_s=3600), reply_part_bytes=1)  # one item a part
+    cfg = dataclasses.replace(
+        ReplayConfig(tables=(TableConfig(name="push"), TableConfig(name="grasp")), checkpoint_period_s=3600),
+        reply_part_bytes=1,
+    )  # one item a part
     server = ReplayServer(cfg, make_bus("replay"), ReplayMetrics(Metrics("replay")), "")
     try:
         bus = make_bus("actor", "a")

@@ -2,6 +2,7 @@
 learner, labeler), the tools (``lab``) above them. An AST walk over every module, imports
 inside functions included: ``sag`` imports no role or tool, no role imports another role or a
 tool, and no import circle exists between modules."""
+
 from __future__ import annotations
 
 import ast
@@ -36,7 +37,7 @@ def imports(name: str, path: Path, known: dict[str, Path]) -> set[str]:
             base = node.module or ""
             if node.level:
                 pkg = name.split(".") if is_pkg else name.split(".")[:-1]
-                pkg = pkg[:len(pkg) - (node.level - 1)]
+                pkg = pkg[: len(pkg) - (node.level - 1)]
                 base = ".".join(pkg + ([base] if base else []))
             targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base for a in node.names]
         else:
@@ -113,23 +114,32 @@ def _tree(tmp_path: Path, files: dict[str, str]) -> Path:
     return tmp_path
 
 
-BASE = {"sag/__init__.py": "", "sag/types.py": "X = 1\n", "actors/__init__.py": "",
-        "actors/main.py": "from sag.types import X\n", "learner/__init__.py": "",
-        "learner/main.py": "import sag.types\n", "lab/__init__.py": "",
-        "lab/tool.py": "from actors.main import X\nfrom learner import main\n"}
+BASE = {
+    "sag/__init__.py": "",
+    "sag/types.py": "X = 1\n",
+    "actors/__init__.py": "",
+    "actors/main.py": "from sag.types import X\n",
+    "learner/__init__.py": "",
+    "learner/main.py": "import sag.types\n",
+    "lab/__init__.py": "",
+    "lab/tool.py": "from actors.main import X\nfrom learner import main\n",
+}
 
 
 def test_a_clean_tree_passes(tmp_path):
     assert violations(_tree(tmp_path, BASE)) == []
 
 
-@pytest.mark.parametrize("rel,text,expect", [
-    ("sag/types.py", "def f():\n    from lab.tool import X\n", "sag.types imports lab.tool"),
-    ("sag/types.py", "def f():\n    import actors.main\n", "sag.types imports actors.main"),
-    ("learner/main.py", "from actors import main\n", "learner.main imports actors.main"),
-    ("actors/main.py", "from lab import tool\n", "actors.main imports lab.tool"),
-    ("actors/other.py", "from . import main\n", "import circle: actors.main -> actors.other"),
-])
+@pytest.mark.parametrize(
+    "rel,text,expect",
+    [
+        ("sag/types.py", "def f():\n    from lab.tool import X\n", "sag.types imports lab.tool"),
+        ("sag/types.py", "def f():\n    import actors.main\n", "sag.types imports actors.main"),
+        ("learner/main.py", "from actors import main\n", "learner.main imports actors.main"),
+        ("actors/main.py", "from lab import tool\n", "actors.main imports lab.tool"),
+        ("actors/other.py", "from . import main\n", "import circle: actors.main -> actors.other"),
+    ],
+)
 def test_a_planted_import_fails(tmp_path, rel, text, expect):
     files = dict(BASE)
     files[rel] = text

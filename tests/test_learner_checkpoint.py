@@ -1,4 +1,5 @@
 """Checkpoints (atomic, checksummed, weights_only) and the weight-broadcast arrays."""
+
 from __future__ import annotations
 
 import hashlib
@@ -13,8 +14,7 @@ from learner import checkpoint
 from sag.sections.learner import LearnerConfig
 from learner.trainer import Trainer
 from sag.qnet import NetConfig, SagQNet
-from sag.weights import (arrays_to_state_dict, chunk, join, pack_arrays, state_dict_to_arrays,
-                         unpack_arrays)
+from sag.weights import arrays_to_state_dict, chunk, join, pack_arrays, state_dict_to_arrays, unpack_arrays
 
 torch.set_num_threads(1)
 SIZE = 32
@@ -30,8 +30,13 @@ class NotATensor:
 
 def _batch(seed: int = 0):
     g = torch.Generator().manual_seed(seed)
-    return (torch.rand(2, 6, SIZE, SIZE, generator=g), torch.tensor([[0, 4, 5, 1], [1, 9, 2, 6]]),
-            torch.tensor([0.5, 1.5]), torch.rand(2, 6, SIZE, SIZE, generator=g), [0.0, 1.0])
+    return (
+        torch.rand(2, 6, SIZE, SIZE, generator=g),
+        torch.tensor([[0, 4, 5, 1], [1, 9, 2, 6]]),
+        torch.tensor([0.5, 1.5]),
+        torch.rand(2, 6, SIZE, SIZE, generator=g),
+        [0.0, 1.0],
+    )
 
 
 def _trained(steps: int) -> Trainer:
@@ -42,8 +47,9 @@ def _trained(steps: int) -> Trainer:
 
 
 def _params(trainer: Trainer) -> list[torch.Tensor]:
-    return [t.clone() for t in trainer.net.state_dict().values()] + \
-        [t.clone() for t in trainer.target_net.state_dict().values()]
+    return [t.clone() for t in trainer.net.state_dict().values()] + [
+        t.clone() for t in trainer.target_net.state_dict().values()
+    ]
 
 
 def test_resume_continues_step_and_weights(tmp_path: Path) -> None:
@@ -113,8 +119,12 @@ def test_keep_last_and_atomic_write(tmp_path: Path) -> None:
         trainer.step = step
         checkpoint.save_step(tmp_path, trainer.state_dict(), keep_last=2)
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["ckpt-0000000003.pt", "ckpt-0000000003.pt.sha256",
-                     "ckpt-0000000004.pt", "ckpt-0000000004.pt.sha256"]
+    assert names == [
+        "ckpt-0000000003.pt",
+        "ckpt-0000000003.pt.sha256",
+        "ckpt-0000000004.pt",
+        "ckpt-0000000004.pt.sha256",
+    ]
 
 
 def test_arrays_round_trip_and_float16() -> None:
@@ -154,10 +164,16 @@ def test_encode_state_writes_the_bytes_of_encoding_the_arrays(float_dtype) -> No
     want = encode_arrays(state_dict_to_arrays(net, float_dtype), level=0)
     got = encode_state(net, float_dtype)
     assert bytes(got) == bytes(want)
-    odd = {"a": torch.arange(3, dtype=torch.float64), "n": torch.tensor(7), "e": torch.zeros(0, 2),
-           "b": torch.tensor([True, False]), "h": torch.ones(5, 1, dtype=torch.float16),
-           "s": torch.arange(10.)[::2], "c": torch.arange(12.).reshape(4, 3)[:, :1],  # strided views
-           "t": torch.arange(12.).reshape(3, 4).t()}
+    odd = {
+        "a": torch.arange(3, dtype=torch.float64),
+        "n": torch.tensor(7),
+        "e": torch.zeros(0, 2),
+        "b": torch.tensor([True, False]),
+        "h": torch.ones(5, 1, dtype=torch.float16),
+        "s": torch.arange(10.0)[::2],
+        "c": torch.arange(12.0).reshape(4, 3)[:, :1],  # strided views
+        "t": torch.arange(12.0).reshape(3, 4).t(),
+    }
     want_odd = encode_arrays(state_dict_to_arrays(odd, float_dtype), level=0)
     assert bytes(encode_state(odd, float_dtype)) == bytes(want_odd)
     back = decode_arrays(bytes(encode_state(odd, float_dtype)))
@@ -196,8 +212,11 @@ def test_load_arrays_copies_a_version_into_a_network_in_place() -> None:
     good = state_dict_to_arrays(src)
     before = {k: v.clone() for k, v in dst.state_dict().items()}
     name = next(iter(good))
-    for bad in ({k: v for k, v in good.items() if k != name}, {**good, "extra": np.zeros(1, np.float32)},
-                {**good, name: good[name].reshape(-1)[:-1]}):
+    for bad in (
+        {k: v for k, v in good.items() if k != name},
+        {**good, "extra": np.zeros(1, np.float32)},
+        {**good, name: good[name].reshape(-1)[:-1]},
+    ):
         with pytest.raises(ValueError, match="load_arrays"):
             load_arrays(dst, bad)
     assert all(torch.equal(before[k], v) for k, v in dst.state_dict().items())
@@ -219,8 +238,7 @@ def test_chunk_join() -> None:
     assert join(chunk(b"", 10)) == b""
 
 
-def test_init_from_starts_a_new_stage_but_a_restart_resumes_the_runs_own_checkpoint(tmp_path: Path,
-                                                                                       make_bus) -> None:
+def test_init_from_starts_a_new_stage_but_a_restart_resumes_the_runs_own_checkpoint(tmp_path: Path, make_bus) -> None:
     """``learner.init_from`` (``--from``) seeds a run without checkpoints; once the run has
     its own, a restarted learner continues from those, not from ``init_from`` again."""
     from learner.main import Learner, LearnerMetrics
@@ -236,8 +254,11 @@ def test_init_from_starts_a_new_stage_but_a_restart_resumes_the_runs_own_checkpo
     stage1 = Trainer(NET, LearnerConfig(stage=1, lr=1e-2))
     stage1.train_step(*only(0, 0))
     seed_path = checkpoint.save(tmp_path / "stage1.pt", stage1.state_dict())
-    cfg = load_config(environ={}).with_section("net", trunk="small", heightmap_size=SIZE).with_section(
-        "learner", stage=2, init_from=str(seed_path), checkpoint_dir=str(tmp_path / "run"))
+    cfg = (
+        load_config(environ={})
+        .with_section("net", trunk="small", heightmap_size=SIZE)
+        .with_section("learner", stage=2, init_from=str(seed_path), checkpoint_dir=str(tmp_path / "run"))
+    )
     first = Learner(cfg, make_bus("learner", "a"), LearnerMetrics(Metrics("learner")))
     assert first.trainer.stage == 2 and first.trainer.step == 1
     for got, want in zip(first.trainer.net.state_dict().values(), stage1.net.state_dict().values()):

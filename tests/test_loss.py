@@ -1,4 +1,5 @@
 """The SaG Q-learning loss: executed-pixel Huber, targets from the target network."""
+
 from __future__ import annotations
 
 import copy
@@ -7,8 +8,7 @@ import pytest
 import torch
 
 from sag.sections.learner import LearnerConfig
-from learner.loss import (GRASP_ID, PUSH_ID, Batch, dqn_loss, expand_rows, pixel_q,
-                          td_targets, weighted_huber)
+from learner.loss import GRASP_ID, PUSH_ID, Batch, dqn_loss, expand_rows, pixel_q, td_targets, weighted_huber
 from sag.qnet import NetConfig, SagQNet
 
 torch.set_num_threads(1)
@@ -28,14 +28,17 @@ def _nets() -> tuple[SagQNet, SagQNet]:
 def _batch(primitives: list[int], dones: list[float] | None = None, seed: int = 3) -> Batch:
     g = torch.Generator().manual_seed(seed)
     b = len(primitives)
-    return Batch(states=torch.rand(b, 6, SIZE, SIZE, generator=g),
-                 next_states=torch.rand(b, 6, SIZE, SIZE, generator=g),
-                 primitive=torch.tensor(primitives), row=torch.randint(0, SIZE, (b,), generator=g),
-                 col=torch.randint(0, SIZE, (b,), generator=g),
-                 rotation=torch.randint(0, K, (b,), generator=g),
-                 rewards=torch.rand(b, generator=g),
-                 dones=torch.tensor(dones if dones is not None else [0.0] * b),
-                 weights=torch.rand(b, generator=g) + 0.5)
+    return Batch(
+        states=torch.rand(b, 6, SIZE, SIZE, generator=g),
+        next_states=torch.rand(b, 6, SIZE, SIZE, generator=g),
+        primitive=torch.tensor(primitives),
+        row=torch.randint(0, SIZE, (b,), generator=g),
+        col=torch.randint(0, SIZE, (b,), generator=g),
+        rotation=torch.randint(0, K, (b,), generator=g),
+        rewards=torch.rand(b, generator=g),
+        dones=torch.tensor(dones if dones is not None else [0.0] * b),
+        weights=torch.rand(b, generator=g) + 0.5,
+    )
 
 
 @pytest.mark.parametrize("opposite", [True, False])
@@ -45,8 +48,7 @@ def test_gradient_only_at_executed_pixels_of_full_maps(opposite: bool) -> None:
     grasp = torch.randn(3, K, SIZE, SIZE, requires_grad=True)
     rows = expand_rows(batch, K, opposite)
     s = rows.sample
-    pred = pixel_q(push, grasp, s, rows.rotation, batch.row[s], batch.col[s],
-                   batch.primitive[s] == GRASP_ID)
+    pred = pixel_q(push, grasp, s, rows.rotation, batch.row[s], batch.col[s], batch.primitive[s] == GRASP_ID)
     loss = weighted_huber(pred, torch.zeros_like(pred) + 5.0, batch.weights[s], 1.0, 3)
     loss.backward()
     expect_push = torch.zeros_like(push, dtype=torch.bool)

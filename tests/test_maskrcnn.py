@@ -1,5 +1,6 @@
 """Mask R-CNN: build both variants, a 2-iteration fine-tune on a CocoWriter set,
 checkpoint round trip (weights_only=True), predict shapes."""
+
 from __future__ import annotations
 
 import logging
@@ -10,8 +11,7 @@ import torch
 
 from sag.coco import CocoWriter
 from sag.sections.labeler import LabelerConfig
-from sag.maskrcnn import (CocoDataset, build_model, finetune, load_checkpoint,
-                              load_segmenter, predict_with_scores)
+from sag.maskrcnn import CocoDataset, build_model, finetune, load_checkpoint, load_segmenter, predict_with_scores
 
 torch.set_num_threads(1)
 
@@ -25,7 +25,7 @@ def _tiny_set(path) -> None:
         for k in range(2):
             y, x = rng.integers(5, 50), rng.integers(5, 80)
             m = np.zeros((96, 128), bool)
-            m[y:y + 30, x:x + 35] = True
+            m[y : y + 30, x : x + 35] = True
             rgb[m] = rng.integers(0, 255, 3)
             masks.append(m)
         w.add(f"t-0-{i}", rgb, masks, ["push", "carried"])
@@ -43,9 +43,14 @@ def test_dataset_reads_writer_output(tmp_path):
 
 def test_finetune_roundtrip_and_predict(tmp_path, caplog):
     _tiny_set(tmp_path / "coco")
-    cfg = LabelerConfig(maskrcnn_variant="mobilenet_v3_fpn", maskrcnn_iterations=2,
-                        maskrcnn_batch_size=2, maskrcnn_min_size=96, maskrcnn_max_size=128,
-                        maskrcnn_detections=10)
+    cfg = LabelerConfig(
+        maskrcnn_variant="mobilenet_v3_fpn",
+        maskrcnn_iterations=2,
+        maskrcnn_batch_size=2,
+        maskrcnn_min_size=96,
+        maskrcnn_max_size=128,
+        maskrcnn_detections=10,
+    )
     out = str(tmp_path / "seg.pt")
     with caplog.at_level(logging.INFO, logger="sag.maskrcnn"):
         report = finetune(str(tmp_path / "coco"), cfg, None, out, "cpu", seed=0)

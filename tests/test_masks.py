@@ -1,4 +1,5 @@
 """Mask generation on a real PyBullet pair, the pipeline, carry-forward, per-stage time."""
+
 from __future__ import annotations
 
 import math
@@ -26,8 +27,7 @@ CELLS = [(-0.62, -0.12), (-0.62, 0.1), (-0.45, -0.05), (-0.38, 0.13), (-0.36, -0
 def _render(cid: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     view = pb.computeViewMatrix(CAM, (-0.5, 0.0, 0.0), (1.0, 0.0, 0.0), physicsClientId=cid)
     proj = pb.computeProjectionMatrixFOV(FOV, W / H, NEAR, FAR, physicsClientId=cid)
-    _, _, rgba, zbuf, seg = pb.getCameraImage(W, H, view, proj, renderer=pb.ER_TINY_RENDERER,
-                                              physicsClientId=cid)
+    _, _, rgba, zbuf, seg = pb.getCameraImage(W, H, view, proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=cid)
     rgb = np.asarray(rgba, np.uint8).reshape(H, W, 4)[..., :3].copy()
     z = np.asarray(zbuf, np.float32).reshape(H, W)
     depth = (FAR * NEAR / (FAR - (FAR - NEAR) * z)).astype(np.float32)
@@ -37,8 +37,9 @@ def _render(cid: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _box(cid: int, half, pos, yaw: float, rgba) -> int:
     col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half, physicsClientId=cid)
     vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=rgba, physicsClientId=cid)
-    return pb.createMultiBody(0.1, col, vis, basePosition=pos, physicsClientId=cid,
-                              baseOrientation=pb.getQuaternionFromEuler([0, 0, yaw]))
+    return pb.createMultiBody(
+        0.1, col, vis, basePosition=pos, physicsClientId=cid, baseOrientation=pb.getQuaternionFromEuler([0, 0, yaw])
+    )
 
 
 class Scene:
@@ -60,8 +61,10 @@ class Scene:
 
     def _capture(self):
         rgb, depth, seg = _render(self.cid)
-        poses = [list(p) + list(q) for p, q in
-                 (pb.getBasePositionAndOrientation(b, physicsClientId=self.cid) for b in self.ids)]
+        poses = [
+            list(p) + list(q)
+            for p, q in (pb.getBasePositionAndOrientation(b, physicsClientId=self.cid) for b in self.ids)
+        ]
         return rgb, depth, seg, np.asarray(poses, np.float32)
 
     def move(self, moves: dict[int, tuple[float, float]], primitive: str = "push") -> FramePair:
@@ -70,26 +73,43 @@ class Scene:
         first = next(iter(moves))
         for i, (dx, dy) in moves.items():
             p, q = pb.getBasePositionAndOrientation(self.ids[i], physicsClientId=self.cid)
-            pb.resetBasePositionAndOrientation(self.ids[i], [p[0] + dx, p[1] + dy, p[2]], q,
-                                               physicsClientId=self.cid)
+            pb.resetBasePositionAndOrientation(self.ids[i], [p[0] + dx, p[1] + dy, p[2]], q, physicsClientId=self.cid)
         self.frame = self._capture()
         rgb1, d1, s1, p1 = self.frame
         ys, xs = np.nonzero(s0 == self.ids[first])
         f = H / (2 * math.tan(math.radians(FOV) / 2))
         k = np.array([[f, 0, W / 2], [0, f, H / 2], [0, 0, 1]], np.float32)
         self.step += 1
-        return FramePair(f"a-0-{self.step - 1}", "a", 0, self.step - 1,
-                         Action(primitive, 0, 0, 0), primitive == "grasp", rgb0, rgb1, d0, d1,
-                         0.4, 0.1, 0.01, 0.3, np.array([xs.mean() - 30, ys.mean()], np.float32),
-                         k, np.eye(4, dtype=np.float32), np.asarray(self.ids, np.int32), p0, p1,
-                         s0, s1)
+        return FramePair(
+            f"a-0-{self.step - 1}",
+            "a",
+            0,
+            self.step - 1,
+            Action(primitive, 0, 0, 0),
+            primitive == "grasp",
+            rgb0,
+            rgb1,
+            d0,
+            d1,
+            0.4,
+            0.1,
+            0.01,
+            0.3,
+            np.array([xs.mean() - 30, ys.mean()], np.float32),
+            k,
+            np.eye(4, dtype=np.float32),
+            np.asarray(self.ids, np.int32),
+            p0,
+            p1,
+            s0,
+            s1,
+        )
 
     def remove(self, index: int) -> FramePair:
         """A successful grasp: lift box ``index`` out of view."""
         pair = self.move({index: (0.0, 0.0)}, "grasp")
         p, q = pb.getBasePositionAndOrientation(self.ids[index], physicsClientId=self.cid)
-        pb.resetBasePositionAndOrientation(self.ids[index], [p[0], p[1] + 3.0, p[2]], q,
-                                           physicsClientId=self.cid)
+        pb.resetBasePositionAndOrientation(self.ids[index], [p[0], p[1] + 3.0, p[2]], q, physicsClientId=self.cid)
         rgb1, d1, s1, p1 = self.frame = self._capture()
         pair.rgb_after, pair.depth_after, pair.gt_seg_after, pair.gt_poses_after = rgb1, d1, s1, p1
         ys, xs = np.nonzero(pair.gt_seg_before == self.ids[index])
@@ -115,8 +135,7 @@ def test_push_mask_matches_simulator_mask(scene, move):
     assert result.sources == ["push"] and math.isnan(result.probability)
     assert mask_iou_vs_gt(pair, result.masks[0]) > 0.8
     # the SBI frame-difference baseline covers old and new place: clearly worse here
-    assert mask_iou_vs_gt(pair, frame_difference_mask(pair)) < mask_iou_vs_gt(
-        pair, result.masks[0])
+    assert mask_iou_vs_gt(pair, frame_difference_mask(pair)) < mask_iou_vs_gt(pair, result.masks[0])
 
 
 def test_static_pair_gives_no_mask(scene):
@@ -156,20 +175,19 @@ def test_classifier_rejection_is_recorded(scene):
 
 def test_carry_forward_over_a_real_episode(scene):
     cfg = LabelerConfig()
-    state = CarryState(cfg.carry_flow_threshold_px, cfg.carry_max_moving_fraction,
-                       cfg.carry_max_age)
-    first = scene.move({0: (0.03, 0.0)})          # step 0: box 0 moves
+    state = CarryState(cfg.carry_flow_threshold_px, cfg.carry_max_moving_fraction, cfg.carry_max_age)
+    first = scene.move({0: (0.03, 0.0)})  # step 0: box 0 moves
     r0 = label_pair(first, None, cfg, state)
     assert r0.sources == ["push"]
-    second = scene.move({2: (0.0, 0.03)})          # step 1: box 2 moves, box 0 still
+    second = scene.move({2: (0.0, 0.03)})  # step 1: box 2 moves, box 0 still
     r1 = label_pair(second, None, cfg, state)
     assert r1.sources == ["push", "carried"], r1.reason
     box0 = second.gt_seg_before == scene.ids[0]
-    assert mask_iou(r1.masks[1], box0) > 0.75      # box 0 at its new place in I_1
+    assert mask_iou(r1.masks[1], box0) > 0.75  # box 0 at its new place in I_1
     assert mask_iou_vs_gt(second, r1.masks[0]) > 0.8
-    third = scene.move({0: (-0.03, 0.0)})          # step 2: box 0 moves again
+    third = scene.move({0: (-0.03, 0.0)})  # step 2: box 0 moves again
     r2 = label_pair(third, None, cfg, state)
-    assert r2.sources == ["push", "carried"]       # box 2 carried, box 0 new
+    assert r2.sources == ["push", "carried"]  # box 2 carried, box 0 new
     assert mask_iou(r2.masks[1], third.gt_seg_before == scene.ids[2]) > 0.75
     assert mask_iou_vs_gt(third, r2.masks[0]) > 0.8
     held = state.current(("a", "", 0), 3)  # (actor, incarnation, episode)
@@ -181,8 +199,7 @@ def test_every_stage_is_timed(scene):
     pair = scene.move({0: (0.03, 0.01)})
     cfg = LabelerConfig()
     label_pair(pair, MotionClassifier(), cfg)  # warm-up
-    runs = [label_pair(pair, MotionClassifier(), LabelerConfig(classifier_threshold=0.0))
-            for _ in range(3)]
+    runs = [label_pair(pair, MotionClassifier(), LabelerConfig(classifier_threshold=0.0)) for _ in range(3)]
     ms = {k: 1000 * float(np.median([r.timings[k] for r in runs])) for k in runs[0].timings}
     print("per-stage ms:", {k: round(v, 1) for k, v in ms.items()})
     assert all(r.accepted for r in runs)
@@ -201,44 +218,45 @@ def test_carry_state_logic():
     assert state.current(key, 0) == []
     assert state.advance(key, 0, still, [a], "b-3-0") == (0, 0)
     assert [h.origin for h in state.current(key, 1)] == ["b-3-0"]
-    assert state.current(key, 2) == []                     # a step gap: nothing vouched for
+    assert state.current(key, 2) == []  # a step gap: nothing vouched for
     moving = still.copy()
-    moving[2:5, 2:5, 0] = 3.0                               # flow appears inside a
+    moving[2:5, 2:5, 0] = 3.0  # flow appears inside a
     assert state.advance(key, 1, moving, [b], "b-3-1") == (0, 1)
     assert [h.origin for h in state.current(key, 2)] == ["b-3-1"]
     state.advance(key, 2, still, [], "b-3-2")
     state.advance(key, 3, still, [], "b-3-3")
     assert state.current(key, 4)[0].age == 2
-    assert state.advance(key, 4, still, [], "b-3-4") == (0, 1)   # too old
+    assert state.advance(key, 4, still, [], "b-3-4") == (0, 1)  # too old
     state.advance(key, 5, still, [a], "b-3-5")
     assert state.advance(key, 6, still, [a.copy()], "b-3-6") == (0, 1)  # duplicate replaced
-    state.advance(("b", 4), 0, still, [b], "b-4-0")         # next episode of the actor
+    state.advance(("b", 4), 0, still, [b], "b-4-0")  # next episode of the actor
     assert state.current(key, 7) == [] and len(state.current(("b", 4), 1)) == 1
 
 
 def test_adjacent_pairs_and_ncut_split_touching_motions():
     from labeler.ncut import adjacent_pairs, ncut_segments, superpixels
+
     labels = np.array([[1, 1, 2], [3, 0, 2]])
     assert adjacent_pairs(labels).tolist() == [[1, 2], [1, 3]]
     cfg = LabelerConfig(n_superpixels=40)
     rgb = np.full((40, 60, 3), 120, np.uint8)
     fg = np.zeros((40, 60), bool)
-    fg[5:35, 5:55] = True                        # one foreground blob: two touching objects
+    fg[5:35, 5:55] = True  # one foreground blob: two touching objects
     flow = np.zeros((40, 60, 2), np.float32)
-    flow[:, :30, 0] = 12.0                       # left one moves 12 px, right one is still
+    flow[:, :30, 0] = 12.0  # left one moves 12 px, right one is still
     seg = ncut_segments(superpixels(flow, rgb, fg, cfg), flow, cfg)
     assert (seg[~fg] == -1).all()
     left, right = seg[10:30, 8:25], seg[10:30, 35:52]
     assert len(np.unique(left)) == 1 and len(np.unique(right)) == 1
     assert left[0, 0] != right[0, 0]
     still = ncut_segments(superpixels(flow * 0, rgb, fg, cfg), flow * 0, cfg)
-    assert len(np.unique(still[fg])) == 1       # one coherent motion: not cut
+    assert len(np.unique(still[fg])) == 1  # one coherent motion: not cut
 
 
 def test_push_into_a_touching_box(scene):
     p, q = pb.getBasePositionAndOrientation(scene.ids[2], physicsClientId=scene.cid)
     other = scene.ids[1]
-    gap = scene.halves[2][1] + scene.halves[1][1] + 0.001   # side by side along local y
+    gap = scene.halves[2][1] + scene.halves[1][1] + 0.001  # side by side along local y
     rot = np.asarray(pb.getMatrixFromQuaternion(q)).reshape(3, 3)
     pos = np.asarray(p) + rot @ np.array([0.0, gap, 0.0])
     pb.resetBasePositionAndOrientation(other, pos.tolist(), q, physicsClientId=scene.cid)

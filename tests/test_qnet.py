@@ -1,4 +1,5 @@
 """SagQNet: rotation geometry, batched orientations, ablations, trunks."""
+
 from __future__ import annotations
 
 import math
@@ -56,14 +57,13 @@ def test_quarter_turn_equivariance() -> None:
         push, grasp = net(x)
         push2, grasp2 = net(torch.rot90(x, -1, (2, 3)))
     for r in range(4):
-        torch.testing.assert_close(push2[:, (r + 1) % 4], torch.rot90(push[:, r], -1, (1, 2)),
-                                   atol=1e-5, rtol=0)
-        torch.testing.assert_close(grasp2[:, (r + 1) % 4], torch.rot90(grasp[:, r], -1, (1, 2)),
-                                   atol=1e-5, rtol=0)
+        torch.testing.assert_close(push2[:, (r + 1) % 4], torch.rot90(push[:, r], -1, (1, 2)), atol=1e-5, rtol=0)
+        torch.testing.assert_close(grasp2[:, (r + 1) % 4], torch.rot90(grasp[:, r], -1, (1, 2)), atol=1e-5, rtol=0)
 
 
-@pytest.mark.parametrize("use_h,use_m,channels", [(True, True, 6), (False, True, 5),
-                                                  (True, False, 5), (False, False, 4)])
+@pytest.mark.parametrize(
+    "use_h,use_m,channels", [(True, True, 6), (False, True, 5), (True, False, 5), (False, False, 4)]
+)
 def test_ablation_channels(use_h: bool, use_m: bool, channels: int) -> None:
     net = _net(use_mask_h=use_h, use_mask_m=use_m)
     first_convs = [blk.conv1.in_channels for blk in net.extractor.blocks]

@@ -1,4 +1,5 @@
 """RateLimiter: Reverb's inequalities, blocking and release across threads, timeouts."""
+
 from __future__ import annotations
 
 import threading
@@ -39,10 +40,8 @@ def test_inequalities_match_reverb_on_a_grid() -> None:
             for deletes in (0, min(2, inserts)):
                 lim.inserts, lim.samples, lim.deletes = inserts, samples, deletes
                 size = inserts - deletes
-                assert lim.can_insert(1) == (size + 1 <= min_size
-                                             or (inserts + 1) * spi - samples <= hi)
-                assert lim.can_sample(2) == (size >= min_size
-                                             and inserts * spi - (samples + 2) >= lo)
+                assert lim.can_insert(1) == (size + 1 <= min_size or (inserts + 1) * spi - samples <= hi)
+                assert lim.can_sample(2) == (size >= min_size and inserts * spi - (samples + 2) >= lo)
 
 
 def test_insert_blocks_when_ahead_and_proceeds_after_a_sample() -> None:

@@ -3,6 +3,7 @@
 No timed assertions: waits have generous deadlines (liveness bounds), the
 assertions are about what arrived, what was counted and what was lost.
 """
+
 from __future__ import annotations
 
 import os
@@ -48,7 +49,7 @@ def _listening(pid: int) -> list[tuple[str, int]]:
             if cols[3] == "0A" and cols[9] in inodes:  # LISTEN
                 addr, port = cols[1].split(":")
                 if len(addr) == 8:
-                    ip = ".".join(str(int(addr[i:i + 2], 16)) for i in (6, 4, 2, 0))
+                    ip = ".".join(str(int(addr[i : i + 2], 16)) for i in (6, 4, 2, 0))
                 else:
                     ip = "::1" if addr == "0" * 24 + "01000000" else addr
                 out.append((ip, int(port, 16)))
@@ -79,10 +80,28 @@ def test_sigkill_each_role_recovers(tmp_path):
     from lab.soak import offline_frame_accounting, read_ports
 
     run_id, password = "crash", "crash-test"
-    cmd = [sys.executable, "-m", "sag.cli", "up", "--config", str(ROOT / "tests/data/cluster.yaml"),
-           "--actors", "1", "--run-id", run_id, "--max-restarts", "20",
-           "--set", f"run.runs_dir={tmp_path}", "--set", f"redis.password={password}",
-           "--set", "labeler.claim_idle_ms=3000", "--set", "replay.checkpoint_period_s=20"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sag.cli",
+        "up",
+        "--config",
+        str(ROOT / "tests/data/cluster.yaml"),
+        "--actors",
+        "1",
+        "--run-id",
+        run_id,
+        "--max-restarts",
+        "20",
+        "--set",
+        f"run.runs_dir={tmp_path}",
+        "--set",
+        f"redis.password={password}",
+        "--set",
+        "labeler.claim_idle_ms=3000",
+        "--set",
+        "replay.checkpoint_period_s=20",
+    ]
     log = open(tmp_path / "up.log", "w")
     up = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     run_dir = tmp_path / run_id
@@ -126,6 +145,7 @@ def test_sigkill_each_role_recovers(tmp_path):
                 return int(r.xpending(stream, "labelers")["pending"])
             except redis.ResponseError:
                 return 0
+
         # --- labeler: killed mid-batch (best effort); what it held pending is counted after the
         # kill, when nothing can acknowledge it any more, so the restarted one must claim it
         wait_for(lambda: pending() > 0, 60, 0.05)
@@ -142,14 +162,16 @@ def test_sigkill_each_role_recovers(tmp_path):
         assert wait_for(lambda: back("replay", replay_pid), 90, 1), "replay did not come back"
         assert metric("replay", "sag_replay_restored_items") > 0
         assert wait_for(lambda: metric("replay", "sag_replay_inserts_total") > 0, 90, 1), "inserts did not resume"
-        assert wait_for(lambda: metric("actor-0", "sag_actor_transitions_resent_total") > 0, 60, 1), \
-            "the actor did not send its unacknowledged transitions again"
+        assert wait_for(
+            lambda: metric("actor-0", "sag_actor_transitions_resent_total") > 0, 60, 1
+        ), "the actor did not send its unacknowledged transitions again"
         assert "unacknowledged transitions go again" in (run_dir / "logs" / "actor-0.log").read_text()
         assert metric("replay", "sag_replay_lost_items_total") == 0
         assert wait_for(lambda: back("labeler-0", labeler_pid), 90, 1), "labeler did not come back"
         if had_pending:
-            assert wait_for(lambda: metric("labeler-0", "sag_labeler_claimed_total") > 0, 60, 1), \
-                "the restarted labeler did not claim the pending entries"
+            assert wait_for(
+                lambda: metric("labeler-0", "sag_labeler_claimed_total") > 0, 60, 1
+            ), "the restarted labeler did not claim the pending entries"
         assert wait_for(lambda: metric("labeler-0", "sag_labeler_acked_total") > 0, 90, 1)
 
         # --- learner: resumes from its checkpoint, versions keep going up
@@ -189,6 +211,7 @@ def _actor_sink(stream, outage_buffer: int = 64):
     a.stream, a.acfg = stream, types.SimpleNamespace(outage_buffer=outage_buffer)
     a.mx = ActorMetrics(Metrics("actor"))
     from collections import deque
+
     a.frames = deque()
     return a
 
@@ -208,8 +231,7 @@ def test_redis_outage_frames_buffered_and_labeler_resumes(tmp_path):
             got.append(entry.frame_id)
 
     lm = LabelerMetrics(Metrics("labeler"))
-    worker = CountingWorker(LabelerConfig(claim_idle_ms=1000), FrameStream(cfg, "out"), tmp_path / "labels",
-                            "l0", lm)
+    worker = CountingWorker(LabelerConfig(claim_idle_ms=1000), FrameStream(cfg, "out"), tmp_path / "labels", "l0", lm)
     stop = threading.Event()
     wt = threading.Thread(target=worker.run, args=(stop,), daemon=True)
     wt.start()
@@ -276,6 +298,7 @@ def test_router_outage_clients_reconnect():
                 return pub.request(pub.key("replay_info"), timeout=2) == b"pong"
             except Exception:
                 return False
+
         assert wait_for(ask, 60, 0.5), "queries did not come back"
     finally:
         pub.close()
@@ -293,8 +316,13 @@ def test_insert_flood_stays_in_byte_budget_and_sample_flood_does_not_starve_inse
 
     item = transition_bytes()
     budget = len(item) * 20
-    cfg = ReplayConfig(tables=(TableConfig(name="push", max_bytes=budget, min_size_to_sample=1),
-                               TableConfig(name="grasp", min_size_to_sample=1)), checkpoint_period_s=3600)
+    cfg = ReplayConfig(
+        tables=(
+            TableConfig(name="push", max_bytes=budget, min_size_to_sample=1),
+            TableConfig(name="grasp", min_size_to_sample=1),
+        ),
+        checkpoint_period_s=3600,
+    )
     server = ReplayServer(cfg, FakeBus(), ReplayMetrics(Metrics("replay")), "")
     table = server.tables["push"]
     stop = threading.Event()
@@ -324,8 +352,9 @@ def test_insert_flood_stays_in_byte_budget_and_sample_flood_does_not_starve_inse
             except BaseException as exc:  # noqa: BLE001
                 errors.append(exc)
 
-    threads = [threading.Thread(target=monitor, daemon=True)] + \
-              [threading.Thread(target=sampler, daemon=True) for _ in range(6)]
+    threads = [threading.Thread(target=monitor, daemon=True)] + [
+        threading.Thread(target=sampler, daemon=True) for _ in range(6)
+    ]
     for t in threads:
         t.start()
     producers = [threading.Thread(target=producer) for _ in range(3)]
@@ -421,8 +450,9 @@ def test_router_acl_and_authentication(tmp_path):
     ep = f"tcp/127.0.0.1:{port}"
     cfg = BusConfig(connect=(ep,), listen=(ep,), connect_retry_s=3)
     stop = threading.Event()
-    th = threading.Thread(target=run_router, args=(cfg, stop), kwargs={"auth_file": str(users),
-                                                                        "acl_file": str(acl)}, daemon=True)
+    th = threading.Thread(
+        target=run_router, args=(cfg, stop), kwargs={"auth_file": str(users), "acl_file": str(acl)}, daemon=True
+    )
     th.start()
     wait_port(port)
     watcher = Bus(replace(cfg, user="watcher", password="watcher-secret"), "sec", "watcher", "0")
@@ -441,8 +471,9 @@ def test_router_acl_and_authentication(tmp_path):
             anonymous.append(b)
             b.publish(b.key("transitions", actor="anon"), b"from-anonymous")
         # the actor may publish transitions ...
-        assert wait_for(lambda: (actor.publish(actor.key("transitions", actor="a"), b"t"),
-                                 b"t" in got["transitions"])[1], 20, 0.2)
+        assert wait_for(
+            lambda: (actor.publish(actor.key("transitions", actor="a"), b"t"), b"t" in got["transitions"])[1], 20, 0.2
+        )
         # ... but its announcement of weights is not delivered
         for _ in range(10):
             actor.publish(actor.key("weights_announce"), b"forged weights")
@@ -550,12 +581,15 @@ def test_the_clusters_acl_lets_every_path_through_and_nothing_else(tmp_path):
     ep = f"tcp/127.0.0.1:{port}"
     cfg = BusConfig(connect=(ep,), listen=(ep,), connect_retry_s=3)
     stop = threading.Event()
-    th = threading.Thread(target=run_router, args=(cfg, stop), kwargs={"auth_file": str(users),
-                                                                        "acl_file": str(ACL_FILE)}, daemon=True)
+    th = threading.Thread(
+        target=run_router, args=(cfg, stop), kwargs={"auth_file": str(users), "acl_file": str(ACL_FILE)}, daemon=True
+    )
     th.start()
     wait_port(port)
-    buses = {name: Bus(replace(cfg, user=name.split("-")[0], password=name[0]), "acl", name, "0")
-             for name in ("actor", "actor-2", "learner", "replay")}
+    buses = {
+        name: Bus(replace(cfg, user=name.split("-")[0], password=name[0]), "acl", name, "0")
+        for name in ("actor", "actor-2", "learner", "replay")
+    }
     got: dict[str, list[bytes]] = {"transitions": [], "announce": [], "flow": [], "priorities": []}
     try:
         k = buses["actor"].key

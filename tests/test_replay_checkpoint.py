@@ -1,4 +1,5 @@
 """Checkpoints: exact restore, corruption detection and fallback, retention."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,21 +7,29 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from replay.checkpoint import (CheckpointError, decode_checkpoint, list_checkpoints,
-                               load_latest, read_tables, save_checkpoint, write_checkpoint)
+from replay.checkpoint import (
+    CheckpointError,
+    decode_checkpoint,
+    list_checkpoints,
+    load_latest,
+    read_tables,
+    save_checkpoint,
+    write_checkpoint,
+)
 from sag.sections.replay import ReplayConfig, TableConfig
 from replay.table import Table
 
 
 def _filled(name: str, seed: int, **kw) -> Table:
-    cfg = TableConfig(name=name, max_items=50, samples_per_insert=4.0, error_buffer=400.0,
-                      min_size_to_sample=5, **kw)
+    cfg = TableConfig(name=name, max_items=50, samples_per_insert=4.0, error_buffer=400.0, min_size_to_sample=5, **kw)
     table = Table(cfg, rng=seed)
     rng = np.random.default_rng(seed + 100)
     for i in range(70):  # 20 evictions
-        table.insert(rng.bytes(int(rng.integers(1, 64))),
-                     {"primitive": name, "reward": float(i % 3 == 0), "actor": f"a{i % 4}"},
-                     priority=float(rng.random()) if i % 2 else None)
+        table.insert(
+            rng.bytes(int(rng.integers(1, 64))),
+            {"primitive": name, "reward": float(i % 3 == 0), "actor": f"a{i % 4}"},
+            priority=float(rng.random()) if i % 2 else None,
+        )
     for _ in range(5):
         batch = table.sample(8)
         table.update_priorities([s.key for s in batch] + [0], rng.random(9))
@@ -51,8 +60,9 @@ def test_restore_gives_exactly_the_same_tables(tmp_path: Path) -> None:
         assert restored[name].info() == table.info()
         # the saved generator continues: the same samples come out of both
         a, b = table.sample(16), restored[name].sample(16)
-        assert [(s.key, s.probability, s.weight, s.times_sampled, s.data, s.meta) for s in a] \
-            == [(s.key, s.probability, s.weight, s.times_sampled, s.data, s.meta) for s in b]
+        assert [(s.key, s.probability, s.weight, s.times_sampled, s.data, s.meta) for s in a] == [
+            (s.key, s.probability, s.weight, s.times_sampled, s.data, s.meta) for s in b
+        ]
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
 
 
@@ -80,12 +90,16 @@ def _corrupt(path: Path, how: str) -> None:
         path.write_bytes(bytes(blob[:20]))
 
 
-@pytest.mark.parametrize("how,reason", [("truncate", "truncated body"),
-                                        ("flip", "sha256 mismatch"),
-                                        ("magic", "bad magic"),
-                                        ("header", "truncated header")])
-def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path: Path, how: str,
-                                                                reason: str) -> None:
+@pytest.mark.parametrize(
+    "how,reason",
+    [
+        ("truncate", "truncated body"),
+        ("flip", "sha256 mismatch"),
+        ("magic", "bad magic"),
+        ("header", "truncated header"),
+    ],
+)
+def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(tmp_path: Path, how: str, reason: str) -> None:
     tables = _tables()
     older = write_checkpoint(tmp_path, tables, keep=3)
     expected = {name: t.state() for name, t in tables.items()}
@@ -121,8 +135,9 @@ def test_only_the_newest_k_are_kept(tmp_path: Path) -> None:
 def test_the_running_config_wins_and_smaller_tables_drop_the_oldest(tmp_path: Path) -> None:
     table = _filled("push", 4)
     write_checkpoint(tmp_path, {"push": table})
-    small = TableConfig(name="push", max_items=10, samples_per_insert=4.0, error_buffer=400.0,
-                        min_size_to_sample=5, alpha=0.0)
+    small = TableConfig(
+        name="push", max_items=10, samples_per_insert=4.0, error_buffer=400.0, min_size_to_sample=5, alpha=0.0
+    )
     restored, _, _ = load_latest(tmp_path, ReplayConfig(tables=(small,)))
     info, before = restored["push"].info(), table.info()
     assert restored["push"].cfg == small

@@ -4,6 +4,7 @@ The regression behind it: an ingest handler that waited for the rate limiter blo
 replay session's Zenoh receive path, so the learner's sample queries queued behind the
 blocked transitions and the cluster stopped (replay full, learner idle, both waiting).
 """
+
 from __future__ import annotations
 
 import threading
@@ -22,9 +23,20 @@ def _server(make_bus, spi: float = 1.0, min_size: int = 4, error_buffer: float =
     from sag.sections.replay import ReplayConfig, TableConfig
     from replay.server import ReplayMetrics, ReplayServer
 
-    cfg = ReplayConfig(tables=(TableConfig(name="push", min_size_to_sample=min_size, samples_per_insert=spi,
-                                           error_buffer=error_buffer, max_wait_s=1.0),
-                               TableConfig(name="grasp")), checkpoint_period_s=3600, flow_period_s=0.2)
+    cfg = ReplayConfig(
+        tables=(
+            TableConfig(
+                name="push",
+                min_size_to_sample=min_size,
+                samples_per_insert=spi,
+                error_buffer=error_buffer,
+                max_wait_s=1.0,
+            ),
+            TableConfig(name="grasp"),
+        ),
+        checkpoint_period_s=3600,
+        flow_period_s=0.2,
+    )
     m = Metrics("replay")
     return ReplayServer(cfg, make_bus("replay"), ReplayMetrics(m), ""), m
 
@@ -139,8 +151,9 @@ def test_a_replay_crash_loses_nothing_the_actor_sends_again_and_replay_drops_dup
     from sag.sections.replay import ReplayConfig, TableConfig
     from test_wire import make_transition
 
-    cfg = ReplayConfig(tables=(TableConfig(name="push"), TableConfig(name="grasp")), checkpoint_period_s=3600,
-                       flow_period_s=0.2)
+    cfg = ReplayConfig(
+        tables=(TableConfig(name="push"), TableConfig(name="grasp")), checkpoint_period_s=3600, flow_period_s=0.2
+    )
 
     def start():
         m = Metrics("replay")

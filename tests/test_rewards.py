@@ -1,4 +1,5 @@
 """R_p's cases and precedence, R_g, and scripted pushes in real PyBullet scenes."""
+
 import numpy as np
 import pytest
 
@@ -41,8 +42,7 @@ def test_passes_mask():
 
 
 def cubes(xy):
-    objs = [ObjectSpec("cube", (CUBE,) * 3, (0.8, 0.2, 0.2), (x, y, CUBE / 2 + 1e-4),
-                       (0, 0, 0, 1)) for x, y in xy]
+    objs = [ObjectSpec("cube", (CUBE,) * 3, (0.8, 0.2, 0.2), (x, y, CUBE / 2 + 1e-4), (0, 0, 0, 1)) for x, y in xy]
     return TestCase("hand", objects=objs)
 
 

@@ -1,4 +1,5 @@
 """Overlap and boundary P/R/F (Hungarian matching) and COCO mask AP on hand-made masks."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -14,10 +15,10 @@ def _rect(y0: int, y1: int, x0: int, x1: int, shape=(20, 20)) -> np.ndarray:
 
 
 def test_overlap_prf_hand_computed():
-    g1, g2 = _rect(0, 10, 0, 10), _rect(12, 20, 12, 20)       # 100 and 64 px
-    a1 = _rect(0, 10, 5, 15)                                  # 100 px, 50 on g1
-    a2 = _rect(12, 20, 14, 20)                                # 48 px, all on g2
-    a3 = _rect(0, 2, 16, 20)                                  # 8 px, nothing
+    g1, g2 = _rect(0, 10, 0, 10), _rect(12, 20, 12, 20)  # 100 and 64 px
+    a1 = _rect(0, 10, 5, 15)  # 100 px, 50 on g1
+    a2 = _rect(12, 20, 14, 20)  # 48 px, all on g2
+    a3 = _rect(0, 2, 16, 20)  # 8 px, nothing
     prf = overlap_prf([a1, a2, a3], [g1, g2])
     assert prf.precision == pytest.approx(98 / 156)
     assert prf.recall == pytest.approx(98 / 164)
@@ -28,8 +29,8 @@ def test_overlap_prf_hand_computed():
 
 def test_hungarian_prefers_the_total_over_greedy():
     g1, g2 = _rect(0, 10, 0, 10), _rect(0, 10, 8, 18)
-    a1 = _rect(0, 10, 4, 14)          # IoU 60/140 with g1 and with g2
-    a2 = _rect(0, 10, 0, 9)           # IoU 0.9 with g1, 10/180 with g2
+    a1 = _rect(0, 10, 4, 14)  # IoU 60/140 with g1 and with g2
+    a2 = _rect(0, 10, 0, 9)  # IoU 0.9 with g1, 10/180 with g2
     pairs = dict(hungarian_match([a1, a2], [g1, g2]))
     assert pairs == {0: 1, 1: 0}
     prf = overlap_prf([a1, a2], [g1, g2])
@@ -38,10 +39,10 @@ def test_hungarian_prefers_the_total_over_greedy():
 
 
 def test_boundary_prf_hand_computed():
-    g = _rect(5, 15, 5, 15)                      # boundary: 36 px
+    g = _rect(5, 15, 5, 15)  # boundary: 36 px
     assert boundary(g).sum() == 36
     assert boundary_prf([g], [g], tol_px=0).f == 1.0
-    shifted = _rect(5, 15, 8, 18)                # shifted 3 px right
+    shifted = _rect(5, 15, 8, 18)  # shifted 3 px right
     tight = boundary_prf([shifted], [g], tol_px=0)
     # exact hits: the top and bottom rows share columns 8..14 (2 x 7 px); the
     # vertical sides (columns 5, 14 vs 8, 17) share no pixel
@@ -55,7 +56,7 @@ def test_boundary_prf_hand_computed():
 def test_coco_ap_perfect_and_imperfect():
     g = [[_rect(0, 10, 0, 10), _rect(12, 20, 12, 20)]]
     assert coco_mask_ap([(g[0], [1.0, 1.0])], g) == {"AP50": 1.0, "AP75": 1.0, "AP": 1.0}
-    half = _rect(0, 11, 0, 6)                    # IoU 60/106 = 0.566 with g1
+    half = _rect(0, 11, 0, 6)  # IoU 60/106 = 0.566 with g1
     ap = coco_mask_ap([([half, g[0][1]], [0.9, 0.8])], g)
     assert ap["AP50"] == pytest.approx(1.0)
     # at 0.75: FP (0.9) then TP (0.8) -> precision 0.5 up to recall 0.5, nothing beyond;

@@ -1,5 +1,6 @@
 """The simulation against its own ground truth: camera, projection, segmenters,
 primitives, episode rules and the FramePair."""
+
 import sys
 import types
 
@@ -18,9 +19,12 @@ CUBE = 0.03
 
 
 def cubes(xy, size=CUBE):
-    return TestCase("hand", objects=[
-        ObjectSpec("cube", (size,) * 3, (0.2, 0.6, 0.3), (x, y, size / 2 + 1e-4), (0, 0, 0, 1))
-        for x, y in xy])
+    return TestCase(
+        "hand",
+        objects=[
+            ObjectSpec("cube", (size,) * 3, (0.2, 0.6, 0.3), (x, y, size / 2 + 1e-4), (0, 0, 0, 1)) for x, y in xy
+        ],
+    )
 
 
 def pixel(x, y):
@@ -59,8 +63,7 @@ def test_observation_matches_simulator(gt_env):
 def test_components_merge_touching_objects():
     env = SagEnv(EnvConfig(), seed=0)
     try:
-        obs = env.reset(Stage.SINGULATION, cubes([(-0.5, 0.0), (-0.5 + CUBE + 0.001, 0.0),
-                                                  (-0.4, 0.12)]))
+        obs = env.reset(Stage.SINGULATION, cubes([(-0.5, 0.0), (-0.5 + CUBE + 0.001, 0.0), (-0.4, 0.12)]))
         assert obs.features.n == 2  # the touching pair is one component
         assert obs.state.labels.max() == 2 and set(np.unique(obs.state.mask)) == {0, 1}
         big = obs.state.labels == obs.features.most_cluttered + 1
@@ -72,8 +75,7 @@ def test_components_merge_touching_objects():
 def test_corruption():
     tc = cubes([(-0.55, 0.0), (-0.55 + CUBE + 0.002, 0.0), (-0.4, 0.1)])
     counts = {}
-    for name, kw in {"merge": dict(merge_prob=1.0), "split": dict(split_prob=1.0),
-                     "drop": dict(drop_prob=1.0)}.items():
+    for name, kw in {"merge": dict(merge_prob=1.0), "split": dict(split_prob=1.0), "drop": dict(drop_prob=1.0)}.items():
         env = SagEnv(EnvConfig(segmenter="ground-truth", min_mask_pixels=5, **kw), seed=0)
         counts[name] = env.reset(Stage.SINGULATION, tc).features.n
         env.close()
@@ -137,8 +139,7 @@ def test_frame_pair_and_out_of_workspace(gt_env):
     u, v = pair.action_px
     assert 0 <= u < 640 and 0 <= v < 480 and pair.intrinsics[0, 0] == pytest.approx(618.62)
     assert pair.frame_id == f"sim-{gt_env.episode}-0"
-    assert all(gt_env.timings[k] > 0 for k in ("physics", "render", "projection",
-                                               "segmentation", "total"))
+    assert all(gt_env.timings[k] > 0 for k in ("physics", "render", "projection", "segmentation", "total"))
 
 
 def test_stage_three_switches_to_grasp_and_rejects_wrong_primitive():
@@ -163,13 +164,11 @@ def test_policies_run_episodes(object_set, layout):
     env = SagEnv(EnvConfig(object_set=object_set, layout=layout, num_objects=8), seed=5)
     rng = np.random.default_rng(0)
     try:
-        for stage, policy in [(Stage.COORDINATION, HeuristicPolicy()),
-                              (Stage.GRASPING, RandomPolicy())]:
+        for stage, policy in [(Stage.COORDINATION, HeuristicPolicy()), (Stage.GRASPING, RandomPolicy())]:
             obs = env.reset(stage)
             for _ in range(3):
                 res = env.step(policy.act(obs, stage, rng))
-                assert res.info["sim_steps"] <= 3 * env.cfg.motion_steps + 200 + \
-                    env.cfg.settle_steps
+                assert res.info["sim_steps"] <= 3 * env.cfg.motion_steps + 200 + env.cfg.settle_steps
                 obs = res.observation
                 if res.done:
                     break

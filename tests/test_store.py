@@ -1,4 +1,5 @@
 """Contract tests of the frame-pair stream against a real redis-server on a free port."""
+
 from __future__ import annotations
 
 import pytest

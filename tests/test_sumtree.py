@@ -1,4 +1,5 @@
 """SumTree against a brute-force numpy model."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -105,8 +106,7 @@ def test_invalid_input_is_refused() -> None:
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.integers(1, 40), st.lists(st.tuples(st.integers(0, 10**6), st.floats(0, 100)),
-                                    min_size=1, max_size=60))
+@given(st.integers(1, 40), st.lists(st.tuples(st.integers(0, 10**6), st.floats(0, 100)), min_size=1, max_size=60))
 def test_random_sequences_match_the_model(capacity: int, ops: list[tuple[int, float]]) -> None:
     tree, ref = SumTree(capacity), np.zeros(capacity)
     for n, (i, p) in enumerate(ops):

@@ -1,4 +1,5 @@
 """Table: sampling law, importance weights, eviction, priority updates, threads."""
+
 from __future__ import annotations
 
 import threading
@@ -30,7 +31,7 @@ def test_prioritized_frequencies_follow_p_to_the_alpha() -> None:
     table = _table(alpha=0.6)
     prios = np.array([0.1, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 13.0])
     keys = [table.insert(bytes([i]), {"i": i}, priority=p) for i, p in enumerate(prios)]
-    expected = prios ** 0.6 / np.sum(prios ** 0.6)
+    expected = prios**0.6 / np.sum(prios**0.6)
     observed = _draw_counts(table, 40_000, keys)
     assert chisquare(observed, expected * observed.sum()).pvalue > 1e-3
     # The same draws are far from uniform (the test can fail).
@@ -87,10 +88,10 @@ def test_byte_budget_and_fifo_order_hold_for_random_sizes(sizes: list[int], max_
     for k, size in enumerate(sizes):
         assert table.insert(b"\x00" * size, {"k": k}) == k
         first = k  # the oldest live item: the longest suffix that fits both budgets
-        while first > 0 and k - first + 1 < max_items and sum(sizes[first - 1:k + 1]) <= max_bytes:
+        while first > 0 and k - first + 1 < max_items and sum(sizes[first - 1 : k + 1]) <= max_bytes:
             first -= 1
         info = table.info()
-        assert info["bytes"] == sum(sizes[first:k + 1]) <= max_bytes
+        assert info["bytes"] == sum(sizes[first : k + 1]) <= max_bytes
         assert info["first_key"] == first and info["evictions"] == first
     assert [m["k"] for m in table.state()["meta"]] == list(range(first, len(sizes)))
 
@@ -119,7 +120,7 @@ def test_stale_priority_updates_are_ignored_and_counted() -> None:
 
 def test_uniform_sampler() -> None:
     table = _table(sampler="uniform")
-    keys = [table.insert(bytes([i]), priority=10.0 ** i) for i in range(4)]
+    keys = [table.insert(bytes([i]), priority=10.0**i) for i in range(4)]
     batch = table.sample(400)
     assert all(s.probability == 0.25 and s.weight == 1.0 for s in batch)
     observed = np.array([sum(s.key == k for s in batch) for k in keys], dtype=float)
@@ -142,7 +143,7 @@ def test_vpg_sampler_draws_opposite_outcomes_by_surprise() -> None:
     # latest reward 0 -> candidates are the successes, ranked 2, 0, 5, 6, 3 by surprise
     ranked = [2, 0, 5, 6, 3]
     edges = np.clip((np.arange(5) + 0.5) / 4, 0, 1)
-    expected = np.diff(np.concatenate([[0.0], edges ** 2]))
+    expected = np.diff(np.concatenate([[0.0], edges**2]))
     counts = Counter()
     for _ in range(40):
         batch = table.sample(250)

@@ -1,4 +1,5 @@
 """Test-case files: format, determinism, the committed sets."""
+
 import numpy as np
 import pytest
 
@@ -26,8 +27,7 @@ def test_round_trip(tmp_path):
     case = generate("pile", 5, seed=1, object_set="novel")
     case.save(tmp_path / "one.jsonl")
     back = TestCase.load(tmp_path / "one.jsonl")
-    assert back.name == case.name and [o.kind for o in back.objects] == [
-        o.kind for o in case.objects]
+    assert back.name == case.name and [o.kind for o in back.objects] == [o.kind for o in case.objects]
     np.testing.assert_allclose(positions(back), positions(case), atol=1e-7)
     save_testcases(tmp_path / "two.jsonl", [case, back])
     assert len(load_testcases(tmp_path / "two.jsonl")) == 2

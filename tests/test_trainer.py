@@ -1,4 +1,5 @@
 """Trainer: learning happens, per-stage freezing, target sync, collate."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -20,9 +21,10 @@ def _inputs(seed: int = 0, primitives: tuple[str, ...] = ("push", "grasp", "gras
     b = len(primitives)
     states = torch.rand(b, 6, SIZE, SIZE, generator=g)
     next_states = torch.rand(b, 6, SIZE, SIZE, generator=g)
-    actions = [Action(p, int(torch.randint(0, SIZE, (1,), generator=g)),
-                      int(torch.randint(0, SIZE, (1,), generator=g)), i * 3)
-               for i, p in enumerate(primitives)]
+    actions = [
+        Action(p, int(torch.randint(0, SIZE, (1,), generator=g)), int(torch.randint(0, SIZE, (1,), generator=g)), i * 3)
+        for i, p in enumerate(primitives)
+    ]
     rewards = torch.tensor([1.0, 1.5, 0.0, 0.5][:b])
     return states, actions, rewards, next_states
 
@@ -54,19 +56,16 @@ def test_loss_decreases_on_fixed_batch() -> None:
 def test_sgd_vpg_defaults_also_learn() -> None:
     trainer = Trainer(NET, LearnerConfig(stage=1, lr=1e-2, target_sync_steps=0, seed=2))
     states, actions, rewards, next_states = _inputs(primitives=("push", "push"))
-    losses = [trainer.train_step(states, actions, rewards, next_states, [1.0, 1.0]).loss
-              for _ in range(30)]
+    losses = [trainer.train_step(states, actions, rewards, next_states, [1.0, 1.0]).loss for _ in range(30)]
     assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5]), losses
 
 
-@pytest.mark.parametrize("stage,stage2_trunk", [(1, "train"), (2, "train"), (2, "freeze"),
-                                                (3, "train")])
+@pytest.mark.parametrize("stage,stage2_trunk", [(1, "train"), (2, "train"), (2, "freeze"), (3, "train")])
 def test_stage_freezing(stage: int, stage2_trunk: str) -> None:
     trainer = Trainer(NET, LearnerConfig(stage=stage, lr=1e-2, stage2_trunk=stage2_trunk))
     net = trainer.net
     prims = {1: ("push", "push"), 2: ("grasp", "grasp"), 3: ("push", "grasp")}[stage]
-    groups = {"push": [net.push_head], "grasp": [net.grasp_head],
-              "shared": [net.extractor, net.trunk]}
+    groups = {"push": [net.push_head], "grasp": [net.grasp_head], "shared": [net.extractor, net.trunk]}
     before = {k: _snapshot(v) for k, v in groups.items()}
     states, actions, rewards, next_states = _inputs(primitives=prims)
     for _ in range(2):
@@ -85,8 +84,7 @@ def test_target_sync_every_n_steps() -> None:
     trainer = Trainer(NET, LearnerConfig(stage=1, lr=1e-2, target_sync_steps=3))
     states, actions, rewards, next_states = _inputs(primitives=("push",))
     target0 = _snapshot([trainer.target_net])
-    synced = [trainer.train_step(states, actions, rewards[:1], next_states, [0.0]).target_synced
-              for _ in range(3)]
+    synced = [trainer.train_step(states, actions, rewards[:1], next_states, [0.0]).target_synced for _ in range(3)]
     assert synced == [False, False, True]
     assert not _same(target0, _snapshot([trainer.target_net]))
     assert _same(_snapshot([trainer.net]), _snapshot([trainer.target_net]))
@@ -102,17 +100,22 @@ def test_stage_mismatch_refused() -> None:
 
 
 def _state(rng: np.random.Generator) -> State:
-    return State(color=rng.integers(0, 256, (SIZE, SIZE, 3), dtype=np.uint8),
-                 depth=rng.random((SIZE, SIZE), dtype=np.float32) * 0.1,
-                 mask=rng.integers(0, 2, (SIZE, SIZE), dtype=np.uint8),
-                 cluttered=np.ones((SIZE, SIZE), np.uint8),
-                 labels=np.zeros((SIZE, SIZE), np.int16), centers=np.zeros((0, 2), np.float32))
+    return State(
+        color=rng.integers(0, 256, (SIZE, SIZE, 3), dtype=np.uint8),
+        depth=rng.random((SIZE, SIZE), dtype=np.float32) * 0.1,
+        mask=rng.integers(0, 2, (SIZE, SIZE), dtype=np.uint8),
+        cluttered=np.ones((SIZE, SIZE), np.uint8),
+        labels=np.zeros((SIZE, SIZE), np.int16),
+        centers=np.zeros((0, 2), np.float32),
+    )
 
 
 def test_collate_transitions_and_train() -> None:
     rng = np.random.default_rng(0)
-    ts = [Transition(_state(rng), Action(p, 3 + i, 5 + i, i), r, _state(rng), d, 3, 0, "a", 0, i)
-          for i, (p, r, d) in enumerate([("push", 0.5, False), ("grasp", 1.5, True)])]
+    ts = [
+        Transition(_state(rng), Action(p, 3 + i, 5 + i, i), r, _state(rng), d, 3, 0, "a", 0, i)
+        for i, (p, r, d) in enumerate([("push", 0.5, False), ("grasp", 1.5, True)])
+    ]
     batch = collate(ts, "cpu", weights=[0.5, 2.0])
     assert batch.states.shape == (2, 6, SIZE, SIZE) and batch.states.dtype == torch.float32
     torch.testing.assert_close(batch.states[1], torch.from_numpy(ts[1].state.as_network_input()))

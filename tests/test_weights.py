@@ -1,4 +1,5 @@
 """Weight broadcast over a real Zenoh router: inline, chunked in parallel, late joiners, bad data."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -15,8 +16,7 @@ from sag.metrics import Metrics
 
 
 def _bad(m: Metrics) -> float:
-    return sum(s.value for fam in m.registry.collect() for s in fam.samples
-               if s.name == "sag_bad_messages_total")
+    return sum(s.value for fam in m.registry.collect() for s in fam.samples if s.name == "sag_bad_messages_total")
 
 
 def _poll_until(cli, version: int, timeout: float = 20.0):
@@ -37,8 +37,9 @@ def test_small_weights_ride_in_the_announcement(make_bus, monkeypatch):
 
     queries = []
     orig = variables.WeightsServer._handle
-    monkeypatch.setattr(variables.WeightsServer, "_handle", lambda self, msg: (queries.append(msg.params),
-                                                                               orig(self, msg))[1])
+    monkeypatch.setattr(
+        variables.WeightsServer, "_handle", lambda self, msg: (queries.append(msg.params), orig(self, msg))[1]
+    )
     srv = variables.WeightsServer(make_bus("learner"))
     clients = [variables.WeightsClient(make_bus("actor", str(i))) for i in range(2)]
     try:
@@ -61,8 +62,9 @@ def test_a_client_that_hears_inline_versions_does_not_ask_for_the_latest(make_bu
     monkeypatch.setattr(variables, "QUIET_S", 0.3)
     queries = []
     orig = variables.WeightsServer._handle
-    monkeypatch.setattr(variables.WeightsServer, "_handle", lambda self, msg: (queries.append(msg.params),
-                                                                               orig(self, msg))[1])
+    monkeypatch.setattr(
+        variables.WeightsServer, "_handle", lambda self, msg: (queries.append(msg.params), orig(self, msg))[1]
+    )
     srv = variables.WeightsServer(make_bus("learner"))
     cli = variables.WeightsClient(make_bus("actor", "0"))
     try:
@@ -124,6 +126,7 @@ def test_a_lost_or_corrupt_pushed_chunk_is_queried_alone(make_bus, monkeypatch):
         if i == 2:
             frame = frame[:-1] + bytes([frame[-1] ^ 0xFF])  # corrupted on the way
         push(frame)
+
     srv._push = lossy
     try:
         ann = srv.publish(w, stage=1, learner_step=1)
@@ -156,11 +159,13 @@ def test_a_chunked_version_is_announced_without_checksums_and_each_frame_carries
         if not mid_publish:  # while chunk 0 is pushed, the last chunk is not framed yet
             ann = announced[-1]
             assert len(srv._versions[ann.version].chunks) < ann.num_chunks
-            mid_publish.append(srv._handle(Message("k", b"", {"version": str(ann.version),
-                                                             "chunk": str(ann.num_chunks - 1)})))
+            mid_publish.append(
+                srv._handle(Message("k", b"", {"version": str(ann.version), "chunk": str(ann.num_chunks - 1)}))
+            )
         if frame[12:16] == (1).to_bytes(4, "little"):  # chunk 1: the CRC field is wrong, its data is not
             frame = frame[:16] + bytes([frame[16] ^ 1]) + frame[17:]
         push(frame)
+
     srv._announce, srv._push = spy_announce, bad_crc
     try:
         ann = srv.publish(w, stage=1, learner_step=3)
@@ -191,8 +196,9 @@ def test_a_chunk_cannot_pass_for_another_slot_and_an_inline_version_needs_its_ch
     for v, i in ((3, 1), (4, 0)):
         relabelled = variables._parse_frame(frame[:4] + v.to_bytes(8, "little") + i.to_bytes(4, "little") + frame[16:])
         with pytest.raises(ValueError):
-            variables._check_chunk(dataclasses.replace(ann, version=relabelled[0]), relabelled[1], relabelled[3],
-                                   relabelled[2])
+            variables._check_chunk(
+                dataclasses.replace(ann, version=relabelled[0]), relabelled[1], relabelled[3], relabelled[2]
+            )
     with pytest.raises(ValueError):  # no checksum at all
         variables._check_chunk(ann, 0, b"abcd")
     inline = dataclasses.replace(ann, nbytes=4, num_chunks=1, chunk_bytes=4)
@@ -247,20 +253,49 @@ def test_inline_weights_with_a_wrong_checksum_are_refused_and_counted(make_bus):
     try:
         blob = encode_arrays({"w": np.ones(3, np.float32)})
         n = len(blob)
-        bad_crc = WeightsAnnouncement(version=7, stage=1, learner_step=0, nbytes=n, num_chunks=1,
-                                      chunk_bytes=n, crc32=[zlib.crc32(blob) ^ 1], data=blob)
-        bad_len = WeightsAnnouncement(version=8, stage=1, learner_step=0, nbytes=n, num_chunks=1,
-                                      chunk_bytes=n, crc32=[zlib.crc32(blob + b"x")], data=blob + b"x")
-        bad_layout = WeightsAnnouncement(version=9, stage=1, learner_step=0, nbytes=n, num_chunks=2,
-                                         chunk_bytes=n, crc32=[zlib.crc32(blob)], data=blob)
-        assert wait_for(lambda: (pub(encode(bad_crc)), pub(encode(bad_len)), pub(encode(bad_layout)),
-                                 _bad(m) >= 3)[3], 10, 0.3)
+        bad_crc = WeightsAnnouncement(
+            version=7,
+            stage=1,
+            learner_step=0,
+            nbytes=n,
+            num_chunks=1,
+            chunk_bytes=n,
+            crc32=[zlib.crc32(blob) ^ 1],
+            data=blob,
+        )
+        bad_len = WeightsAnnouncement(
+            version=8,
+            stage=1,
+            learner_step=0,
+            nbytes=n,
+            num_chunks=1,
+            chunk_bytes=n,
+            crc32=[zlib.crc32(blob + b"x")],
+            data=blob + b"x",
+        )
+        bad_layout = WeightsAnnouncement(
+            version=9,
+            stage=1,
+            learner_step=0,
+            nbytes=n,
+            num_chunks=2,
+            chunk_bytes=n,
+            crc32=[zlib.crc32(blob)],
+            data=blob,
+        )
+        assert wait_for(
+            lambda: (pub(encode(bad_crc)), pub(encode(bad_len)), pub(encode(bad_layout)), _bad(m) >= 3)[3], 10, 0.3
+        )
         # the learner's form: the weights as the payload, the announcement as the attachment
         from sag.variables import inline_header
 
         def checksum_failures() -> float:
-            return sum(s.value for fam in m.registry.collect() for s in fam.samples
-                       if s.name == "sag_bad_messages_total" and s.labels.get("reason") == "bad_checksum")
+            return sum(
+                s.value
+                for fam in m.registry.collect()
+                for s in fam.samples
+                if s.name == "sag_bad_messages_total" and s.labels.get("reason") == "bad_checksum"
+            )
 
         before = checksum_failures()
         attached = inline_header(dataclasses.replace(bad_crc, version=10, data=b""))
@@ -314,13 +349,16 @@ def test_forged_announcements_are_counted_and_do_not_stop_the_real_versions(make
     evil = make_bus("learner", "evil")
     pub = evil.publisher(evil.key("weights_announce"))
     try:
-        huge = WeightsAnnouncement(version=5, stage=1, learner_step=0, nbytes=2**64 - 1, num_chunks=1,
-                                   chunk_bytes=2**64 - 1, crc32=[0])
-        negative = WeightsAnnouncement(version=6, stage=1, learner_step=0, nbytes=-5, num_chunks=1,
-                                       chunk_bytes=4, crc32=[0])
+        huge = WeightsAnnouncement(
+            version=5, stage=1, learner_step=0, nbytes=2**64 - 1, num_chunks=1, chunk_bytes=2**64 - 1, crc32=[0]
+        )
+        negative = WeightsAnnouncement(
+            version=6, stage=1, learner_step=0, nbytes=-5, num_chunks=1, chunk_bytes=4, crc32=[0]
+        )
         assert wait_for(lambda: (pub(encode(huge)), pub(encode(negative)), _bad(m) >= 2)[2], 10, 0.3)
-        ahead = WeightsAnnouncement(version=2**61, stage=1, learner_step=0, nbytes=8, num_chunks=1,
-                                    chunk_bytes=8, crc32=[zlib.crc32(bytes(8))])
+        ahead = WeightsAnnouncement(
+            version=2**61, stage=1, learner_step=0, nbytes=8, num_chunks=1, chunk_bytes=8, crc32=[zlib.crc32(bytes(8))]
+        )
         pub(encode(ahead))  # well formed, but no one serves it: the fetch fails and is given up
         time.sleep(1.0)
         srv.publish({"w": np.full(3, 7.0, np.float32)}, stage=1, learner_step=1)
@@ -369,13 +407,25 @@ def test_an_inline_header_round_trips_and_its_lengths_are_checked():
     from sag.wire import WeightsAnnouncement, WireError
 
     blob = bytes(range(256)) * 40
-    ann = WeightsAnnouncement(version=2**40, stage=3, learner_step=12345, nbytes=len(blob), num_chunks=3,
-                              chunk_bytes=4096, crc32=[1, 2**32 - 1, zlib.crc32(blob)])
+    ann = WeightsAnnouncement(
+        version=2**40,
+        stage=3,
+        learner_step=12345,
+        nbytes=len(blob),
+        num_chunks=3,
+        chunk_bytes=4096,
+        crc32=[1, 2**32 - 1, zlib.crc32(blob)],
+    )
     head = inline_header(ann)
     got, data = _parse_inline(head, blob)
     assert got == ann and bytes(data) == blob
     lying = INLINE_MAGIC + _INLINE_HEAD.pack(1, 1, 0, len(blob), 4, 4096) + struct.pack("<3I", 1, 2, 3)
-    for bad, payload in ((head[:-1], blob), (head[:10], blob), (lying, blob), (head, blob[:-1]),
-                         (INLINE_MAGIC + _INLINE_HEAD.pack(1, 1, 0, 0, 0, 1), b"")):
+    for bad, payload in (
+        (head[:-1], blob),
+        (head[:10], blob),
+        (lying, blob),
+        (head, blob[:-1]),
+        (INLINE_MAGIC + _INLINE_HEAD.pack(1, 1, 0, 0, 0, 1), b""),
+    ):
         with pytest.raises(WireError):
             _parse_inline(bad, payload)

@@ -1,4 +1,5 @@
 """The wire format: round trips, and malformed input rejected with WireError (never a crash)."""
+
 from __future__ import annotations
 
 import msgpack
@@ -8,24 +9,44 @@ from hypothesis import given, settings, strategies as st
 
 from sag import wire
 from sag.types import Action, State, Transition
-from sag.wire import (Heartbeat, PriorityUpdate, SampleRequest, TransitionMsg, WireError, decode, encode,
-                      msg_to_transition, transition_to_msg)
+from sag.wire import (
+    Heartbeat,
+    PriorityUpdate,
+    SampleRequest,
+    TransitionMsg,
+    WireError,
+    decode,
+    encode,
+    msg_to_transition,
+    transition_to_msg,
+)
 
 
 def make_state(rng: np.random.Generator, size: int = 32) -> State:
-    return State(color=rng.integers(0, 255, (size, size, 3), dtype=np.uint8),
-                 depth=rng.random((size, size)).astype(np.float32) * 0.1,
-                 mask=(rng.random((size, size)) > 0.5).astype(np.uint8),
-                 cluttered=(rng.random((size, size)) > 0.8).astype(np.uint8),
-                 labels=rng.integers(0, 5, (size, size)).astype(np.int16),
-                 centers=rng.random((4, 2)).astype(np.float32))
+    return State(
+        color=rng.integers(0, 255, (size, size, 3), dtype=np.uint8),
+        depth=rng.random((size, size)).astype(np.float32) * 0.1,
+        mask=(rng.random((size, size)) > 0.5).astype(np.uint8),
+        cluttered=(rng.random((size, size)) > 0.8).astype(np.uint8),
+        labels=rng.integers(0, 5, (size, size)).astype(np.int16),
+        centers=rng.random((4, 2)).astype(np.float32),
+    )
 
 
 def make_transition(seed: int = 0) -> Transition:
     rng = np.random.default_rng(seed)
-    return Transition(state=make_state(rng), action=Action("push", 3, 4, 5), reward=0.5,
-                      next_state=make_state(rng), done=False, stage=1, weight_version=7, actor_id="a-1",
-                      episode=2, step=3)
+    return Transition(
+        state=make_state(rng),
+        action=Action("push", 3, 4, 5),
+        reward=0.5,
+        next_state=make_state(rng),
+        done=False,
+        stage=1,
+        weight_version=7,
+        actor_id="a-1",
+        episode=2,
+        step=3,
+    )
 
 
 def test_transition_round_trip_keeps_every_field():
@@ -49,33 +70,80 @@ def _envelope(kind: str, body) -> bytes:
     return wire.MAGIC + b"M" + msgpack.packb({"v": wire.SCHEMA_VERSION, "kind": kind, "body": body})
 
 
-@pytest.mark.parametrize("data,reason", [
-    (b"", "bad_frame"),
-    (b"XX" + b"M" + b"abc", "bad_frame"),
-    (wire.MAGIC + b"Q" + b"abc", "bad_frame"),
-    (wire.MAGIC + b"Z" + b"not zstd", "bad_compression"),
-    (wire.MAGIC + b"M" + b"\xc1", "bad_msgpack"),
-    (wire.MAGIC + b"M" + msgpack.packb({"v": 99, "kind": "Heartbeat", "body": {}}), "bad_version"),
-    # equal to 1 in Python, but no schema version (the fuzz tests found 1.0 accepted)
-    (wire.MAGIC + b"M" + msgpack.packb({"v": 1.0, "kind": "Heartbeat", "body": {}}), "bad_version"),
-    (wire.MAGIC + b"M" + msgpack.packb({"v": True, "kind": "Heartbeat", "body": {}}), "bad_version"),
-    (_envelope("Pickle", {}), "unknown_kind"),
-    (_envelope("SampleRequest", {"table": "push"}), "missing_field"),
-    (_envelope("SampleRequest", {"table": "push", "n": "32"}), "bad_type"),
-    (_envelope("SampleRequest", {"table": "push", "n": 3, "evil": 1}), "unknown_field"),
-    (_envelope("SampleRequest", {"table": "push", "n": 3, "timeout_s": float("nan")}), "not_finite"),
-    (_envelope("PriorityUpdate", {"table": "p", "keys": {"nd": "int64", "shape": [10], "data": b"\0" * 8},
-                                  "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4}}), "bad_shape"),
-    (_envelope("PriorityUpdate", {"table": "p", "keys": {"nd": "object", "shape": [1], "data": b"\0" * 8},
-                                  "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4}}), "bad_dtype"),
-    (_envelope("PriorityUpdate", {"table": "p", "keys": {"nd": "float32", "shape": [1], "data": b"\0" * 4},
-                                  "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4}}), "bad_dtype"),
-    (_envelope("PriorityUpdate", {"table": "p", "keys": {"nd": "int64", "shape": [2 ** 40], "data": b""},
-                                  "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4}}), "too_large"),
-    (_envelope("PriorityUpdate", {"table": "p", "keys": {"nd": "int64", "shape": [1], "data": b"\0" * 8},
-                                  "priorities": {"nd": "float32", "shape": [1],
-                                                 "data": np.array([np.inf], np.float32).tobytes()}}), "not_finite"),
-])
+@pytest.mark.parametrize(
+    "data,reason",
+    [
+        (b"", "bad_frame"),
+        (b"XX" + b"M" + b"abc", "bad_frame"),
+        (wire.MAGIC + b"Q" + b"abc", "bad_frame"),
+        (wire.MAGIC + b"Z" + b"not zstd", "bad_compression"),
+        (wire.MAGIC + b"M" + b"\xc1", "bad_msgpack"),
+        (wire.MAGIC + b"M" + msgpack.packb({"v": 99, "kind": "Heartbeat", "body": {}}), "bad_version"),
+        # equal to 1 in Python, but no schema version (the fuzz tests found 1.0 accepted)
+        (wire.MAGIC + b"M" + msgpack.packb({"v": 1.0, "kind": "Heartbeat", "body": {}}), "bad_version"),
+        (wire.MAGIC + b"M" + msgpack.packb({"v": True, "kind": "Heartbeat", "body": {}}), "bad_version"),
+        (_envelope("Pickle", {}), "unknown_kind"),
+        (_envelope("SampleRequest", {"table": "push"}), "missing_field"),
+        (_envelope("SampleRequest", {"table": "push", "n": "32"}), "bad_type"),
+        (_envelope("SampleRequest", {"table": "push", "n": 3, "evil": 1}), "unknown_field"),
+        (_envelope("SampleRequest", {"table": "push", "n": 3, "timeout_s": float("nan")}), "not_finite"),
+        (
+            _envelope(
+                "PriorityUpdate",
+                {
+                    "table": "p",
+                    "keys": {"nd": "int64", "shape": [10], "data": b"\0" * 8},
+                    "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4},
+                },
+            ),
+            "bad_shape",
+        ),
+        (
+            _envelope(
+                "PriorityUpdate",
+                {
+                    "table": "p",
+                    "keys": {"nd": "object", "shape": [1], "data": b"\0" * 8},
+                    "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4},
+                },
+            ),
+            "bad_dtype",
+        ),
+        (
+            _envelope(
+                "PriorityUpdate",
+                {
+                    "table": "p",
+                    "keys": {"nd": "float32", "shape": [1], "data": b"\0" * 4},
+                    "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4},
+                },
+            ),
+            "bad_dtype",
+        ),
+        (
+            _envelope(
+                "PriorityUpdate",
+                {
+                    "table": "p",
+                    "keys": {"nd": "int64", "shape": [2**40], "data": b""},
+                    "priorities": {"nd": "float32", "shape": [1], "data": b"\0" * 4},
+                },
+            ),
+            "too_large",
+        ),
+        (
+            _envelope(
+                "PriorityUpdate",
+                {
+                    "table": "p",
+                    "keys": {"nd": "int64", "shape": [1], "data": b"\0" * 8},
+                    "priorities": {"nd": "float32", "shape": [1], "data": np.array([np.inf], np.float32).tobytes()},
+                },
+            ),
+            "not_finite",
+        ),
+    ],
+)
 def test_malformed_messages_are_rejected_with_a_reason(data, reason):
     with pytest.raises(WireError) as err:
         decode(data)
@@ -121,10 +189,16 @@ def test_mutated_real_messages_are_rejected_or_decoded(data):
         pass
 
 
-json_like = st.recursive(st.none() | st.booleans() | st.integers(-2**63, 2**64 - 1) | st.floats() | st.text(max_size=8)
-                         | st.binary(max_size=16),
-                         lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4),
-                         max_leaves=20)
+json_like = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats()
+    | st.text(max_size=8)
+    | st.binary(max_size=16),
+    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=4),
+    max_leaves=20,
+)
 
 
 @settings(max_examples=300, deadline=None)
@@ -145,9 +219,14 @@ def test_heartbeat_counters_must_be_scalars():
 
 # ---------------------------------------------------------------- named arrays (weights)
 def _arrays() -> dict[str, np.ndarray]:
-    return {"w": np.arange(5, dtype=np.float32), "n": np.array(3, dtype=np.int64),
-            "h": np.ones((2, 3), np.float16), "empty": np.zeros((0, 4), np.float32),
-            "t": np.arange(12.0).reshape(3, 4).T, "b": np.array([[1, 2]], np.uint8)}
+    return {
+        "w": np.arange(5, dtype=np.float32),
+        "n": np.array(3, dtype=np.int64),
+        "h": np.ones((2, 3), np.float16),
+        "empty": np.zeros((0, 4), np.float32),
+        "t": np.arange(12.0).reshape(3, 4).T,
+        "b": np.array([[1, 2]], np.uint8),
+    }
 
 
 @pytest.mark.parametrize("level", [0, 1])
@@ -165,16 +244,19 @@ def _packed(index, data: bytes) -> bytes:
     return msgpack.packb({"index": index, "data": data}, use_bin_type=True)
 
 
-@pytest.mark.parametrize("index,reason", [
-    ([["w", "float32", [4], 8]], "bad_shape"),            # runs past the buffer
-    ([["w", "float32", [2], 2]], "bad_shape"),            # misaligned offset
-    ([["w", "float32", [2], -8]], "bad_shape"),           # negative offset
-    ([["w", "object", [2], 0]], "bad_dtype"),
-    ([["w", "float32", [2, -1], 0]], "bad_shape"),
-    ([["w", "float32", [2], 0], ["w", "float32", [2], 8]], "bad_array"),  # a name twice
-    ([["w", "float32", [1 << 20, 1 << 20], 0]], "too_large"),
-    ([["w", "float32"]], "bad_array"),
-])
+@pytest.mark.parametrize(
+    "index,reason",
+    [
+        ([["w", "float32", [4], 8]], "bad_shape"),  # runs past the buffer
+        ([["w", "float32", [2], 2]], "bad_shape"),  # misaligned offset
+        ([["w", "float32", [2], -8]], "bad_shape"),  # negative offset
+        ([["w", "object", [2], 0]], "bad_dtype"),
+        ([["w", "float32", [2, -1], 0]], "bad_shape"),
+        ([["w", "float32", [2], 0], ["w", "float32", [2], 8]], "bad_array"),  # a name twice
+        ([["w", "float32", [1 << 20, 1 << 20], 0]], "too_large"),
+        ([["w", "float32"]], "bad_array"),
+    ],
+)
 def test_arrays_hostile_index_is_refused(index, reason):
     with pytest.raises(WireError) as e:
         wire.decode_arrays(_packed(index, bytes(16)))

@@ -6,6 +6,7 @@ the highest point wins (orthographic projection along gravity, as VPG). The inde
 winning camera pixel of each cell is kept (:class:`Projection`), so colour, the simulator
 segmentation buffer and any camera-space mask project with one gather.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -70,11 +71,11 @@ class Camera:
         self.proj = self._projection_matrix()
         view = np.array(self.view, dtype=np.float64).reshape(4, 4).T  # world -> GL camera
         self.cam_pose = np.linalg.inv(view) @ np.diag([1.0, -1.0, -1.0, 1.0])
-        self.intrinsics = np.array([[cfg.fx, 0, cfg.cx], [0, cfg.fy, cfg.cy], [0, 0, 1]],
-                                   dtype=np.float32)
+        self.intrinsics = np.array([[cfg.fx, 0, cfg.cx], [0, cfg.fy, cfg.cy], [0, 0, 1]], dtype=np.float32)
         u, v = np.meshgrid(np.arange(cfg.camera_width), np.arange(cfg.camera_height))
-        rays_cam = np.stack([(u + 0.5 - cfg.cx) / cfg.fx, (v + 0.5 - cfg.cy) / cfg.fy,
-                             np.ones_like(u, dtype=np.float64)], -1).reshape(-1, 3)
+        rays_cam = np.stack(
+            [(u + 0.5 - cfg.cx) / cfg.fx, (v + 0.5 - cfg.cy) / cfg.fy, np.ones_like(u, dtype=np.float64)], -1
+        ).reshape(-1, 3)
         rays = (rays_cam @ self.cam_pose[:3, :3].T).astype(np.float32)
         self._rx, self._ry, self._rz = (np.ascontiguousarray(rays[:, i]) for i in range(3))
         self._origin = self.cam_pose[:3, 3].astype(np.float32)
@@ -83,19 +84,22 @@ class Camera:
         """OpenGL projection (column-major list) reproducing the pinhole intrinsics."""
         c = self.cfg
         w, h, n, f = c.camera_width, c.camera_height, c.near, c.far
-        m = np.array([
-            [2 * c.fx / w, 0, 1 - 2 * c.cx / w, 0],
-            [0, 2 * c.fy / h, 2 * c.cy / h - 1, 0],
-            [0, 0, -(f + n) / (f - n), -2 * f * n / (f - n)],
-            [0, 0, -1, 0]])
+        m = np.array(
+            [
+                [2 * c.fx / w, 0, 1 - 2 * c.cx / w, 0],
+                [0, 2 * c.fy / h, 2 * c.cy / h - 1, 0],
+                [0, 0, -(f + n) / (f - n), -2 * f * n / (f - n)],
+                [0, 0, -1, 0],
+            ]
+        )
         return m.T.reshape(-1).tolist()
 
     def render(self, client) -> Frame:
         """Render RGB, metric depth and the segmentation buffer."""
         c = self.cfg
         _, _, rgba, zbuf, seg = client.getCameraImage(
-            c.camera_width, c.camera_height, self.view, self.proj,
-            renderer=p.ER_TINY_RENDERER)
+            c.camera_width, c.camera_height, self.view, self.proj, renderer=p.ER_TINY_RENDERER
+        )
         rgba = np.asarray(rgba, dtype=np.uint8).reshape(c.camera_height, c.camera_width, 4)
         zbuf = np.asarray(zbuf, dtype=np.float32).reshape(c.camera_height, c.camera_width)
         depth = c.far * c.near / (c.far - (c.far - c.near) * zbuf)

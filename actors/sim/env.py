@@ -24,6 +24,7 @@ paper's test at ``singulation_done_p`` (:meth:`SagEnv.singulation_success`: ever
 start still on the table) or ``max_pushes`` pushes; the step limit; ``max_no_change`` steps in
 a row that changed nothing (VPG).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -69,6 +70,7 @@ def _quiet_stdout() -> Iterator[None]:
     finally:
         os.dup2(saved, fd)
         os.close(saved)
+
 
 APPROACH_CLEARANCE = 0.05
 
@@ -150,8 +152,7 @@ class SagEnv:
         self._specs: dict[int, ObjectSpec] = {}
 
     # ----------------------------------------------------------------- episodes
-    def reset(self, stage: Stage, testcase: TestCase | None = None,
-              render: bool = True) -> Observation | None:
+    def reset(self, stage: Stage, testcase: TestCase | None = None, render: bool = True) -> Observation | None:
         """Build a new scene (from ``testcase`` if given) and return its observation.
 
         ``render=False`` (test-case generation) skips the camera and returns None.
@@ -170,10 +171,10 @@ class SagEnv:
             specs = testcase.specs()
             bodies = scene.spawn_at_poses(c, specs)
         else:
-            specs = [sample_spec(self.cfg.object_set, self.cfg.novel_split, self.rng)
-                     for _ in range(self.cfg.num_objects)]
-            bodies = scene.build_layout(c, specs, self._layout(), self.cfg, self.rng,
-                                        self.physics)
+            specs = [
+                sample_spec(self.cfg.object_set, self.cfg.novel_split, self.rng) for _ in range(self.cfg.num_objects)
+            ]
+            bodies = scene.build_layout(c, specs, self._layout(), self.cfg, self.rng, self.physics)
         self._specs = dict(zip(bodies, specs))
         self.bodies, _ = scene.settle_and_prune(c, self.physics, bodies)
         self.lost, self.grasped, self.start_count = [], 0, len(self.bodies)
@@ -205,8 +206,9 @@ class SagEnv:
         prim = self._next_primitive(feats)
         if prim == GRASP:
             state.cluttered = np.ones_like(state.cluttered)
-        self._obs = Observation(state, feats, r_b, self._frame.rgb, self._frame.depth,
-                                self._frame.seg, ids, poses, prim)
+        self._obs = Observation(
+            state, feats, r_b, self._frame.rgb, self._frame.depth, self._frame.seg, ids, poses, prim
+        )
 
     def _add(self, key: str, t0: float) -> None:
         self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - t0
@@ -217,8 +219,7 @@ class SagEnv:
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
         if action.primitive != self._obs.primitive:
-            raise ValueError(f"stage {self.stage.name} needs a {self._obs.primitive} now, "
-                             f"got {action.primitive}")
+            raise ValueError(f"stage {self.stage.name} needs a {self._obs.primitive} now, " f"got {action.primitive}")
         t0 = time.perf_counter()
         before, frame_before = self._obs, self._frame
         ids_before = before.object_ids
@@ -237,13 +238,20 @@ class SagEnv:
         poses_after = self._poses_of(ids_before, last_poses)
         moved = self._moved(ids_before, poses_before, poses_after)
         done, why = self._done(action)
-        pair = self._frame_pair(action, bool(res.grasped), before, frame_before,
-                                poses_before, poses_after, start)
-        info = {"reward_case": case, "moved_ids": moved, "out_of_workspace_ids": out_ids,
-                "grasped_ids": list(res.grasped), "changed": changed,
-                "blocked": res.blocked, "sim_steps": res.steps, "done_reason": why,
-                "singulated": self.singulation_success(self.cfg.singulation_done_p),
-                "objects_present": len(self.bodies), "objects_lost": len(self.lost)}
+        pair = self._frame_pair(action, bool(res.grasped), before, frame_before, poses_before, poses_after, start)
+        info = {
+            "reward_case": case,
+            "moved_ids": moved,
+            "out_of_workspace_ids": out_ids,
+            "grasped_ids": list(res.grasped),
+            "changed": changed,
+            "blocked": res.blocked,
+            "sim_steps": res.steps,
+            "done_reason": why,
+            "singulated": self.singulation_success(self.cfg.singulation_done_p),
+            "objects_present": len(self.bodies),
+            "objects_lost": len(self.lost),
+        }
         self._add("total", t0)
         return StepResult(after, reward, done, bool(res.grasped), pair, info)
 
@@ -253,13 +261,12 @@ class SagEnv:
         hm = obs.state.depth
         r, col = int(action.row), int(action.col)
         (x0, x1), (y0, y1), _ = WORKSPACE
-        xy = np.array([x0 + (col + 0.5) * cfg.heightmap_resolution,
-                       y0 + (r + 0.5) * cfg.heightmap_resolution])
+        xy = np.array([x0 + (col + 0.5) * cfg.heightmap_resolution, y0 + (r + 0.5) * cfg.heightmap_resolution])
         yaw = action.rotation * 2 * np.pi / cfg.num_rotations
         approach = float(hm.max()) + APPROACH_CLEARANCE
         if action.primitive == PUSH:
             k = cfg.push_patch
-            local = float(hm[max(r - k, 0):r + k + 1, max(col - k, 0):col + k + 1].max())
+            local = float(hm[max(r - k, 0) : r + k + 1, max(col - k, 0) : col + k + 1].max())
             # the tool point, so that the fingertips are push_tip_clearance above the patch
             start = np.array([xy[0], xy[1], local + cfg.push_tip_clearance + FINGER_TIP_BELOW])
             d = np.array([np.cos(yaw), np.sin(yaw)])
@@ -267,8 +274,7 @@ class SagEnv:
             end[:2] = np.clip(xy + cfg.push_length * d, [x0, y0], [x1, y1])
             approach = max(approach, start[2] + 0.01)
             self.pushes += 1
-            res = push(self.gripper, self.physics, start, end, yaw, approach,
-                       self.bodies, cfg)
+            res = push(self.gripper, self.physics, start, end, yaw, approach, self.bodies, cfg)
         else:
             z = max(float(hm[r, col]) - cfg.grasp_depth, cfg.grasp_min_height)
             start = np.array([xy[0], xy[1], z])
@@ -301,16 +307,16 @@ class SagEnv:
         d = np.linalg.norm(after[:, :3] - before[:, :3], axis=1)
         return [int(b) for b, v in zip(ids, d) if v > self.cfg.moved_threshold]
 
-    def _reward(self, action, before, after, res: PrimitiveResult, lost: bool,
-                changed: bool) -> tuple[float, str]:
+    def _reward(self, action, before, after, res: PrimitiveResult, lost: bool, changed: bool) -> tuple[float, str]:
         if action.primitive == GRASP:
             return grasp_reward(bool(res.grasped)), "grasp-success" if res.grasped else "grasp-fail"
         if self.cfg.push_reward == "vpg":
             return vpg_push_reward(changed, lost=lost)
         a = np.array([action.row, action.col], float)
         end_px = self.observer.world_to_heightmap(res.end[:2])
-        return push_reward(before.features, after.features,
-                           passes_mask(before.state.labels, a, end_px), changed=changed, lost=lost)
+        return push_reward(
+            before.features, after.features, passes_mask(before.state.labels, a, end_px), changed=changed, lost=lost
+        )
 
     @staticmethod
     def _changed(before: Observation, after: Observation) -> bool:
@@ -334,24 +340,40 @@ class SagEnv:
             return True, "no-change"
         return False, ""
 
-    def _frame_pair(self, action, success, before, frame_before, poses_before,
-                    poses_after, start) -> FramePair:
+    def _frame_pair(self, action, success, before, frame_before, poses_before, poses_after, start) -> FramePair:
         px = self.camera.world_to_pixel(start).astype(np.float32)
         return FramePair(
-            frame_id="-".join([self.actor_id, *([self.incarnation] if self.incarnation else []),
-                               str(self.episode), str(self.steps - 1)]),
-            actor_id=self.actor_id, episode=self.episode, step=self.steps - 1,
-            action=action, success=success,
-            rgb_before=frame_before.rgb, rgb_after=self._frame.rgb,
-            depth_before=frame_before.depth, depth_after=self._frame.depth,
-            density=before.features.density, mean_dist=before.features.mean_dist,
-            var_dist=before.features.var_dist, border_occupancy=before.border_occupancy,
-            action_px=px, intrinsics=self.camera.intrinsics.copy(),
+            frame_id="-".join(
+                [
+                    self.actor_id,
+                    *([self.incarnation] if self.incarnation else []),
+                    str(self.episode),
+                    str(self.steps - 1),
+                ]
+            ),
+            actor_id=self.actor_id,
+            episode=self.episode,
+            step=self.steps - 1,
+            action=action,
+            success=success,
+            rgb_before=frame_before.rgb,
+            rgb_after=self._frame.rgb,
+            depth_before=frame_before.depth,
+            depth_after=self._frame.depth,
+            density=before.features.density,
+            mean_dist=before.features.mean_dist,
+            var_dist=before.features.var_dist,
+            border_occupancy=before.border_occupancy,
+            action_px=px,
+            intrinsics=self.camera.intrinsics.copy(),
             cam_pose=self.camera.cam_pose.astype(np.float32),
-            gt_ids=before.object_ids.copy(), gt_poses_before=poses_before.astype(np.float32),
+            gt_ids=before.object_ids.copy(),
+            gt_poses_before=poses_before.astype(np.float32),
             gt_poses_after=poses_after.astype(np.float32),
-            gt_seg_before=frame_before.seg, gt_seg_after=self._frame.seg,
-            meta={"stage": int(self.stage), "incarnation": self.incarnation})
+            gt_seg_before=frame_before.seg,
+            gt_seg_after=self._frame.seg,
+            meta={"stage": int(self.stage), "incarnation": self.incarnation},
+        )
 
     # -------------------------------------------------------------------- misc
     def singulation_success(self, p: float) -> bool:
@@ -398,9 +420,15 @@ class SagEnv:
         out = []
         for b, pose in zip(self.bodies, scene.poses(self.client, self.bodies)):
             s = self._specs[b]
-            out.append(ObjectSpec(s.kind, tuple(s.size), tuple(s.color),
-                                  tuple(float(v) for v in pose[:3]),
-                                  tuple(float(v) for v in pose[3:])))
+            out.append(
+                ObjectSpec(
+                    s.kind,
+                    tuple(s.size),
+                    tuple(s.color),
+                    tuple(float(v) for v in pose[:3]),
+                    tuple(float(v) for v in pose[3:]),
+                )
+            )
         return out
 
     @property

@@ -7,6 +7,7 @@ at yaw theta the jaws close along (cos theta, sin theta) and pushes also travel 
 The opening is 8.5 cm (an RG2's). A fixed constraint to the world, whose pivot moves a
 little each step, drags the base along straight lines; finger joints are position-driven.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,30 +29,32 @@ class Gripper:
         self.finger_force = finger_force
         self.dt = time_step
         palm_col = client.createCollisionShape(p.GEOM_BOX, halfExtents=PALM_HALF)
-        palm_vis = client.createVisualShape(p.GEOM_BOX, halfExtents=PALM_HALF,
-                                            rgbaColor=[0.3, 0.3, 0.3, 1])
+        palm_vis = client.createVisualShape(p.GEOM_BOX, halfExtents=PALM_HALF, rgbaColor=[0.3, 0.3, 0.3, 1])
         f_col = client.createCollisionShape(p.GEOM_BOX, halfExtents=FINGER_HALF)
-        f_vis = client.createVisualShape(p.GEOM_BOX, halfExtents=FINGER_HALF,
-                                         rgbaColor=[0.6, 0.6, 0.6, 1])
+        f_vis = client.createVisualShape(p.GEOM_BOX, halfExtents=FINGER_HALF, rgbaColor=[0.6, 0.6, 0.6, 1])
         palm_z = FINGER_HALF[2] + PALM_HALF[2]
         self.body = client.createMultiBody(
-            baseMass=0.5, baseCollisionShapeIndex=palm_col, baseVisualShapeIndex=palm_vis,
-            basePosition=PARK, baseInertialFramePosition=[0, 0, 0],
-            linkMasses=[0.05, 0.05], linkCollisionShapeIndices=[f_col, f_col],
+            baseMass=0.5,
+            baseCollisionShapeIndex=palm_col,
+            baseVisualShapeIndex=palm_vis,
+            basePosition=PARK,
+            baseInertialFramePosition=[0, 0, 0],
+            linkMasses=[0.05, 0.05],
+            linkCollisionShapeIndices=[f_col, f_col],
             linkVisualShapeIndices=[f_vis, f_vis],
             linkPositions=[[OPEN_HALF, 0, -palm_z], [-OPEN_HALF, 0, -palm_z]],
             linkOrientations=[[0, 0, 0, 1]] * 2,
             linkInertialFramePositions=[[0, 0, 0]] * 2,
             linkInertialFrameOrientations=[[0, 0, 0, 1]] * 2,
-            linkParentIndices=[0, 0], linkJointTypes=[p.JOINT_PRISMATIC] * 2,
-            linkJointAxis=[[-1, 0, 0], [1, 0, 0]])
+            linkParentIndices=[0, 0],
+            linkJointTypes=[p.JOINT_PRISMATIC] * 2,
+            linkJointAxis=[[-1, 0, 0], [1, 0, 0]],
+        )
         self.palm_z = palm_z  #: the base frame is the palm centre, palm_z above the tool
         for j in (0, 1):
-            client.changeDynamics(self.body, j, lateralFriction=1.5, jointLowerLimit=0.0,
-                                  jointUpperLimit=CLOSED_Q)
+            client.changeDynamics(self.body, j, lateralFriction=1.5, jointLowerLimit=0.0, jointUpperLimit=CLOSED_Q)
         client.changeDynamics(self.body, -1, lateralFriction=0.5)
-        self.cid = client.createConstraint(self.body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0],
-                                           [0, 0, 0], PARK)
+        self.cid = client.createConstraint(self.body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], PARK)
         self.target = np.array(PARK, dtype=np.float64)
         self.orn = [0.0, 0.0, 0.0, 1.0]
         self.park()
@@ -80,8 +83,9 @@ class Gripper:
         """Drive the fingers towards ``opening`` (1 open, 0 closed)."""
         q = (1.0 - opening) * CLOSED_Q
         for j in (0, 1):
-            self.c.setJointMotorControl2(self.body, j, p.POSITION_CONTROL, targetPosition=q,
-                                         force=self.finger_force, maxVelocity=0.1)
+            self.c.setJointMotorControl2(
+                self.body, j, p.POSITION_CONTROL, targetPosition=q, force=self.finger_force, maxVelocity=0.1
+            )
 
     def pivot(self, tool: np.ndarray) -> None:
         """Set the constraint target of the tool point for the next step."""

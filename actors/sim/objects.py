@@ -10,6 +10,7 @@ Novel objects are ``random_urdfs/NNN``. The split is fixed by id: **000-799 trai
 10 cm across at scale 1, too large for the 8.5 cm gripper, so they are loaded with a
 global scaling in ``NOVEL_SCALE`` (stored as ``size[0]``), i.e. roughly 4-6 cm.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -27,10 +28,23 @@ OBJECT_MASS = 0.1
 FRICTION = 0.6
 ROLLING = 2e-3  #: rolling and spinning friction: cylinders stop instead of rolling away
 #: Tableau 10, as VPG colours its blocks.
-TABLEAU = np.array([
-    [78, 121, 167], [89, 161, 79], [156, 117, 95], [242, 142, 43], [237, 201, 72],
-    [186, 176, 172], [255, 87, 89], [176, 122, 161], [118, 183, 178], [255, 157, 167],
-]) / 255.0
+TABLEAU = (
+    np.array(
+        [
+            [78, 121, 167],
+            [89, 161, 79],
+            [156, 117, 95],
+            [242, 142, 43],
+            [237, 201, 72],
+            [186, 176, 172],
+            [255, 87, 89],
+            [176, 122, 161],
+            [118, 183, 178],
+            [255, 157, 167],
+        ]
+    )
+    / 255.0
+)
 
 
 @dataclass
@@ -120,30 +134,34 @@ def _toy_shapes(client, spec: ObjectSpec) -> tuple[int, int]:
     rgba = list(spec.color) + [1.0]
     if spec.kind in ("cube", "cuboid"):
         half = [sx / 2, sy / 2, sz / 2]
-        return (client.createCollisionShape(p.GEOM_BOX, halfExtents=half),
-                client.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba))
+        return (
+            client.createCollisionShape(p.GEOM_BOX, halfExtents=half),
+            client.createVisualShape(p.GEOM_BOX, halfExtents=half, rgbaColor=rgba),
+        )
     if spec.kind == "cylinder":
-        return (client.createCollisionShape(p.GEOM_CYLINDER, radius=sx / 2, height=sz),
-                client.createVisualShape(p.GEOM_CYLINDER, radius=sx / 2, length=sz,
-                                         rgbaColor=rgba))
+        return (
+            client.createCollisionShape(p.GEOM_CYLINDER, radius=sx / 2, height=sz),
+            client.createVisualShape(p.GEOM_CYLINDER, radius=sx / 2, length=sz, rgbaColor=rgba),
+        )
     if spec.kind in ("prism", "half_cylinder"):
         fn = _prism_vertices if spec.kind == "prism" else _half_cylinder_vertices
         verts = fn(sx, sy, sz)
-        return (client.createCollisionShape(p.GEOM_MESH, vertices=verts),
-                client.createVisualShape(p.GEOM_MESH, vertices=verts,
-                                         indices=_hull_indices(verts), rgbaColor=rgba))
+        return (
+            client.createCollisionShape(p.GEOM_MESH, vertices=verts),
+            client.createVisualShape(p.GEOM_MESH, vertices=verts, indices=_hull_indices(verts), rgbaColor=rgba),
+        )
     if spec.kind == "arch":
         leg = sx / 4
         top = sz / 3
         halves = [[leg / 2, sy / 2, (sz - top) / 2]] * 2 + [[sx / 2, sy / 2, top / 2]]
-        pos = [[-sx / 2 + leg / 2, 0, -top / 2], [sx / 2 - leg / 2, 0, -top / 2],
-               [0, 0, sz / 2 - top / 2]]
+        pos = [[-sx / 2 + leg / 2, 0, -top / 2], [sx / 2 - leg / 2, 0, -top / 2], [0, 0, sz / 2 - top / 2]]
         n = len(halves)
-        return (client.createCollisionShapeArray([p.GEOM_BOX] * n, halfExtents=halves,
-                                                 collisionFramePositions=pos),
-                client.createVisualShapeArray([p.GEOM_BOX] * n, halfExtents=halves,
-                                              visualFramePositions=pos,
-                                              rgbaColors=[rgba] * n))
+        return (
+            client.createCollisionShapeArray([p.GEOM_BOX] * n, halfExtents=halves, collisionFramePositions=pos),
+            client.createVisualShapeArray(
+                [p.GEOM_BOX] * n, halfExtents=halves, visualFramePositions=pos, rgbaColors=[rgba] * n
+            ),
+        )
     raise ValueError(f"unknown toy block kind {spec.kind!r}")
 
 
@@ -152,12 +170,10 @@ def spawn(client, spec: ObjectSpec) -> int:
     if spec.kind.startswith("urdf:"):
         idx = spec.kind.split(":", 1)[1]
         path = f"{pybullet_data.getDataPath()}/random_urdfs/{idx}/{idx}.urdf"
-        body = client.loadURDF(path, spec.position, spec.orientation,
-                               globalScaling=float(spec.size[0]))
+        body = client.loadURDF(path, spec.position, spec.orientation, globalScaling=float(spec.size[0]))
         client.changeVisualShape(body, -1, rgbaColor=list(spec.color) + [1.0])
     else:
         col, vis = _toy_shapes(client, spec)
         body = client.createMultiBody(OBJECT_MASS, col, vis, spec.position, spec.orientation)
-    client.changeDynamics(body, -1, lateralFriction=FRICTION, rollingFriction=ROLLING,
-                          spinningFriction=ROLLING)
+    client.changeDynamics(body, -1, lateralFriction=FRICTION, rollingFriction=ROLLING, spinningFriction=ROLLING)
     return body

@@ -1,4 +1,5 @@
 """From a rendered frame to the state s_t, the clutter features and r_b."""
+
 from __future__ import annotations
 
 import time
@@ -26,8 +27,9 @@ class Observer:
         self.timings[key] = self.timings.get(key, 0.0) + now - t0
         return now
 
-    def observe(self, frame: Frame, object_ids: np.ndarray,
-                rng: np.random.Generator) -> tuple[State, ClutterFeatures, float]:
+    def observe(
+        self, frame: Frame, object_ids: np.ndarray, rng: np.random.Generator
+    ) -> tuple[State, ClutterFeatures, float]:
         """Return (s_t with m_t of the most cluttered mask, features, r_b of that mask)."""
         t0 = time.perf_counter()
         proj = self.camera.project(frame.depth)
@@ -42,8 +44,14 @@ class Observer:
         cluttered = most_cluttered_mask(labels, feats)
         r_b = border_occupancy(cluttered, proj.height)
         self._add("features", t0)
-        state = State(color=color, depth=proj.height, mask=(labels > 0).astype(np.uint8),
-                      cluttered=cluttered, labels=labels, centers=centers)
+        state = State(
+            color=color,
+            depth=proj.height,
+            mask=(labels > 0).astype(np.uint8),
+            cluttered=cluttered,
+            labels=labels,
+            centers=centers,
+        )
         return state, feats, r_b
 
     def world_to_heightmap(self, xy: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ true poses, never the segmentation:
 It is greedy (one push ahead) and so a lower bound of the true ceiling, but a ceiling for
 every policy that, like the learned one, sees one push at a time.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -67,7 +68,7 @@ class OraclePolicy:
                 seen.add(key)
                 out.append(a)
 
-        for plan in self.heuristic.plans(obs)[:self.planned]:
+        for plan in self.heuristic.plans(obs)[: self.planned]:
             add(plan.action)
         for _ in range(4 * self.candidates):
             if len(out) >= self.candidates:

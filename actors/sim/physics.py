@@ -1,4 +1,5 @@
 """Bounded stepping, rest detection and timing around one BulletClient."""
+
 from __future__ import annotations
 
 import time

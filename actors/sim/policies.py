@@ -3,6 +3,7 @@
 Both return an :class:`~sag.types.Action` of ``obs.primitive``. Pushes start on free table
 (:mod:`actors.sim.pushes`): a push that starts on a block slides over it and moves nothing.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -164,19 +165,26 @@ class HeuristicPolicy:
                 move = SLIDE * max(stroke - contact, 0.0)
                 if move < 3:
                     continue
-                moved = self._predict(centers, pix, i, cpx, d, perp, move, along.max(),
-                                      float(np.abs(rel @ perp).max()))
+                moved = self._predict(centers, pix, i, cpx, d, perp, move, along.max(), float(np.abs(rel @ perp).max()))
                 shifted = np.any(moved != centers, axis=1)
                 if (moved[shifted] < lo).any() or (moved[shifted] > hi).any():
                     continue  # it would put an object at the edge: never on purpose
-                out.append(PushPlan(Action(PUSH, row, col, rot), spread(moved) - base, i,
-                                    moved[i]))
+                out.append(PushPlan(Action(PUSH, row, col, rot), spread(moved) - base, i, moved[i]))
         out.sort(key=lambda p: -p.score)
         return [p for p in out if p.score > 0]
 
-    def _predict(self, centers: np.ndarray, pix: list[np.ndarray], i: int, cpx: np.ndarray,
-                 d: np.ndarray, perp: np.ndarray, move: float, front: float,
-                 width: float) -> np.ndarray:
+    def _predict(
+        self,
+        centers: np.ndarray,
+        pix: list[np.ndarray],
+        i: int,
+        cpx: np.ndarray,
+        d: np.ndarray,
+        perp: np.ndarray,
+        move: float,
+        front: float,
+        width: float,
+    ) -> np.ndarray:
         """Centres after pushing object ``i`` by ``move`` px along ``d``: the objects in the
         corridor it sweeps (its half-width across the push, at least the finger's) ahead of
         it are pushed on by what is left of the motion when it reaches them."""

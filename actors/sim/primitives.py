@@ -4,6 +4,7 @@ Both are bounded in simulation steps: each straight-line motion runs at most
 ``motion_steps`` steps, finger closing at most ``FINGER_STEPS``, and the final wait for
 rest at most ``settle_steps``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -58,8 +59,16 @@ def move_line(grip: Gripper, phys: Physics, goal: np.ndarray, cfg: EnvConfig) ->
     return bool(np.linalg.norm(grip.tool_position() - goal) < ARRIVE_TOL)
 
 
-def push(grip: Gripper, phys: Physics, start: np.ndarray, end: np.ndarray, yaw: float,
-         approach_z: float, bodies: list[int], cfg: EnvConfig) -> PrimitiveResult:
+def push(
+    grip: Gripper,
+    phys: Physics,
+    start: np.ndarray,
+    end: np.ndarray,
+    yaw: float,
+    approach_z: float,
+    bodies: list[int],
+    cfg: EnvConfig,
+) -> PrimitiveResult:
     """Closed gripper: come down at ``start``, push straight to ``end``, lift, park."""
     s0 = phys.steps
     grip.teleport(np.array([start[0], start[1], approach_z]), yaw, opening=0.0)
@@ -82,8 +91,9 @@ def _close(grip: Gripper, phys: Physics) -> None:
         last = q
 
 
-def grasp(grip: Gripper, phys: Physics, target: np.ndarray, yaw: float, approach_z: float,
-          bodies: list[int], cfg: EnvConfig) -> PrimitiveResult:
+def grasp(
+    grip: Gripper, phys: Physics, target: np.ndarray, yaw: float, approach_z: float, bodies: list[int], cfg: EnvConfig
+) -> PrimitiveResult:
     """Open gripper: descend to ``target``, close, lift; lifted objects are removed.
 
     Success (``grasped`` non-empty) needs an object in contact with the gripper whose
@@ -110,5 +120,4 @@ def grasp(grip: Gripper, phys: Physics, target: np.ndarray, yaw: float, approach
     grip.park()
     rest = [b for b in bodies if b not in lifted]
     phys.settle(rest)
-    return PrimitiveResult(steps=phys.steps - s0, grasped=lifted, blocked=blocked,
-                           last_poses=last)
+    return PrimitiveResult(steps=phys.steps - s0, grasped=lifted, blocked=blocked, last_poses=last)

@@ -12,6 +12,7 @@ the patch is free table, and the finger's swept path (its width included) meets 
 pixel within the stroke. Exploration, the random baseline, the heuristic and the oracle all
 draw from it.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -55,12 +56,11 @@ def swept_hits(objects: np.ndarray, rotation: int, cfg: EnvConfig) -> np.ndarray
         r0, r1 = max(0, -dr), min(h, h - dr)
         c0, c1 = max(0, -dc), min(w, w - dc)
         if r0 < r1 and c0 < c1:
-            hit[r0:r1, c0:c1] |= wide[r0 + dr:r1 + dr, c0 + dc:c1 + dc]
+            hit[r0:r1, c0:c1] |= wide[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
     return hit
 
 
-def push_candidates(height: np.ndarray, rotation: int, cfg: EnvConfig,
-                    objects: np.ndarray | None = None) -> np.ndarray:
+def push_candidates(height: np.ndarray, rotation: int, cfg: EnvConfig, objects: np.ndarray | None = None) -> np.ndarray:
     """``(H, W)`` bool: start pixels at ``rotation`` on free table whose push meets an object.
 
     ``objects`` defaults to the heightmap pixels above ``component_height``.
@@ -76,8 +76,9 @@ def movable_pushes(height: np.ndarray, cfg: EnvConfig, objects: np.ndarray | Non
     return np.stack([free & swept_hits(occupied, r, cfg) for r in range(cfg.num_rotations)])
 
 
-def sample_push(height: np.ndarray, cfg: EnvConfig, rng: np.random.Generator,
-                objects: np.ndarray | None = None, tries: int = 8) -> tuple[int, int, int] | None:
+def sample_push(
+    height: np.ndarray, cfg: EnvConfig, rng: np.random.Generator, objects: np.ndarray | None = None, tries: int = 8
+) -> tuple[int, int, int] | None:
     """A random ``(rotation, row, col)`` from :func:`push_candidates`; None if none exists.
 
     The rotation is drawn first (uniformly), then a pixel among its candidates; a rotation

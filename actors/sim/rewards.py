@@ -26,6 +26,7 @@ change detection (``changed``: enough heightmap pixels moved; :meth:`SagEnv._cha
 sub-pixel jitter of an untouched scene gives 0; d(G) is a ratio of integers and is
 compared exactly (to 1e-9).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -55,9 +56,14 @@ class RewardTolerances:
     cov_det_rel: float = 0.01
 
 
-def push_reward(before: ClutterFeatures, after: ClutterFeatures, passes_mask: bool,
-                tol: RewardTolerances = RewardTolerances(), changed: bool = True,
-                lost: bool = False) -> tuple[float, str]:
+def push_reward(
+    before: ClutterFeatures,
+    after: ClutterFeatures,
+    passes_mask: bool,
+    tol: RewardTolerances = RewardTolerances(),
+    changed: bool = True,
+    lost: bool = False,
+) -> tuple[float, str]:
     """Return (R_p, case) with case in ``object-lost``, ``density-up``, ``density-down``,
     ``cov-up``, ``dist-up``, ``through-mask``, ``none``."""
     if lost:
@@ -68,8 +74,7 @@ def push_reward(before: ClutterFeatures, after: ClutterFeatures, passes_mask: bo
         return 1.0, "density-down"
     if after.cov_det > before.cov_det * (1.0 + tol.cov_det_rel) and after.cov_det > 0:
         return 1.0, "cov-up"
-    if (after.mean_dist > before.mean_dist + tol.mean_dist
-            or after.var_dist > before.var_dist + tol.var_dist):
+    if after.mean_dist > before.mean_dist + tol.mean_dist or after.var_dist > before.var_dist + tol.var_dist:
         return 0.5, "dist-up"
     if passes_mask and changed and after.n >= before.n:
         return 0.25, "through-mask"
@@ -92,8 +97,7 @@ def grasp_reward(success: bool) -> float:
     return GRASP_SUCCESS_REWARD if success else 0.0
 
 
-def passes_mask(labels: np.ndarray, start_px: tuple[float, float],
-                end_px: tuple[float, float]) -> bool:
+def passes_mask(labels: np.ndarray, start_px: tuple[float, float], end_px: tuple[float, float]) -> bool:
     """Whether the straight segment (row, col) ``start_px`` -> ``end_px`` crosses h_t."""
     s = np.asarray(start_px, dtype=np.float64)
     e = np.asarray(end_px, dtype=np.float64)

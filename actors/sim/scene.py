@@ -1,4 +1,5 @@
 """The table and the four start layouts (random drop, pile, packed, scattered)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,8 +19,7 @@ def make_table(client) -> int:
     """A static 1 m x 1 m slab whose top is z = 0, centred on the workspace."""
     (x0, x1), (y0, y1), _ = WORKSPACE
     col = client.createCollisionShape(p.GEOM_BOX, halfExtents=TABLE_HALF)
-    vis = client.createVisualShape(p.GEOM_BOX, halfExtents=TABLE_HALF,
-                                   rgbaColor=[0.55, 0.5, 0.45, 1])
+    vis = client.createVisualShape(p.GEOM_BOX, halfExtents=TABLE_HALF, rgbaColor=[0.55, 0.5, 0.45, 1])
     body = client.createMultiBody(0, col, vis, [(x0 + x1) / 2, (y0 + y1) / 2, -TABLE_HALF[2]])
     client.changeDynamics(body, -1, lateralFriction=0.5)
     return body
@@ -29,16 +29,14 @@ def in_workspace(xyz: np.ndarray) -> np.ndarray:
     """Boolean per row of ``(n, 3)`` world positions: inside the workspace's x-y square."""
     (x0, x1), (y0, y1), _ = WORKSPACE
     xyz = np.asarray(xyz).reshape(-1, 3)
-    return ((xyz[:, 0] >= x0) & (xyz[:, 0] <= x1) & (xyz[:, 1] >= y0) & (xyz[:, 1] <= y1)
-            & (xyz[:, 2] > -0.05))
+    return (xyz[:, 0] >= x0) & (xyz[:, 0] <= x1) & (xyz[:, 1] >= y0) & (xyz[:, 1] <= y1) & (xyz[:, 2] > -0.05)
 
 
 def _random_quat(client, rng: np.random.Generator) -> list[float]:
     return list(client.getQuaternionFromEuler(rng.uniform(-np.pi, np.pi, 3).tolist()))
 
 
-def _drop(client, specs: list[ObjectSpec], xy: np.ndarray, rng,
-          physics: Physics) -> list[int]:
+def _drop(client, specs: list[ObjectSpec], xy: np.ndarray, rng, physics: Physics) -> list[int]:
     """Drop objects one at a time (as VPG) at ``xy`` with random orientations, each from
     just above whatever lies below it, stepping ``DROP_STEPS`` between drops."""
     bodies: list[int] = []
@@ -117,8 +115,9 @@ def _margin_box(cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
     return np.array([x0 + m, y0 + m]), np.array([x1 - m, y1 - m])
 
 
-def build_layout(client, specs: list[ObjectSpec], layout: str, cfg: EnvConfig,
-                 rng: np.random.Generator, physics: Physics) -> list[int]:
+def build_layout(
+    client, specs: list[ObjectSpec], layout: str, cfg: EnvConfig, rng: np.random.Generator, physics: Physics
+) -> list[int]:
     """Spawn ``specs`` in ``layout`` (not settled); returns body ids in spec order."""
     lo, hi = _margin_box(cfg)
     if layout == "random":

@@ -5,6 +5,7 @@ A segmenter maps a rendered frame and its projection to heightmap instance label
 the order of their ids (components: raster order; ground truth: object order) and
 computes the centres of their axis-aligned boxes.
 """
+
 from __future__ import annotations
 
 from typing import Callable, Protocol
@@ -21,15 +22,18 @@ _EIGHT = np.ones((3, 3), bool)
 class Segmenter(Protocol):
     """``segment(frame, projection, object_ids, rng) -> (S, S) int labels``."""
 
-    def __call__(self, frame: Frame, proj: Projection, object_ids: np.ndarray,
-                 rng: np.random.Generator) -> np.ndarray: ...
+    def __call__(
+        self, frame: Frame, proj: Projection, object_ids: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray: ...
 
 
 def components(cfg: EnvConfig) -> Segmenter:
     """Connected components (8-connected) of the heightmap above ``component_height``."""
+
     def segment(frame, proj, object_ids, rng):
         labels, _ = ndimage.label(proj.height > cfg.component_height, structure=_EIGHT)
         return labels
+
     return segment
 
 
@@ -67,12 +71,14 @@ def corrupt(labels: np.ndarray, cfg: EnvConfig, rng: np.random.Generator) -> np.
 
 def ground_truth(cfg: EnvConfig) -> Segmenter:
     """The simulator segmentation buffer projected into the heightmap, then corrupted."""
+
     def segment(frame, proj, object_ids, rng):
         seg = proj.gather(frame.seg, fill=-1)
         labels = np.zeros(seg.shape, np.int32)
         for i, body in enumerate(np.asarray(object_ids).tolist()):
             labels[seg == body] = i + 1
         return corrupt(labels, cfg, rng)
+
     return segment
 
 
@@ -92,13 +98,13 @@ def maskrcnn(cfg: EnvConfig) -> Segmenter:
         for i, m in enumerate(masks):
             cam[m] = i + 1
         return proj.gather(cam, fill=0)
+
     return segment
 
 
 def make_segmenter(cfg: EnvConfig) -> Segmenter:
     """Build the segmenter named by ``cfg.segmenter``."""
-    return {"components": components, "ground-truth": ground_truth,
-            "maskrcnn": maskrcnn}[cfg.segmenter](cfg)
+    return {"components": components, "ground-truth": ground_truth, "maskrcnn": maskrcnn}[cfg.segmenter](cfg)
 
 
 def finish_labels(labels: np.ndarray, cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -17,6 +17,7 @@ for each of toy blocks 10 (random drop) / 18 (pile) and novel test-split objects
 ``sag testcases --only NAME --seed S --count N``
 makes fresh sets like them from other seeds (trials the project has never seen).
 """
+
 from __future__ import annotations
 
 import json
@@ -77,9 +78,10 @@ class TestCase:
     def from_json(cls, line: str) -> "TestCase":
         """Parse one JSON line."""
         d = json.loads(line)
-        objs = [ObjectSpec(o["kind"], tuple(o["size"]), tuple(o["color"]),
-                           tuple(o["position"]), tuple(o["orientation"]))
-                for o in d.pop("objects")]
+        objs = [
+            ObjectSpec(o["kind"], tuple(o["size"]), tuple(o["color"]), tuple(o["position"]), tuple(o["orientation"]))
+            for o in d.pop("objects")
+        ]
         return cls(objects=objs, **d)
 
     def save(self, path: str | Path) -> None:

@@ -4,6 +4,7 @@ Each benchmark lives in its own module (:mod:`lab.bench.actor`, ...), measures i
 baseline in the same run and prints a table of figures against their targets.
 See BENCHMARKS.md for the recorded runs.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -13,9 +14,9 @@ from typing import Sequence
 BENCHES = {
     "actor": "wall time per primitive by part, per trunk; transitions/s with 1 and 2 actor processes",
     "replay": "inserts and sampled batches per second through the replay service vs raw Zenoh; "
-              "sum tree; memory vs byte budget",
+    "sum tree; memory vs byte budget",
     "learner": "learner steps/s fed by replay vs in memory; weight delivery to 4 actors vs raw Zenoh; "
-               "per-trunk forward and train step",
+    "per-trunk forward and train step",
     "labeler": "frame pairs per second per labeler process by stage, 1 and 2 processes",
     "churn": "the router's memory as sessions publish and die, Zenoh shared memory off and on",
 }

@@ -8,6 +8,7 @@ and publishing (a real Bus publisher to an in-process router, a subscriber drain
 Then transitions/s of 1 and 2 actor processes (multiprocessing, spawn) with the small
 trunk, all publishing to the same router.
 """
+
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -66,8 +67,18 @@ class _Loop:
         res = self.env.step(action)
         t2 = time.perf_counter()
         d = {k: v - before.get(k, 0.0) for k, v in self.env.timings.items()}
-        tr = Transition(obs.state, action, float(res.reward), res.observation.state, bool(res.done), int(self.stage),
-                        1, self.actor_id, self.episode, self.steps)
+        tr = Transition(
+            obs.state,
+            action,
+            float(res.reward),
+            res.observation.state,
+            bool(res.done),
+            int(self.stage),
+            1,
+            self.actor_id,
+            self.episode,
+            self.steps,
+        )
         blob = encode(transition_to_msg(tr))
         fp = encode(res.frame_pair, compress=True)
         t3 = time.perf_counter()
@@ -115,8 +126,14 @@ def bench_breakdown(bcfg: Any, trunk: str, steps: int) -> dict[str, Any]:
     sub.close()
     mean = {k: sum(r[k] for r in rows) / len(rows) for k in rows[0]}
     other = mean["total"] - mean["physics"] - mean["render"] - mean["forward"]
-    return {"trunk": trunk, "steps": steps, "received": got[0], "mean_s": mean,
-            "other_fraction": other / mean["total"], "reset_s_total": loop.resets}
+    return {
+        "trunk": trunk,
+        "steps": steps,
+        "received": got[0],
+        "mean_s": mean,
+        "other_fraction": other / mean["total"],
+        "reset_s_total": loop.resets,
+    }
 
 
 def _worker(trunk: str, bcfg: Any, rid: str, idx: int, steps: int, barrier: Any, out: Any) -> None:
@@ -147,8 +164,10 @@ def bench_processes(bcfg: Any, n_procs: int, steps: int, trunk: str = "small") -
     sub = Bus(bcfg, rid, "replay")
     got = _drain(sub)
     barrier, out = ctx.Barrier(n_procs), ctx.Queue()
-    procs = [ctx.Process(target=_worker, args=(trunk, bcfg, rid, i, steps, barrier, out), daemon=True)
-             for i in range(n_procs)]
+    procs = [
+        ctx.Process(target=_worker, args=(trunk, bcfg, rid, i, steps, barrier, out), daemon=True)
+        for i in range(n_procs)
+    ]
     for p in procs:
         p.start()
     res = [out.get(timeout=600) for _ in procs]
@@ -158,16 +177,23 @@ def bench_processes(bcfg: Any, n_procs: int, steps: int, trunk: str = "small") -
     sub.close()
     start, end = min(r[1] for r in res), max(r[2] for r in res)
     total = sum(r[3] for r in res)
-    return {"processes": n_procs, "steps_each": steps, "transitions": total, "received": got[0],
-            "wall_s": end - start, "transitions_per_s": total / (end - start),
-            "per_process_per_s": [r[3] / r[4] for r in sorted(res)]}
+    return {
+        "processes": n_procs,
+        "steps_each": steps,
+        "transitions": total,
+        "received": got[0],
+        "wall_s": end - start,
+        "transitions_per_s": total / (end - start),
+        "per_process_per_s": [r[3] / r[4] for r in sorted(res)],
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(argv or [])
     p = common.parser("actor", __doc__.splitlines()[0])
-    p.add_argument("--trunks", default="", help="comma-separated trunks (default small,resnet18,densenet121; "
-                                                "--quick: small)")
+    p.add_argument(
+        "--trunks", default="", help="comma-separated trunks (default small,resnet18,densenet121; " "--quick: small)"
+    )
     p.add_argument("--steps", type=int, default=0, help="primitives timed with the small trunk")
     p.add_argument("--big-steps", type=int, default=0, help="primitives timed with resnet18/densenet121")
     p.add_argument("--mp-steps", type=int, default=0, help="primitives per process in the scaling run")
@@ -183,19 +209,46 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = []
     for b in breakdown:
         m = b["mean_s"]
-        rows.append([b["trunk"], b["steps"]] + [1e3 * m[k] for k in PARTS] + [1e3 * m["total"],
-                                                                             100 * b["other_fraction"]])
+        rows.append(
+            [b["trunk"], b["steps"]] + [1e3 * m[k] for k in PARTS] + [1e3 * m["total"], 100 * b["other_fraction"]]
+        )
     common.print_table("wall time per primitive (ms, mean)", ["trunk", "steps", *PARTS, "total", "other %"], rows)
-    common.print_table("actor processes (small trunk, spawn, publishing to one router)",
-                       ["processes", "transitions", "received", "wall s", "transitions/s", "per process /s"],
-                       [[s["processes"], s["transitions"], s["received"], s["wall_s"], s["transitions_per_s"],
-                         ", ".join(f"{v:.3f}" for v in s["per_process_per_s"])] for s in scaling])
+    common.print_table(
+        "actor processes (small trunk, spawn, publishing to one router)",
+        ["processes", "transitions", "received", "wall s", "transitions/s", "per process /s"],
+        [
+            [
+                s["processes"],
+                s["transitions"],
+                s["received"],
+                s["wall_s"],
+                s["transitions_per_s"],
+                ", ".join(f"{v:.3f}" for v in s["per_process_per_s"]),
+            ]
+            for s in scaling
+        ],
+    )
     ratio = scaling[1]["transitions_per_s"] / scaling[0]["transitions_per_s"]
     small = next((b for b in breakdown if b["trunk"] == "small"), breakdown[0])
-    targets = [common.target_row(f"other fraction ({small['trunk']})", 100 * small["other_fraction"], "< 10",
-                                 small["other_fraction"] < 0.10, "%"),
-               common.target_row("2 / 1 process transitions/s", ratio, ">= 1.8", ratio >= 1.8, "x")]
+    targets = [
+        common.target_row(
+            f"other fraction ({small['trunk']})",
+            100 * small["other_fraction"],
+            "< 10",
+            small["other_fraction"] < 0.10,
+            "%",
+        ),
+        common.target_row("2 / 1 process transitions/s", ratio, ">= 1.8", ratio >= 1.8, "x"),
+    ]
     common.print_table("targets", common.TARGET_HEADER, targets)
-    return common.finish("actor", args, {"breakdown": breakdown, "scaling": scaling, "scaling_ratio": ratio,
-                                         "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]}
-                                                     for r in targets}}, argv)
+    return common.finish(
+        "actor",
+        args,
+        {
+            "breakdown": breakdown,
+            "scaling": scaling,
+            "scaling_ratio": ratio,
+            "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]} for r in targets},
+        },
+        argv,
+    )

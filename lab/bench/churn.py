@@ -7,6 +7,7 @@ messages of ``--bytes`` bytes, live ``--life`` seconds more and die (SIGKILL, as
 RSS is read from /proc after each. A role restart is such a session: the figure is the
 router's growth per restart (target: under 1 MB per session, i.e. bounded).
 """
+
 from __future__ import annotations
 
 import os
@@ -83,9 +84,16 @@ def churn(shared_memory: bool, sessions: int, messages: int, nbytes: int, life: 
         router.kill()
         router.join()
     per = (rss[-1] - rss[1]) / max(1, sessions - 1)  # after the first session (its start-up)
-    return {"shared_memory": shared_memory, "sessions": sessions, "messages": messages, "bytes": nbytes,
-            "life_s": life,
-            "received": got[0], "router_rss_mb": rss, "growth_mb_per_session": per}
+    return {
+        "shared_memory": shared_memory,
+        "sessions": sessions,
+        "messages": messages,
+        "bytes": nbytes,
+        "life_s": life,
+        "received": got[0],
+        "router_rss_mb": rss,
+        "growth_mb_per_session": per,
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -98,14 +106,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     n, life = (3, min(args.life, 1.0)) if args.quick else (args.sessions, args.life)
     runs = [churn(shm, n, args.messages, args.bytes, life) for shm in (False, True)]
-    common.print_table(f"router RSS (MB) after each of {n} sessions that published {args.messages} x "
-                       f"{args.bytes} bytes and were killed",
-                       ["shared memory", "start", *[f"after {i + 1}" for i in range(n)], "MB per session"],
-                       [["on" if r["shared_memory"] else "off (default)", *r["router_rss_mb"],
-                         r["growth_mb_per_session"]] for r in runs])
+    common.print_table(
+        f"router RSS (MB) after each of {n} sessions that published {args.messages} x "
+        f"{args.bytes} bytes and were killed",
+        ["shared memory", "start", *[f"after {i + 1}" for i in range(n)], "MB per session"],
+        [
+            ["on" if r["shared_memory"] else "off (default)", *r["router_rss_mb"], r["growth_mb_per_session"]]
+            for r in runs
+        ],
+    )
     off = runs[0]["growth_mb_per_session"]
     targets = [common.target_row("router growth per session, shared memory off", off, "< 1", off < 1.0, "MB")]
     common.print_table("targets", common.TARGET_HEADER, targets)
-    return common.finish("churn", args, {"runs": runs, "targets": {r[0]: {"measured": r[1], "target": r[3],
-                                                                          "status": r[4]} for r in targets}},
-                         argv)
+    return common.finish(
+        "churn",
+        args,
+        {"runs": runs, "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]} for r in targets}},
+        argv,
+    )

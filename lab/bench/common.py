@@ -3,6 +3,7 @@
 Every benchmark measures its baseline in the same run (the machines are shared and
 noisy) and reports the ratio; nothing here asserts on time.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,9 +43,12 @@ def machine() -> dict[str, Any]:
                 model = line.split(":", 1)[1].strip()
     except (OSError, subprocess.SubprocessError):
         pass
-    return {"nproc": os.cpu_count() or 0, "cpu_model": model,
-            "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-            "note": "shared machine, other jobs running: timings are noisy; compare ratios"}
+    return {
+        "nproc": os.cpu_count() or 0,
+        "cpu_model": model,
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "note": "shared machine, other jobs running: timings are noisy; compare ratios",
+    }
 
 
 @contextmanager
@@ -124,8 +128,11 @@ def print_table(title: str, header: Sequence[str], rows: Sequence[Sequence[Any]]
     """Print (and return) a Markdown-style table."""
     cells = [[fmt(c) for c in r] for r in rows]
     widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h) for i, h in enumerate(header)]
-    lines = [f"\n## {title}", "| " + " | ".join(h.ljust(w) for h, w in zip(header, widths)) + " |",
-             "| " + " | ".join("-" * w for w in widths) + " |"]
+    lines = [
+        f"\n## {title}",
+        "| " + " | ".join(h.ljust(w) for h, w in zip(header, widths)) + " |",
+        "| " + " | ".join("-" * w for w in widths) + " |",
+    ]
     lines += ["| " + " | ".join(c.ljust(w) for c, w in zip(r, widths)) + " |" for r in cells]
     text = "\n".join(lines)
     print(text, flush=True)
@@ -140,8 +147,13 @@ TARGET_HEADER = ("figure", "measured", "unit", "target", "status")
 
 
 def finish(name: str, args: argparse.Namespace, result: dict[str, Any], argv: Sequence[str]) -> int:
-    result = {"bench": name, "command": "sag bench " + name + (" " + " ".join(argv) if argv else ""),
-              "quick": bool(args.quick), "machine": machine(), **result}
+    result = {
+        "bench": name,
+        "command": "sag bench " + name + (" " + " ".join(argv) if argv else ""),
+        "quick": bool(args.quick),
+        "machine": machine(),
+        **result,
+    }
     m = result["machine"]
     print(f"\nmachine: {m['nproc']} cores, {m['cpu_model']}, {m['date']} ({m['note']})")
     if args.json:
@@ -171,14 +183,23 @@ def sized_transition_bytes(nbytes: int, seed: int = 0, primitive: str = "push", 
         labels = np.zeros((size, size), np.int16)
         color[:n] = rng.integers(0, 256, (n, size, 3), dtype=np.uint8)
         depth[:n] = rng.random((n, size), dtype=np.float32) * 0.1
-        labels[:n] = rng.integers(0, 2 ** 15, (n, size), dtype=np.int16)
+        labels[:n] = rng.integers(0, 2**15, (n, size), dtype=np.int16)
         mask = (labels > 0).astype(np.uint8)
         return State(color, depth, mask, mask.copy(), labels, rng.random((6, 2), dtype=np.float32))
 
     def build(frac: float) -> bytes:
-        t = Transition(state(frac), Action(primitive, int(rng.integers(size)), int(rng.integers(size)),
-                                           int(rng.integers(16))), 0.5, state(frac), False, 1, 1,
-                       "bench", 0, 0)
+        t = Transition(
+            state(frac),
+            Action(primitive, int(rng.integers(size)), int(rng.integers(size)), int(rng.integers(16))),
+            0.5,
+            state(frac),
+            False,
+            1,
+            1,
+            "bench",
+            0,
+            0,
+        )
         return encode(transition_to_msg(t))
 
     frac = 0.5

@@ -7,6 +7,7 @@ and 2 processes (multiprocessing, spawn), each decoding and labelling every pair
 classifier is an untrained MotionClassifier with threshold 0, so every pair also goes
 through the cut (the costliest path).
 """
+
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -31,8 +32,7 @@ def make_pairs(n: int, path: str) -> dict[str, Any]:
     from sag.wire import encode
 
     cfg = load_config(common.CPU_PROFILE, environ={})
-    env, pol, rng = SagEnv(cfg.env, seed=5, actor_id="bench"), RandomPolicy(cfg.env), \
-        np.random.default_rng(5)
+    env, pol, rng = SagEnv(cfg.env, seed=5, actor_id="bench"), RandomPolicy(cfg.env), np.random.default_rng(5)
     obs, blobs = env.reset(Stage.SINGULATION), []
     shape = None
     while len(blobs) < n:
@@ -82,8 +82,16 @@ def _worker(path: str, repeat: int, barrier: Any, out: Any) -> None:
                 sums[k] += res.timings.get(k, 0.0)
             accepted += int(res.accepted)
             n += 1
-    out.put({"n": n, "accepted": accepted, "seconds": time.perf_counter() - t0, "start": t0w,
-             "end": time.time(), "stage_s": sums})
+    out.put(
+        {
+            "n": n,
+            "accepted": accepted,
+            "seconds": time.perf_counter() - t0,
+            "start": t0w,
+            "end": time.time(),
+            "stage_s": sums,
+        }
+    )
 
 
 def bench_processes(path: str, n_procs: int, repeat: int) -> dict[str, Any]:
@@ -99,10 +107,18 @@ def bench_processes(path: str, n_procs: int, repeat: int) -> dict[str, Any]:
     wall = max(r["end"] for r in res) - min(r["start"] for r in res)
     stage_ms = {k: 1e3 * sum(r["stage_s"][k] for r in res) / total for k in STAGES}
     cores = min(n_procs, os.cpu_count() or 1)
-    return {"processes": n_procs, "pairs": total, "accepted": sum(r["accepted"] for r in res), "wall_s": wall,
-            "pairs_per_s": total / wall, "per_process_per_s": [r["n"] / r["seconds"] for r in res],
-            "cores": cores, "pairs_per_s_per_core": total / wall / cores, "stage_ms": stage_ms,
-            "ms_per_pair": 1e3 * sum(r["seconds"] for r in res) / total}
+    return {
+        "processes": n_procs,
+        "pairs": total,
+        "accepted": sum(r["accepted"] for r in res),
+        "wall_s": wall,
+        "pairs_per_s": total / wall,
+        "per_process_per_s": [r["n"] / r["seconds"] for r in res],
+        "cores": cores,
+        "pairs_per_s_per_core": total / wall / cores,
+        "stage_ms": stage_ms,
+        "ms_per_pair": 1e3 * sum(r["seconds"] for r in res) / total,
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -117,16 +133,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         path = os.path.join(tmp, "pairs.msgpack")
         made = make_pairs(n, path)
         runs = [bench_processes(path, k, repeat) for k in (1, 2)]
-    common.print_table(f"label_pair on {made['pairs']} real frame pairs {made['image_shape']} (ms per pair, mean)",
-                       ["processes", "pairs", "accepted", *STAGES, "ms/pair", "pairs/s", "per process /s",
-                        "pairs/s/core"],
-                       [[r["processes"], r["pairs"], r["accepted"], *(r["stage_ms"][k] for k in STAGES),
-                         r["ms_per_pair"], r["pairs_per_s"], ", ".join(f"{v:.2f}" for v in r["per_process_per_s"]),
-                         r["pairs_per_s_per_core"]] for r in runs])
+    common.print_table(
+        f"label_pair on {made['pairs']} real frame pairs {made['image_shape']} (ms per pair, mean)",
+        ["processes", "pairs", "accepted", *STAGES, "ms/pair", "pairs/s", "per process /s", "pairs/s/core"],
+        [
+            [
+                r["processes"],
+                r["pairs"],
+                r["accepted"],
+                *(r["stage_ms"][k] for k in STAGES),
+                r["ms_per_pair"],
+                r["pairs_per_s"],
+                ", ".join(f"{v:.2f}" for v in r["per_process_per_s"]),
+                r["pairs_per_s_per_core"],
+            ]
+            for r in runs
+        ],
+    )
     worst = min(r["pairs_per_s_per_core"] for r in runs)
     targets = [common.target_row("pairs/s per core (worst of 1, 2 processes)", worst, ">= 2", worst >= 2, "/s")]
     common.print_table("targets", common.TARGET_HEADER, targets)
-    return common.finish("labeler", args, {"frame_pairs": made, "runs": runs, "scaling_ratio":
-                                           runs[1]["pairs_per_s"] / runs[0]["pairs_per_s"],
-                                           "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]}
-                                                       for r in targets}}, argv)
+    return common.finish(
+        "labeler",
+        args,
+        {
+            "frame_pairs": made,
+            "runs": runs,
+            "scaling_ratio": runs[1]["pairs_per_s"] / runs[0]["pairs_per_s"],
+            "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]} for r in targets},
+        },
+        argv,
+    )

@@ -17,6 +17,7 @@
    (``learner.target: network``), on the same in-memory batch of real transitions, the cpu
    profile's network and learner, rounds alternated, medians.
 """
+
 from __future__ import annotations
 
 import os
@@ -24,7 +25,6 @@ import time
 from typing import Any, Sequence
 
 from lab.bench import common
-
 
 
 def _real_transitions(n: int) -> list[Any]:
@@ -37,14 +37,14 @@ def _real_transitions(n: int) -> list[Any]:
     from sag.types import Stage, Transition
 
     cfg = load_config(common.CPU_PROFILE, environ={})
-    env, pol, rng = SagEnv(cfg.env, seed=3, actor_id="bench"), RandomPolicy(cfg.env), \
-        np.random.default_rng(3)
+    env, pol, rng = SagEnv(cfg.env, seed=3, actor_id="bench"), RandomPolicy(cfg.env), np.random.default_rng(3)
     obs, out, ep = env.reset(Stage.SINGULATION), [], 0
     while len(out) < n:
         a = pol.act(obs, Stage.SINGULATION, rng)
         r = env.step(a)
-        out.append(Transition(obs.state, a, float(r.reward), r.observation.state, bool(r.done), 1, 1, "bench",
-                              ep, len(out)))
+        out.append(
+            Transition(obs.state, a, float(r.reward), r.observation.state, bool(r.done), 1, 1, "bench", ep, len(out))
+        )
         obs = r.observation
         if r.done:
             obs, ep = env.reset(Stage.SINGULATION), ep + 1
@@ -71,8 +71,12 @@ def bench_feed(bcfg: Any, steps: int, n_items: int) -> dict[str, Any]:
     trans = _real_transitions(n_items)
     rid = common.run_id()
     rbus, lbus, abus = Bus(bcfg, rid, "replay"), Bus(bcfg, rid, "learner"), Bus(bcfg, rid, "actor", "b")
-    server = ReplayServer(ReplayConfig(tables=(TableConfig(name="push"), TableConfig(name="grasp"))), rbus,
-                          ReplayMetrics(Metrics("replay")), checkpoint_dir="")
+    server = ReplayServer(
+        ReplayConfig(tables=(TableConfig(name="push"), TableConfig(name="grasp"))),
+        rbus,
+        ReplayMetrics(Metrics("replay")),
+        checkpoint_dir="",
+    )
     time.sleep(0.3)
     pub = abus.publisher(abus.key("transitions", actor="b"))
     blobs = [encode(transition_to_msg(t, seq=i + 1)) for i, t in enumerate(trans)]
@@ -108,10 +112,17 @@ def bench_feed(bcfg: Any, steps: int, n_items: int) -> dict[str, Any]:
     for b in (abus, lbus, rbus):
         b.close()
     mem_rate, rep_rate = len(mem_s) / sum(mem_s), len(rep_s) / sum(rep_s)
-    return {"batch_size": bs, "steps": steps, "table_items": len(blobs),
-            "item_bytes_mean": sum(map(len, blobs)) / len(blobs),
-            "in_memory_steps_per_s": mem_rate, "replay_steps_per_s": rep_rate, "ratio": rep_rate / mem_rate,
-            "replay_wait_ms_mean": 1e3 * sum(waits) / len(waits), "replay_wait_ms_max": 1e3 * max(waits)}
+    return {
+        "batch_size": bs,
+        "steps": steps,
+        "table_items": len(blobs),
+        "item_bytes_mean": sum(map(len, blobs)) / len(blobs),
+        "in_memory_steps_per_s": mem_rate,
+        "replay_steps_per_s": rep_rate,
+        "ratio": rep_rate / mem_rate,
+        "replay_wait_ms_mean": 1e3 * sum(waits) / len(waits),
+        "replay_wait_ms_max": 1e3 * max(waits),
+    }
 
 
 def _now() -> float:
@@ -130,6 +141,7 @@ def _weights_actor(bcfg: Any, rid: str, index: int, nbytes: int, events: Any, st
     def on_raw(msg: Any) -> None:
         if len(msg.payload) == nbytes:
             events.put((index, "raw", int.from_bytes(bytes(msg.payload[:4]), "little"), _now(), 0.0))
+
     bus.subscribe(bus.key("control", role="rawfanout"), on_raw, queue_size=4)
     client = WeightsClient(bus, on_fetch=lambda v, secs, n: events.put((index, "weights", v, _now(), secs)))
     events.put((index, "ready", 0, _now(), 0.0))
@@ -162,8 +174,10 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4, chunk_byt
     server.chunk_bytes = chunk_bytes or server.chunk_bytes
     ctx = mp.get_context("spawn")
     events, stop = ctx.Queue(), ctx.Event()
-    procs = [ctx.Process(target=_weights_actor, args=(bcfg, rid, i, nbytes, events, stop), daemon=True)
-             for i in range(actors)]
+    procs = [
+        ctx.Process(target=_weights_actor, args=(bcfg, rid, i, nbytes, events, stop), daemon=True)
+        for i in range(actors)
+    ]
     for pr in procs:
         pr.start()
 
@@ -231,13 +245,24 @@ def bench_weights(bcfg: Any, trunk: str, rounds: int, actors: int = 4, chunk_byt
     for b in (abus, lbus):
         b.close()
     d, r, f = common.median(deliver), common.median(raw), common.median(fanout)
-    return {"trunk": trunk, "bytes": nbytes, "rounds": rounds, "actors": actors, "chunk_bytes": server.chunk_bytes,
-            "deliver_4_ms": 1e3 * d,
-            "raw_fanout_4_ms": 1e3 * f, "raw_get_ms": 1e3 * r,
-            "publish_ms": 1e3 * common.median(publish[1:]), "client_work_ms": 1e3 * common.median(work),
-            "to_handlers_ms": 1e3 * common.median(arrive),
-            "deliver_rounds_ms": [1e3 * x for x in deliver], "raw_fanout_rounds_ms": [1e3 * x for x in fanout],
-            "raw_rounds_ms": [1e3 * x for x in raw], "ratio": d / f, "ratio_vs_one_get": d / r}
+    return {
+        "trunk": trunk,
+        "bytes": nbytes,
+        "rounds": rounds,
+        "actors": actors,
+        "chunk_bytes": server.chunk_bytes,
+        "deliver_4_ms": 1e3 * d,
+        "raw_fanout_4_ms": 1e3 * f,
+        "raw_get_ms": 1e3 * r,
+        "publish_ms": 1e3 * common.median(publish[1:]),
+        "client_work_ms": 1e3 * common.median(work),
+        "to_handlers_ms": 1e3 * common.median(arrive),
+        "deliver_rounds_ms": [1e3 * x for x in deliver],
+        "raw_fanout_rounds_ms": [1e3 * x for x in fanout],
+        "raw_rounds_ms": [1e3 * x for x in raw],
+        "ratio": d / f,
+        "ratio_vs_one_get": d / r,
+    }
 
 
 def bench_codec(trunk: str, reps: int) -> dict[str, Any]:
@@ -269,14 +294,20 @@ def bench_codec(trunk: str, reps: int) -> dict[str, Any]:
             times.append(time.thread_time() - t0)
         return 1e6 * common.median(times)
 
-    return {"trunk": trunk, "bytes": len(blob), "arrays": len(arrays),
-            "snapshot_then_encode_us": cpu_us(lambda: encode_arrays(state_dict_to_arrays(net), level=0)),
-            "snapshot_encoded_us": cpu_us(lambda: encode_state(net)),
-            "encode_us": cpu_us(lambda: encode_arrays(arrays, level=0)), "crc32_us": cpu_us(lambda: zlib.crc32(blob)),
-            "copy_us": cpu_us(lambda: bytes(blob)), "decode_us": cpu_us(lambda: decode_arrays(blob)),
-            "check_us": cpu_us(lambda: check_arrays(blob)),
-            "install_decoded_us": cpu_us(lambda: net.load_state_dict(arrays_to_state_dict(decode_arrays(blob)))),
-            "install_checked_us": cpu_us(lambda: load_arrays(net, check_arrays(blob)))}
+    return {
+        "trunk": trunk,
+        "bytes": len(blob),
+        "arrays": len(arrays),
+        "snapshot_then_encode_us": cpu_us(lambda: encode_arrays(state_dict_to_arrays(net), level=0)),
+        "snapshot_encoded_us": cpu_us(lambda: encode_state(net)),
+        "encode_us": cpu_us(lambda: encode_arrays(arrays, level=0)),
+        "crc32_us": cpu_us(lambda: zlib.crc32(blob)),
+        "copy_us": cpu_us(lambda: bytes(blob)),
+        "decode_us": cpu_us(lambda: decode_arrays(blob)),
+        "check_us": cpu_us(lambda: check_arrays(blob)),
+        "install_decoded_us": cpu_us(lambda: net.load_state_dict(arrays_to_state_dict(decode_arrays(blob)))),
+        "install_checked_us": cpu_us(lambda: load_arrays(net, check_arrays(blob))),
+    }
 
 
 def bench_target(rounds: int, steps: int) -> dict[str, Any]:
@@ -295,8 +326,10 @@ def bench_target(rounds: int, steps: int) -> dict[str, Any]:
         t.next_q = None if t.done else 0.1 * (i % 5)
     batch = collate(transitions)
     torch.set_num_threads(1)
-    trainers = {name: Trainer(cfg.net, dataclasses.replace(cfg.learner, target=name, torch_threads=1))
-                for name in ("network", "actor")}
+    trainers = {
+        name: Trainer(cfg.net, dataclasses.replace(cfg.learner, target=name, torch_threads=1))
+        for name in ("network", "actor")
+    }
     per: dict[str, list[float]] = {name: [] for name in trainers}
     for name, tr in trainers.items():
         tr.train_batch(batch)  # warm-up
@@ -307,10 +340,17 @@ def bench_target(rounds: int, steps: int) -> dict[str, Any]:
                 tr.train_batch(batch)
             per[name].append(steps * len(transitions) / (time.perf_counter() - t0))
     old, new = float(np.median(per["network"])), float(np.median(per["actor"]))
-    return {"batch_size": len(transitions), "rounds": rounds, "steps_per_round": steps,
-            "terminal_in_batch": sum(t.done for t in transitions),
-            "network_samples_per_s": old, "actor_samples_per_s": new, "ratio": new / old,
-            "rounds_network": per["network"], "rounds_actor": per["actor"]}
+    return {
+        "batch_size": len(transitions),
+        "rounds": rounds,
+        "steps_per_round": steps,
+        "terminal_in_batch": sum(t.done for t in transitions),
+        "network_samples_per_s": old,
+        "actor_samples_per_s": new,
+        "ratio": new / old,
+        "rounds_network": per["network"],
+        "rounds_actor": per["actor"],
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -322,10 +362,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = common.parser("learner", __doc__.splitlines()[0])
     p.add_argument("--trunks", default="", help="trunks for bench_net (default small,resnet18,densenet121)")
     known = {"feed", "weights", "codec", "nets", "target"}
-    p.add_argument("--parts", default="feed,weights,codec,nets,target",
-                   help="which parts to run (comma-separated subset of feed,weights,codec,nets,target)")
-    p.add_argument("--chunk-mib", type=float, default=0.0,
-                   help="weights: the learner's chunk size in MiB (default: sag.variables.CHUNK_BYTES)")
+    p.add_argument(
+        "--parts",
+        default="feed,weights,codec,nets,target",
+        help="which parts to run (comma-separated subset of feed,weights,codec,nets,target)",
+    )
+    p.add_argument(
+        "--chunk-mib",
+        type=float,
+        default=0.0,
+        help="weights: the learner's chunk size in MiB (default: sag.variables.CHUNK_BYTES)",
+    )
     args = p.parse_args(argv)
     chunk_bytes = int(args.chunk_mib * (1 << 20))
     if args.chunk_mib < 0 or (args.chunk_mib and chunk_bytes < 1):
@@ -337,65 +384,163 @@ def main(argv: Sequence[str] | None = None) -> int:
     trunks = [t for t in (args.trunks or ("small" if q else "small,resnet18,densenet121")).split(",") if t]
     trunks = trunks if "nets" in parts else []
     nan = float("nan")
-    feed = {"batch_size": 0, "steps": 0, "in_memory_steps_per_s": nan, "replay_steps_per_s": nan, "ratio": nan,
-            "replay_wait_ms_mean": nan, "replay_wait_ms_max": nan}
+    feed = {
+        "batch_size": 0,
+        "steps": 0,
+        "in_memory_steps_per_s": nan,
+        "replay_steps_per_s": nan,
+        "ratio": nan,
+        "replay_wait_ms_mean": nan,
+        "replay_wait_ms_max": nan,
+    }
     weights = []
     with common.router() as bcfg:
         if "feed" in parts:
             feed = bench_feed(bcfg, steps=1 if q else 4, n_items=8 if q else 24)
         if "weights" in parts:
-            weights = [bench_weights(bcfg, t, rounds=1 if q else 9, chunk_bytes=chunk_bytes)
-                       for t in (["small"] if q else ["small", "resnet18"])]
-    codec = [bench_codec(t, reps=5 if q else 200) for t in (["small"] if q else ["small", "resnet18"])] \
-        if "codec" in parts else []
+            weights = [
+                bench_weights(bcfg, t, rounds=1 if q else 9, chunk_bytes=chunk_bytes)
+                for t in (["small"] if q else ["small", "resnet18"])
+            ]
+    codec = (
+        [bench_codec(t, reps=5 if q else 200) for t in (["small"] if q else ["small", "resnet18"])]
+        if "codec" in parts
+        else []
+    )
     torch.set_num_threads(1)
     nets = []
     for t in trunks:
         r = bench_net(t, size=64 if q else 224, repeats=1 if (q or t != "small") else 3)
         nets.append({"trunk": t, "size": 64 if q else 224, **r})
 
-    common.print_table("learner steps/s: replay over Zenoh vs in memory (cpu profile net, same run)",
-                       ["batch", "steps", "in memory /s", "from replay /s", "ratio", "wait ms mean", "wait ms max"],
-                       [[feed["batch_size"], feed["steps"], feed["in_memory_steps_per_s"], feed["replay_steps_per_s"],
-                         feed["ratio"], feed["replay_wait_ms_mean"], feed["replay_wait_ms_max"]]])
-    common.print_table("weight delivery to 4 actors vs raw transfer of the same bytes (median)",
-                       ["net", "MB", "4 actors ms", "raw put to 4 ms", "ratio", "publish ms", "to handlers ms",
-                        "client work ms", "raw get (1) ms", "ratio vs get"],
-                       [[w["trunk"], w["bytes"] / 1e6, w["deliver_4_ms"], w["raw_fanout_4_ms"], w["ratio"],
-                         w["publish_ms"], w["to_handlers_ms"], w["client_work_ms"], w["raw_get_ms"],
-                         w["ratio_vs_one_get"]]
-                        for w in weights])
-    common.print_table("a weight version's CPU time in one process (us, median)",
-                       ["net", "MB", "arrays", "snapshot, then encode", "snapshot as the message", "encode",
-                        "CRC-32", "copy", "decode", "check", "decode + load_state_dict", "check + load_arrays"],
-                       [[c["trunk"], c["bytes"] / 1e6, c["arrays"], c["snapshot_then_encode_us"],
-                         c["snapshot_encoded_us"], c["encode_us"], c["crc32_us"], c["copy_us"],
-                         c["decode_us"], c["check_us"], c["install_decoded_us"], c["install_checked_us"]]
-                        for c in codec])
-    common.print_table("bench_net (1 torch thread; paper NetConfig defaults per trunk)",
-                       ["trunk", "size", "params M", "forward 16 ms", "train step ms", "update 1 ms"],
-                       [[n["trunk"], n["size"], n["parameters_m"], n["forward_16_ms"], n["train_step_ms"],
-                         n["update_1_ms"]] for n in nets])
+    common.print_table(
+        "learner steps/s: replay over Zenoh vs in memory (cpu profile net, same run)",
+        ["batch", "steps", "in memory /s", "from replay /s", "ratio", "wait ms mean", "wait ms max"],
+        [
+            [
+                feed["batch_size"],
+                feed["steps"],
+                feed["in_memory_steps_per_s"],
+                feed["replay_steps_per_s"],
+                feed["ratio"],
+                feed["replay_wait_ms_mean"],
+                feed["replay_wait_ms_max"],
+            ]
+        ],
+    )
+    common.print_table(
+        "weight delivery to 4 actors vs raw transfer of the same bytes (median)",
+        [
+            "net",
+            "MB",
+            "4 actors ms",
+            "raw put to 4 ms",
+            "ratio",
+            "publish ms",
+            "to handlers ms",
+            "client work ms",
+            "raw get (1) ms",
+            "ratio vs get",
+        ],
+        [
+            [
+                w["trunk"],
+                w["bytes"] / 1e6,
+                w["deliver_4_ms"],
+                w["raw_fanout_4_ms"],
+                w["ratio"],
+                w["publish_ms"],
+                w["to_handlers_ms"],
+                w["client_work_ms"],
+                w["raw_get_ms"],
+                w["ratio_vs_one_get"],
+            ]
+            for w in weights
+        ],
+    )
+    common.print_table(
+        "a weight version's CPU time in one process (us, median)",
+        [
+            "net",
+            "MB",
+            "arrays",
+            "snapshot, then encode",
+            "snapshot as the message",
+            "encode",
+            "CRC-32",
+            "copy",
+            "decode",
+            "check",
+            "decode + load_state_dict",
+            "check + load_arrays",
+        ],
+        [
+            [
+                c["trunk"],
+                c["bytes"] / 1e6,
+                c["arrays"],
+                c["snapshot_then_encode_us"],
+                c["snapshot_encoded_us"],
+                c["encode_us"],
+                c["crc32_us"],
+                c["copy_us"],
+                c["decode_us"],
+                c["check_us"],
+                c["install_decoded_us"],
+                c["install_checked_us"],
+            ]
+            for c in codec
+        ],
+    )
+    common.print_table(
+        "bench_net (1 torch thread; paper NetConfig defaults per trunk)",
+        ["trunk", "size", "params M", "forward 16 ms", "train step ms", "update 1 ms"],
+        [
+            [n["trunk"], n["size"], n["parameters_m"], n["forward_16_ms"], n["train_step_ms"], n["update_1_ms"]]
+            for n in nets
+        ],
+    )
     target = bench_target(rounds=1 if q else 5, steps=1 if q else 4) if "target" in parts else {}
     if target:
-        common.print_table("learner samples/s: the actor's max Q(s') vs the target network's (cpu profile, "
-                           "1 thread, same batch, median of rounds)",
-                           ["batch", "rounds", "target: network /s", "target: actor /s", "ratio"],
-                           [[target["batch_size"], target["rounds"], target["network_samples_per_s"],
-                             target["actor_samples_per_s"], target["ratio"]]])
+        common.print_table(
+            "learner samples/s: the actor's max Q(s') vs the target network's (cpu profile, "
+            "1 thread, same batch, median of rounds)",
+            ["batch", "rounds", "target: network /s", "target: actor /s", "ratio"],
+            [
+                [
+                    target["batch_size"],
+                    target["rounds"],
+                    target["network_samples_per_s"],
+                    target["actor_samples_per_s"],
+                    target["ratio"],
+                ]
+            ],
+        )
     worst_w = max((w["ratio"] for w in weights), default=nan)
     targets = []
     if "feed" in parts:
-        targets.append(common.target_row("replay-fed / in-memory steps/s", feed["ratio"], ">= 0.9",
-                                         feed["ratio"] >= 0.9, "x"))
+        targets.append(
+            common.target_row("replay-fed / in-memory steps/s", feed["ratio"], ">= 0.9", feed["ratio"] >= 0.9, "x")
+        )
     if "weights" in parts:
-        targets.append(common.target_row("weights to 4 actors / raw put to 4 (worst)", worst_w, "<= 1.5",
-                                         worst_w <= 1.5, "x"))
+        targets.append(
+            common.target_row("weights to 4 actors / raw put to 4 (worst)", worst_w, "<= 1.5", worst_w <= 1.5, "x")
+        )
     if target:
-        targets.append(common.target_row("samples/s, target actor / network", target["ratio"], ">= 5",
-                                         target["ratio"] >= 5, "x"))
+        targets.append(
+            common.target_row("samples/s, target actor / network", target["ratio"], ">= 5", target["ratio"] >= 5, "x")
+        )
     common.print_table("targets", common.TARGET_HEADER, targets)
-    return common.finish("learner", args, {"feed": feed, "weights": weights, "codec": codec, "nets": nets,
-                                           "target": target,
-                                           "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]}
-                                                       for r in targets}}, argv)
+    return common.finish(
+        "learner",
+        args,
+        {
+            "feed": feed,
+            "weights": weights,
+            "codec": codec,
+            "nets": nets,
+            "target": target,
+            "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]} for r in targets},
+        },
+        argv,
+    )

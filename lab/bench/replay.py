@@ -13,6 +13,7 @@
 4. sum-tree updates/s at 10^6 items (:func:`replay.sumtree.bench_sumtree`);
 5. peak traced memory of a :class:`replay.table.Table` with ``max_bytes = B`` fed 2B.
 """
+
 from __future__ import annotations
 
 import collections
@@ -48,8 +49,10 @@ def _peer(bcfg: Any, rid: str, role: str, conn: Any) -> None:
             if cmd == "items":  # make the payloads (body, header) before the clock starts
                 from sag.wire import TransitionMsg, decode, encode_transition
 
-                items = [encode_transition(decode(common.sized_transition_bytes(args[0], seed=i), TransitionMsg))
-                         for i in range(4)]
+                items = [
+                    encode_transition(decode(common.sized_transition_bytes(args[0], seed=i), TransitionMsg))
+                    for i in range(4)
+                ]
                 conn.send(len(items[0][0]))
             elif cmd == "declare":  # a publisher that knows its subscriber is there, as an actor's
                 key = args[0]
@@ -129,8 +132,10 @@ def _server(bus: Any, budget: int, reserve: int = 0) -> Any:
     from replay.server import ReplayMetrics, ReplayServer
     from sag.metrics import Metrics
 
-    rcfg = ReplayConfig(tables=(TableConfig(name="push", max_items=100_000, max_bytes=budget),
-                                TableConfig(name="grasp")), reserve_bytes=reserve)
+    rcfg = ReplayConfig(
+        tables=(TableConfig(name="push", max_items=100_000, max_bytes=budget), TableConfig(name="grasp")),
+        reserve_bytes=reserve,
+    )
     return ReplayServer(rcfg, bus, ReplayMetrics(Metrics("replay")), checkpoint_dir="")
 
 
@@ -179,6 +184,7 @@ def _sink(bcfg: Any, conn: Any) -> None:
                     if keep:
                         kept.append(m.payload)
                     got[0] += 1
+
                 key = bus.key("control", role=f"rawbench{common.run_id()[6:]}")
                 sub = bus.subscribe(key, on_msg, queue_size=64)
                 count = lambda got=got: got[0]  # noqa: E731
@@ -189,8 +195,9 @@ def _sink(bcfg: Any, conn: Any) -> None:
                 server = _server(bus, budget, reserve)
                 table = server.tables["push"]
                 count = lambda: table.inserted  # noqa: E731  (polled without the table's lock)
-                conn.send((bus.key("transitions", actor="bench"),
-                           server.reservation.nbytes if server.reservation else 0))
+                conn.send(
+                    (bus.key("transitions", actor="bench"), server.reservation.nbytes if server.reservation else 0)
+                )
             elif cmd == "arm":
                 n, timeout = args
                 before = count()
@@ -228,8 +235,9 @@ def _round(sink: _Peer, actor: _Peer, key: str, n: int, what: str) -> float:
     return n / (t1 - t0)
 
 
-def _ingest(bcfg: Any, actor: _Peer, raw: _Peer, item_bytes: int, n: int, rounds: int, budget: int,
-            reserve: int = 0) -> dict:
+def _ingest(
+    bcfg: Any, actor: _Peer, raw: _Peer, item_bytes: int, n: int, rounds: int, budget: int, reserve: int = 0
+) -> dict:
     """Rounds of raw pub/sub (the ``raw`` sink) and of replay inserts, alternated, into a fresh
     ReplayServer in a process of its own whose push table holds ``budget`` bytes; with
     ``budget`` below 2 n items it is first filled, so the rounds insert into a full, evicting
@@ -253,12 +261,23 @@ def _ingest(bcfg: Any, actor: _Peer, raw: _Peer, item_bytes: int, n: int, rounds
     finally:
         replay.close()
     med_svc, med_base = statistics.median(svc), statistics.median(base)
-    out = {"inserts_per_s": med_svc, "raw_pubsub_per_s": med_base, "insert_rounds_per_s": svc,
-           "raw_rounds_per_s": base, "ratio": med_svc / med_base, "best_ratio": max(svc) / max(base),
-           "evictions": info["evictions"], "full": full, "reserved_bytes": reserved}
+    out = {
+        "inserts_per_s": med_svc,
+        "raw_pubsub_per_s": med_base,
+        "insert_rounds_per_s": svc,
+        "raw_rounds_per_s": base,
+        "ratio": med_svc / med_base,
+        "best_ratio": max(svc) / max(base),
+        "evictions": info["evictions"],
+        "full": full,
+        "reserved_bytes": reserved,
+    }
     if kept:
-        out.update(raw_kept_per_s=statistics.median(kept), raw_kept_rounds_per_s=kept,
-                   ratio_vs_kept=med_svc / statistics.median(kept))
+        out.update(
+            raw_kept_per_s=statistics.median(kept),
+            raw_kept_rounds_per_s=kept,
+            ratio_vs_kept=med_svc / statistics.median(kept),
+        )
     return out
 
 
@@ -305,16 +324,28 @@ def bench_service(sizes: Sequence[int], n_items: dict[int, int], k_samples: int,
                     raw.close()
                 actor.close()
                 learner.close()
-            row = {"item_bytes": item_bytes, "items_per_round": n, "rounds": rounds,
-                   "inserts_per_s": fill["inserts_per_s"], "raw_pubsub_per_s": fill["raw_pubsub_per_s"],
-                   "insert_rounds_per_s": fill["insert_rounds_per_s"], "raw_rounds_per_s": fill["raw_rounds_per_s"],
-                   "insert_ratio": fill["ratio"], "filling_table": fill, "full_table": full,
-                   "full_insert_ratio": full["ratio"], "reserved_table": res, "reserved_insert_ratio": res["ratio"],
-                   "batches_per_s": len(lat) / sum(lat), "raw_gets_per_s": len(raw_lat) / sum(raw_lat),
-                   "batch_p50_ms": 1e3 * common.percentile(lat, 50),
-                   "batch_p99_ms": 1e3 * common.percentile(lat, 99),
-                   "raw_get_p50_ms": 1e3 * common.percentile(raw_lat, 50),
-                   "raw_get_p99_ms": 1e3 * common.percentile(raw_lat, 99), "samples": len(lat)}
+            row = {
+                "item_bytes": item_bytes,
+                "items_per_round": n,
+                "rounds": rounds,
+                "inserts_per_s": fill["inserts_per_s"],
+                "raw_pubsub_per_s": fill["raw_pubsub_per_s"],
+                "insert_rounds_per_s": fill["insert_rounds_per_s"],
+                "raw_rounds_per_s": fill["raw_rounds_per_s"],
+                "insert_ratio": fill["ratio"],
+                "filling_table": fill,
+                "full_table": full,
+                "full_insert_ratio": full["ratio"],
+                "reserved_table": res,
+                "reserved_insert_ratio": res["ratio"],
+                "batches_per_s": len(lat) / sum(lat),
+                "raw_gets_per_s": len(raw_lat) / sum(raw_lat),
+                "batch_p50_ms": 1e3 * common.percentile(lat, 50),
+                "batch_p99_ms": 1e3 * common.percentile(lat, 99),
+                "raw_get_p50_ms": 1e3 * common.percentile(raw_lat, 50),
+                "raw_get_p99_ms": 1e3 * common.percentile(raw_lat, 99),
+                "samples": len(lat),
+            }
             row["batch_ratio"] = row["batches_per_s"] / row["raw_gets_per_s"]
             out.append(row)
     return out
@@ -345,8 +376,7 @@ def bench_handler(item: int, n: int, batches: Sequence[int], repeats: int) -> li
                         cpu, timed = 0.0, 0
                         for i in range(0, n + keep, b):  # the first `keep` fill the FIFO and the table
                             t0 = time.thread_time()  # the copies count in every mode
-                            msgs = [Message("k", bytes(srcs[(i + j) % 4]), {}, items[(i + j) % 4][1])
-                                    for j in range(b)]
+                            msgs = [Message("k", bytes(srcs[(i + j) % 4]), {}, items[(i + j) % 4][1]) for j in range(b)]
                             if mode == "kept":
                                 fifo.extend(m.payload for m in msgs)
                             elif mode == "replay":
@@ -355,8 +385,15 @@ def bench_handler(item: int, n: int, batches: Sequence[int], repeats: int) -> li
                                 cpu += time.thread_time() - t0
                                 timed += b
                         best[mode] = min(best.get(mode, float("inf")), 1e6 * cpu / timed)
-                out.append({"batch": b, "copy_us": best["copy"], "kept_us": best["kept"],
-                            "replay_us": best["replay"], "replay_over_kept_us": best["replay"] - best["kept"]})
+                out.append(
+                    {
+                        "batch": b,
+                        "copy_us": best["copy"],
+                        "kept_us": best["kept"],
+                        "replay_us": best["replay"],
+                        "replay_over_kept_us": best["replay"] - best["kept"],
+                    }
+                )
         finally:
             server.stop()
             bus.close()
@@ -377,10 +414,16 @@ def bench_memory(budget: int, item: int) -> dict[str, float]:
     cur, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     info = table.info()
-    return {"budget_bytes": float(budget), "item_bytes": float(item), "inserted_bytes": float(n * item),
-            "stored_bytes": float(info["bytes"]), "stored_items": float(info["items"]),
-            "peak_traced_bytes": float(peak - base), "final_traced_bytes": float(cur - base),
-            "memory_ratio": (peak - base) / budget}
+    return {
+        "budget_bytes": float(budget),
+        "item_bytes": float(item),
+        "inserted_bytes": float(n * item),
+        "stored_bytes": float(info["bytes"]),
+        "stored_items": float(info["items"]),
+        "peak_traced_bytes": float(peak - base),
+        "final_traced_bytes": float(cur - base),
+        "memory_ratio": (peak - base) / budget,
+    }
 
 
 PARTS = ("service", "handler", "sumtree", "memory")
@@ -391,8 +434,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     argv = list(argv or [])
     p = common.parser("replay", __doc__.splitlines()[0])
-    p.add_argument("--parts", default=",".join(PARTS),
-                   help=f"which parts to run (comma-separated subset of {','.join(PARTS)})")
+    p.add_argument(
+        "--parts", default=",".join(PARTS), help=f"which parts to run (comma-separated subset of {','.join(PARTS)})"
+    )
     args = p.parse_args(argv)
     parts = set(args.parts.split(","))
     if not parts <= set(PARTS):
@@ -407,57 +451,140 @@ def main(argv: Sequence[str] | None = None) -> int:
         service = result["service"] = bench_service(sizes, n_items, k_samples=5 if q else 200, rounds=1 if q else 7)
 
         def ingest_row(r: dict, table: str, t: dict) -> list:
-            return [f"{r['item_bytes'] / 1e3:.0f} KB", table, t["inserts_per_s"], t["raw_pubsub_per_s"], t["ratio"],
-                    t["best_ratio"], t["evictions"]]
-        common.print_table("replay ingest vs raw Zenoh pub/sub (each in a process of its own, same router, rounds "
-                           "alternated; median round)",
-                           ["item", "table", "inserts/s", "raw pub/sub/s", "ratio", "best rounds' ratio", "evictions"],
-                           [row for r in service for row in (
-                               ingest_row(r, "filling (new memory)", r["filling_table"]),
-                               ingest_row(r, "full (evicting)", r["full_table"]),
-                               ingest_row(r, f"filling, {r['reserved_table']['reserved_bytes'] >> 20} MiB reserved",
-                                          r["reserved_table"]))])
-        common.print_table("full table vs a raw subscriber that keeps as many payloads (a FIFO; same run; median "
-                           "round)", ["item", "inserts/s", "raw, kept /s", "ratio"],
-                           [[f"{r['item_bytes'] / 1e3:.0f} KB", r["full_table"]["inserts_per_s"],
-                             r["full_table"]["raw_kept_per_s"], r["full_table"]["ratio_vs_kept"]] for r in service])
-        common.print_table("replay sampling vs a raw get of the same bytes (same run)",
-                           ["item", "batches/s (32)", "raw gets/s", "p50 ms", "p99 ms", "raw p50 ms", "raw p99 ms"],
-                           [[f"{r['item_bytes'] / 1e3:.0f} KB", r["batches_per_s"], r["raw_gets_per_s"],
-                             r["batch_p50_ms"], r["batch_p99_ms"], r["raw_get_p50_ms"], r["raw_get_p99_ms"]]
-                            for r in service])
+            return [
+                f"{r['item_bytes'] / 1e3:.0f} KB",
+                table,
+                t["inserts_per_s"],
+                t["raw_pubsub_per_s"],
+                t["ratio"],
+                t["best_ratio"],
+                t["evictions"],
+            ]
+
+        common.print_table(
+            "replay ingest vs raw Zenoh pub/sub (each in a process of its own, same router, rounds "
+            "alternated; median round)",
+            ["item", "table", "inserts/s", "raw pub/sub/s", "ratio", "best rounds' ratio", "evictions"],
+            [
+                row
+                for r in service
+                for row in (
+                    ingest_row(r, "filling (new memory)", r["filling_table"]),
+                    ingest_row(r, "full (evicting)", r["full_table"]),
+                    ingest_row(
+                        r, f"filling, {r['reserved_table']['reserved_bytes'] >> 20} MiB reserved", r["reserved_table"]
+                    ),
+                )
+            ],
+        )
+        common.print_table(
+            "full table vs a raw subscriber that keeps as many payloads (a FIFO; same run; median " "round)",
+            ["item", "inserts/s", "raw, kept /s", "ratio"],
+            [
+                [
+                    f"{r['item_bytes'] / 1e3:.0f} KB",
+                    r["full_table"]["inserts_per_s"],
+                    r["full_table"]["raw_kept_per_s"],
+                    r["full_table"]["ratio_vs_kept"],
+                ]
+                for r in service
+            ],
+        )
+        common.print_table(
+            "replay sampling vs a raw get of the same bytes (same run)",
+            ["item", "batches/s (32)", "raw gets/s", "p50 ms", "p99 ms", "raw p50 ms", "raw p99 ms"],
+            [
+                [
+                    f"{r['item_bytes'] / 1e3:.0f} KB",
+                    r["batches_per_s"],
+                    r["raw_gets_per_s"],
+                    r["batch_p50_ms"],
+                    r["batch_p99_ms"],
+                    r["raw_get_p50_ms"],
+                    r["raw_get_p99_ms"],
+                ]
+                for r in service
+            ],
+        )
         big = service[-1]
-        for name, key in (("filling table", "insert_ratio"), ("filling, heap reserved", "reserved_insert_ratio"),
-                          ("full table", "full_insert_ratio")):
+        for name, key in (
+            ("filling table", "insert_ratio"),
+            ("filling, heap reserved", "reserved_insert_ratio"),
+            ("full table", "full_insert_ratio"),
+        ):
             worst = min(r[key] for r in service)
-            targets.append(common.target_row(f"insert ratio (median rounds), {name} (worst size)", worst, ">= 0.8",
-                                             worst >= 0.8, "x"))
-        targets.append(common.target_row("p99 batch 32 x 600 KB", big["batch_p99_ms"], "< 50",
-                                         big["batch_p99_ms"] < 50, "ms"))
+            targets.append(
+                common.target_row(
+                    f"insert ratio (median rounds), {name} (worst size)", worst, ">= 0.8", worst >= 0.8, "x"
+                )
+            )
+        targets.append(
+            common.target_row("p99 batch 32 x 600 KB", big["batch_p99_ms"], "< 50", big["batch_p99_ms"] < 50, "ms")
+        )
     if "handler" in parts:
-        handler = result["handler"] = bench_handler(100_000, n=200 if q else 4000, batches=(1, 4, 16),
-                                                    repeats=1 if q else 5)
-        common.print_table("ingest handler CPU per 100 KB transition, in-process, full table (us; each with the "
-                           "payload's copy; best of repeats)",
-                           ["batch", "copy only", "copy, kept in a FIFO", "copy, replay handler",
-                            "handler beyond keeping"],
-                           [[r["batch"], r["copy_us"], r["kept_us"], r["replay_us"], r["replay_over_kept_us"]]
-                            for r in handler])
+        handler = result["handler"] = bench_handler(
+            100_000, n=200 if q else 4000, batches=(1, 4, 16), repeats=1 if q else 5
+        )
+        common.print_table(
+            "ingest handler CPU per 100 KB transition, in-process, full table (us; each with the "
+            "payload's copy; best of repeats)",
+            ["batch", "copy only", "copy, kept in a FIFO", "copy, replay handler", "handler beyond keeping"],
+            [[r["batch"], r["copy_us"], r["kept_us"], r["replay_us"], r["replay_over_kept_us"]] for r in handler],
+        )
     if "sumtree" in parts:
         st = result["sumtree"] = bench_sumtree(n=10**5 if q else 10**6, ops=20_000 if q else 200_000)
-        common.print_table("sum tree", ["n", "single updates/s", "batched updates/s (256)", "batches of 8 /s",
-                                        "batches of 8, vectorised /s", "samples/s"],
-                           [[int(st["n"]), st["single_updates_per_s"], st["batched_updates_per_s"],
-                             st["batch8_updates_per_s"], st["batch8_vectorised_updates_per_s"], st["samples_per_s"]]])
-        targets.append(common.target_row("sum-tree updates/s (batched)", st["batched_updates_per_s"], ">= 200,000",
-                                         st["batched_updates_per_s"] >= 200_000, "/s"))
+        common.print_table(
+            "sum tree",
+            [
+                "n",
+                "single updates/s",
+                "batched updates/s (256)",
+                "batches of 8 /s",
+                "batches of 8, vectorised /s",
+                "samples/s",
+            ],
+            [
+                [
+                    int(st["n"]),
+                    st["single_updates_per_s"],
+                    st["batched_updates_per_s"],
+                    st["batch8_updates_per_s"],
+                    st["batch8_vectorised_updates_per_s"],
+                    st["samples_per_s"],
+                ]
+            ],
+        )
+        targets.append(
+            common.target_row(
+                "sum-tree updates/s (batched)",
+                st["batched_updates_per_s"],
+                ">= 200,000",
+                st["batched_updates_per_s"] >= 200_000,
+                "/s",
+            )
+        )
     if "memory" in parts:
         mem = result["memory"] = bench_memory(budget=(8 if q else 64) << 20, item=100_000)
-        common.print_table("table memory", ["budget MB", "inserted MB", "stored MB", "peak traced MB", "ratio"],
-                           [[mem["budget_bytes"] / 2**20, mem["inserted_bytes"] / 2**20, mem["stored_bytes"] / 2**20,
-                             mem["peak_traced_bytes"] / 2**20, mem["memory_ratio"]]])
-        targets.append(common.target_row("peak memory / budget", mem["memory_ratio"], "<= 1.10",
-                                         mem["memory_ratio"] <= 1.10, "x"))
+        common.print_table(
+            "table memory",
+            ["budget MB", "inserted MB", "stored MB", "peak traced MB", "ratio"],
+            [
+                [
+                    mem["budget_bytes"] / 2**20,
+                    mem["inserted_bytes"] / 2**20,
+                    mem["stored_bytes"] / 2**20,
+                    mem["peak_traced_bytes"] / 2**20,
+                    mem["memory_ratio"],
+                ]
+            ],
+        )
+        targets.append(
+            common.target_row("peak memory / budget", mem["memory_ratio"], "<= 1.10", mem["memory_ratio"] <= 1.10, "x")
+        )
     common.print_table("targets", common.TARGET_HEADER, targets)
-    return common.finish("replay", args, {**result, "targets": {r[0]: {"measured": r[1], "target": r[3],
-                                                                       "status": r[4]} for r in targets}}, argv)
+    return common.finish(
+        "replay",
+        args,
+        {**result, "targets": {r[0]: {"measured": r[1], "target": r[3], "status": r[4]} for r in targets}},
+        argv,
+    )

@@ -1,4 +1,5 @@
 """Shared bits: the environment configuration, seeds and worker globals."""
+
 from __future__ import annotations
 
 import os

@@ -10,6 +10,7 @@ components), ``none`` (VPG without masks: h_t = 0, no instance labels), ``ground
 (the simulator buffer with the config's noise) or a Mask R-CNN checkpoint path
 ("SaG fine-tuned").
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -32,15 +33,18 @@ def segmenter_changes(segmenter: str) -> tuple[dict[str, Any], str]:
         return {"segmenter": "ground-truth"}, segmenter
     if Path(segmenter).is_file():
         return {"segmenter": "maskrcnn", "segmenter_checkpoint": str(segmenter)}, "maskrcnn"
-    raise ValueError(f"--segmenter must be components, none, ground-truth or an existing "
-                     f"Mask R-CNN checkpoint, got {segmenter!r}")
+    raise ValueError(
+        f"--segmenter must be components, none, ground-truth or an existing "
+        f"Mask R-CNN checkpoint, got {segmenter!r}"
+    )
 
 
 def blank_masks(obs) -> Any:
     """The observation with no hypotheses (h_t = 0, no labels, no centres)."""
     s = obs.state
-    state = dataclasses.replace(s, mask=np.zeros_like(s.mask), labels=np.zeros_like(s.labels),
-                                centers=np.zeros((0, 2), np.float32))
+    state = dataclasses.replace(
+        s, mask=np.zeros_like(s.mask), labels=np.zeros_like(s.labels), centers=np.zeros((0, 2), np.float32)
+    )
     return dataclasses.replace(obs, state=state)
 
 
@@ -68,34 +72,70 @@ def run_stream(job: tuple[int, int, int, int, bool]) -> dict[str, Any]:
                 obs = env.reset(Stage.GRASPING)
     finally:
         env.close()
-    return {"stream": index, "seed": seed, "warmup": outcomes[:warmup],
-            "counted": outcomes[warmup:], "episodes": episodes,
-            "seconds": round(time.perf_counter() - t0, 2)}
+    return {
+        "stream": index,
+        "seed": seed,
+        "warmup": outcomes[:warmup],
+        "counted": outcomes[warmup:],
+        "episodes": episodes,
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
 
 
 def _shares(total: int, parts: int) -> list[int]:
     return [total // parts + (1 if i < total % parts else 0) for i in range(parts)]
 
 
-def evaluate(policy_spec, objects: int, attempts: int, segmenter: str = "components",
-             workers: int = 1, config: str | None = None, sets=(), seed: int = 0,
-             warmup: int = 0, streams: int | None = None) -> dict[str, Any]:
+def evaluate(
+    policy_spec,
+    objects: int,
+    attempts: int,
+    segmenter: str = "components",
+    workers: int = 1,
+    config: str | None = None,
+    sets=(),
+    seed: int = 0,
+    warmup: int = 0,
+    streams: int | None = None,
+) -> dict[str, Any]:
     from sag.types import Stage
 
     changes, label = segmenter_changes(segmenter)
     cfg = env_config(config, sets, num_objects=objects, layout="scattered", **changes)
     streams = max(1, streams or workers)
     seeds = [int(seed) * 100_003 + 50_000 + i for i in range(streams)]
-    jobs = [(i, s, wu, c, segmenter == "none") for i, (s, wu, c) in
-            enumerate(zip(seeds, _shares(warmup, streams), _shares(attempts, streams)))]
+    jobs = [
+        (i, s, wu, c, segmenter == "none")
+        for i, (s, wu, c) in enumerate(zip(seeds, _shares(warmup, streams), _shares(attempts, streams)))
+    ]
     t0 = time.perf_counter()
-    out = run_parallel(run_stream, jobs, min(workers, streams), f"grasp {policy_spec.label}",
-                       initializer=init_worker, initargs=(policy_spec.to_dict(), env_dict(cfg)))
+    out = run_parallel(
+        run_stream,
+        jobs,
+        min(workers, streams),
+        f"grasp {policy_spec.label}",
+        initializer=init_worker,
+        initargs=(policy_spec.to_dict(), env_dict(cfg)),
+    )
     counted = [o for s in out for o in s["counted"]]
     summary = rate(sum(counted), len(counted))
-    return {"kind": "grasp", "policy": policy_spec.label, "policy_spec": policy_spec.to_dict(),
-            "segmenter": segmenter, "segmenter_label": label, "objects": objects,
-            "stage": int(Stage.GRASPING), "layout": "scattered", "attempts": attempts,
-            "warmup": warmup, "config": config or "deploy/configs/cpu.yaml (default)",
-            "env": env_dict(cfg), "seed": seed, "seeds": seeds, "workers": workers,
-            "seconds": round(time.perf_counter() - t0, 1), "summary": summary, "streams": out}
+    return {
+        "kind": "grasp",
+        "policy": policy_spec.label,
+        "policy_spec": policy_spec.to_dict(),
+        "segmenter": segmenter,
+        "segmenter_label": label,
+        "objects": objects,
+        "stage": int(Stage.GRASPING),
+        "layout": "scattered",
+        "attempts": attempts,
+        "warmup": warmup,
+        "config": config or "deploy/configs/cpu.yaml (default)",
+        "env": env_dict(cfg),
+        "seed": seed,
+        "seeds": seeds,
+        "workers": workers,
+        "seconds": round(time.perf_counter() - t0, 1),
+        "summary": summary,
+        "streams": out,
+    }

@@ -1,4 +1,5 @@
 """Writing results: JSON, Markdown tables and PNG plots (matplotlib, Agg)."""
+
 from __future__ import annotations
 
 import json
@@ -37,52 +38,81 @@ def singulation_table(results: list[dict[str, Any]]) -> str:
     """Success after the last push per threshold p, 95 % Wilson interval and n."""
     ps = list(results[0]["summary"]["thresholds"])
     last = results[0]["max_pushes"]
-    head = ("| policy | n | " + " | ".join(f"p = {p} cm" for p in ps)
-            + " | mean over p | trials lost (object left) | pushes that changed the scene |")
-    lines = [f"Singulation success within {last} pushes, all objects on the table (95 % Wilson "
-             "interval)", "", head, "|" + " --- |" * (len(ps) + 5)]
+    head = (
+        "| policy | n | "
+        + " | ".join(f"p = {p} cm" for p in ps)
+        + " | mean over p | trials lost (object left) | pushes that changed the scene |"
+    )
+    lines = [
+        f"Singulation success within {last} pushes, all objects on the table (95 % Wilson " "interval)",
+        "",
+        head,
+        "|" + " --- |" * (len(ps) + 5),
+    ]
     for r in results:
         s = r["summary"]
         cells = [_pct(s["thresholds"][p]["final"]) for p in ps]
         lost = s.get("object_lost")
         ch = s.get("pushes_changed")
-        lines.append(f"| {r['policy']} | {s['n']} | " + " | ".join(cells)
-                     + f" | {100 * s['mean_over_p'][-1]:.1f} % | "
-                     + ("?" if lost is None else f"{lost} of {s['n']}") + " | "
-                     + (f"{ch['k']} of {ch['n']} ({_pct(ch)})" if ch else "?") + " |")
+        lines.append(
+            f"| {r['policy']} | {s['n']} | "
+            + " | ".join(cells)
+            + f" | {100 * s['mean_over_p'][-1]:.1f} % | "
+            + ("?" if lost is None else f"{lost} of {s['n']}")
+            + " | "
+            + (f"{ch['k']} of {ch['n']} ({_pct(ch)})" if ch else "?")
+            + " |"
+        )
     return "\n".join(lines) + "\n"
 
 
 def grasp_table(results: list[dict[str, Any]]) -> str:
-    lines = ["Grasp success over the last attempts (95 % Wilson interval)", "",
-             "| policy | checkpoint | Q filter | segmenter | objects | n | success |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        "Grasp success over the last attempts (95 % Wilson interval)",
+        "",
+        "| policy | checkpoint | Q filter | segmenter | objects | n | success |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for r in results:
         s, spec = r["summary"], r.get("policy_spec") or {}
         ckpt = Path(spec["checkpoint"]).name if spec.get("checkpoint") else "-"
         seg = r["segmenter_label"]
         if seg == "maskrcnn":  # which Mask R-CNN: its file
             seg = f"maskrcnn {Path(r['segmenter']).parent.name}/{Path(r['segmenter']).name}"
-        lines.append(f"| {r['policy']} | {ckpt} | {spec.get('q_filter', 'none')} | {seg} | {r['objects']} | "
-                     f"{s['n']} | {_pct(s)} |")
+        lines.append(
+            f"| {r['policy']} | {ckpt} | {spec.get('q_filter', 'none')} | {seg} | {r['objects']} | "
+            f"{s['n']} | {_pct(s)} |"
+        )
     return "\n".join(lines) + "\n"
 
 
 def segmentation_table(result: dict[str, Any]) -> str:
-    lines = ["Segmentation on the simulated test scenes (AP: COCO mask AP; P/R/F: overlap and "
-             "boundary, Hungarian matching)", "",
-             "| method | scenes | images | AP50 | AP75 | AP50:95 | overlap P | overlap R | overlap F "
-             "| boundary P | boundary R | boundary F |", "|" + " --- |" * 12]
+    lines = [
+        "Segmentation on the simulated test scenes (AP: COCO mask AP; P/R/F: overlap and "
+        "boundary, Hungarian matching)",
+        "",
+        "| method | scenes | images | AP50 | AP75 | AP50:95 | overlap P | overlap R | overlap F "
+        "| boundary P | boundary R | boundary F |",
+        "|" + " --- |" * 12,
+    ]
     for m in result["methods"]:
         for scene, r in m["per_set"].items():
             ap = r["ap"]
-            ap_cells = ([f"{100 * ap['AP50']:.1f}", f"{100 * ap['AP75']:.1f}", f"{100 * ap['AP']:.1f}"]
-                        if m["ap_meaningful"] else ["n/a"] * 3)
+            ap_cells = (
+                [f"{100 * ap['AP50']:.1f}", f"{100 * ap['AP75']:.1f}", f"{100 * ap['AP']:.1f}"]
+                if m["ap_meaningful"]
+                else ["n/a"] * 3
+            )
             o, b = r["overlap"], r["boundary"]
-            lines.append(f"| {m['name']} | {scene} | {r['images']} | " + " | ".join(ap_cells) + " | "
-                         + " | ".join(f"{100 * v:.1f}" for v in
-                                      (o["precision"], o["recall"], o["f"],
-                                       b["precision"], b["recall"], b["f"])) + " |")
+            lines.append(
+                f"| {m['name']} | {scene} | {r['images']} | "
+                + " | ".join(ap_cells)
+                + " | "
+                + " | ".join(
+                    f"{100 * v:.1f}" for v in (o["precision"], o["recall"], o["f"], b["precision"], b["recall"], b["f"])
+                )
+                + " |"
+            )
     lines.append("")
     lines.append("Connected components have no scores (1.0 each): their AP is not meaningful (n/a).")
     return "\n".join(lines) + "\n"
@@ -118,7 +148,7 @@ def plot_thresholds(result: dict[str, Any], path: str | Path) -> Path:
         ys = [100 * c["rate"] for c in d["curve"]]
         lo = [100 * c["ci95"][0] for c in d["curve"]]
         hi = [100 * c["ci95"][1] for c in d["curve"]]
-        line, = ax.plot(s["pushes"], ys, marker="o", ms=3, label=f"p = {p} cm")
+        (line,) = ax.plot(s["pushes"], ys, marker="o", ms=3, label=f"p = {p} cm")
         ax.fill_between(s["pushes"], lo, hi, color=line.get_color(), alpha=0.08)
     ax.set_xlabel("number of pushes")
     ax.set_ylabel("singulation success (%)")
@@ -141,8 +171,9 @@ def plot_policies(results: list[dict[str, Any]], path: str | Path) -> Path:
     fig, ax = plt.subplots(figsize=(5, 3.6), dpi=120)
     for r in results:
         s = r["summary"]
-        ax.plot(s["pushes"], [100 * v for v in s["mean_over_p"]], marker="o", ms=3,
-                label=f"{r['policy']} (n = {s['n']})")
+        ax.plot(
+            s["pushes"], [100 * v for v in s["mean_over_p"]], marker="o", ms=3, label=f"{r['policy']} (n = {s['n']})"
+        )
     ax.set_xlabel("number of pushes")
     ax.set_ylabel("success averaged over p = 6..10 cm (%)")
     ax.set_ylim(0, 100)
@@ -156,8 +187,9 @@ def plot_policies(results: list[dict[str, Any]], path: str | Path) -> Path:
     return path
 
 
-def write_all(result: dict[str, Any], json_path: str | Path | None, out_dir: str | Path | None,
-              stem: str) -> dict[str, str]:
+def write_all(
+    result: dict[str, Any], json_path: str | Path | None, out_dir: str | Path | None, stem: str
+) -> dict[str, str]:
     """Write the JSON, the Markdown table and (singulation) the plot; return the paths."""
     written: dict[str, str] = {}
     out = Path(out_dir) if out_dir else None

@@ -1,4 +1,5 @@
 """Run trials in spawned worker processes, in order of completion, with a progress bar."""
+
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -22,17 +23,24 @@ class Progress:
         bar = "#" * int(frac * self.width)
         el = time.monotonic() - self.t0
         eta = el / self.done * (self.total - self.done) if self.done else 0.0
-        self.stream.write(f"\r{self.label} [{bar:<{self.width}}] {self.done}/{self.total} "
-                          f"{el:5.0f}s eta {eta:4.0f}s {note}")
+        self.stream.write(
+            f"\r{self.label} [{bar:<{self.width}}] {self.done}/{self.total} " f"{el:5.0f}s eta {eta:4.0f}s {note}"
+        )
         if self.done >= self.total:
             self.stream.write("\n")
         self.stream.flush()
 
 
-def run_parallel(fn: Callable[[Any], Any], jobs: Iterable[Any], workers: int,
-                 label: str, initializer: Callable | None = None, initargs: tuple = (),
-                 note: Callable[[list], str] | None = None,
-                 on_result: Callable[[Any], None] | None = None) -> list:
+def run_parallel(
+    fn: Callable[[Any], Any],
+    jobs: Iterable[Any],
+    workers: int,
+    label: str,
+    initializer: Callable | None = None,
+    initargs: tuple = (),
+    note: Callable[[list], str] | None = None,
+    on_result: Callable[[Any], None] | None = None,
+) -> list:
     """``[fn(job) for job in jobs]`` (in job order), over ``workers`` spawned processes.
 
     ``workers <= 1`` runs in this process (after calling ``initializer``).

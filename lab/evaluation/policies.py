@@ -5,6 +5,7 @@ A :class:`PolicySpec` is plain data (it travels to spawned workers); :func:`buil
 turns it into an :class:`EvalPolicy` whose ``act(obs, rng)`` returns the action and,
 for the network, the push and grasp Q-maps it chose from.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
@@ -145,15 +146,18 @@ def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
     if spec.name == "heuristic":
         return EvalPolicy(spec, scripted=HeuristicPolicy(cfg))
     if spec.name == "oracle":
-        return EvalPolicy(spec, scripted=OraclePolicy(cfg, spec.candidates),
-                          info={"candidates": spec.candidates})
+        return EvalPolicy(spec, scripted=OraclePolicy(cfg, spec.candidates), info={"candidates": spec.candidates})
     import torch
 
     from actors.policy import NetworkPolicy
 
     torch.set_num_threads(1)
     net, cfg, state = load_network(spec.checkpoint, spec.device)
-    info = {"checkpoint_step": int(state["step"]), "checkpoint_stage": int(state["stage"]),
-            "net_config": dict(state.get("net_config") or {}),
-            "use_mask_h": cfg.use_mask_h, "use_mask_m": cfg.use_mask_m}
+    info = {
+        "checkpoint_step": int(state["step"]),
+        "checkpoint_stage": int(state["stage"]),
+        "net_config": dict(state.get("net_config") or {}),
+        "use_mask_h": cfg.use_mask_h,
+        "use_mask_m": cfg.use_mask_m,
+    }
     return EvalPolicy(spec, network=NetworkPolicy(net, spec.device), info=info, env_cfg=cfg_env)

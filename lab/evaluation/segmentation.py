@@ -16,6 +16,7 @@ Metrics: COCO mask AP50 / AP75 / AP50:95 over all images of a set
 (``labeler.segmetrics.coco_mask_ap``); overlap and boundary P/R/F
 (``overlap_prf``, ``boundary_prf``, Hungarian matching) per image, averaged over images.
 """
+
 from __future__ import annotations
 
 import time
@@ -38,8 +39,7 @@ def scene_path(name: str) -> Path:
     return p if p.suffix == ".jsonl" else TESTCASES / f"segmentation-{name}.jsonl"
 
 
-def render_scenes(set_name: str, limit: int | None = None, env_cfg=None,
-                  seed: int = 0) -> list[dict[str, Any]]:
+def render_scenes(set_name: str, limit: int | None = None, env_cfg=None, seed: int = 0) -> list[dict[str, Any]]:
     """``[{"name", "rgb", "depth", "gt": [bool masks]}]`` for the scenes of one set."""
     from actors.sim.env import SagEnv
     from actors.sim.testcases import load_testcases
@@ -53,8 +53,9 @@ def render_scenes(set_name: str, limit: int | None = None, env_cfg=None,
         for tc in cases:
             obs = env.reset(Stage.SINGULATION, tc)
             gt = [obs.seg == int(i) for i in obs.object_ids]
-            out.append({"name": tc.name, "rgb": obs.rgb.copy(), "depth": obs.depth.copy(),
-                        "gt": [m for m in gt if m.any()]})
+            out.append(
+                {"name": tc.name, "rgb": obs.rgb.copy(), "depth": obs.depth.copy(), "gt": [m for m in gt if m.any()]}
+            )
     finally:
         env.close()
     return out
@@ -65,11 +66,11 @@ def components_predict(cfg) -> Predict:
     from scipy import ndimage
 
     def predict(rgb, depth):
-        labels, n = ndimage.label((cfg.camera_height_m - depth) > cfg.component_height,
-                                  structure=np.ones((3, 3), bool))
+        labels, n = ndimage.label((cfg.camera_height_m - depth) > cfg.component_height, structure=np.ones((3, 3), bool))
         masks = [labels == i for i in range(1, n + 1)]
         masks = [m for m in masks if m.sum() >= MIN_COMPONENT_PX]
         return masks, [1.0] * len(masks)
+
     return predict
 
 
@@ -81,11 +82,13 @@ def maskrcnn_predict(path: str, device: str, score_thresh: float) -> Predict:
     def predict(rgb, depth):
         masks, scores = predict_with_scores(seg, rgb)
         return [m for m in masks], [float(s) for s in scores]
+
     return predict
 
 
-def score(frames: list[dict[str, Any]], predictions: list[tuple[list[np.ndarray], list[float]]],
-          prf_thresh: float = 0.0) -> dict[str, Any]:
+def score(
+    frames: list[dict[str, Any]], predictions: list[tuple[list[np.ndarray], list[float]]], prf_thresh: float = 0.0
+) -> dict[str, Any]:
     """AP over the set and image-averaged overlap / boundary P/R/F."""
     from labeler.segmetrics import boundary_prf, coco_mask_ap, overlap_prf
 
@@ -98,11 +101,16 @@ def score(frames: list[dict[str, Any]], predictions: list[tuple[list[np.ndarray]
         bound.append(asdict(boundary_prf(kept, gt)))
 
     def mean(rows):
-        return {k: float(np.mean([r[k] for r in rows])) if rows else 0.0
-                for k in ("precision", "recall", "f")}
-    return {"images": len(frames), "objects": int(sum(len(g) for g in gts)),
-            "predicted": int(sum(len(p[0]) for p in predictions)), "ap": ap,
-            "overlap": mean(over), "boundary": mean(bound)}
+        return {k: float(np.mean([r[k] for r in rows])) if rows else 0.0 for k in ("precision", "recall", "f")}
+
+    return {
+        "images": len(frames),
+        "objects": int(sum(len(g) for g in gts)),
+        "predicted": int(sum(len(p[0]) for p in predictions)),
+        "ap": ap,
+        "overlap": mean(over),
+        "boundary": mean(bound),
+    }
 
 
 def _named(spec: str) -> tuple[str, str]:
@@ -112,9 +120,16 @@ def _named(spec: str) -> tuple[str, str]:
     return Path(spec).stem, spec
 
 
-def evaluate(checkpoints: list[str], scene_sets: list[str], baselines: list[str] = (),
-             limit: int | None = None, score_thresh: float = 0.05, prf_thresh: float = 0.5,
-             config: str | None = None, device: str = "cpu") -> dict[str, Any]:
+def evaluate(
+    checkpoints: list[str],
+    scene_sets: list[str],
+    baselines: list[str] = (),
+    limit: int | None = None,
+    score_thresh: float = 0.05,
+    prf_thresh: float = 0.5,
+    config: str | None = None,
+    device: str = "cpu",
+) -> dict[str, Any]:
     from lab.evaluation.parallel import Progress
 
     cfg = env_config(config)
@@ -136,9 +151,14 @@ def evaluate(checkpoints: list[str], scene_sets: list[str], baselines: list[str]
                 preds.append(predict(f["rgb"], f["depth"]))
                 bar.update()
             per_set[s] = score(fs, preds, thresh)
-        out.append({"name": name, "source": source, "ap_meaningful": meaningful,
-                    "per_set": per_set})
-    return {"kind": "segmentation", "scene_sets": list(scene_sets), "limit": limit,
-            "score_thresh": score_thresh, "prf_thresh": prf_thresh,
-            "config": config or "deploy/configs/cpu.yaml (default)",
-            "seconds": round(time.perf_counter() - t0, 1), "methods": out}
+        out.append({"name": name, "source": source, "ap_meaningful": meaningful, "per_set": per_set})
+    return {
+        "kind": "segmentation",
+        "scene_sets": list(scene_sets),
+        "limit": limit,
+        "score_thresh": score_thresh,
+        "prf_thresh": prf_thresh,
+        "config": config or "deploy/configs/cpu.yaml (default)",
+        "seconds": round(time.perf_counter() - t0, 1),
+        "methods": out,
+    }

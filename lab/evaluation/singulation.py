@@ -14,6 +14,7 @@ what was reached, for the record). ``objects_per_push`` logs how many objects we
 table after each push. The success rate after n pushes is the fraction of trials whose
 first success came at a push <= n.
 """
+
 from __future__ import annotations
 
 import time
@@ -84,13 +85,21 @@ def run_trial(job: tuple[int, str, int, int]) -> dict[str, Any]:
     finally:
         env.close()
     reached = dict(first)
-    return {"index": index, "name": tc.name, "seed": seed,
-            "first_success": honest_firsts(reached, lost),
-            "pushes": pushes, "end_reason": reason or ("all-thresholds" if pushes < max_pushes else "budget"),
-            "objects_start": start, "objects_left": objects, "objects_lost": lost,
-            "objects_per_push": present, "changed_per_push": changed,
-            "reached_before_loss": reached if lost else None,
-            "seconds": round(time.perf_counter() - t0, 3)}
+    return {
+        "index": index,
+        "name": tc.name,
+        "seed": seed,
+        "first_success": honest_firsts(reached, lost),
+        "pushes": pushes,
+        "end_reason": reason or ("all-thresholds" if pushes < max_pushes else "budget"),
+        "objects_start": start,
+        "objects_left": objects,
+        "objects_lost": lost,
+        "objects_per_push": present,
+        "changed_per_push": changed,
+        "reached_before_loss": reached if lost else None,
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
 
 
 def aggregate(trials: list[dict[str, Any]], max_pushes: int = MAX_PUSHES) -> dict[str, Any]:
@@ -99,19 +108,25 @@ def aggregate(trials: list[dict[str, Any]], max_pushes: int = MAX_PUSHES) -> dic
     per: dict[str, Any] = {}
     for p in THRESHOLDS_CM:
         firsts = [t["first_success"][str(p)] for t in trials]
-        curve = [rate(sum(1 for f in firsts if f is not None and f <= k), n)
-                 for k in range(1, max_pushes + 1)]
-        per[str(p)] = {"p_cm": p, "curve": curve, "final": curve[-1],
-                       "initially_singulated": sum(1 for f in firsts if f == 0)}
-    mean_curve = [float(np.mean([per[str(p)]["curve"][k]["rate"] for p in THRESHOLDS_CM]))
-                  for k in range(max_pushes)]
+        curve = [rate(sum(1 for f in firsts if f is not None and f <= k), n) for k in range(1, max_pushes + 1)]
+        per[str(p)] = {
+            "p_cm": p,
+            "curve": curve,
+            "final": curve[-1],
+            "initially_singulated": sum(1 for f in firsts if f == 0),
+        }
+    mean_curve = [float(np.mean([per[str(p)]["curve"][k]["rate"] for p in THRESHOLDS_CM])) for k in range(max_pushes)]
     pushes = sum(len(t.get("changed_per_push", [])) for t in trials)
     changing = sum(sum(t.get("changed_per_push", [])) for t in trials)
-    return {"n": n, "pushes": list(range(1, max_pushes + 1)), "thresholds": per,
-            "mean_over_p": mean_curve,
-            "object_lost": sum(1 for t in trials if t.get("objects_lost", 0) > 0),
-            "pushes_executed": pushes,
-            "pushes_changed": rate(changing, pushes) if pushes else None}
+    return {
+        "n": n,
+        "pushes": list(range(1, max_pushes + 1)),
+        "thresholds": per,
+        "mean_over_p": mean_curve,
+        "object_lost": sum(1 for t in trials if t.get("objects_lost", 0) > 0),
+        "pushes_executed": pushes,
+        "pushes_changed": rate(changing, pushes) if pushes else None,
+    }
 
 
 def _note(done: list) -> str:
@@ -119,10 +134,18 @@ def _note(done: list) -> str:
     return f"success@{THRESHOLDS_CM[0]}cm {ok}/{len(done)}"
 
 
-def evaluate(policy_spec, trials_path: str | None = None, trials: int | None = None,
-             workers: int = 1, config: str | None = None, sets=(), seed: int = 0,
-             max_pushes: int = MAX_PUSHES, log_path: str | None = None,
-             resume: bool = False) -> dict[str, Any]:
+def evaluate(
+    policy_spec,
+    trials_path: str | None = None,
+    trials: int | None = None,
+    workers: int = 1,
+    config: str | None = None,
+    sets=(),
+    seed: int = 0,
+    max_pushes: int = MAX_PUSHES,
+    log_path: str | None = None,
+    resume: bool = False,
+) -> dict[str, Any]:
     """Run the trials and return the JSON-ready result.
 
     ``log_path``: each finished trial is appended there as one JSON line (a partial
@@ -158,11 +181,22 @@ def evaluate(policy_spec, trials_path: str | None = None, trials: int | None = N
         def on_result(r):
             with open(log_path, "a") as f:
                 f.write(json.dumps(r) + "\n")
+
     todo = [j for j in jobs if j[0] not in done]
-    fresh = run_parallel(run_trial, todo, workers, f"singulation {policy_spec.label}",
-                           initializer=init_worker,
-                           initargs=(policy_spec.to_dict(), env_dict(cfg)), note=_note,
-                           on_result=on_result) if todo else []
+    fresh = (
+        run_parallel(
+            run_trial,
+            todo,
+            workers,
+            f"singulation {policy_spec.label}",
+            initializer=init_worker,
+            initargs=(policy_spec.to_dict(), env_dict(cfg)),
+            note=_note,
+            on_result=on_result,
+        )
+        if todo
+        else []
+    )
     by_index = {**done, **{r["index"]: r for r in fresh}}
     results = [by_index[j[0]] for j in jobs]
     policy_info = {}
@@ -170,9 +204,21 @@ def evaluate(policy_spec, trials_path: str | None = None, trials: int | None = N
         from lab.evaluation.policies import build
 
         policy_info = build(policy_spec).info
-    return {"kind": "singulation", "policy": policy_spec.label, "policy_spec": policy_spec.to_dict(),
-            "policy_info": policy_info, "trials_file": path, "stage": int(Stage.SINGULATION),
-            "config": config or "deploy/configs/cpu.yaml (default)", "env": env_dict(cfg),
-            "seed": seed, "seeds": [j[2] for j in jobs], "workers": workers,
-            "max_pushes": max_pushes, "resumed_trials": len(done), "seconds": round(time.perf_counter() - t0, 1),
-            "summary": aggregate(results, max_pushes), "trials": results}
+    return {
+        "kind": "singulation",
+        "policy": policy_spec.label,
+        "policy_spec": policy_spec.to_dict(),
+        "policy_info": policy_info,
+        "trials_file": path,
+        "stage": int(Stage.SINGULATION),
+        "config": config or "deploy/configs/cpu.yaml (default)",
+        "env": env_dict(cfg),
+        "seed": seed,
+        "seeds": [j[2] for j in jobs],
+        "workers": workers,
+        "max_pushes": max_pushes,
+        "resumed_trials": len(done),
+        "seconds": round(time.perf_counter() - t0, 1),
+        "summary": aggregate(results, max_pushes),
+        "trials": results,
+    }

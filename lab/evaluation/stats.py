@@ -1,4 +1,5 @@
 """Binomial confidence intervals."""
+
 from __future__ import annotations
 
 import math

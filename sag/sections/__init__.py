@@ -3,6 +3,7 @@
 Choice fields are ``Literal[...]`` annotations, the one place their choices are written:
 :func:`check_choices` (each section's ``__post_init__``) and the loader both read them.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -22,5 +23,6 @@ def check_choices(obj: object) -> None:
         if typing.get_origin(tp) is typing.Literal:
             value = getattr(obj, f.name)
             if value not in typing.get_args(tp):
-                raise ValueError(f"{type(obj).__name__}.{f.name} must be one of {typing.get_args(tp)}, "
-                                 f"got {value!r}")
+                raise ValueError(
+                    f"{type(obj).__name__}.{f.name} must be one of {typing.get_args(tp)}, " f"got {value!r}"
+                )

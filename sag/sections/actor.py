@@ -1,4 +1,5 @@
 """The actor loop's configuration (the scene's is :class:`sag.sections.env.EnvConfig`)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,4 +1,5 @@
 """Configuration of the SaG tabletop simulation."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,5 +1,6 @@
 """The labeler's configuration: every knob of flow, classifier, cut, post-processing,
 carry-forward and Mask R-CNN fine-tuning, validated in one place."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -151,38 +152,78 @@ class LabelerConfig:
     classifier_samples_every: int = 50
 
     def __post_init__(self) -> None:
-        _check(self.flow_method in FLOW_METHODS,
-               f"flow_method must be one of {FLOW_METHODS}, got {self.flow_method!r}")
-        _check(self.maskrcnn_trainable in MASKRCNN_TRAINABLE,
-               f"maskrcnn_trainable must be one of {MASKRCNN_TRAINABLE}, got {self.maskrcnn_trainable!r}")
-        _check(self.maskrcnn_variant in MASKRCNN_VARIANTS,
-               f"maskrcnn_variant must be one of {MASKRCNN_VARIANTS}, got {self.maskrcnn_variant!r}")
-        for name in ("work_width", "work_height", "classifier_width", "classifier_height",
-                     "n_superpixels", "ncut_num_cuts", "min_mask_area_px", "morph_kernel_px",
-                     "carry_max_age", "clf_epochs", "clf_batch_size", "maskrcnn_iterations",
-                     "maskrcnn_batch_size", "maskrcnn_min_size", "maskrcnn_max_size",
-                     "maskrcnn_detections", "maskrcnn_proposals", "maskrcnn_roi_batch"):
+        _check(self.flow_method in FLOW_METHODS, f"flow_method must be one of {FLOW_METHODS}, got {self.flow_method!r}")
+        _check(
+            self.maskrcnn_trainable in MASKRCNN_TRAINABLE,
+            f"maskrcnn_trainable must be one of {MASKRCNN_TRAINABLE}, got {self.maskrcnn_trainable!r}",
+        )
+        _check(
+            self.maskrcnn_variant in MASKRCNN_VARIANTS,
+            f"maskrcnn_variant must be one of {MASKRCNN_VARIANTS}, got {self.maskrcnn_variant!r}",
+        )
+        for name in (
+            "work_width",
+            "work_height",
+            "classifier_width",
+            "classifier_height",
+            "n_superpixels",
+            "ncut_num_cuts",
+            "min_mask_area_px",
+            "morph_kernel_px",
+            "carry_max_age",
+            "clf_epochs",
+            "clf_batch_size",
+            "maskrcnn_iterations",
+            "maskrcnn_batch_size",
+            "maskrcnn_min_size",
+            "maskrcnn_max_size",
+            "maskrcnn_detections",
+            "maskrcnn_proposals",
+            "maskrcnn_roi_batch",
+        ):
             _check(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("move_threshold_m", "flow_scale_px", "slic_compactness", "ncut_sigma_px",
-                     "max_action_dist_px", "table_tolerance_m", "depth_tolerance_m",
-                     "grasp_depth_change_m", "maskrcnn_lr", "clf_lr", "maskrcnn_clip_grad"):
+        for name in (
+            "move_threshold_m",
+            "flow_scale_px",
+            "slic_compactness",
+            "ncut_sigma_px",
+            "max_action_dist_px",
+            "table_tolerance_m",
+            "depth_tolerance_m",
+            "grasp_depth_change_m",
+            "maskrcnn_lr",
+            "clf_lr",
+            "maskrcnn_clip_grad",
+        ):
             _check(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("slic_flow_weight", "slic_color_weight", "ncut_threshold",
-                     "motion_threshold_px", "carry_flow_threshold_px", "maskrcnn_weight_decay",
-                     "grasp_color_change", "frame_diff_threshold"):
+        for name in (
+            "slic_flow_weight",
+            "slic_color_weight",
+            "ncut_threshold",
+            "motion_threshold_px",
+            "carry_flow_threshold_px",
+            "maskrcnn_weight_decay",
+            "grasp_color_change",
+            "frame_diff_threshold",
+        ):
             _check(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("classifier_threshold", "table_min_inliers", "carry_max_moving_fraction",
-                     "maskrcnn_momentum", "maskrcnn_score_thresh"):
-            _check(0.0 <= getattr(self, name) <= 1.0,
-                   f"{name} must be in [0, 1], got {getattr(self, name)}")
-        _check(0.0 < self.clf_val_fraction < 1.0,
-               f"clf_val_fraction must be in (0, 1), got {self.clf_val_fraction}")
-        _check(self.max_mask_area_px > self.min_mask_area_px,
-               f"max_mask_area_px ({self.max_mask_area_px}) must exceed "
-               f"min_mask_area_px ({self.min_mask_area_px})")
-        _check(self.maskrcnn_max_size >= self.maskrcnn_min_size,
-               f"maskrcnn_max_size ({self.maskrcnn_max_size}) must be >= "
-               f"maskrcnn_min_size ({self.maskrcnn_min_size})")
+        for name in (
+            "classifier_threshold",
+            "table_min_inliers",
+            "carry_max_moving_fraction",
+            "maskrcnn_momentum",
+            "maskrcnn_score_thresh",
+        ):
+            _check(0.0 <= getattr(self, name) <= 1.0, f"{name} must be in [0, 1], got {getattr(self, name)}")
+        _check(0.0 < self.clf_val_fraction < 1.0, f"clf_val_fraction must be in (0, 1), got {self.clf_val_fraction}")
+        _check(
+            self.max_mask_area_px > self.min_mask_area_px,
+            f"max_mask_area_px ({self.max_mask_area_px}) must exceed " f"min_mask_area_px ({self.min_mask_area_px})",
+        )
+        _check(
+            self.maskrcnn_max_size >= self.maskrcnn_min_size,
+            f"maskrcnn_max_size ({self.maskrcnn_max_size}) must be >= " f"maskrcnn_min_size ({self.maskrcnn_min_size})",
+        )
 
 
 def _check(ok: bool, message: str) -> None:

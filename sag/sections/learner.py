@@ -1,4 +1,5 @@
 """The learner's training hyper-parameters."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -97,25 +98,24 @@ class LearnerConfig:
             (self.stage in (1, 2, 3), f"stage must be 1, 2 or 3, got {self.stage!r}"),
             (0.0 <= self.gamma < 1.0, f"gamma must be in [0, 1), got {self.gamma}"),
             (self.huber_delta > 0, f"huber_delta must be > 0, got {self.huber_delta}"),
-            (self.target_sync_steps >= 0,
-             f"target_sync_steps must be >= 0, got {self.target_sync_steps}"),
-            (not (self.double_dqn and self.target_sync_steps == 0),
-             "double_dqn needs a target network: set target_sync_steps > 0"),
+            (self.target_sync_steps >= 0, f"target_sync_steps must be >= 0, got {self.target_sync_steps}"),
+            (
+                not (self.double_dqn and self.target_sync_steps == 0),
+                "double_dqn needs a target network: set target_sync_steps > 0",
+            ),
             (self.lr > 0, f"lr must be > 0, got {self.lr}"),
             (0.0 <= self.momentum < 1.0, f"momentum must be in [0, 1), got {self.momentum}"),
             (self.weight_decay >= 0, f"weight_decay must be >= 0, got {self.weight_decay}"),
             (self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}"),
             (self.grad_clip_norm >= 0, f"grad_clip_norm must be >= 0, got {self.grad_clip_norm}"),
-            (self.device.split(":")[0] in DEVICES,
-             f"device must be 'cpu' or 'cuda[:n]', got {self.device!r}"),
-            (self.checkpoint_every_steps >= 0,
-             f"checkpoint_every_steps must be >= 0, got {self.checkpoint_every_steps}"),
-            (self.keep_checkpoints >= 1,
-             f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}"),
-            (self.weights_every_steps >= 1,
-             f"weights_every_steps must be >= 1, got {self.weights_every_steps}"),
-            (self.prefetch_batches >= 1,
-             f"prefetch_batches must be >= 1, got {self.prefetch_batches}"),
+            (self.device.split(":")[0] in DEVICES, f"device must be 'cpu' or 'cuda[:n]', got {self.device!r}"),
+            (
+                self.checkpoint_every_steps >= 0,
+                f"checkpoint_every_steps must be >= 0, got {self.checkpoint_every_steps}",
+            ),
+            (self.keep_checkpoints >= 1, f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}"),
+            (self.weights_every_steps >= 1, f"weights_every_steps must be >= 1, got {self.weights_every_steps}"),
+            (self.prefetch_batches >= 1, f"prefetch_batches must be >= 1, got {self.prefetch_batches}"),
             (self.torch_threads >= 1, f"torch_threads must be >= 1, got {self.torch_threads}"),
             (self.max_steps >= 0, f"max_steps must be >= 0, got {self.max_steps}"),
         ]

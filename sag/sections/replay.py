@@ -4,6 +4,7 @@ Both dataclasses are frozen and validate themselves in ``__post_init__``; a bad
 value raises :class:`ValueError` whose message starts with the field's name, e.g.
 ``TableConfig(name="push", alpha=-1)`` -> ``ValueError: alpha must be >= 0, got -1``.
 """
+
 from __future__ import annotations
 
 import math
@@ -69,39 +70,43 @@ class TableConfig:
     initial_priority: float = 1.0
 
     def __post_init__(self) -> None:
-        _check(isinstance(self.name, str) and self.name.isidentifier(),
-               f"name must be a non-empty identifier, got {self.name!r}")
+        _check(
+            isinstance(self.name, str) and self.name.isidentifier(),
+            f"name must be a non-empty identifier, got {self.name!r}",
+        )
         for fname in ("max_items", "max_bytes", "min_size_to_sample", "beta_anneal_samples"):
             value = getattr(self, fname)
-            _check(isinstance(value, int) and not isinstance(value, bool),
-                   f"{fname} must be an int, got {value!r}")
+            _check(isinstance(value, int) and not isinstance(value, bool), f"{fname} must be an int, got {value!r}")
         _check(self.max_items >= 1, f"max_items must be >= 1, got {self.max_items}")
         _check(self.max_bytes >= 1, f"max_bytes must be >= 1, got {self.max_bytes}")
         _check(_finite(self.alpha) and self.alpha >= 0, f"alpha must be >= 0, got {self.alpha}")
         for fname in ("beta0", "beta_final"):
             value = getattr(self, fname)
             _check(_finite(value) and 0 <= value <= 1, f"{fname} must be in [0, 1], got {value}")
-        _check(self.beta_anneal_samples >= 0,
-               f"beta_anneal_samples must be >= 0, got {self.beta_anneal_samples}")
+        _check(self.beta_anneal_samples >= 0, f"beta_anneal_samples must be >= 0, got {self.beta_anneal_samples}")
         _check(self.sampler in SAMPLERS, f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
-        _check(1 <= self.min_size_to_sample <= self.max_items,
-               f"min_size_to_sample must be in [1, max_items={self.max_items}], "
-               f"got {self.min_size_to_sample}")
+        _check(
+            1 <= self.min_size_to_sample <= self.max_items,
+            f"min_size_to_sample must be in [1, max_items={self.max_items}], " f"got {self.min_size_to_sample}",
+        )
         self._check_ratio()
-        _check(_finite(self.max_wait_s) and self.max_wait_s >= 0,
-               f"max_wait_s must be >= 0, got {self.max_wait_s}")
-        _check(_finite(self.initial_priority) and self.initial_priority > 0,
-               f"initial_priority must be > 0, got {self.initial_priority}")
+        _check(_finite(self.max_wait_s) and self.max_wait_s >= 0, f"max_wait_s must be >= 0, got {self.max_wait_s}")
+        _check(
+            _finite(self.initial_priority) and self.initial_priority > 0,
+            f"initial_priority must be > 0, got {self.initial_priority}",
+        )
 
     def _check_ratio(self) -> None:
         spi = self.samples_per_insert
         if spi is None:
             return
         _check(_finite(spi) and spi > 0, f"samples_per_insert must be > 0 or None, got {spi}")
-        _check(_finite(self.error_buffer) and self.error_buffer >= max(1.0, spi),
-               f"error_buffer must be >= max(1, samples_per_insert) = {max(1.0, spi)} "
-               f"(else inserts and samples can block each other forever), "
-               f"got {self.error_buffer}")
+        _check(
+            _finite(self.error_buffer) and self.error_buffer >= max(1.0, spi),
+            f"error_buffer must be >= max(1, samples_per_insert) = {max(1.0, spi)} "
+            f"(else inserts and samples can block each other forever), "
+            f"got {self.error_buffer}",
+        )
 
 
 def _default_tables() -> tuple[TableConfig, ...]:
@@ -159,28 +164,47 @@ class ReplayConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        _check(isinstance(self.tables, tuple) and len(self.tables) >= 1
-               and all(isinstance(t, TableConfig) for t in self.tables),
-               f"tables must be a non-empty tuple of TableConfig, got {self.tables!r}")
+        _check(
+            isinstance(self.tables, tuple)
+            and len(self.tables) >= 1
+            and all(isinstance(t, TableConfig) for t in self.tables),
+            f"tables must be a non-empty tuple of TableConfig, got {self.tables!r}",
+        )
         names = [t.name for t in self.tables]
         dupes = sorted({n for n in names if names.count(n) > 1})
         _check(not dupes, f"tables must have unique names, repeated: {dupes}")
-        _check(_finite(self.flow_period_s) and self.flow_period_s > 0,
-               f"flow_period_s must be > 0, got {self.flow_period_s}")
-        _check(_finite(self.checkpoint_period_s) and self.checkpoint_period_s > 0,
-               f"checkpoint_period_s must be > 0, got {self.checkpoint_period_s}")
-        _check(isinstance(self.keep_checkpoints, int) and self.keep_checkpoints >= 1,
-               f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
-        _check(isinstance(self.reserve_bytes, int) and not isinstance(self.reserve_bytes, bool)
-               and self.reserve_bytes >= 0, f"reserve_bytes must be an int >= 0, got {self.reserve_bytes!r}")
+        _check(
+            _finite(self.flow_period_s) and self.flow_period_s > 0,
+            f"flow_period_s must be > 0, got {self.flow_period_s}",
+        )
+        _check(
+            _finite(self.checkpoint_period_s) and self.checkpoint_period_s > 0,
+            f"checkpoint_period_s must be > 0, got {self.checkpoint_period_s}",
+        )
+        _check(
+            isinstance(self.keep_checkpoints, int) and self.keep_checkpoints >= 1,
+            f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}",
+        )
+        _check(
+            isinstance(self.reserve_bytes, int)
+            and not isinstance(self.reserve_bytes, bool)
+            and self.reserve_bytes >= 0,
+            f"reserve_bytes must be an int >= 0, got {self.reserve_bytes!r}",
+        )
         _check(isinstance(self.tune_malloc, bool), f"tune_malloc must be a bool, got {self.tune_malloc!r}")
         for fname in ("max_sample_batch", "max_update_batch", "ingest_batch"):
             value = getattr(self, fname)
             _check(isinstance(value, int) and value >= 1, f"{fname} must be >= 1, got {value!r}")
-        _check(isinstance(self.reply_part_bytes, int) and not isinstance(self.reply_part_bytes, bool)
-               and self.reply_part_bytes >= 0, f"reply_part_bytes must be an int >= 0, got {self.reply_part_bytes!r}")
-        _check(_finite(self.info_period_s) and self.info_period_s > 0,
-               f"info_period_s must be > 0, got {self.info_period_s}")
+        _check(
+            isinstance(self.reply_part_bytes, int)
+            and not isinstance(self.reply_part_bytes, bool)
+            and self.reply_part_bytes >= 0,
+            f"reply_part_bytes must be an int >= 0, got {self.reply_part_bytes!r}",
+        )
+        _check(
+            _finite(self.info_period_s) and self.info_period_s > 0,
+            f"info_period_s must be > 0, got {self.info_period_s}",
+        )
         _check(isinstance(self.seed, int), f"seed must be an int, got {self.seed!r}")
 
     def table(self, name: str) -> TableConfig:
