@@ -366,11 +366,11 @@ def load_config(
         data = tree.get(name) or {}
         if not isinstance(data, Mapping):
             raise ConfigError(f"section {name}: expected a mapping, got {data!r}")
-        if name == "net":
-            for key, owner in SCENE_FIELDS.items():
-                if key in data:
-                    raise ConfigError(f"net.{key} follows the scene's {owner}: set that one instead")
         built[name] = _from_mapping(cls, data, name)
+    for key, owner in SCENE_FIELDS.items():
+        # a file written before the network followed the scene may repeat the value; another is refused
+        if key in (tree.get("net") or {}) and getattr(built["net"], key) != getattr(built["env"], key):
+            raise ConfigError(f"net.{key} follows the scene's {owner}: set that one instead")
     built["net"] = replace(
         built["net"], num_rotations=built["env"].num_rotations, heightmap_size=built["env"].heightmap_size
     )
@@ -390,6 +390,8 @@ SECRET_FIELDS = ("password",)
 def dump_yaml(cfg: Config, redact: bool = True) -> str:
     """The effective configuration as YAML (what ``sag config show`` prints); secrets redacted."""
     tree = cfg.to_dict()
+    for key in SCENE_FIELDS:  # the scene's, derived: the file loads back as it is
+        tree.get("net", {}).pop(key, None)
     if redact:
         for section in tree.values():
             for k in SECRET_FIELDS:

@@ -93,5 +93,15 @@ def test_the_network_follows_the_scenes_rotations_and_heightmap_size():
     for key in ("num_rotations", "heightmap_size"):
         with pytest.raises(ConfigError, match=f"net.{key} follows the scene"):
             load_config(sets=[f"net.{key}=8"], environ={})
+    # an old run's config.yaml that repeats the scene's values still loads
+    assert load_config(sets=["net.num_rotations=16", "net.heightmap_size=224"], environ={}).net.num_rotations == 16
     with pytest.raises(ConfigError, match="num_rotations must be >= 1"):
         load_config(sets=["env.num_rotations=0"], environ={})
+
+
+def test_what_config_show_prints_loads_back_as_the_same_configuration(tmp_path):
+    """`sag config show > f.yaml; sag up --config f.yaml`: the derived fields are left out."""
+    cfg = load_config("deploy/configs/cpu.yaml", ["env.num_rotations=8"], environ={})
+    path = tmp_path / "shown.yaml"
+    path.write_text(dump_yaml(cfg, redact=False))
+    assert load_config(path, environ={}).to_dict() == cfg.to_dict()
