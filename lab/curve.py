@@ -103,7 +103,9 @@ def plan(runs: Sequence[str], every: int) -> list[dict[str, Any]]:
     return keep
 
 
-def plot(points: list[dict[str, Any]], path: Path, title: str) -> None:
+def plot(points: list[dict[str, Any]], path: Path, title: str, references: dict[str, dict] | None = None) -> None:
+    """``references``: name -> a ``sag eval singulation`` result on the same trials, drawn as
+    horizontal lines at its final rates."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -117,9 +119,14 @@ def plot(points: list[dict[str, Any]], path: Path, title: str) -> None:
         for p_cm, style in zip(SHOWN_CM, ("o-", "s--")):
             xs = [pt[key] / (60.0 if key == "wall_s" else 1.0) for pt in points]
             ys = [100 * pt["success"][p_cm]["rate"] for pt in points]
-            lo = [100 * (pt["success"][p_cm]["rate"] - pt["success"][p_cm]["lo"]) for pt in points]
-            hi = [100 * (pt["success"][p_cm]["hi"] - pt["success"][p_cm]["rate"]) for pt in points]
+            lo = [100 * (pt["success"][p_cm]["rate"] - pt["success"][p_cm]["ci95"][0]) for pt in points]
+            hi = [100 * (pt["success"][p_cm]["ci95"][1] - pt["success"][p_cm]["rate"]) for pt in points]
             ax.errorbar(xs, ys, yerr=[lo, hi], fmt=style, capsize=3, label=f"p = {p_cm} cm")
+        for (name, ref), color in zip((references or {}).items(), ("gray", "black", "brown")):
+            for p_cm, style in zip(SHOWN_CM, (":", "-.")):
+                rate = ref["summary"]["thresholds"][p_cm]["final"]["rate"]
+                label_ref = f"{name}, p = {p_cm} cm" if ax is axes[0] else None
+                ax.axhline(100 * rate, color=color, linestyle=style, linewidth=1, label=label_ref)
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("singulated after 8 pushes (%)")
@@ -137,7 +144,9 @@ def table(points: list[dict[str, Any]]) -> str:
         cells = []
         for p_cm in SHOWN_CM:
             s = pt["success"][p_cm]
-            cells.append(f"{s['k']}/{s['n']} = {100 * s['rate']:.0f} % [{100 * s['lo']:.0f}, {100 * s['hi']:.0f}]")
+            cells.append(
+                f"{s['k']}/{s['n']} = {100 * s['rate']:.0f} % [{100 * s['ci95'][0]:.0f}, {100 * s['ci95'][1]:.0f}]"
+            )
         lines.append(f"| {pt['step']} | {pt['transitions']} | {pt['wall_s'] / 60:.1f} | {cells[0]} | {cells[1]} |")
     return "\n".join(lines) + "\n"
 
@@ -152,7 +161,10 @@ def curve(
     config: str | None = None,
     sets: Sequence[str] = (),
     push_mask: str = "none",
+    references: Sequence[str] = (),
 ) -> dict[str, Any]:
+    """Evaluate the planned checkpoints (resuming their trial logs) and write the curve;
+    ``references``: ``NAME=JSON`` results on the same trials, drawn as lines."""
     from lab.evaluation.policies import PolicySpec
     from lab.evaluation.singulation import evaluate
 
@@ -174,11 +186,19 @@ def curve(
         "push_mask": push_mask,
         "points": points,
     }
+    refs = {}
+    for item in references:
+        name, _, path = item.partition("=")
+        refs[name] = json.loads(Path(path).read_text())
+        if Path(refs[name].get("trials_file", "")).name != Path(trials_path).name:
+            raise SystemExit(f"sag eval curve: {path} was not run on {trials_path}")
+    doc["references"] = {n: {p: r["summary"]["thresholds"][p]["final"] for p in SHOWN_CM} for n, r in refs.items()}
     (folder / "curve.json").write_text(json.dumps(doc, indent=1) + "\n")
     (folder / "curve.md").write_text(table(points))
     plot(
         points,
         folder / "curve.png",
-        f"Stage I learning curve on {Path(trials_path).name} " f"(n = {points[-1]['success']['6']['n']} per point)",
+        f"Stage I learning curve on {Path(trials_path).name} (n = {points[-1]['success']['6']['n']} per point)",
+        refs,
     )
     return doc

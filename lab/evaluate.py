@@ -164,6 +164,13 @@ def _parser() -> argparse.ArgumentParser:
         default="none",
         help="as sag eval singulation --push-mask (the run's actor.push_mask)",
     )
+    cv.add_argument(
+        "--reference",
+        action="append",
+        default=[],
+        metavar="NAME=JSON",
+        help="a singulation result on the same trials (e.g. the heuristic's), drawn as lines",
+    )
     return p
 
 
@@ -310,6 +317,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.config,
             args.sets,
             args.push_mask,
+            args.reference,
         )
         print((Path(args.out) / "curve.md").read_text(), end="")
         print(f"points: {len(doc['points'])}; {args.out}/curve.png")

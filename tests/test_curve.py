@@ -69,3 +69,18 @@ def test_a_run_without_checkpoints_is_refused(tmp_path):
     run = _run(tmp_path / "a", [(1, "learner", "learner", "sag_learner_steps_total", 0)], [])
     with pytest.raises(SystemExit, match="no checkpoints"):
         plan([str(run)], 1)
+
+
+def test_the_table_and_the_plot_show_every_point_with_its_interval(tmp_path):
+    from lab.curve import plot, table
+    from lab.evaluation.stats import rate
+
+    points = [
+        {"step": s, "transitions": 2 * s, "wall_s": 3.0 * s, "success": {"6": rate(k, 50), "10": rate(k // 2, 50)}}
+        for s, k in ((250, 5), (500, 20))
+    ]
+    md = table(points)
+    assert "| 500 | 1000 | 25.0 | 20/50 = 40 % [" in md and md.count("\n") == 4
+    ref = {"summary": {"thresholds": {"6": {"final": rate(45, 50)}, "10": {"final": rate(40, 50)}}}}
+    plot(points, tmp_path / "curve.png", "t", {"heuristic": ref})
+    assert (tmp_path / "curve.png").stat().st_size > 10_000
