@@ -1,6 +1,6 @@
 """Mask R-CNN transfer learning on the self-labelled COCO set (paper section 4.4).
 
-No pretrained weights exist offline, so both variants start from random weights or from
+No pretrained weights exist offline, so every variant starts from random weights or from
 one of this project's checkpoints.  Checkpoints are plain state dicts plus a metadata
 dict of scalars, loadable with ``torch.load(..., weights_only=True)``.
 """
@@ -19,7 +19,7 @@ from torch import nn
 from pycocotools import mask as mask_util
 from torchvision.models.detection import MaskRCNN, maskrcnn_resnet50_fpn
 from torchvision.models.detection.anchor_utils import AnchorGenerator
-from torchvision.models.detection.backbone_utils import mobilenet_backbone
+from torchvision.models.detection.backbone_utils import mobilenet_backbone, resnet_fpn_backbone
 
 from sag.coco import ANNOTATIONS, encode_rle_bytes, load_json
 from sag.sections.labeler import MASKRCNN_VARIANTS, LabelerConfig
@@ -62,6 +62,19 @@ def build_model(
             backbone_name="mobilenet_v3_large", weights=None, fpn=True, trainable_layers=6, norm_layer=nn.BatchNorm2d
         )
         anchors = AnchorGenerator(sizes=((32, 64, 128, 256, 512),) * 3, aspect_ratios=((0.5, 1.0, 2.0),) * 3)
+        return MaskRCNN(backbone, num_classes=num_classes, rpn_anchor_generator=anchors, **kw)
+    if variant == "resnet18_fpn_small":
+        # objects of 10-50 px (toy blocks are 15-45 px in the 640 x 480 camera): FPN levels at
+        # strides 4, 8, 16 and 32 (ResNet-18's four stages) with one anchor size each, 8-64 px, and
+        # 128 px on the pooled level; BatchNorm trained (random weights, as above)
+        backbone = resnet_fpn_backbone(
+            backbone_name="resnet18",
+            weights=None,
+            trainable_layers=5,
+            returned_layers=[1, 2, 3, 4],
+            norm_layer=nn.BatchNorm2d,
+        )
+        anchors = AnchorGenerator(sizes=((8,), (16,), (32,), (64,), (128,)), aspect_ratios=((0.5, 1.0, 2.0),) * 5)
         return MaskRCNN(backbone, num_classes=num_classes, rpn_anchor_generator=anchors, **kw)
     raise ValueError(f"unknown variant {variant!r}; choose one of {MASKRCNN_VARIANTS}")
 

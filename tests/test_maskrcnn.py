@@ -80,3 +80,25 @@ def test_resnet50_variant_builds_without_weights():
     assert model.roi_heads.box_predictor.cls_score.out_features == 2
     with pytest.raises(ValueError, match="unknown variant"):
         build_model("vit")
+
+
+def test_the_small_object_variant_has_stride_4_levels_and_small_anchors():
+    """resnet18_fpn_small: FPN maps at strides 4-32 (+ pool) and 8-128 px anchors; it trains
+    one step and predicts on a 120 x 160 image."""
+    import torch
+
+    model = build_model("resnet18_fpn_small", num_classes=2, min_size=120, max_size=160)
+    x = torch.rand(1, 3, 120, 160)
+    feats = model.backbone(x)
+    assert [f.shape[-1] for f in feats.values()] == [40, 20, 10, 5, 3]  # 160 / 4, 8, 16, 32, pool
+    assert [s[0] for s in model.rpn.anchor_generator.sizes] == [8, 16, 32, 64, 128]
+    model.train()
+    mask = torch.zeros(1, 120, 160, dtype=torch.uint8)
+    mask[0, 40:60, 50:70] = 1
+    target = {"boxes": torch.tensor([[50.0, 40.0, 70.0, 60.0]]), "labels": torch.tensor([1]), "masks": mask}
+    losses = model([x[0]], [target])
+    sum(losses.values()).backward()
+    model.eval()
+    with torch.no_grad():
+        out = model([x[0]])
+    assert set(out[0]) >= {"boxes", "scores", "masks"}

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 FLOW_METHODS = ("dis", "farneback")
-MASKRCNN_VARIANTS = ("resnet50_fpn", "mobilenet_v3_fpn")
+MASKRCNN_VARIANTS = ("resnet50_fpn", "mobilenet_v3_fpn", "resnet18_fpn_small")
 MASKRCNN_TRAINABLE = ("all", "mask_head")
 
 
@@ -62,7 +62,8 @@ class LabelerConfig:
         clf_lr: classifier Adam learning rate.
         clf_batch_size: classifier mini-batch size.
         clf_val_fraction: held-out fraction for precision, recall and ROC AUC.
-        maskrcnn_variant: ``"resnet50_fpn"`` (the paper's) or ``"mobilenet_v3_fpn"``.
+        maskrcnn_variant: ``"resnet50_fpn"`` (the paper's), ``"mobilenet_v3_fpn"`` (stride 32 only:
+            unfit for 15-45 px blocks) or ``"resnet18_fpn_small"`` (strides 4-32, anchors 8-128 px).
         maskrcnn_lr: SGD learning rate (paper: 0.0005).
         maskrcnn_momentum: SGD momentum (paper: 0.9).
         maskrcnn_weight_decay: SGD weight decay (paper: 1e-4).
