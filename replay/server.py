@@ -58,7 +58,7 @@ from sag.wire import (
     default_limits,
     encode,
     encode_sample_batch_parts,
-    check_body_matches_header,
+    check_transition_body,
     parse_transition_header,
     split_seq,
     validate_transition_header,
@@ -311,11 +311,9 @@ class ReplayServer:
                         "header_mismatch",
                         f"header says a {h.nbytes}-byte message, " f"the body has {len(msg.payload)} bytes",
                     )
-                # nothing is stored unchecked: the body is decoded (its heightmaps stay compressed;
-                # their shapes are checked where they are opened, in the learner) and must agree
-                body = decode(msg.payload, TransitionMsg)
-                validate_transition_header(body, self.limits)
-                check_body_matches_header(body, h)
+                # nothing is stored unchecked: the body must say what the header says (its
+                # heightmaps stay compressed; the learner checks their shapes when it opens them)
+                check_transition_body(msg.payload, h)
                 prim = h.primitive
             else:
                 t = decode(msg.payload, TransitionMsg)

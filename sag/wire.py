@@ -599,10 +599,38 @@ def validate_transition_header(m: TransitionMsg, limits: ActionLimits | None = N
     )
 
 
-def check_body_matches_header(m: TransitionMsg, h: "TransitionHeader") -> None:
-    """WireError unless a transition's body says what its header says (replay stores by the
-    header and the learner trains on the body: they may not disagree)."""
-    if header_values(m) != list(h)[:-1]:
+def _same(x: Any, y: Any) -> bool:
+    """Equal, and a bool only where the other is one, None only where the other is."""
+    return x == y and (type(x) is bool) == (type(y) is bool) and (x is None) == (y is None)
+
+
+def check_transition_body(data: bytes, h: "TransitionHeader") -> None:
+    """WireError unless ``data`` is a TransitionMsg whose fields say what its header ``h`` says
+    (replay stores by the header and the learner trains on the body: they may not disagree).
+
+    The body's msgpack is parsed (C speed) but no dataclass is built and its heightmaps stay
+    compressed: ~10x cheaper than :func:`decode`; the learner decodes and checks the rest
+    (types, shapes) when it samples the item (:func:`check_sampled_transition`)."""
+    try:
+        top = msgpack.unpackb(
+            _unframe(data),
+            raw=False,
+            strict_map_key=True,
+            max_bin_len=MAX_MESSAGE_BYTES,
+            max_str_len=MAX_MESSAGE_BYTES,
+            max_array_len=MAX_LIST,
+            max_map_len=MAX_LIST,
+        )
+    except WireError:
+        raise
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise WireError("bad_msgpack", f"{type(exc).__name__}: {exc}") from None
+    body = top.get("body") if isinstance(top, dict) and top.get("kind") == "TransitionMsg" else None
+    action = body.get("action") if isinstance(body, dict) else None
+    if not isinstance(action, dict) or top.get("v") != SCHEMA_VERSION or type(top.get("v")) is not int:
+        raise WireError("header_mismatch", "the transition's body is not a TransitionMsg of this schema")
+    values = [action.get(n) for n in HEADER_ACTION_FIELDS] + [body.get(n) for n in HEADER_MSG_FIELDS]
+    if not all(_same(v, w) for v, w in zip(values, list(h)[:-1])):
         raise WireError("header_mismatch", "the transition's body and its header disagree")
 
 
@@ -656,7 +684,7 @@ TransitionHeader = NamedTuple(
 )
 TransitionHeader.__doc__ = """What replay files a transition by: travels as the Zenoh attachment of the
 message (:func:`encode_transition`). Replay also decodes the body (its heightmaps stay compressed)
-and refuses one that disagrees (:func:`check_body_matches_header`), then stores the bytes as they
+and refuses one that disagrees (:func:`check_transition_body`), then stores the bytes as they
 came; the learner opens the heightmaps and checks their shapes when it samples the item
 (:func:`check_sampled_transition`). Fields: :data:`HEADER_ACTION_FIELDS`, :data:`HEADER_MSG_FIELDS`,
 ``nbytes``."""

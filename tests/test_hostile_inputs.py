@@ -235,3 +235,27 @@ def test_frame_ids_stay_unique_when_an_actor_restarts():
         finally:
             env.close()
     assert ids == ["a0-1a2b3c4d-0-0", "a0-5e6f7a8b-0-0"]
+
+
+def test_replay_refuses_a_body_that_disagrees_with_its_header():
+    """The header files the item, the body trains the learner: a body whose fields differ (a
+    1 for True, another actor, a bigger reward) or that is no TransitionMsg is refused."""
+    from lab.bench.common import sized_transition_bytes
+    from sag.wire import Heartbeat, check_transition_body, encode_transition, parse_transition_header
+
+    m = decode(sized_transition_bytes(5_000), TransitionMsg)
+    body, header = encode_transition(m)
+    h = parse_transition_header(header)
+    check_transition_body(body, h)  # its own header
+    for other in (
+        dataclasses.replace(m, done=int(m.done)),
+        dataclasses.replace(m, actor_id="evil"),
+        dataclasses.replace(m, reward=m.reward + 0.5),
+        dataclasses.replace(m, seq=m.seq + 1),
+    ):
+        with pytest.raises(WireError, match="disagree"):
+            check_transition_body(encode(other), h)
+    with pytest.raises(WireError):
+        check_transition_body(encode(Heartbeat(role="actor", instance="0", time=1.0)), h)
+    with pytest.raises(WireError):
+        check_transition_body(body[:-5], h)
