@@ -29,6 +29,7 @@ from sag.wire import (
     ActionLimits,
     FlowControl,
     PriorityUpdate,
+    SampledItem,
     SampleRequest,
     TransitionMsg,
     WireError,
@@ -48,15 +49,12 @@ class NotReadyError(RuntimeError):
     """Replay answered "not ready" (below min size, or the rate limiter said wait)."""
 
 
-@dataclass
-class SampleInfo:
-    """Reverb's SampleInfo: key, probability, priority, times sampled, plus the IS weight."""
-
-    key: int
-    probability: float
-    priority: float
-    times_sampled: int
-    weight: float
+#: the fields of :class:`sag.wire.SampledItem` but its bytes (declared once, there)
+INFO_FIELDS = tuple(f.name for f in dataclasses.fields(SampledItem) if f.name != "data")
+SampleInfo = dataclasses.make_dataclass(
+    "SampleInfo", [(f.name, f.type) for f in dataclasses.fields(SampledItem) if f.name in INFO_FIELDS]
+)
+SampleInfo.__doc__ = "Reverb's SampleInfo: key, probability, priority, times sampled, plus the IS weight."
 
 
 @dataclass
@@ -104,8 +102,7 @@ class ReplayClient:
         if not batch.ready:
             raise NotReadyError(batch.reason)
         return [
-            Sample(SampleInfo(i.key, i.probability, i.priority, i.times_sampled, i.weight), i.data, table, self.limits)
-            for i in batch.items
+            Sample(SampleInfo(*(getattr(i, f) for f in INFO_FIELDS)), i.data, table, self.limits) for i in batch.items
         ]
 
     def update_priorities(self, table: str, keys: list[int] | np.ndarray, priorities: np.ndarray) -> None:
