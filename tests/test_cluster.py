@@ -44,6 +44,7 @@ def _send_garbage(run_dir: Path, router: str, run_id: str, redis_port: int) -> N
         user, password = read_bus_credentials(run_dir, role)
         assert user == role and password
         bus = Bus(BusConfig(connect=(router,), user=user, password=password), run_id, "attacker", role)
+        time.sleep(1.5)  # a new session sends a put only once it has heard of the subscribers
         try:
             for key in role_keys(bus):
                 for blob in (b"\x00garbage", b"SGM\xc1", b"SGZ" + os.urandom(64)):
