@@ -58,7 +58,6 @@ from sag.wire import (
     default_limits,
     encode,
     encode_sample_batch_parts,
-    check_transition_body,
     parse_transition_header,
     split_seq,
     validate_transition_header,
@@ -301,8 +300,8 @@ class ReplayServer:
 
     def _admit(self, msg: Message) -> tuple[str, tuple, str, int] | None:
         """``(table, (data, meta, priority), actor, seq)`` of an acceptable transition; None
-        (counted, logged) otherwise. With a header (the attachment) the body is decoded too and
-        must agree with it; without one it is decoded whole. The heightmaps stay compressed."""
+        (counted, logged) otherwise. With a header (the attachment) the body is stored unread, its
+        length and frame checked; without one it is decoded whole."""
         try:
             if msg.attachment is not None:
                 h = parse_transition_header(msg.attachment, self.limits)
@@ -311,9 +310,9 @@ class ReplayServer:
                         "header_mismatch",
                         f"header says a {h.nbytes}-byte message, " f"the body has {len(msg.payload)} bytes",
                     )
-                # nothing is stored unchecked: the body must say what the header says (its
-                # heightmaps stay compressed; the learner checks their shapes when it opens them)
-                check_transition_body(msg.payload, h)
+                # the body is stored by its header; the learner checks it when it samples it
+                # (a bad one gets priority 0). sag.wire.check_transition_body here costs ~50 us per
+                # 100 KB item and takes ingest below 0.8x raw Zenoh (`sag bench replay`)
                 prim = h.primitive
             else:
                 t = decode(msg.payload, TransitionMsg)

@@ -683,10 +683,10 @@ TransitionHeader = NamedTuple(
     "TransitionHeader", [*((n, Any) for n in HEADER_ACTION_FIELDS + HEADER_MSG_FIELDS), ("nbytes", int)]
 )
 TransitionHeader.__doc__ = """What replay files a transition by: travels as the Zenoh attachment of the
-message (:func:`encode_transition`). Replay also decodes the body (its heightmaps stay compressed)
-and refuses one that disagrees (:func:`check_transition_body`), then stores the bytes as they
-came; the learner opens the heightmaps and checks their shapes when it samples the item
-(:func:`check_sampled_transition`). Fields: :data:`HEADER_ACTION_FIELDS`, :data:`HEADER_MSG_FIELDS`,
+message (:func:`encode_transition`), so that replay stores the body without decoding it; the learner
+decodes and checks it when it samples the item (:func:`check_sampled_transition`;
+:func:`check_transition_body` is the cheaper check of a body against its header, not used by replay:
+it costs ~50 us per 100 KB item). Fields: :data:`HEADER_ACTION_FIELDS`, :data:`HEADER_MSG_FIELDS`,
 ``nbytes``."""
 
 

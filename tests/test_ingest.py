@@ -216,7 +216,7 @@ def _bad(m, reason: str) -> float:
     return m.registry.get_sample_value("sag_bad_messages_total", {"role": "replay", "reason": reason}) or 0.0
 
 
-def test_headers_place_items_and_a_body_that_disagrees_is_refused(make_bus):
+def test_headers_place_items_without_decoding_and_the_learner_checks_bodies(make_bus):
     from sag.replay_client import ReplayClient
 
     server, m = _server(make_bus)
@@ -227,7 +227,7 @@ def test_headers_place_items_and_a_body_that_disagrees_is_refused(make_bus):
         msgs = [_msg("push" if i % 3 else "grasp", seq=i + 1, seed=i) for i in range(30)]
         for mm in msgs:
             pub(*encode_transition(mm))
-        pub(encode_transition(_msg(seq=31))[0])  # no header: decoded whole
+        pub(encode_transition(_msg(seq=31))[0])  # no header: decoded whole, as before
         push, grasp = server.tables["push"], server.tables["grasp"]
         assert wait_for(lambda: push.size + grasp.size == 31, 20), (push.size, grasp.size)
         assert (push.size, grasp.size) == (21, 10)
@@ -237,17 +237,20 @@ def test_headers_place_items_and_a_body_that_disagrees_is_refused(make_bus):
         pub(body[:-10], header)
         pub(body, b"\xc1garbage")
         assert wait_for(lambda: _bad(m, "header_mismatch") == 1 and _bad(m, "bad_msgpack") == 1, 10)
-        # a header that says push for a grasp body: refused by replay, nothing stored
+        # a header that says push for a grasp body: stored in push, refused by the learner
         gbody, _ = encode_transition(_msg("grasp", seq=33))
         pub(gbody, _header(nbytes=len(gbody), actor_id="a", seq=33))
-        assert wait_for(lambda: _bad(m, "header_mismatch") == 2, 10)
-        pub(*encode_transition(_msg(seq=34)))  # ordered after it: once this is in, the lie was not stored
         assert wait_for(lambda: push.size == 22, 10)
-        time.sleep(0.3)
-        assert push.size == 22
         client = ReplayClient(make_bus("learner"))
-        kinds = {s.transition().action.primitive for s in client.sample("push", 64, timeout=2.0)}
-        assert kinds == {"push"}
+        kinds = set()
+        for s in client.sample("push", 64, timeout=2.0):
+            try:
+                kinds.add(s.transition().action.primitive)
+            except WireError as exc:
+                assert exc.reason == "header_mismatch"
+                kinds.add("refused")
+        assert kinds == {"push", "refused"}
+        assert server.mx.lost._value.get() == 0  # 1..31 from "bench" (the refused 32s carry its seq too)
     finally:
         server.stop()
 
