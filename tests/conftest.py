@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import shutil
 import subprocess
 import threading
@@ -125,3 +126,21 @@ def wait_for(pred, timeout: float = 10.0, interval: float = 0.05):
             return v
         time.sleep(interval)
     return pred()
+
+
+def stop_cluster(up: subprocess.Popen, doc) -> None:
+    """After a failure too: stop ``sag up`` gracefully, then kill what is left of every role
+    (each runs in its own session, so the launcher's death alone would leave them running)."""
+    if up.poll() is None:
+        up.send_signal(signal.SIGINT)
+        try:
+            up.wait(60)
+            return  # a clean stop stops every role
+        except subprocess.TimeoutExpired:
+            up.kill()
+            up.wait()
+    for pid in doc().get("pids", {}).values():
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import redis
+from conftest import stop_cluster
 
 from sag.metrics import scrape, total
 
@@ -185,22 +186,9 @@ def test_sag_up_moves_every_data_path(tmp_path):
         proc.send_signal(2)  # Ctrl-C: a clean stop
         assert proc.wait(90) == 0, (tmp_path / "up.log").read_text()[-3000:]
     finally:
-        if proc.poll() is None:  # a failure: stop it cleanly, then kill what is left of every role
-            proc.send_signal(2)  # (each runs in its own session: the launcher's death alone leaves them)
-            try:
-                proc.wait(60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-            pids = (
-                json.loads((run_dir / "ports.json").read_text()).get("pids", {})
-                if (run_dir / "ports.json").exists()
-                else {}
-            )
-            for pid in pids.values():
-                try:
-                    os.killpg(pid, 9)
-                except (ProcessLookupError, PermissionError):
-                    pass
+        stop_cluster(
+            proc, lambda: json.loads((run_dir / "ports.json").read_text()) if (run_dir / "ports.json").exists() else {}
+        )
         log.close()
     text = (tmp_path / "up.log").read_text()
     assert "summary of run itest" in text

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import redis
 
-from conftest import Router, free_port, wait_for, wait_port
+from conftest import Router, free_port, stop_cluster, wait_for, wait_port
 from sag.metrics import Metrics, scrape, total
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,24 +57,6 @@ def _listening(pid: int) -> list[tuple[str, int]]:
 
 
 # ---------------------------------------------------------------- 1. crash recovery, one `sag up`
-def _stop_cluster(up: subprocess.Popen, doc) -> None:
-    """After a failure too: stop ``sag up`` gracefully, then kill what is left of every role
-    (each runs in its own session, so the launcher's death alone would leave them running)."""
-    if up.poll() is None:
-        up.send_signal(signal.SIGINT)
-        try:
-            up.wait(60)
-            return  # a clean stop stops every role
-        except subprocess.TimeoutExpired:
-            up.kill()
-            up.wait()
-    for pid in doc().get("pids", {}).values():
-        try:
-            os.killpg(pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-
-
 @pytest.mark.slow
 def test_sigkill_each_role_recovers(tmp_path):
     from lab.soak import offline_frame_accounting, read_ports
@@ -194,7 +176,7 @@ def test_sigkill_each_role_recovers(tmp_path):
         up.send_signal(signal.SIGINT)
         assert up.wait(120) == 0, (tmp_path / "up.log").read_text()[-3000:]
     finally:
-        _stop_cluster(up, doc)
+        stop_cluster(up, doc)
         log.close()
     # nothing acknowledged is lost: pushed = labelled and acked + still in Redis (pending or unread)
     pushed, acked, in_redis = offline_frame_accounting(run_dir, run_id, password)

@@ -117,17 +117,14 @@ class EvalPolicy:
         mask = state.mask if self.spec.q_filter == "mask_all" else state.cluttered
         if self.spec.zero_mask and self.spec.q_filter == "mask_all":
             mask = np.zeros_like(state.mask)
-        from actors.policy import filter_q
-        from sag.types import Action
-
-        q = filter_q(push_q if obs.primitive == PUSH else grasp_q, mask, self.spec.q_filter)
+        movable = None
         if obs.primitive == PUSH and self.spec.push_mask == "movable":
-            from actors.policy import keep_movable
             from actors.sim.pushes import movable_pushes
 
-            q = keep_movable(q, movable_pushes(state.depth, self.env_cfg))
-        r, row, col = np.unravel_index(int(np.argmax(q)), q.shape)
-        return Acted(Action(obs.primitive, int(row), int(col), int(r)), push_q, grasp_q)
+            movable = movable_pushes(state.depth, self.env_cfg)
+        # the actors' own greedy choice (Q filter, then the movable pushes)
+        action = self.network.choose(push_q, grasp_q, obs.primitive, mask, self.spec.q_filter, movable)
+        return Acted(action, push_q, grasp_q)
 
 
 def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
