@@ -23,7 +23,7 @@ from sag.cli_common import positive_int, refuse_unusable_file
 
 
 def _policy_args(p: argparse.ArgumentParser) -> None:
-    from lab.evaluation.policies import POLICIES, Q_FILTERS
+    from lab.evaluation.policies import POLICIES, PUSH_MASKS, Q_FILTERS
 
     p.add_argument(
         "--policy",
@@ -44,10 +44,10 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--push-mask",
-        choices=("none", "movable"),
+        choices=PUSH_MASKS,
         default="none",
-        help="movable: the network's greedy push among those that can move something "
-        "(the checkpoint's actor.push_mask in training)",
+        help="movable: the network's greedy push among those that can move something; inside: "
+        "those whose stroke also ends 5 cm inside the edge (the checkpoint's actor.push_mask in training)",
     )
     p.add_argument("--device", default="cpu", help="torch device of the network")
     p.add_argument(
@@ -68,6 +68,8 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from actors.sim.pushes import PUSH_MASKS as PUSH_MASKS_CHOICES
+
     p = argparse.ArgumentParser(
         prog="sag eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -160,7 +162,7 @@ def _parser() -> argparse.ArgumentParser:
     cv.add_argument("--set", dest="sets", action="append", default=[], metavar="env.FIELD=VALUE")
     cv.add_argument(
         "--push-mask",
-        choices=("none", "movable"),
+        choices=PUSH_MASKS_CHOICES,
         default="none",
         help="as sag eval singulation --push-mask (the run's actor.push_mask)",
     )

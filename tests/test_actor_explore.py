@@ -119,3 +119,62 @@ def test_push_mask_movable_keeps_the_greedy_push_and_its_bootstrap_among_movable
         actor.close()
     q = np.zeros((2, 3, 3))
     assert keep_movable(q, np.zeros((2, 3, 3), bool)) is q  # no movable push: the network's own argmax
+
+
+def test_ends_inside_is_the_stroke_end_five_cm_from_the_edge():
+    """push_mask = inside: a start is kept when start + push_length along the rotation lies
+    at least EDGE_MARGIN_M inside the workspace (the heightmap's border)."""
+    from actors.sim.pushes import EDGE_MARGIN_M, ends_inside
+    from sag.sections.env import EnvConfig
+
+    cfg = EnvConfig()
+    n = cfg.heightmap_size
+    m = ends_inside((n, n), cfg)
+    length, margin = cfg.push_length / cfg.heightmap_resolution, EDGE_MARGIN_M / cfg.heightmap_resolution
+    mid = n // 2
+    # rotation 0 pushes along +column: the last start column is n - margin - length
+    cols = m[0, mid].nonzero()[0]
+    assert cols[0] == 0 and abs(cols[-1] + 0.5 + length - (n - margin)) <= 1.0
+    # rotation k/4 pushes along +row, k/2 along -column
+    rows = m[cfg.num_rotations // 4, :, mid].nonzero()[0]
+    assert rows[0] == 0 and abs(rows[-1] + 0.5 + length - (n - margin)) <= 1.0
+    cols = m[cfg.num_rotations // 2, mid].nonzero()[0]
+    assert cols[-1] == n - 1 and abs(cols[0] + 0.5 - length - margin) <= 1.0
+    # a start at the centre ends inside whatever the rotation; a corner start pushing out does not
+    assert m[:, mid, mid].all() and not m[0, mid, n - 1]
+
+
+def test_push_mask_inside_keeps_greedy_and_random_pushes_off_the_edge(make_bus):
+    """push_mask = inside: the greedy push, its bootstrap and the uniform exploration stay among
+    the movable pushes whose stroke ends 5 cm inside the edge."""
+    import numpy as np
+
+    from actors.main import Actor, ActorMetrics
+    from actors.sim.pushes import allowed_pushes, ends_inside, movable_pushes
+    from sag.config import load_config
+    from sag.types import Stage
+
+    base = ["actor.frame_pairs=false", "actor.push_mask=inside", "actor.explore_heuristic=0.0"]
+    cfg = load_config("deploy/configs/demo.yaml", base + ["actor.epsilon_start=0.0", "actor.epsilon_min=0.0"])
+    actor = Actor(cfg, make_bus("actor", "inside"), None, ActorMetrics(Metrics("actor")))
+    try:
+        obs = actor.env.reset(Stage.SINGULATION)
+        allowed = allowed_pushes(obs.state.depth, cfg.env, "inside")
+        assert np.array_equal(
+            allowed, movable_pushes(obs.state.depth, cfg.env) & ends_inside(allowed.shape[1:], cfg.env)
+        )
+        push_q, grasp_q = actor._q_maps(obs)
+        push_q = push_q.copy()
+        push_q[~allowed] = 100.0  # the network prefers a push outside the set
+        a = actor.choose(obs, int(Stage.SINGULATION), (push_q, grasp_q))
+        assert allowed[a.rotation, a.row, a.col]
+        assert actor.stage_max((push_q, grasp_q), 1, allowed) == push_q[allowed].max() < 100.0
+        # uniform exploration draws from the same set
+        actor.acfg = type(actor.acfg)(**{**actor.acfg.__dict__, "epsilon_start": 1.0, "epsilon_min": 1.0})
+        for _ in range(10):
+            a = actor.choose(obs, int(Stage.SINGULATION))
+            assert allowed[a.rotation, a.row, a.col]
+    finally:
+        actor.close()
+    with pytest.raises(ValueError, match="push_mask"):
+        allowed_pushes(np.zeros((4, 4)), cfg.env, "edge")

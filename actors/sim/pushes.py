@@ -22,6 +22,11 @@ from sag.sections.env import EnvConfig
 
 #: finger half-width across the push direction in heightmap pixels (the 2 cm finger at 2 mm)
 SWEEP_HALF_PX = 5
+#: ``push_mask: inside``: the stroke's end stays this far (m) from the workspace edge. A block
+#: the finger drives ahead of it lies beyond the stroke's end by up to its own length (toy
+#: blocks: at most 5 cm), so a stroke ending 5 cm inside the edge leaves it on the workspace.
+EDGE_MARGIN_M = 0.05
+PUSH_MASKS = ("none", "movable", "inside")
 
 
 def free_patch(height: np.ndarray, cfg: EnvConfig) -> np.ndarray:
@@ -76,16 +81,62 @@ def movable_pushes(height: np.ndarray, cfg: EnvConfig, objects: np.ndarray | Non
     return np.stack([free & swept_hits(occupied, r, cfg) for r in range(cfg.num_rotations)])
 
 
+def ends_inside(shape: tuple[int, int], cfg: EnvConfig, margin: float = EDGE_MARGIN_M) -> np.ndarray:
+    """``(k, H, W)`` bool: a push starting here ends (after ``push_length``) at least ``margin``
+    metres inside the workspace's edge (the heightmap covers exactly the workspace)."""
+    key = (tuple(shape), cfg.num_rotations, cfg.heightmap_resolution, cfg.push_length, margin)
+    if key not in _INSIDE:
+        _INSIDE[key] = _ends_inside(shape, cfg, margin)
+    return _INSIDE[key]
+
+
+_INSIDE: dict[tuple, np.ndarray] = {}
+
+
+def _ends_inside(shape: tuple[int, int], cfg: EnvConfig, margin: float) -> np.ndarray:
+    h, w = shape
+    m = margin / cfg.heightmap_resolution
+    length = cfg.push_length / cfg.heightmap_resolution
+    rows, cols = np.mgrid[0:h, 0:w].astype(np.float64)
+    out = np.empty((cfg.num_rotations, h, w), dtype=bool)
+    for r in range(cfg.num_rotations):
+        dr, dc = length * direction(r, cfg.num_rotations)
+        er, ec = rows + 0.5 + dr, cols + 0.5 + dc  # the stroke's end in pixel units
+        out[r] = (er >= m) & (er <= h - m) & (ec >= m) & (ec <= w - m)
+    return out
+
+
+def allowed_pushes(height: np.ndarray, cfg: EnvConfig, mode: str) -> np.ndarray | None:
+    """``(k, H, W)`` bool, the pushes ``actor.push_mask`` lets the greedy policy take: None for
+    ``none``; :func:`movable_pushes` for ``movable``; those that also :func:`ends_inside` for
+    ``inside``."""
+    if mode not in PUSH_MASKS:
+        raise ValueError(f"push_mask must be one of {PUSH_MASKS}, got {mode!r}")
+    if mode == "none":
+        return None
+    movable = movable_pushes(height, cfg)
+    return movable & ends_inside(height.shape, cfg) if mode == "inside" else movable
+
+
 def sample_push(
-    height: np.ndarray, cfg: EnvConfig, rng: np.random.Generator, objects: np.ndarray | None = None, tries: int = 8
+    height: np.ndarray,
+    cfg: EnvConfig,
+    rng: np.random.Generator,
+    objects: np.ndarray | None = None,
+    tries: int = 8,
+    allowed: np.ndarray | None = None,
 ) -> tuple[int, int, int] | None:
-    """A random ``(rotation, row, col)`` from :func:`push_candidates`; None if none exists.
+    """A random ``(rotation, row, col)`` from :func:`push_candidates` (and ``allowed``, a
+    ``(k, H, W)`` mask, when given); None if none exists.
 
     The rotation is drawn first (uniformly), then a pixel among its candidates; a rotation
     with no candidate is redrawn up to ``tries`` times.
     """
     for rot in rng.permutation(cfg.num_rotations)[:tries]:
-        rows, cols = np.nonzero(push_candidates(height, int(rot), cfg, objects))
+        cand = push_candidates(height, int(rot), cfg, objects)
+        if allowed is not None:
+            cand &= allowed[int(rot)]
+        rows, cols = np.nonzero(cand)
         if len(rows):
             i = int(rng.integers(len(rows)))
             return int(rot), int(rows[i]), int(cols[i])

@@ -24,9 +24,11 @@ actor:
   # Stage I reads the simulator's segmentation: no frame pairs for a labeler
   frame_pairs: false
   # the greedy push (and the bootstrap max) among the pushes that can move something, read off
-  # the heightmap: a greedy push from elsewhere changes nothing (22 of 24 at learner step 500 of
-  # the first run without it). Evaluate with `sag eval singulation --push-mask movable`.
-  push_mask: movable
+  # the heightmap (a greedy push from elsewhere changes nothing: 22 of 24 at learner step 500 of
+  # the first run without it), and whose stroke ends 5 cm inside the workspace's edge (with
+  # `movable` alone 102 of 200 trials lost a block over the edge); uniform exploration draws
+  # from the same set. Evaluate with `sag eval singulation --push-mask inside`.
+  push_mask: inside
 net:
   trunk: small
   input_downsample: 2

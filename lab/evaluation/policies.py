@@ -15,6 +15,7 @@ import numpy as np
 
 POLICIES = ("random", "heuristic", "oracle", "sag")
 Q_FILTERS = ("none", "mask_all", "mask_one")
+from actors.sim.pushes import PUSH_MASKS  # noqa: E402  (re-exported)
 
 
 @dataclass(frozen=True)
@@ -27,8 +28,9 @@ class PolicySpec:
         q_filter: ``none`` (SaG), ``mask_all`` (SaG-maskall: Q kept on h_t) or
             ``mask_one`` (SaG-maskone: Q kept on m_t).
         zero_mask: feed h_t = 0 (VPG without masks) to the network.
-        push_mask: ``none`` or ``movable``: the greedy push among those that can move
-            something (as ``actor.push_mask``; the network's own training setting).
+        push_mask: ``none``, ``movable`` (the greedy push among those that can move
+            something) or ``inside`` (movable, and the stroke ends 5 cm inside the edge): as
+            ``actor.push_mask``, the network's own training setting.
         candidates: pushes the oracle simulates before each push.
         device: torch device of the network.
     """
@@ -48,8 +50,8 @@ class PolicySpec:
             raise ValueError("policy 'sag' needs --checkpoint PATH")
         if self.q_filter not in Q_FILTERS:
             raise ValueError(f"q_filter must be one of {Q_FILTERS}, got {self.q_filter!r}")
-        if self.push_mask not in ("none", "movable"):
-            raise ValueError(f"push_mask must be none or movable, got {self.push_mask!r}")
+        if self.push_mask not in PUSH_MASKS:
+            raise ValueError(f"push_mask must be one of {PUSH_MASKS}, got {self.push_mask!r}")
         if self.candidates < 1:
             raise ValueError(f"candidates must be >= 1, got {self.candidates}")
 
@@ -118,10 +120,10 @@ class EvalPolicy:
         if self.spec.zero_mask and self.spec.q_filter == "mask_all":
             mask = np.zeros_like(state.mask)
         movable = None
-        if obs.primitive == PUSH and self.spec.push_mask == "movable":
-            from actors.sim.pushes import movable_pushes
+        if obs.primitive == PUSH:
+            from actors.sim.pushes import allowed_pushes
 
-            movable = movable_pushes(state.depth, self.env_cfg)
+            movable = allowed_pushes(state.depth, self.env_cfg, self.spec.push_mask)
         # the actors' own greedy choice (Q filter, then the movable pushes)
         action = self.network.choose(push_q, grasp_q, obs.primitive, mask, self.spec.q_filter, movable)
         return Acted(action, push_q, grasp_q)

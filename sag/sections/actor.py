@@ -33,6 +33,10 @@ class ActorConfig:
             on free table, stroke meeting an object: ``actors.sim.pushes.movable_pushes``, read
             off the heightmap d_t), the set exploration draws from; the attached ``next_q`` is
             then the max over the same set. A greedy push from elsewhere changes nothing.
+            ``inside``: the movable pushes whose stroke also ends ``EDGE_MARGIN_M`` (5 cm)
+            inside the workspace's edge (``actors.sim.pushes.allowed_pushes``); the uniform
+            exploration draws from the same set. A stroke that ends at the edge drives the
+            block ahead of it out, and a lost block fails the trial.
         attach_next_q: publish each transition once the actor has acted on its next state,
             with max Q(s') over the stage's heads attached (``Transition.next_q``; the
             learner's ``target: actor`` uses it). Exploratory steps then also run the
@@ -69,7 +73,7 @@ class ActorConfig:
     epsilon_clock: Literal["actor", "learner"] = "actor"
     explore_heuristic: float = 0.0
     q_filter: Literal["none", "mask_all", "mask_one"] = "none"
-    push_mask: Literal["none", "movable"] = "none"
+    push_mask: Literal["none", "movable", "inside"] = "none"
     attach_next_q: bool = True
     max_steps: int = 0
     frame_pairs: bool = True
