@@ -1,20 +1,25 @@
 """``sag soak``: run the local cluster, SIGKILL a random role every K seconds, report recoveries.
 
 Runs ``sag up`` as a subprocess (a small config: ``tests/data/cluster.yaml`` by
-default), reads the pids of the roles from ``runs/<id>/ports.json`` (the
-launcher rewrites it on every restart), and every ``--kill-every`` seconds
-kills one role at random with SIGKILL.  A kill is *survived* when the launcher
-has started a new process for the role and its ``/metrics`` answers within 60 s.
+default), reads the pids of the roles and of redis-server from ``runs/<id>/ports.json``
+(the launcher rewrites it on every restart), and every ``--kill-every`` seconds
+kills one of them at random with SIGKILL (redis and the router included).  A kill is
+*survived* when the launcher has started a new process and it answers within 60 s (its
+``/metrics``; redis: its port); the data moves again when the counter of :data:`FLOWS`
+that shows the role's traffic (an actor's transitions, replay's inserts, the learner's
+steps, a labeler's acks, frame pairs reaching Redis) counts again.
 
 At the end (after a clean stop of ``sag up``) it reports:
 
-* kills made / survived (and the time each role took to come back);
-* acknowledged frame pairs lost: pushed by actors (Redis ``entries-added`` of the
-  stream, read from the run's AOF after the stop) - acknowledged (distinct
-  entries with a label in the labelers' manifests, no longer in the stream) -
+* kills made / survived, the time each role took to come back and until its data moved;
+* frame pairs lost: pushed by actors (Redis ``entries-added`` of the stream, read from
+  the run's AOF after the stop) - acknowledged (distinct entries with a label in the
+  labelers' manifests, no longer in the stream) - dead-lettered (``<stream>:dead``) -
   still in Redis (pending or unread).  Target 0;
-* items replay lost to crash windows (the "lost N items" lines replay logs;
-  the same numbers feed ``sag_replay_lost_items_total``) and items restored;
+* transitions: published (each actor process's last counter, summed), resent after a
+  restart, dropped by replay as duplicates, lost to crash windows (the "lost N items"
+  lines replay logs for sequence gaps; the same numbers feed
+  ``sag_replay_lost_items_total``; target 0), items restored and held at the end;
 * RSS growth per role, MB per hour (``VmRSS`` of ``/proc/<pid>/status`` sampled
   every 5 s; first vs last sample of the longest-lived process of the role, as a
   restart resets the memory).
@@ -48,12 +53,27 @@ DEFAULT_CONFIG = ROOT / "tests" / "data" / "cluster.yaml"
 RECOVERY_S = 60.0
 
 
+#: what shows that data moves through a role again after its kill: the counter and whose it is
+#: (``self``: the role's new process; else the sum over every process of that role)
+FLOWS = {
+    "actor": ("self", "sag_actor_transitions_total"),
+    "replay": ("replay", "sag_replay_inserts_total"),
+    "learner": ("learner", "sag_learner_steps_total"),
+    "labeler": ("self", "sag_labeler_acked_total"),
+    "router": ("replay", "sag_replay_inserts_total"),  # transitions reach replay through the router
+    "redis": ("actor", "sag_actor_frame_pairs_total"),  # frame pairs reach Redis again
+}
+
+
 @dataclass
 class Kill:
     role: str
     pid: int
     at_s: float
     back_after_s: float | None = None
+    #: seconds from the kill until the role's data flow (:data:`FLOWS`) counted again
+    moves_after_s: float | None = None
+    flow_at_back: float | None = None
 
     @property
     def survived(self) -> bool:
@@ -78,14 +98,27 @@ class SoakResult:
     rss_profile: dict[str, dict[str, float | None]] = field(default_factory=dict)
     warmup_s: float = 120.0
     up_rc: int | None = None
+    dead_lettered: int = 0
+    #: transitions: the actors' counters (the last scrape of every actor process, summed), what
+    #: replay dropped as already held, and what its last process holds at the end
+    published: int = 0
+    resent: int = 0
+    duplicates: int = 0
+    held_at_end: int = 0
 
     @property
     def frames_lost(self) -> int:
-        return self.pushed - self.acked - self.in_redis
+        return self.pushed - self.acked - self.dead_lettered - self.in_redis
 
     @property
     def ok(self) -> bool:
         return all(k.survived for k in self.kills) and self.up_rc == 0
+
+    @property
+    def meets_bar(self) -> bool:
+        """The issue's bar: every role back, nothing lost, memory under 5 % per hour."""
+        pct = [v for v in growth_percent_per_h(self).values() if v is not None]
+        return self.ok and self.frames_lost == 0 and self.replay_lost == 0 and all(v < 5.0 for v in pct)
 
 
 # ---------------------------------------------------------------- helpers (also used by the tests)
@@ -105,6 +138,60 @@ def rss_kb(pid: int) -> int | None:
     except (OSError, ValueError, IndexError):
         return None
     return None
+
+
+def live_pids(doc: dict) -> dict[str, int]:
+    """Every killable process of ports.json: the roles' and redis-server's."""
+    pids = {k: int(v) for k, v in doc.get("pids", {}).items()}
+    if doc.get("redis_pid"):
+        pids["redis"] = int(doc["redis_pid"])
+    return pids
+
+
+def port_open(port: int | None, timeout: float = 1.0) -> bool:
+    if not port:
+        return False
+    try:
+        with socket.create_connection(("127.0.0.1", int(port)), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def is_back(role: str, doc: dict, old_pid: int) -> bool:
+    """A new process of ``role`` runs and answers (redis: its port; a role: its /metrics)."""
+    pid = live_pids(doc).get(role)
+    if not pid or pid == old_pid:
+        return False
+    if role == "redis":
+        return port_open(doc.get("redis_port"))
+    return metrics_up(doc.get("metrics", {}).get(role, 0))
+
+
+def flow_value(role: str, samples: dict[str, dict[str, float]]) -> float | None:
+    """The counter of :data:`FLOWS` that shows data moving through ``role``, from the latest
+    scrape of every role (None when no process of it answered)."""
+    from sag.metrics import total
+
+    whose, metric = FLOWS[role.split("-")[0]]
+    names = [role] if whose == "self" else [r for r in samples if r.split("-")[0] == whose]
+    values = [total(samples[r], metric) for r in names if r in samples]
+    return sum(values) if values else None
+
+
+def scrape_roles(doc: dict) -> dict[str, dict[str, float]]:
+    """The /metrics of every role in ports.json that answers (the launcher left out)."""
+    from sag.metrics import scrape
+
+    out = {}
+    for role, port in doc.get("metrics", {}).items():
+        if role == "launcher":
+            continue
+        try:
+            out[role] = scrape(f"http://127.0.0.1:{port}/metrics", timeout=1.0)
+        except OSError:
+            continue
+    return out
 
 
 def metrics_up(port: int, timeout: float = 1.0) -> bool:
@@ -141,15 +228,20 @@ def manifest_entries(run_dir: Path) -> set[str]:
     return ids
 
 
-def frame_accounting(r, key: str, run_dir: Path) -> tuple[int, int, int]:
-    """(pushed, acknowledged, still in the stream) for a quiescent stream ``key`` on client ``r``."""
+def frame_accounting(r, key: str, run_dir: Path) -> tuple[int, int, int, int]:
+    """(pushed, acknowledged with a label, dead-lettered, still in the stream) for a quiescent
+    stream ``key`` on client ``r``; the dead letters are ``key:dead`` (sag.store.FrameStream)."""
     try:
         pushed = int(r.xinfo_stream(key)["entries-added"])
     except Exception:  # no stream: nothing was pushed
-        return 0, 0, 0
+        return 0, 0, 0, 0
     in_stream = {(e[0].decode() if isinstance(e[0], bytes) else e[0]) for e in r.xrange(key)}
-    acked = len(manifest_entries(run_dir) - in_stream)
-    return pushed, acked, len(in_stream)
+    dead = set()
+    for _, fields in r.xrange(f"{key}:dead"):
+        entry = fields.get(b"entry", fields.get("entry"))
+        dead.add(entry.decode() if isinstance(entry, bytes) else str(entry))
+    acked = len(manifest_entries(run_dir) - in_stream - dead)
+    return pushed, acked, len(dead - in_stream), len(in_stream)
 
 
 def _free_port() -> int:
@@ -160,14 +252,14 @@ def _free_port() -> int:
 
 def offline_frame_accounting(
     run_dir: Path, run_id: str, password: str, stream: str = "framepairs"
-) -> tuple[int, int, int]:
+) -> tuple[int, int, int, int]:
     """Start a redis-server on the stopped run's AOF (its own port), account, stop it."""
     import redis
 
     exe = shutil.which("redis-server")
     data = Path(run_dir) / "redis"
     if exe is None or not data.is_dir():
-        return 0, 0, 0
+        return 0, 0, 0, 0
     port = _free_port()
     proc = subprocess.Popen(
         [
@@ -271,23 +363,39 @@ def soak(
         t_start = time.monotonic()
         next_kill = t_start + kill_every
         pending: list[Kill] = []
+        flowing: list[Kill] = []  # back, waiting for their data to move again
+        last_by_pid: dict[tuple[str, int], dict[str, float]] = {}
         while time.monotonic() - t_start <= duration + 1 and up.poll() is None:
             doc = read_ports(run_dir)
-            pids, ports = doc.get("pids", {}), doc.get("metrics", {})
+            pids = live_pids(doc)
             now = time.monotonic()
             for name, pid in pids.items():
                 kb = rss_kb(pid)
                 if kb is not None:
                     rss.setdefault(name, []).append((now, pid, kb))
+            samples = scrape_roles(doc)
+            for name, s in samples.items():
+                if name in pids:
+                    last_by_pid[(name, pids[name])] = s
             for k in list(pending):
-                pid = pids.get(k.role)
-                if pid and pid != k.pid and k.role in ports and metrics_up(ports[k.role]):
+                if is_back(k.role, doc, k.pid):
                     k.back_after_s = time.monotonic() - t_start - k.at_s
-                    log(f"soak: {k.role} back after {k.back_after_s:.1f}s (pid {pid})")
+                    k.flow_at_back = flow_value(k.role, scrape_roles(doc))
+                    log(f"soak: {k.role} back after {k.back_after_s:.1f}s (pid {live_pids(doc).get(k.role)})")
                     pending.remove(k)
+                    flowing.append(k)
                 elif time.monotonic() - t_start - k.at_s > RECOVERY_S:
                     log(f"soak: {k.role} did NOT come back within {RECOVERY_S:.0f}s")
                     pending.remove(k)
+            for k in list(flowing):
+                v = flow_value(k.role, samples)
+                if v is not None and (k.flow_at_back is None or v > k.flow_at_back):
+                    k.moves_after_s = time.monotonic() - t_start - k.at_s
+                    log(f"soak: data moves through {k.role} again {k.moves_after_s:.1f}s after its kill")
+                    flowing.remove(k)
+                elif time.monotonic() - t_start - k.at_s > 2 * RECOVERY_S:
+                    log(f"soak: no data through {k.role} within {2 * RECOVERY_S:.0f}s of its kill")
+                    flowing.remove(k)
             if now >= next_kill:
                 choices = sorted(r for r in pids if roles is None or r in roles or r.split("-")[0] in roles)
                 busy = {k.role for k in pending}
@@ -302,17 +410,33 @@ def soak(
                 except ProcessLookupError:
                     pass
                 next_kill += kill_every
-            time.sleep(5.0 if not pending else 1.0)
+            time.sleep(5.0 if not (pending or flowing) else 1.0)
         # the last kill gets its full recovery window
-        deadline = time.monotonic() + RECOVERY_S
-        while pending and time.monotonic() < deadline and up.poll() is None:
+        deadline = time.monotonic() + 2 * RECOVERY_S
+        while (pending or flowing) and time.monotonic() < deadline and up.poll() is None:
             doc = read_ports(run_dir)
+            samples = scrape_roles(doc)
             for k in list(pending):
-                pid = doc.get("pids", {}).get(k.role)
-                if pid and pid != k.pid and metrics_up(doc.get("metrics", {}).get(k.role, 0)):
+                if is_back(k.role, doc, k.pid):
                     k.back_after_s = time.monotonic() - t_start - k.at_s
+                    k.flow_at_back = flow_value(k.role, samples)
                     pending.remove(k)
+                    flowing.append(k)
+                elif time.monotonic() - t_start - k.at_s > RECOVERY_S:
+                    pending.remove(k)
+            for k in list(flowing):
+                v = flow_value(k.role, samples)
+                if v is not None and (k.flow_at_back is None or v > k.flow_at_back):
+                    k.moves_after_s = time.monotonic() - t_start - k.at_s
+                    flowing.remove(k)
             time.sleep(1.0)
+        # the final counters, just before the stop
+        doc = read_ports(run_dir)
+        pids = live_pids(doc)
+        for name, s in scrape_roles(doc).items():
+            if name in pids:
+                last_by_pid[(name, pids[name])] = s
+        _transition_figures(res, last_by_pid)
     finally:
         if up.poll() is None:
             up.send_signal(signal.SIGINT)
@@ -325,7 +449,7 @@ def soak(
             res.up_rc = up.returncode
         up_log.close()
     res.duration_s = time.monotonic() - t_start
-    res.pushed, res.acked, res.in_redis = offline_frame_accounting(run_dir, run_id, password)
+    res.pushed, res.acked, res.dead_lettered, res.in_redis = offline_frame_accounting(run_dir, run_id, password)
     res.replay_lost, res.replay_restored = replay_log_figures(run_dir)
     if rss:
         res.rss_mb_per_h, res.rss_last_mb = rss_growth(rss, warmup_s)
@@ -335,6 +459,23 @@ def soak(
             for role, rows in rss.items()
         }
     return res
+
+
+def _transition_figures(res: SoakResult, last_by_pid: dict[tuple[str, int], dict[str, float]]) -> None:
+    """Transitions published (every actor process's last counters, summed), resent, dropped by
+    replay as duplicates (every replay process), and held by the last replay process."""
+    from sag.metrics import total
+
+    def kind(role: str) -> str:
+        return role.split("-")[0]
+
+    actors = [s for (role, _), s in last_by_pid.items() if kind(role) == "actor"]
+    replays = [(pid, s) for (role, pid), s in last_by_pid.items() if role == "replay"]
+    res.published = int(sum(total(s, "sag_actor_transitions_total") for s in actors))
+    res.resent = int(sum(total(s, "sag_actor_transitions_resent_total") for s in actors))
+    res.duplicates = int(sum(total(s, "sag_replay_duplicates_total") for _, s in replays))
+    if replays:
+        res.held_at_end = int(total(replays[-1][1], "sag_replay_items"))
 
 
 def table(res: SoakResult) -> str:
@@ -348,17 +489,37 @@ def table(res: SoakResult) -> str:
         f"{'slowest recovery (s)':<44} {max(backs, default=0):>12.1f}",
         f"{'frame pairs pushed by actors':<44} {res.pushed:>12}",
         f"{'frame pairs acknowledged (labelled)':<44} {res.acked:>12}",
+        f"{'frame pairs dead-lettered':<44} {res.dead_lettered:>12}",
         f"{'frame pairs still in Redis':<44} {res.in_redis:>12}",
-        f"{'acknowledged frame pairs lost (target 0)':<44} {res.frames_lost:>12}",
-        f"{'items replay lost (crash windows)':<44} {res.replay_lost:>12}",
+        f"{'frame pairs lost (target 0)':<44} {res.frames_lost:>12}",
+        f"{'transitions published (actor counters)':<44} {res.published:>12}",
+        f"{'transitions resent after a restart':<44} {res.resent:>12}",
+        f"{'duplicates replay dropped':<44} {res.duplicates:>12}",
+        f"{'transitions replay lost (seq gaps)':<44} {res.replay_lost:>12}",
+        f"{'items replay holds at the end':<44} {res.held_at_end:>12}",
         f"{'items replay restored (per restart)':<44} {','.join(map(str, res.replay_restored)) or '-':>12}",
         "",
-        f"{'kill':<6} {'role':<10} {'t (s)':>7} {'back after (s)':>15}",
+        f"{'kill':<6} {'role':<10} {'t (s)':>7} {'back after (s)':>15} {'data moves after (s)':>21}",
     ]
+
+    def secs(v: float | None, missing: str) -> str:
+        return missing if v is None else f"{v:.1f}"
+
     rows += [
-        f"{i:<6} {k.role:<10} {k.at_s:>7.0f} {'NOT BACK' if not k.survived else f'{k.back_after_s:.1f}':>15}"
+        f"{i:<6} {k.role:<10} {k.at_s:>7.0f} {secs(k.back_after_s, 'NOT BACK'):>15} "
+        f"{secs(k.moves_after_s, 'no' if k.survived else '-'):>21}"
         for i, k in enumerate(res.kills, 1)
     ]
+    by_role: dict[str, list[float]] = {}
+    for k in res.kills:
+        if k.moves_after_s is not None:
+            by_role.setdefault(k.role.split("-")[0], []).append(k.moves_after_s)
+    rows += ["", f"{'role':<10} {'kills':>6} {'data moves again after (s): median':>36} {'max':>7}"]
+    for role in sorted({k.role.split("-")[0] for k in res.kills}):
+        v = sorted(by_role.get(role, []))
+        n = sum(1 for k in res.kills if k.role.split("-")[0] == role)
+        med = f"{v[len(v) // 2]:.1f}" if v else "-"
+        rows.append(f"{role:<10} {n:>6} {med:>36} {(f'{v[-1]:.1f}' if v else '-'):>7}")
     rows += [
         "",
         f"RSS of each role's longest-lived process, after its first {res.warmup_s:.0f} s",
@@ -379,6 +540,7 @@ def table(res: SoakResult) -> str:
             f"{f(peak_pct(prof), '+.1f'):>9}"
         )
     rows.append(f"\nsag up exit code {res.up_rc}; {'OK' if res.ok else 'FAILED: a role did not come back'}")
+    rows.append("bar (every role back, 0 lost, memory < 5 %/h): " + ("met" if res.meets_bar else "NOT met"))
     return "\n".join(rows)
 
 
@@ -437,6 +599,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "frames_lost": res.frames_lost,
             "ok": res.ok,
             "kills_survived": sum(k.survived for k in res.kills),
+            "meets_bar": res.meets_bar,
             "rss_percent_per_h": growth_percent_per_h(res),
         }
         Path(args.json).write_text(json.dumps(doc, indent=2))

@@ -280,6 +280,7 @@ class Cluster:
             "launcher_pid": os.getpid(),
             "router": f"tcp/127.0.0.1:{self.router_port}",
             "redis_port": self.redis.port,
+            "redis_pid": self.redis.popen.pid,
             "bus_users": str(self.bus_auth.users_file) if self.bus_auth else None,
         }
         tmp = self.run_dir / "ports.json.tmp"
@@ -340,6 +341,7 @@ class Cluster:
         while not self.stop.is_set() and time.monotonic() < end:
             if self.redis.restart_if_dead():
                 self.m_restarts.labels(role="redis").inc()
+                self._write_ports()  # its new pid
             self._check_procs()
             self._check_scale_file()
             if time.monotonic() - last_scrape > 5:

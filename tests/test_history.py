@@ -138,3 +138,58 @@ def test_soak_profile_separates_a_plateau_from_growth_and_the_table_prints_it():
     )
     text = table(res)
     assert "after its first 60 s" in text and "replay" in text and "0.0\n" in text
+
+
+def test_soak_frame_accounting_counts_dead_letters_apart_from_losses(redis_server, tmp_path):
+    """On a real redis-server: a labelled entry is acknowledged, a dead-lettered one is neither
+    acknowledged nor lost, an unread one is still in Redis; lost = pushed - all three."""
+    import json
+
+    import redis
+
+    from lab.soak import SoakResult, frame_accounting
+    from sag.store import FrameStream
+
+    stream = FrameStream(redis_server.config(), "acct")
+    stream.ensure_group()
+    ids = [stream.push(f"f{i}", b"x" * 10) for i in range(4)]
+    got = stream.read("c0", count=3)
+    assert [e.entry_id for e in got] == ids[:3]
+    stream.ack([got[0].entry_id])  # labelled ...
+    (tmp_path / "labels" / "c0").mkdir(parents=True)
+    (tmp_path / "labels" / "c0" / "manifest.jsonl").write_text(json.dumps({"entry": got[0].entry_id}) + "\n")
+    stream.dead_letter(got[1], "image shapes differ")  # failed twice
+    stream.ack([got[2].entry_id])  # acknowledged without a label: lost
+    r = redis.Redis(host="127.0.0.1", port=redis_server.port, password=redis_server.password)
+    pushed, acked, dead, in_redis = frame_accounting(r, stream.key, tmp_path)
+    assert (pushed, acked, dead, in_redis) == (4, 1, 1, 1)
+    res = SoakResult(duration_s=1, pushed=pushed, acked=acked, dead_lettered=dead, in_redis=in_redis)
+    assert res.frames_lost == 1
+
+
+def test_soak_flow_and_bar_logic():
+    """Which counter shows data moving through a killed role, and the bar's three parts."""
+    from lab.soak import Kill, SoakResult, flow_value, table
+
+    samples = {
+        "actor-0": {'sag_actor_transitions_total{primitive="push"}': 5.0, "sag_actor_frame_pairs_total": 2.0},
+        "actor-1": {'sag_actor_transitions_total{primitive="push"}': 7.0, "sag_actor_frame_pairs_total": 3.0},
+        "replay": {'sag_replay_inserts_total{table="push"}': 11.0},
+    }
+    assert flow_value("actor-1", samples) == 7.0  # its own new process
+    assert flow_value("router", samples) == 11.0  # transitions reaching replay
+    assert flow_value("redis", samples) == 5.0  # frame pairs from every actor
+    assert flow_value("learner", samples) is None  # no learner answered
+    res = SoakResult(
+        duration_s=60,
+        kills=[Kill("redis", 9, 10.0, 2.0, moves_after_s=4.0), Kill("router", 8, 40.0, 3.0)],
+        rss_mb_per_h={"replay": 1.0},
+        rss_last_mb={"replay": 100.0},
+        up_rc=0,
+    )
+    assert res.meets_bar
+    text = table(res)
+    assert "4.0" in text and "bar (every role back, 0 lost, memory < 5 %/h): met" in text
+    assert not SoakResult(duration_s=1, up_rc=0, replay_lost=1).meets_bar
+    assert not SoakResult(duration_s=1, up_rc=0, rss_mb_per_h={"x": 6.0}, rss_last_mb={"x": 100.0}).meets_bar
+    assert not SoakResult(duration_s=1, up_rc=0, kills=[Kill("replay", 1, 1.0)]).meets_bar

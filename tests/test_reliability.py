@@ -179,9 +179,9 @@ def test_sigkill_each_role_recovers(tmp_path):
         stop_cluster(up, doc)
         log.close()
     # nothing acknowledged is lost: pushed = labelled and acked + still in Redis (pending or unread)
-    pushed, acked, in_redis = offline_frame_accounting(run_dir, run_id, password)
+    pushed, acked, dead, in_redis = offline_frame_accounting(run_dir, run_id, password)
     assert pushed > 0 and acked > 0
-    assert pushed == acked + in_redis, (pushed, acked, in_redis)
+    assert pushed == acked + dead + in_redis, (pushed, acked, dead, in_redis)
 
 
 # ---------------------------------------------------------------- 2. outages
