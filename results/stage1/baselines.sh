@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
 # The paper's Stage I baselines (Fig. "bs") with the recipe of train.sh and the same learner-step
 # budget as results/stage1/sag.pt (the transitions follow: replay's samples_per_insert fixes the
-# ratio), each evaluated on the 200 committed trials with its own Q filter:
+# ratio), each evaluated on the 200 committed trials with its own Q filter and the recipe's push mask:
 #   bash results/stage1/baselines.sh STEPS [NAME...]     (names: vpg no-mt no-ht maskall maskone)
-# About as long as the SaG run each (1 h 45 min for 3,000 steps on 2 cores).
+# STEPS: sag.pt's learner step (`summary.txt`). Each baseline trains from scratch with today's
+# cpu.yaml throughout (push_mask inside from its first step, where SaG's first 2,915 steps had
+# movable only): the stricter comparison for SaG. About 0.55 learner steps/s on 2 cores.
+# The paper: SaG-maskall and SaG-maskone have no m_t input and filter the Q-maps by h_t / m_t.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
@@ -14,8 +17,8 @@ for name in $names; do
     vpg) sets=(--set env.push_reward=vpg --set net.use_mask_h=false --set net.use_mask_m=false); filter=none ;;
     no-mt) sets=(--set net.use_mask_m=false); filter=none ;;
     no-ht) sets=(--set net.use_mask_h=false); filter=none ;;
-    maskall) sets=(--set actor.q_filter=mask_all); filter=mask_all ;;
-    maskone) sets=(--set actor.q_filter=mask_one); filter=mask_one ;;
+    maskall) sets=(--set actor.q_filter=mask_all --set net.use_mask_m=false); filter=mask_all ;;
+    maskone) sets=(--set actor.q_filter=mask_one --set net.use_mask_m=false); filter=mask_one ;;
     *) echo "unknown baseline $name" >&2; exit 2 ;;
   esac
   $SAG up --config deploy/configs/cpu.yaml --run-id "stage1-$name" --actors 2 --labelers 0 \
@@ -25,5 +28,5 @@ for name in $names; do
   cp "$last" "results/stage1/baselines/$name/$name.pt"
   (cd "results/stage1/baselines/$name" && sha256sum "$name.pt" | cut -d' ' -f1 > "$name.pt.sha256")
   $SAG eval singulation --policy sag --checkpoint "results/stage1/baselines/$name/$name.pt" --q-filter $filter \
-      --workers 2 --resume --out "results/singulation/toy/stage1-$name"
+      --push-mask inside --workers 2 --resume --out "results/singulation/toy/stage1-$name"
 done
