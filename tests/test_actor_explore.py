@@ -178,3 +178,28 @@ def test_push_mask_inside_keeps_greedy_and_random_pushes_off_the_edge(make_bus):
         actor.close()
     with pytest.raises(ValueError, match="push_mask"):
         allowed_pushes(np.zeros((4, 4)), cfg.env, "edge")
+
+
+def test_the_random_floor_at_push_mask_inside_draws_from_the_same_set():
+    """sag eval singulation --policy random --push-mask inside: uniform over the pushes an
+    `inside` policy may take (the floor measured at the learned policy's own mask)."""
+    import numpy as np
+
+    from actors.sim.env import SagEnv
+    from actors.sim.pushes import allowed_pushes
+    from lab.evaluation.common import env_config
+    from lab.evaluation.policies import PolicySpec, build
+    from sag.types import Stage
+
+    cfg = env_config(None)
+    env = SagEnv(cfg, seed=5)
+    try:
+        obs = env.reset(Stage.SINGULATION)
+        policy = build(PolicySpec("random", push_mask="inside"), cfg)
+        allowed = allowed_pushes(obs.state.depth, cfg, "inside")
+        rng = np.random.default_rng(0)
+        for _ in range(10):
+            a = policy.act(obs, rng).action
+            assert allowed[a.rotation, a.row, a.col]
+    finally:
+        env.close()

@@ -30,7 +30,8 @@ class PolicySpec:
         zero_mask: feed h_t = 0 (VPG without masks) to the network.
         push_mask: ``none``, ``movable`` (the greedy push among those that can move
             something) or ``inside`` (movable, and the stroke ends 5 cm inside the edge): as
-            ``actor.push_mask``, the network's own training setting.
+            ``actor.push_mask``, the network's own training setting. ``random`` with ``inside``
+            draws uniformly from the same set (already movable without it).
         candidates: pushes the oracle simulates before each push.
         device: torch device of the network.
     """
@@ -105,10 +106,18 @@ class EvalPolicy:
 
     def act(self, obs, rng: np.random.Generator, env=None) -> Acted:
         """Decide on ``obs``; the oracle also needs the ``env`` to simulate in."""
-        from sag.types import PUSH, Stage
+        from sag.types import PUSH, Action, Stage
 
         if self.spec.name == "oracle":
             return Acted(self.scripted.act(obs, Stage.SINGULATION, rng, env))
+        if self.spec.name == "random" and self.spec.push_mask == "inside" and obs.primitive == PUSH:
+            # uniform over the pushes an `inside` policy may take (the floor at the same mask)
+            from actors.sim.pushes import allowed_pushes, sample_push
+
+            allowed = allowed_pushes(obs.state.depth, self.env_cfg, "inside")
+            pick = sample_push(obs.state.depth, self.env_cfg, rng, allowed=allowed)
+            if pick is not None:
+                return Acted(Action(PUSH, pick[1], pick[2], pick[0]))
         if self.network is None:
             return Acted(self.scripted.act(obs, Stage.SINGULATION, rng))
         state = obs.state
@@ -141,7 +150,7 @@ def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
 
     cfg = cfg_env = env_cfg or EnvConfig()
     if spec.name == "random":
-        return EvalPolicy(spec, scripted=RandomPolicy(cfg))
+        return EvalPolicy(spec, scripted=RandomPolicy(cfg), env_cfg=cfg_env)
     if spec.name == "heuristic":
         return EvalPolicy(spec, scripted=HeuristicPolicy(cfg))
     if spec.name == "oracle":

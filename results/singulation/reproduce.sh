@@ -12,17 +12,19 @@ NOVEL=actors/testcases/singulation-novel-6.jsonl
 ev() { local out=$1; shift; $SAG eval singulation --workers "$W" --resume --out "results/singulation/$out" "$@"; }
 # toy blocks: the 200 trials (the oracle on the first 100)
 ev toy/random --policy random
+ev toy/random-inside --policy random --push-mask inside
 ev toy/heuristic --policy heuristic
 ev toy/sag-extended --policy sag --checkpoint results/extended/stage1-cpu-ext.pt
-ev toy/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask movable
+ev toy/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask inside
 ev toy/oracle --policy oracle --trials 100
 ev toy/vpg-push-only --policy sag --checkpoint results/ablations/vpg/vpg-push-only.pt
 ev toy/sag-no-mt --policy sag --checkpoint results/ablations/no-mt/sag-no-mt.pt
 ev toy/sag-no-ht --policy sag --checkpoint results/ablations/no-ht/sag-no-ht.pt
 # novel objects of the test split: the 100 trials (the oracle on the first 50)
 ev novel/random --policy random --trials-file $NOVEL
+ev novel/random-inside --policy random --push-mask inside --trials-file $NOVEL
 ev novel/heuristic --policy heuristic --trials-file $NOVEL
 ev novel/sag-extended --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --trials-file $NOVEL
-ev novel/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask movable --trials-file $NOVEL
+ev novel/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask inside --trials-file $NOVEL
 ev novel/oracle --policy oracle --trials 50 --trials-file $NOVEL
 bash "$(dirname "$0")/summarize.sh"
