@@ -256,6 +256,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
     from sag.coco import CocoWriter
     from labeler.flow import compute_flow
     from labeler.pipeline import CARRIED_SOURCE, frame_difference_mask, label_pair, mask_iou_vs_gt
+    from labeler.masks import unlabelled_objects
     from sag.types import FramePair
     from sag.wire import decode
 
@@ -312,6 +313,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
                 [m for m, _ in ms],
                 [s for _, s in ms],
                 dict(info, probability=with_opf.probability),
+                ignore=unlabelled_objects(pair, [m for m, _ in ms], lcfg),
             )
             st = stats[v]
             st["accepted"] += 1

@@ -17,10 +17,14 @@ def worker_dirs(labels_dir: Path) -> list[Path]:
     return sorted(p for p in labels_dir.iterdir() if (p / "coco" / ANNOTATIONS).exists()) if labels_dir.exists() else []
 
 
-def merge(labels_dir: Path, out_dir: Path, sources: tuple[str, ...] = ("push", "grasp", "carried")) -> int:
+def merge(
+    labels_dir: Path, out_dir: Path, sources: tuple[str, ...] = ("push", "grasp", "carried", "unlabelled")
+) -> int:
     """One COCO dataset from every worker's, one image per frame id; returns the image count.
 
-    ``sources`` keeps only annotations of those kinds (e.g. without ``carried`` for the ablation).
+    ``sources`` keeps only annotations of those kinds (e.g. without ``carried`` for the ablation,
+    without ``unlabelled`` to teach unlabelled objects as background); an image with no
+    instance left (only ``iscrowd`` regions) is left out.
     """
     images, anns = {}, {}
     for d in worker_dirs(labels_dir):
@@ -36,7 +40,7 @@ def merge(labels_dir: Path, out_dir: Path, sources: tuple[str, ...] = ("push", "
     (out_dir / "images").mkdir(parents=True, exist_ok=True)
     out = {"images": [], "annotations": [], "categories": [{"id": 1, "name": "object"}]}
     for i, (fid, (src, img)) in enumerate(sorted(images.items()), start=1):
-        if not anns[fid]:
+        if not any(not a.get("iscrowd") for a in anns[fid]):
             continue
         shutil.copy2(src / img["file_name"], out_dir / img["file_name"])
         out["images"].append({**img, "id": i})

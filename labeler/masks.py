@@ -227,6 +227,32 @@ def grasp_mask(pair: FramePair, cfg: LabelerConfig) -> MaskResult:
     return MaskResult(m, GRASP_SOURCE, "removed object from the depth/colour change", timings)
 
 
+#: pixels around a label left out of the unlabelled region (its own boundary is not another object)
+UNLABELLED_MARGIN_PX = 3
+
+
+def unlabelled_objects(pair: FramePair, masks: list[np.ndarray], cfg: LabelerConfig) -> np.ndarray:
+    """``(H, W)`` bool of I_t: where something stands in front of the table plane that none of
+    ``masks`` covers (each widened by :data:`UNLABELLED_MARGIN_PX`), in regions of at least a
+    quarter of ``min_mask_area_px``: the objects this image carries no label for, ignored by
+    fine-tuning rather than taught as background (``sag.coco.CocoWriter.add(ignore=...)``)."""
+    gw, gh = cfg.work_width, cfg.work_height
+    depth_w = cv2.resize(pair.depth_before, (gw, gh), interpolation=cv2.INTER_NEAREST)
+    fg = foreground(pair.depth_before, table_depth(depth_w, cfg, pair.depth_before.shape), cfg)
+    covered = np.zeros_like(fg)
+    for m in masks:
+        covered |= m.astype(bool)
+    if covered.any():
+        covered = ndimage.binary_dilation(covered, iterations=UNLABELLED_MARGIN_PX)
+    rest = fg & ~covered
+    regions, n = ndimage.label(rest)
+    if n == 0:
+        return rest
+    sizes = ndimage.sum(rest, regions, index=np.arange(1, n + 1))
+    big = np.flatnonzero(sizes >= cfg.min_mask_area_px / 4) + 1
+    return np.isin(regions, big)
+
+
 def warp_mask(mask: np.ndarray, flow: np.ndarray, depth_after: np.ndarray, cfg: LabelerConfig) -> np.ndarray:
     """Transport a mask of I_t into I_t+1 along the forward flow (then close and gate).
 

@@ -26,6 +26,7 @@ from sag.sections.labeler import LabelerConfig
 from labeler.flow import compute_flow
 from labeler.pipeline import label_pair, mask_iou_vs_gt
 from labeler.carry import CarryState
+from labeler.masks import unlabelled_objects
 from sag.metrics import Metrics
 from sag.store import ConnectionErrors, Entry, FrameStream
 from sag.types import FramePair
@@ -153,6 +154,7 @@ class Worker:
                     "primitive": pair.action.primitive,
                     "probability": res.probability,
                 },
+                ignore=unlabelled_objects(pair, res.masks, self.cfg),
             )
             for s in res.sources:
                 self.mx.labels.labels(source=s).inc()

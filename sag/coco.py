@@ -3,7 +3,8 @@
 Layout of ``dir``: ``images/<frame_id>.png`` and ``annotations.json`` (COCO instances with
 one category "object", RLE masks).  Each image entry carries a ``sag`` record (actor,
 episode, step, classifier probability, label sources, reason) and each annotation a
-``sag_source`` ("push", "grasp" or "carried"): the manifest of where labels came from.
+``sag_source`` ("push", "grasp" or "carried"; "unlabelled" for the ``iscrowd`` regions of
+objects that carry no label): the manifest of where labels came from.
 The JSON is rewritten through a temporary file and ``os.replace`` after every
 ``flush_every`` adds; adding a frame id again replaces its image and annotations.
 """
@@ -19,10 +20,12 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_util
 from pycocotools.coco import COCO
+from scipy import ndimage
 
 ANNOTATIONS = "annotations.json"
 IMAGES = "images"
 CATEGORY = {"id": 1, "name": "object", "supercategory": "object"}
+UNLABELLED_SOURCE = "unlabelled"  #: iscrowd regions: objects the labeler saw but did not label
 
 
 def encode_mask(mask: np.ndarray) -> dict[str, Any]:
@@ -69,8 +72,13 @@ class CocoWriter:
         masks: list[np.ndarray],
         sources: list[str],
         info: dict[str, Any] | None = None,
+        ignore: np.ndarray | None = None,
     ) -> int:
-        """Add (or replace) the image ``frame_id`` with its instance masks; returns its id."""
+        """Add (or replace) the image ``frame_id`` with its instance masks; returns its id.
+
+        ``ignore``: pixels of objects that carry no label (``iscrowd`` annotations, one per
+        connected region, source :data:`UNLABELLED_SOURCE`): fine-tuning ignores them instead of
+        teaching them as background (:data:`sag.maskrcnn.IGNORE_LABEL`)."""
         if len(masks) != len(sources):
             raise ValueError(f"{len(masks)} masks but {len(sources)} sources")
         if "/" in frame_id or frame_id.startswith("."):
@@ -93,12 +101,16 @@ class CocoWriter:
             "sag": meta,
         }
         self._anns[frame_id] = [self._annotation(image_id, m, s) for m, s in zip(masks, sources)]
+        if ignore is not None and ignore.any():
+            regions, n = ndimage.label(ignore)
+            for k in range(1, n + 1):
+                self._anns[frame_id].append(self._annotation(image_id, regions == k, UNLABELLED_SOURCE, crowd=True))
         self._pending += 1
         if self._pending >= self.flush_every:
             self.flush()
         return image_id
 
-    def _annotation(self, image_id: int, mask: np.ndarray, source: str) -> dict[str, Any]:
+    def _annotation(self, image_id: int, mask: np.ndarray, source: str, crowd: bool = False) -> dict[str, Any]:
         rle = encode_mask(mask)
         ann = {
             "id": self._next_ann,
@@ -107,7 +119,7 @@ class CocoWriter:
             "segmentation": rle,
             "area": float(mask_util.area(encode_rle_bytes(rle))),
             "bbox": [float(x) for x in mask_util.toBbox(encode_rle_bytes(rle))],
-            "iscrowd": 0,
+            "iscrowd": int(crowd),
             "sag_source": source,
         }
         self._next_ann += 1

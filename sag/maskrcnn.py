@@ -20,11 +20,77 @@ from pycocotools import mask as mask_util
 from torchvision.models.detection import MaskRCNN, maskrcnn_resnet50_fpn
 from torchvision.models.detection.anchor_utils import AnchorGenerator
 from torchvision.models.detection.backbone_utils import mobilenet_backbone, resnet_fpn_backbone
+from torchvision.models.detection.roi_heads import RoIHeads
+from torchvision.models.detection.rpn import RegionProposalNetwork
+from torchvision.ops import box_area
 
 from sag.coco import ANNOTATIONS, encode_rle_bytes, load_json
 from sag.sections.labeler import MASKRCNN_VARIANTS, LabelerConfig
 
 log = logging.getLogger(__name__)
+
+#: a target box with this label marks an object that carries no label (a COCO ``iscrowd``
+#: region: the heightmap says something stands there, no mask says what): anchors and proposals
+#: lying mostly on it are left out of the RPN and box losses instead of being taught as
+#: background; it is never a positive. Its mask (all of the region) only follows the resizing.
+IGNORE_LABEL = -1
+#: an anchor or proposal with at least this fraction of its area inside an ignored region is
+#: ignored (unless it matched a labelled object)
+IGNORE_OVERLAP = 0.5
+
+
+def ignored(boxes: torch.Tensor, regions: torch.Tensor, overlap: float = IGNORE_OVERLAP) -> torch.Tensor:
+    """``(N,)`` bool: the fraction of each of ``boxes`` (x1, y1, x2, y2) inside one of ``regions``
+    is at least ``overlap``."""
+    if regions.numel() == 0 or boxes.numel() == 0:
+        return torch.zeros(boxes.shape[0], dtype=torch.bool, device=boxes.device)
+    lt = torch.maximum(boxes[:, None, :2], regions[None, :, :2])
+    rb = torch.minimum(boxes[:, None, 2:], regions[None, :, 2:])
+    inter = (rb - lt).clamp(min=0).prod(dim=2)
+    frac = inter / box_area(boxes).clamp(min=1e-6)[:, None]
+    return frac.max(dim=1).values >= overlap
+
+
+class IgnoringRPN(RegionProposalNetwork):
+    """torchvision's RPN, with target boxes labelled :data:`IGNORE_LABEL` left out of the
+    matching and the anchors lying mostly on them ignored (label -1: never sampled)."""
+
+    def assign_targets_to_anchors(self, anchors, targets):
+        labels, matched = [], []
+        for anchors_i, t in zip(anchors, targets):
+            keep = t["labels"] != IGNORE_LABEL
+            (lab,), (box,) = super().assign_targets_to_anchors([anchors_i], [{"boxes": t["boxes"][keep]}])
+            if not bool(keep.all()):
+                lab[(lab == 0) & ignored(anchors_i, t["boxes"][~keep])] = -1.0
+            labels.append(lab)
+            matched.append(box)
+        return labels, matched
+
+
+class IgnoringRoIHeads(RoIHeads):
+    """torchvision's RoI heads, with target boxes labelled :data:`IGNORE_LABEL` left out of the
+    matching and the proposals lying mostly on them ignored (label -1: never sampled); the
+    matched indices still index every target (the masks of the labelled ones)."""
+
+    def assign_targets_to_proposals(self, proposals, gt_boxes, gt_labels):
+        idxs, labels = [], []
+        for props, boxes, labs in zip(proposals, gt_boxes, gt_labels):
+            keep = labs != IGNORE_LABEL
+            real = torch.nonzero(keep).flatten()
+            (idx,), (lab,) = super().assign_targets_to_proposals([props], [boxes[real]], [labs[real]])
+            if len(real) < len(labs):
+                lab[(lab == 0) & ignored(props, boxes[~keep])] = -1
+            idxs.append(real[idx] if len(real) else idx)
+            labels.append(lab)
+        return idxs, labels
+
+
+def with_ignore_regions(model: MaskRCNN) -> MaskRCNN:
+    """Let ``model`` train on targets holding :data:`IGNORE_LABEL` boxes (no new weights: the
+    same state dict loads either way)."""
+    model.rpn.__class__ = IgnoringRPN
+    model.roi_heads.__class__ = IgnoringRoIHeads
+    return model
 
 
 def build_model(
@@ -51,6 +117,10 @@ def build_model(
         rpn_post_nms_top_n_test=max(1, proposals // 2),
         box_batch_size_per_image=roi_batch,
     )
+    return with_ignore_regions(_build(variant, num_classes, kw))
+
+
+def _build(variant: str, num_classes: int, kw: dict[str, Any]) -> MaskRCNN:
     if variant == "resnet50_fpn":
         return maskrcnn_resnet50_fpn(weights=None, weights_backbone=None, num_classes=num_classes, **kw)
     if variant == "mobilenet_v3_fpn":
@@ -80,7 +150,8 @@ def build_model(
 
 
 class CocoDataset(torch.utils.data.Dataset):
-    """Images with at least one annotation from a :class:`sag.coco.CocoWriter` dir."""
+    """Images with at least one instance from a :class:`sag.coco.CocoWriter` dir; ``iscrowd``
+    annotations (objects without a label) become :data:`IGNORE_LABEL` targets."""
 
     def __init__(self, coco_dir: str) -> None:
         data = load_json(os.path.join(coco_dir, ANNOTATIONS))
@@ -88,7 +159,11 @@ class CocoDataset(torch.utils.data.Dataset):
         for ann in data["annotations"]:
             by_image.setdefault(ann["image_id"], []).append(ann)
         self.coco_dir = coco_dir
-        self.items = [(img, by_image[img["id"]]) for img in data["images"] if by_image.get(img["id"])]
+        self.items = [
+            (img, by_image[img["id"]])
+            for img in data["images"]
+            if any(not a.get("iscrowd") for a in by_image.get(img["id"], []))
+        ]
 
     def __len__(self) -> int:
         return len(self.items)
@@ -103,7 +178,9 @@ class CocoDataset(torch.utils.data.Dataset):
         boxes = [[x, y, x + max(w, 1.0), y + max(h, 1.0)] for x, y, w, h in (a["bbox"] for a in anns)]
         target = {
             "boxes": torch.tensor(boxes, dtype=torch.float32),
-            "labels": torch.tensor([a["category_id"] for a in anns], dtype=torch.int64),
+            "labels": torch.tensor(
+                [IGNORE_LABEL if a.get("iscrowd") else a["category_id"] for a in anns], dtype=torch.int64
+            ),
             "masks": torch.from_numpy(masks.astype(np.uint8)),
         }
         return rgb.float() / 255.0, target

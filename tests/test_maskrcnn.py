@@ -102,3 +102,61 @@ def test_the_small_object_variant_has_stride_4_levels_and_small_anchors():
     with torch.no_grad():
         out = model([x[0]])
     assert set(out[0]) >= {"boxes", "scores", "masks"}
+
+
+def test_unlabelled_objects_are_ignored_not_taught_as_background():
+    """A target box labelled IGNORE_LABEL (an object the heightmap sees and no mask labels):
+    anchors and proposals on it get -1 (never sampled, so never background), those on the
+    labelled object stay positive, those on free table stay negative; the mask indices still
+    point at the labelled object's mask."""
+    import torch
+
+    from sag.maskrcnn import IGNORE_LABEL, build_model
+
+    model = build_model("resnet18_fpn_small", min_size=128, max_size=128)
+    boxes = torch.tensor([[10.0, 10.0, 40.0, 40.0], [80.0, 80.0, 110.0, 110.0]])
+    labels = torch.tensor([IGNORE_LABEL, 1])
+    anchors = torch.tensor(
+        [
+            [12.0, 12.0, 38.0, 38.0],  # on the unlabelled object
+            [80.0, 80.0, 110.0, 110.0],  # on the labelled one
+            [50.0, 0.0, 70.0, 20.0],  # free table
+        ]
+    )
+    (lab,), _ = model.rpn.assign_targets_to_anchors([anchors], [{"boxes": boxes, "labels": labels}])
+    assert lab.tolist() == [-1.0, 1.0, 0.0]
+    (idx,), (plab,) = model.roi_heads.assign_targets_to_proposals([anchors], [boxes], [labels])
+    assert plab.tolist() == [-1, 1, 0] and int(idx[1]) == 1  # index 1: the labelled box's mask
+    # without an ignored region torchvision's assignment is unchanged: the same anchor is background
+    (lab,), _ = model.rpn.assign_targets_to_anchors([anchors], [{"boxes": boxes[1:], "labels": labels[1:]}])
+    assert lab.tolist() == [0.0, 1.0, 0.0]
+    # a training step on such targets gives finite losses
+    model.train()
+    masks = torch.zeros(2, 128, 128, dtype=torch.uint8)
+    masks[0, 10:40, 10:40] = 1
+    masks[1, 80:110, 80:110] = 1
+    losses = model([torch.rand(3, 128, 128)], [{"boxes": boxes, "labels": labels, "masks": masks}])
+    assert all(torch.isfinite(v) for v in losses.values())
+
+
+def test_iscrowd_annotations_become_ignored_targets(tmp_path):
+    """The COCO set's iscrowd regions (sag.coco.CocoWriter's ``ignore``) load as IGNORE_LABEL
+    targets; an image with nothing but ignored regions is no training image."""
+    import numpy as np
+
+    from sag.coco import CocoWriter
+    from sag.maskrcnn import IGNORE_LABEL, CocoDataset
+
+    w = CocoWriter(str(tmp_path))
+    rgb = np.zeros((60, 80, 3), np.uint8)
+    m, other = np.zeros((60, 80), bool), np.zeros((60, 80), bool)
+    m[5:20, 5:20] = True
+    other[30:50, 40:70] = True
+    w.add("a", rgb, [m], ["push"], ignore=other)
+    w.add("b", rgb, [], [], ignore=other)
+    w.flush()
+    data = CocoDataset(str(tmp_path))
+    assert len(data) == 1
+    _, t = data[0]
+    assert t["labels"].tolist() == [1, IGNORE_LABEL]
+    assert t["boxes"][1].tolist() == [40.0, 30.0, 70.0, 50.0]

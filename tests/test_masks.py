@@ -268,3 +268,20 @@ def test_push_into_a_touching_box(scene):
     assert result.accepted, result.reason
     assert mask_iou_vs_gt(pair, result.masks[0]) > 0.8
     assert (result.masks[0] & (pair.gt_seg_before == other)).sum() < 100
+
+
+def test_unlabelled_objects_are_the_other_boxes(scene):
+    """The region fine-tuning ignores: every box the label does not cover (the four unmoved
+    ones, checked against the simulator's segmentation), not the labelled box, not the table."""
+    from labeler.masks import unlabelled_objects
+
+    pair = scene.move({0: (0.03, 0.01)})
+    result = label_pair(pair, None, LabelerConfig())
+    assert result.accepted, result.reason
+    rest = unlabelled_objects(pair, result.masks, LabelerConfig())
+    seg = pair.gt_seg_before
+    for i, body in enumerate(scene.ids):
+        inside = rest[seg == body].mean()
+        assert inside < 0.05 if i == 0 else inside > 0.8, (i, inside)
+    table = ~np.isin(seg, scene.ids)
+    assert rest[table].mean() < 0.01
