@@ -6,10 +6,12 @@ output exists is skipped, so an interrupted run resumes.
 1. **Initial segmenter** (``initial.pt``): Mask R-CNN trained from scratch (no downloadable
    weights here) on the simulator's masks of ``pretrain_scenes`` random toy-block scenes:
    the source domain, as the paper's segmenter was trained on synthetic data.
-2. **Frame pairs** (``pairs/``): ``episodes`` episodes of pushes (the scripted heuristic, with
-   ``random_push`` of them uniformly random) on *novel* objects of the train split (ids
-   000-799), the target domain; every pair the actors would queue in Redis, written as
-   wire-encoded :class:`sag.types.FramePair` files.  The held-out test scenes use ids 800-999.
+2. **Frame pairs** (``pairs/``): ``episodes`` episodes on *novel* objects of the train split
+   (ids 000-799), the target domain: Stage III episodes by default (``episode_stage``, the
+   paper's: push while d(G) > 0, grasp once singulated, so grasp labels, the removed object,
+   appear), the scripted heuristic acting, ``random_push`` of the pushes uniformly random;
+   every pair the actors would queue in Redis, written as wire-encoded
+   :class:`sag.types.FramePair` files.  The held-out test scenes use ids 800-999.
 3. **Classifier** (``classifier.pt``): the single-object-motion classifier (OPF) trained on
    the simulator's "exactly one object moved" labels of the first ``classifier_episodes``
    episodes (precision, recall, ROC AUC and confusion matrix on a held-out split in
@@ -58,9 +60,14 @@ class ExperimentConfig:
         pretrain_iterations: its training iterations (from scratch).
         pretrain_lr: its SGD learning rate (from scratch needs more than the paper's 0.0005;
             0.01 diverged with batch 2).
-        episodes: novel-object push episodes (the first ``classifier_episodes`` train the
+        episodes: novel-object episodes (the first ``classifier_episodes`` train the
             classifier, the others are labelled).
-        pushes_per_episode: pushes per episode.
+        pushes_per_episode: primitives (pushes and grasps) per episode.
+        episode_stage: ``coordination`` (Stage III: pushes and grasps, the paper's) or
+            ``singulation`` (pushes only).
+        ignore_unlabelled: write the objects a labelled image carries no label for as COCO
+            ``iscrowd`` regions, which fine-tuning ignores instead of teaching them as
+            background (``labeler.masks.unlabelled_objects``).
         num_objects: novel objects per episode (the paper's default novel scene: 8).
         random_push: fraction of pushes drawn uniformly at random instead of the heuristic.
         classifier_episodes: the first this many episodes train the classifier only.
@@ -79,7 +86,9 @@ class ExperimentConfig:
     pretrain_iterations: int = 600
     pretrain_lr: float = 0.005
     episodes: int = 60
-    pushes_per_episode: int = 6
+    pushes_per_episode: int = 12
+    episode_stage: str = "coordination"
+    ignore_unlabelled: bool = True
     num_objects: int = 8
     random_push: float = 0.3
     classifier_episodes: int = 20
@@ -115,7 +124,16 @@ def parse_changes(changes: list[str]) -> dict[str, Any]:
         if not sep or name not in fields:
             raise ValueError(f"{item!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
         default = getattr(ExperimentConfig(), name)
-        out[name] = tuple(v for v in value.split(",") if v) if isinstance(default, tuple) else type(default)(value)
+        if isinstance(default, bool):
+            if value.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"{item!r}: {name} is true or false")
+            out[name] = value.lower() in ("true", "1")
+        elif isinstance(default, tuple):
+            out[name] = tuple(v for v in value.split(",") if v)
+        else:
+            out[name] = type(default)(value)
+    if out.get("episode_stage", "coordination") not in ("coordination", "singulation"):
+        raise ValueError(f"episode_stage is coordination or singulation, got {out['episode_stage']!r}")
     return out
 
 
@@ -198,10 +216,11 @@ def pretrain(out: Path, lcfg, xcfg: ExperimentConfig, config: str | None, device
 
 # ---------------------------------------------------------------- 2. frame pairs
 def collect(out: Path, xcfg: ExperimentConfig, config: str | None) -> list[Path]:
-    """Push episodes on novel (train-split) objects; one wire-encoded FramePair file per push."""
+    """Episodes on novel (train-split) objects (``episode_stage``); one wire-encoded FramePair
+    file per primitive."""
     from actors.sim.env import SagEnv
     from actors.sim.policies import HeuristicPolicy, RandomPolicy
-    from sag.types import Stage
+    from sag.types import PUSH, Stage
     from sag.wire import encode
 
     pairs_dir = out / "pairs"
@@ -214,11 +233,13 @@ def collect(out: Path, xcfg: ExperimentConfig, config: str | None) -> list[Path]
     env = SagEnv(cfg, seed=xcfg.seed + 1, actor_id="exp")
     heuristic, rand = HeuristicPolicy(cfg), RandomPolicy(cfg)
     try:
+        stage = Stage.COORDINATION if xcfg.episode_stage == "coordination" else Stage.SINGULATION
         for ep in range(xcfg.episodes):
-            obs = env.reset(Stage.SINGULATION)
+            obs = env.reset(stage)
             for _ in range(xcfg.pushes_per_episode):
-                pol = rand if rng.random() < xcfg.random_push else heuristic
-                r = env.step(pol.act(obs, Stage.SINGULATION, rng))
+                random_push = obs.primitive == PUSH and rng.random() < xcfg.random_push
+                pol = rand if random_push else heuristic
+                r = env.step(pol.act(obs, stage, rng))
                 pair = r.frame_pair
                 path = pairs_dir / f"{pair.frame_id}.sagmsg"
                 tmp = path.with_suffix(".tmp")
@@ -313,7 +334,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
                 [m for m, _ in ms],
                 [s for _, s in ms],
                 dict(info, probability=with_opf.probability),
-                ignore=unlabelled_objects(pair, [m for m, _ in ms], lcfg),
+                ignore=unlabelled_objects(pair, [m for m, _ in ms], lcfg) if xcfg.ignore_unlabelled else None,
             )
             st = stats[v]
             st["accepted"] += 1

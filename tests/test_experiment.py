@@ -71,3 +71,14 @@ def test_a_rerun_resumes_without_redoing_steps(quick_run):
     steps = run(out, LabelerConfig(), QUICK, limit=1)
     assert all(r.get("skipped") or r["checkpoint"] is None for r in steps["finetune"].values())
     assert {p: p.stat().st_mtime_ns for p in out.glob("*.pt")} == before
+
+
+def test_experiment_changes_are_typed_and_checked():
+    from lab.segmentation_experiment import parse_changes
+
+    got = parse_changes(["ignore_unlabelled=false", "episode_stage=singulation", "episodes=7", "scene_sets=a,b"])
+    assert got == {"ignore_unlabelled": False, "episode_stage": "singulation", "episodes": 7, "scene_sets": ("a", "b")}
+    assert parse_changes(["ignore_unlabelled=1"]) == {"ignore_unlabelled": True}
+    for bad in ("ignore_unlabelled=maybe", "episode_stage=grasping", "nosuchfield=1"):
+        with pytest.raises(ValueError):
+            parse_changes([bad])
