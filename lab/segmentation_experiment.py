@@ -17,7 +17,8 @@ output exists is skipped, so an interrupted run resumes.
    episodes (precision, recall, ROC AUC and confusion matrix on a held-out split in
    ``classifier.json``); those episodes are not labelled.
 4. **Labels**, one COCO dataset per variant, from the pairs of the other episodes and the same flow:
-   ``sag`` (classifier filter on, the paper's SaG), ``sag-noopf`` (filter off),
+   ``sag`` (classifier filter on, the paper's SaG), ``sag-noopf`` (filter off), ``sag-push``
+   (SaG's push labels only: the paper's "SaG push"),
    ``sag-carried`` (SaG plus the masks carried forward, this project's extension) and
    ``sbi`` (the frame-difference baseline).  Label quality per variant: accepted pairs,
    masks, and IoU of each push/grasp mask with the simulator's mask of the moved object.
@@ -48,7 +49,7 @@ from sag.config import Config
 
 log = logging.getLogger(__name__)
 
-VARIANTS = ("sag", "sag-noopf", "sag-carried", "sbi")
+VARIANTS = ("sag", "sag-noopf", "sag-push", "sag-carried", "sbi")
 
 
 @dataclass(frozen=True)
@@ -93,7 +94,7 @@ class ExperimentConfig:
     random_push: float = 0.3
     classifier_episodes: int = 20
     finetune_iterations: int = 200
-    scene_sets: tuple[str, ...] = ("novel-8", "novel-15", "toy-10")
+    scene_sets: tuple[str, ...] = ("novel-8", "novel-15", "toy-10", "toy-18")
     min_size: int = 240
     proposals: int = 500
     roi_batch: int = 128
@@ -277,7 +278,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
     from sag.coco import CocoWriter
     from labeler.flow import compute_flow
     from labeler.pipeline import CARRIED_SOURCE, frame_difference_mask, label_pair, mask_iou_vs_gt
-    from labeler.masks import unlabelled_objects
+    from labeler.masks import PUSH_SOURCE, unlabelled_objects
     from sag.types import FramePair
     from sag.wire import decode
 
@@ -321,6 +322,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
         own = [(m, s) for m, s in zip(with_opf.masks, with_opf.sources) if s != CARRIED_SOURCE]
         results = {
             "sag": own,
+            "sag-push": [(m, s) for m, s in own if s == PUSH_SOURCE],  # the paper's "SaG push"
             "sag-carried": list(zip(with_opf.masks, with_opf.sources)),
             "sag-noopf": list(zip(no_opf.masks, no_opf.sources)),
             "sbi": [(sbi, "sbi")] if sbi is not None else [],
