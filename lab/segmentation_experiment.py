@@ -279,7 +279,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
     from labeler.flow import compute_flow
     from labeler.pipeline import CARRIED_SOURCE, frame_difference_mask, label_pair, mask_iou_vs_gt
     from labeler.masks import PUSH_SOURCE, unlabelled_objects
-    from sag.types import FramePair
+    from sag.types import GRASP, FramePair
     from sag.wire import decode
 
     summary_path = out / "labels.json"
@@ -311,7 +311,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
         save_classifier(clf, str(clf_path))
         _write_json(out / "classifier.json", clf_metrics)
     writers = {v: CocoWriter(str(out / "datasets" / v), flush_every=10**9) for v in VARIANTS}
-    stats = {v: {"pairs": len(labelled), "accepted": 0, "masks": 0, "iou": []} for v in VARIANTS}
+    stats = {v: {"pairs": len(labelled), "accepted": 0, "masks": 0, "iou": [], "by_source": {}} for v in VARIANTS}
     carry_on = CarryState(lcfg.carry_flow_threshold_px, lcfg.carry_max_moving_fraction, lcfg.carry_max_age)
     nocarry = replace(lcfg, carry_forward=False)
     for pair, flow in pairs_of(labelled):
@@ -341,13 +341,32 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
             st = stats[v]
             st["accepted"] += 1
             st["masks"] += len(ms)
-            st["iou"] += [mask_iou_vs_gt(pair, m) for m, s in ms if s != CARRIED_SOURCE]
+            scored = [(s, mask_iou_vs_gt(pair, m)) for m, s in ms if s != CARRIED_SOURCE]
+            st["iou"] += [x for _, x in scored]
+            for s, x in scored:
+                st["by_source"].setdefault(s, []).append(x)
     for w in writers.values():
         w.flush()
+    interactions = {PUSH_SOURCE: 0, GRASP: 0}
+    for p in labelled:
+        interactions[decode(p.read_bytes(), FramePair).action.primitive] += 1
     for st in stats.values():
         ious = [x for x in st.pop("iou") if math.isfinite(x)]
         st["mean_iou"] = float(np.mean(ious)) if ious else math.nan
         st["iou_above_0.5"] = float(np.mean([x > 0.5 for x in ious])) if ious else math.nan
+        # per label source: accepted labels per interaction of that primitive and their IoU (the
+        # issue's bar: mean IoU >= 0.8 with at least one accepted label per three interactions)
+        by = {}
+        for s, xs in sorted(st.pop("by_source").items()):
+            xs = [x for x in xs if math.isfinite(x)]
+            n = interactions.get(s, len(labelled))  # sbi: every pair
+            by[s] = {
+                "labels": len(xs),
+                "interactions": n,
+                "per_interaction": len(xs) / n if n else math.nan,
+                "mean_iou": float(np.mean(xs)) if xs else math.nan,
+            }
+        st["by_source"] = by
         st["accepted_fraction"] = st["accepted"] / max(1, st["pairs"])
     summary = {"pairs": len(labelled), "classifier_pairs": len(train), "classifier": clf_metrics, "variants": stats}
     _write_json(summary_path, summary)
@@ -434,6 +453,19 @@ def labels_table(summary: dict[str, Any]) -> str:
             f"| {v} | {st['accepted']} / {st['pairs']} | {st['masks']} | "
             f"{st['mean_iou']:.3f} | {100 * st['iou_above_0.5']:.1f} % |"
         )
+    lines += [
+        "",
+        "Per label source (bar: mean IoU >= 0.8, at least one accepted label per three interactions)",
+        "",
+        "| labels | source | accepted labels / interactions | per interaction | mean IoU |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for v, st in summary["variants"].items():
+        for s, b in st.get("by_source", {}).items():
+            lines.append(
+                f"| {v} | {s} | {b['labels']} / {b['interactions']} | {b['per_interaction']:.2f} | "
+                f"{b['mean_iou']:.3f} |"
+            )
     lines += [
         "",
         f"Classifier (OPF) trained on {summary.get('classifier_pairs', '?')} pairs of separate "
