@@ -139,7 +139,10 @@ def td_targets(
     With ``online_net`` given (double DQN) the argmax is the online network's;
     ``changed`` is :func:`changed_mask` with ``no_change_zero_future``, else 1. With
     ``use_actor_q`` the max comes from ``batch.next_q`` wherever the actor attached one, and
-    the networks run only on the samples without (none at all when every sample has one).
+    the networks run only on the samples without one whose future term counts (not on a
+    terminal step, nor on one that changed nothing with ``no_change_zero_future``: the actors
+    attach nothing to a terminal step, and 16 orientations of its s' cost as much as the rest
+    of the learner step together).
     """
     heads = STAGE_PRIMITIVES[stage]
 
@@ -156,16 +159,18 @@ def td_targets(
         best = flat_q(online_net, states).argmax(dim=1, keepdim=True)
         return q_target.gather(1, best).squeeze(1)
 
+    keep = 1.0 - batch.dones
+    if no_change_zero_future:
+        keep = keep * changed_mask(batch)
     if use_actor_q and batch.next_q is not None:
         future = batch.next_q.clone()
         missing = torch.isnan(future)
+        future[missing & (keep == 0)] = 0.0  # no future term: nothing to compute
+        missing &= keep != 0
         if missing.any():
             future[missing] = network_future(batch.next_states[missing])
     else:
         future = network_future(batch.next_states)
-    keep = 1.0 - batch.dones
-    if no_change_zero_future:
-        keep = keep * changed_mask(batch)
     return batch.rewards + gamma * keep * future
 
 

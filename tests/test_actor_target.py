@@ -55,6 +55,18 @@ def test_a_sample_without_next_q_falls_back_to_the_network():
     assert y[1].item() == pytest.approx(full[1].item(), abs=1e-5)
 
 
+def test_a_terminal_sample_without_next_q_runs_no_network():
+    """The actors attach nothing to a terminal step: its future term is 0, so nothing is
+    computed for it (it used to cost 16 orientations of s' in most batches)."""
+    net = CountingNet().eval()
+    batch = _batch([0.4, math.nan, math.nan])
+    batch = type(batch)(**{**batch.__dict__, "dones": torch.tensor([0.0, 1.0, 0.0])})
+    y = td_targets(net, batch, 1, 0.5, use_actor_q=True)
+    assert net.rows == 1  # only the non-terminal sample without next_q
+    assert y[1].item() == pytest.approx(1.0)  # r alone
+    assert y[0].item() == pytest.approx(1.2)
+
+
 def test_next_q_travels_and_must_be_finite():
     from lab.bench.common import sized_transition_bytes
 
