@@ -53,6 +53,10 @@ class PolicySpec:
             raise ValueError(f"q_filter must be one of {Q_FILTERS}, got {self.q_filter!r}")
         if self.push_mask not in PUSH_MASKS:
             raise ValueError(f"push_mask must be one of {PUSH_MASKS}, got {self.push_mask!r}")
+        if self.push_mask != "none" and self.name not in ("sag", "random"):
+            raise ValueError(f"push_mask applies to the sag and random policies, not {self.name!r} (its own pushes)")
+        if self.name == "random" and self.push_mask == "movable":
+            raise ValueError("the random policy's pushes are always movable ones: push_mask none or inside")
         if self.candidates < 1:
             raise ValueError(f"candidates must be >= 1, got {self.candidates}")
 
