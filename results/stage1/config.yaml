@@ -1,6 +1,6 @@
-# sag up --config deploy/configs/cpu.yaml --run-id stage1 --actors 2 --labelers 0 --duration 6000
+# sag up --config deploy/configs/cpu.yaml --run-id stage1-inside --actors 2 --labelers 0 --duration 4800 --set learner.init_from=/work/main/results/stage1/sag.pt
 run:
-  run_id: stage1
+  run_id: stage1-inside
   runs_dir: runs
   seed: 0
   log_level: INFO
@@ -81,11 +81,9 @@ env:
   push_reward: sag
 net:
   trunk: small
-  num_rotations: 16
   use_mask_h: true
   use_mask_m: true
   trunk_weights: ''
-  heightmap_size: 224
   resnet_layers: 3
   stem_width: 2
   pad_for_rotation: true
@@ -103,7 +101,7 @@ actor:
   epsilon_clock: learner
   explore_heuristic: 0.6
   q_filter: none
-  push_mask: movable
+  push_mask: inside
   attach_next_q: true
   max_steps: 0
   frame_pairs: false
@@ -180,7 +178,7 @@ learner:
   weights_every_steps: 25
   prefetch_batches: 2
   max_steps: 0
-  init_from: ''
+  init_from: /work/main/results/stage1/sag.pt
   torch_threads: 2
 labeler:
   flow_method: dis
