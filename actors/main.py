@@ -22,14 +22,14 @@ import numpy as np
 import torch
 
 from actors.policy import NetworkPolicy, epsilon, keep_movable
-from actors.sim.pushes import allowed_pushes, sample_push
+from actors.sim.pushes import allowed_pushes
 from sag.bus import Bus
 from sag.cli_common import check_and_exit, resolve, role_parser
 from sag.config import Config
 from sag.metrics import Metrics, actor_port
 from sag.role import role_process
 from sag.store import ConnectionErrors, FrameStream, StreamFull
-from sag.types import PUSH, Action, Stage, Transition
+from sag.types import PUSH, Stage, Transition
 from sag.variables import WeightsClient
 from sag.replay_client import TransitionWriter
 from sag.weights import load_arrays
@@ -189,13 +189,11 @@ class Actor:
         if self.rng.random() < eps:
             scripted = self.acfg.explore_heuristic > 0 and self.rng.random() < self.acfg.explore_heuristic
             self.mx.explore.labels(by="heuristic" if scripted else "random").inc()
-            if not scripted and obs.primitive == PUSH and self.acfg.push_mask == "inside":
-                if movable is None:
-                    movable = self.movable(obs)
-                pick = sample_push(obs.state.depth, self.cfg.env, self.rng, allowed=movable)
-                if pick is not None:
-                    return Action(PUSH, pick[1], pick[2], pick[0])
-            return (self.heuristic if scripted else self.random).act(obs, Stage(stage), self.rng)
+            if scripted:
+                return self.heuristic.act(obs, Stage(stage), self.rng)
+            inside = obs.primitive == PUSH and self.acfg.push_mask == "inside"
+            allowed = (movable if movable is not None else self.movable(obs)) if inside else None
+            return self.random.act(obs, Stage(stage), self.rng, allowed=allowed)
         mask = obs.state.mask if self.acfg.q_filter == "mask_all" else obs.state.cluttered
         push_q, grasp_q = q if q is not None else self._q_maps(obs)
         if movable is None and obs.primitive == PUSH:

@@ -51,9 +51,14 @@ class RandomPolicy:
         self.cfg = cfg or EnvConfig()
         self.k = self.cfg.num_rotations
 
-    def act(self, obs: Observation, stage: Stage, rng: np.random.Generator) -> Action:
+    def act(
+        self, obs: Observation, stage: Stage, rng: np.random.Generator, allowed: np.ndarray | None = None
+    ) -> Action:
+        """``allowed``: a ``(k, H, W)`` push mask (``actor.push_mask: inside``) drawn from first."""
         if obs.primitive == PUSH:
-            pick = sample_push(obs.state.depth, self.cfg, rng)
+            pick = sample_push(obs.state.depth, self.cfg, rng, allowed=allowed) if allowed is not None else None
+            if pick is None:
+                pick = sample_push(obs.state.depth, self.cfg, rng)
             if pick is not None:
                 rot, r, c = pick
                 return Action(PUSH, r, c, rot)

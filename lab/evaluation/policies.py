@@ -110,18 +110,16 @@ class EvalPolicy:
 
     def act(self, obs, rng: np.random.Generator, env=None) -> Acted:
         """Decide on ``obs``; the oracle also needs the ``env`` to simulate in."""
-        from sag.types import PUSH, Action, Stage
+        from sag.types import PUSH, Stage
 
         if self.spec.name == "oracle":
             return Acted(self.scripted.act(obs, Stage.SINGULATION, rng, env))
         if self.spec.name == "random" and self.spec.push_mask == "inside" and obs.primitive == PUSH:
             # uniform over the pushes an `inside` policy may take (the floor at the same mask)
-            from actors.sim.pushes import allowed_pushes, sample_push
+            from actors.sim.pushes import allowed_pushes
 
             allowed = allowed_pushes(obs.state.depth, self.env_cfg, "inside")
-            pick = sample_push(obs.state.depth, self.env_cfg, rng, allowed=allowed)
-            if pick is not None:
-                return Acted(Action(PUSH, pick[1], pick[2], pick[0]))
+            return Acted(self.scripted.act(obs, Stage.SINGULATION, rng, allowed=allowed))
         if self.network is None:
             return Acted(self.scripted.act(obs, Stage.SINGULATION, rng))
         state = obs.state
