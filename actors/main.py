@@ -29,7 +29,7 @@ from sag.config import Config
 from sag.metrics import Metrics, actor_port
 from sag.role import role_process
 from sag.store import ConnectionErrors, FrameStream, StreamFull
-from sag.types import PUSH, Stage, Transition
+from sag.types import GRASP, PUSH, Stage, Transition
 from sag.variables import WeightsClient
 from sag.replay_client import TransitionWriter
 from sag.weights import load_arrays
@@ -53,6 +53,7 @@ class ActorMetrics:
         self.objects_lost = m.counter("episodes_object_lost_total", "Episodes ended by an object leaving the workspace")
         self.reward = m.counter("reward_total", "Sum of rewards", ["primitive"])
         self.grasp_success = m.counter("grasp_success_total", "Successful grasps")
+        self.grasp_attempts = m.counter("grasp_attempts_total", "Grasps executed (exploration included)")
         self.version = m.gauge("weight_version", "Weight version the actor acts with")
         self.lag = m.gauge("weight_version_lag", "Latest announced version minus the version in use")
         self.fetch_seconds = m.histogram("weights_fetch_seconds", "Time to fetch one weight version")
@@ -291,6 +292,7 @@ class Actor:
         self.mx.transitions.labels(primitive=action.primitive).inc()
         self.mx.reward.labels(primitive=action.primitive).inc(max(t.reward, 0.0))
         self.mx.grasp_success.inc(int(bool(result.success)))
+        self.mx.grasp_attempts.inc(int(action.primitive == GRASP))
         if result.done and result.info.get("done_reason") == "singulated":
             self.mx.singulated.inc()
         if result.done and result.info.get("done_reason") == "object-lost":

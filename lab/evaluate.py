@@ -185,6 +185,18 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("a", metavar="[NAME=]JSON")
     c.add_argument("b", metavar="[NAME=]JSON")
     c.add_argument("--out", metavar="MD", help="also write the Markdown table here")
+    at = sub.add_parser(
+        "attempts",
+        help="grasp success over a training run's last N attempts (the paper's Table ablation2 metric)",
+        description="Grasp success over the last --last grasp attempts of a training run, from the "
+        "actors' counters in runs/<id>/history.jsonl (lab/evaluation/attempts.py); the window is made "
+        "of whole recordings, so it holds --last attempts or a few more, each counted exactly.",
+    )
+    at.add_argument(
+        "--run", action="append", required=True, metavar="DIR", help="run folder (repeatable, in training order)"
+    )
+    at.add_argument("--last", type=positive_int, default=1000, help="attempts in the window")
+    at.add_argument("--out", metavar="DIR", help="attempts.json, attempts.md, attempts.png")
     cv = sub.add_parser("curve", help="a training run's learning curve: its checkpoints on fixed trials")
     cv.add_argument(
         "--run",
@@ -357,6 +369,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         stem = Path(result["trials_file"]).stem
         return _finish(result, args, f"clear-{spec.label}-{args.mode}-{stem}")
+    if args.what == "attempts":
+        from lab.evaluation import attempts
+
+        try:
+            result = attempts.evaluate(args.run, args.last)
+        except (OSError, ValueError) as exc:
+            print(f"sag eval attempts: {exc}", file=sys.stderr)
+            return 2
+        print(attempts.table(result))
+        for k, v in attempts.write(result, args.out).items():
+            print(f"{k}: {v}")
+        return 0
     if args.what == "qrank":
         from lab.evaluation.qrank import evaluate
 

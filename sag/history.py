@@ -34,6 +34,7 @@ HISTORY_METRICS: dict[str, tuple[str, ...]] = {
         "sag_actor_reward_total",
         "sag_actor_singulated_total",
         "sag_actor_grasp_success_total",
+        "sag_actor_grasp_attempts_total",
         "sag_actor_epsilon",
         "sag_actor_weight_version",
         "sag_actor_flow_wait_seconds_total",

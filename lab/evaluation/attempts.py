@@ -1,0 +1,144 @@
+"""Grasp success over a training run's own attempts (the paper's Table "ablation2" metric).
+
+The paper reports its grasp-only policies as "success over the last 1,000 attempts" of
+training. The actors count every grasp they execute (``sag_actor_grasp_attempts_total``) and
+every success (``sag_actor_grasp_success_total``); ``sag up`` records both for every actor
+each ``run.history_every_s`` in ``runs/<id>/history.jsonl`` (``sag.history``). The window is
+therefore made of whole recordings: it starts at the latest recording that leaves at least
+``last`` attempts after it, so it holds ``last`` attempts or a few more, and both counts are
+exact for the attempts it holds (the reported n is the window's, not ``last``). Exploration is
+included, as in the paper's training curves.
+
+    sag eval attempts --run runs/grasp-vpg --last 1000 --out results/grasp/downstream/vpg
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Sequence
+
+from lab.evaluation.stats import rate
+
+ATTEMPTS = "sag_actor_grasp_attempts_total"
+SUCCESSES = "sag_actor_grasp_success_total"
+
+
+def cumulative(rows: list[dict]) -> list[tuple[float, float, float]]:
+    """``(t, attempts, successes)`` summed over the actors at each recording (monotone across
+    restarts, ``sag.history.series``); recordings without the attempts counter are skipped."""
+    from sag.history import series
+
+    ta, va = series(rows, "actor", ATTEMPTS)
+    ts, vs = series(rows, "actor", SUCCESSES)
+    succ = dict(zip(ts, vs))
+    return [(t, a, succ[t]) for t, a in zip(ta, va) if t in succ]
+
+
+def window(points: list[tuple[float, float, float]], last: int, end: int | None = None) -> dict | None:
+    """The attempts of the shortest whole-recording window ending at ``points[end]`` that holds at
+    least ``last`` attempts; None when the run has fewer."""
+    if not points:
+        return None
+    end = len(points) - 1 if end is None else end
+    t1, a1, s1 = points[end]
+    for j in range(end, -1, -1):
+        t0, a0, s0 = points[j]
+        if a1 - a0 >= last:
+            k, n = int(round(s1 - s0)), int(round(a1 - a0))
+            return {"t_start_s": t0, "t_end_s": t1, "attempts_before": int(round(a0)), **rate(k, n)}
+    if a1 >= last:  # the window starts before the first recording (a run recorded from 0)
+        return {"t_start_s": 0.0, "t_end_s": t1, "attempts_before": 0, **rate(int(round(s1)), int(round(a1)))}
+    return None
+
+
+def evaluate(runs: Sequence[str], last: int) -> dict:
+    """The last-``last`` window of the (resumed) runs, in order, and the curve of such windows."""
+    points: list[tuple[float, float, float]] = []
+    offset_t = offset_a = offset_s = 0.0
+    for run in runs:
+        path = Path(run) / "history.jsonl"
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: no history (was the run started by `sag up`?)")
+        from sag.history import load
+
+        pts = cumulative(load(path))
+        points += [(offset_t + t, offset_a + a, offset_s + s) for t, a, s in pts]
+        if pts:
+            offset_t, offset_a, offset_s = points[-1]
+    if not points or points[-1][1] <= 0:
+        raise ValueError(f"{', '.join(runs)}: no grasp attempts recorded ({ATTEMPTS})")
+    curve = []
+    for i in range(len(points)):
+        w = window(points, last, i)
+        if w is not None and (not curve or points[i][1] - curve[-1]["attempts"] >= last / 4):
+            curve.append({"attempts": int(round(points[i][1])), "minutes": points[i][0] / 60.0, **w})
+    return {
+        "what": "training-attempts",
+        "runs": list(runs),
+        "last": last,
+        "attempts": int(round(points[-1][1])),
+        "successes": int(round(points[-1][2])),
+        "window": window(points, last),
+        "curve": curve,
+    }
+
+
+def table(result: dict) -> str:
+    w = result["window"]
+    lines = [
+        f"Grasp success over the last {result['last']} training attempts (whole history recordings; "
+        f"exploration included), runs {', '.join(result['runs'])}",
+        "",
+        "| attempts in all | window | successes | success (95 % Wilson) |",
+        "| --- | --- | --- | --- |",
+    ]
+    if w is None:
+        lines.append(f"| {result['attempts']} | fewer than {result['last']} attempts | - | - |")
+    else:
+        lo, hi = w["ci95"]
+        lines.append(
+            f"| {result['attempts']} | {w['attempts_before'] + 1}-{result['attempts']} (n = {w['n']}) | "
+            f"{w['k']} | {100 * w['rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot(result: dict, out: Path) -> Path | None:
+    if not result["curve"]:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    c = result["curve"]
+    x = [p["attempts"] for p in c]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(x, [100 * p["rate"] for p in c], marker="o")
+    ax.fill_between(x, [100 * p["ci95"][0] for p in c], [100 * p["ci95"][1] for p in c], alpha=0.2)
+    ax.set(
+        xlabel="grasp attempts in training",
+        ylabel=f"success over the previous {result['last']} (%)",
+        ylim=(0, 100),
+        title="grasp success during training",
+    )
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def write(result: dict, out_dir: str | None) -> dict[str, str]:
+    if not out_dir:
+        return {}
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "attempts.json").write_text(json.dumps(result, indent=1))
+    (d / "attempts.md").write_text(table(result))
+    written = {"json": str(d / "attempts.json"), "table": str(d / "attempts.md")}
+    png = plot(result, d / "attempts.png")
+    if png:
+        written["plot"] = str(png)
+    return written

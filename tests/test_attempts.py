@@ -1,0 +1,63 @@
+"""`sag eval attempts`: grasp success over a training run's last N attempts, from its history."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from lab.evaluate import main as eval_main
+from lab.evaluation.attempts import evaluate, window
+
+
+def _write(run, rows):
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "history.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+
+
+def _rec(t, proc, attempts, successes):
+    return {
+        "t": t,
+        "proc": proc,
+        "role": "actor",
+        "values": {"sag_actor_grasp_attempts_total": attempts, "sag_actor_grasp_success_total": successes},
+    }
+
+
+def test_the_window_holds_the_last_attempts_exactly(tmp_path):
+    # two actors, 50 attempts each per 30 s; actor-0 succeeds 1 in 5 until 300 s, then 4 in 5
+    rows = []
+    for i in range(1, 21):
+        t = 30.0 * i
+        s0 = 10 * min(i, 10) + 40 * max(0, i - 10)
+        rows += [_rec(t, "actor-0", 50 * i, s0), _rec(t, "actor-1", 50 * i, 25 * i)]
+    _write(tmp_path / "r", rows)
+    res = evaluate([str(tmp_path / "r")], 1000)
+    w = res["window"]
+    assert res["attempts"] == 2000 and w["n"] == 1000  # 100 attempts per recording: exact
+    assert w["k"] == 400 + 250  # the last 10 recordings: actor-0 40 / 50, actor-1 25 / 50 each
+    assert w["rate"] == pytest.approx(0.65)
+    assert w["ci95"][0] < 0.65 < w["ci95"][1]
+    assert w["attempts_before"] == 1000
+    # the curve moves with the change in skill
+    assert res["curve"][0]["rate"] < res["curve"][-1]["rate"]
+
+
+def test_a_restarted_actor_keeps_counting_and_resumed_runs_add_up(tmp_path):
+    a = [_rec(30.0, "actor-0", 300, 30), _rec(60.0, "actor-0", 600, 60), _rec(90.0, "actor-0", 100, 50)]
+    _write(tmp_path / "a", a)  # restarted between 60 and 90 s: 700 attempts, 110 successes
+    _write(tmp_path / "b", [_rec(30.0, "actor-0", 400, 400)])  # the resumed run
+    res = evaluate([str(tmp_path / "a"), str(tmp_path / "b")], 500)
+    assert res["attempts"] == 1100 and res["successes"] == 510
+    assert res["window"]["n"] == 500 and res["window"]["k"] == 450  # from run a's 60 s recording on
+
+
+def test_too_few_attempts_give_no_window_and_no_history_is_an_error(tmp_path, capsys):
+    assert window([(30.0, 10.0, 5.0)], 1000) is None
+    _write(tmp_path / "r", [_rec(30.0, "actor-0", 10, 5)])
+    assert eval_main(["attempts", "--run", str(tmp_path / "r"), "--out", str(tmp_path / "o")]) == 0
+    assert "fewer than 1000" in (tmp_path / "o" / "attempts.md").read_text()
+    assert eval_main(["attempts", "--run", str(tmp_path / "missing")]) == 2
+    assert "no history" in capsys.readouterr().err
+    _write(tmp_path / "push", [{"t": 1.0, "proc": "actor-0", "role": "actor", "values": {}}])
+    assert eval_main(["attempts", "--run", str(tmp_path / "push")]) == 2
