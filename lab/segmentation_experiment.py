@@ -438,8 +438,13 @@ def run(
     device: str = "cpu",
     limit: int | None = None,
     until: str = "evaluate",
+    export: str | None = None,
 ) -> dict[str, Any]:
-    """Every step up to ``until``; returns (and writes to ``summary.json``) what each produced."""
+    """Every step up to ``until``; returns (and writes to ``summary.json``) what each produced.
+
+    ``export``: a folder that receives the initial and every fine-tuned segmenter in half
+    precision with its ``.sha256`` (``<name>.pt``, for committing); the evaluation then scores
+    those copies, so the committed files reproduce the table."""
     from lab.evaluation.output import write_all
     from lab.evaluation.segmentation import evaluate
 
@@ -465,6 +470,16 @@ def run(
     ckpts = [f"initial={out / 'initial.pt'}"] + [
         f"{v}={r['checkpoint']}" for v, r in steps["finetune"].items() if r.get("checkpoint")
     ]
+    if export:
+        from sag.maskrcnn import export_half
+
+        exported = []
+        for spec in ckpts:
+            name, path = spec.split("=", 1)
+            dst = str(Path(export) / f"{name}.pt")
+            export_half(path, dst)
+            exported.append(f"{name}={dst}")
+        ckpts, steps["exported"] = exported, exported
     result = evaluate(ckpts, list(xcfg.scene_sets), baselines=["components"], limit=limit, config=config, device=device)
     result["experiment"] = {"labels": steps["labels"], "config": asdict(xcfg)}
     steps["evaluation"] = write_all(result, None, out, "segmentation")
@@ -526,6 +541,7 @@ def experiment(
     finetune_iterations: int,
     changes: list[str],
     until: str = "evaluate",
+    export: str = "",
 ) -> int:
     import torch
 
@@ -538,7 +554,15 @@ def experiment(
     except (TypeError, ValueError) as exc:
         print(f"sag labeler experiment: --exp: {exc}", file=sys.stderr)
         return 2
-    steps = run(Path(out or "results/segmentation"), cfg.labeler, xcfg, device=device, limit=limit or None, until=until)
+    steps = run(
+        Path(out or "results/segmentation"),
+        cfg.labeler,
+        xcfg,
+        device=device,
+        limit=limit or None,
+        until=until,
+        export=export or None,
+    )
     if "evaluation" in steps:
         print(Path(steps["evaluation"]["table"]).read_text())
     else:
@@ -579,9 +603,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         default="evaluate",
         help="stop after this step: label (frame pairs, classifier, label sets), pretrain, evaluate (all)",
     )
+    p.add_argument(
+        "--export",
+        default="",
+        metavar="DIR",
+        help="write the initial and the fine-tuned segmenters here in half precision with .sha256 "
+        "(DIR/<name>.pt, for committing) and evaluate those copies",
+    )
     args = p.parse_args(argv)
     cfg = resolve(args)
     check_and_exit(args, "labeler")
     return experiment(
-        cfg, args.out, args.device, args.quick, args.limit, args.threads, args.finetune_iterations, args.exp, args.until
+        cfg,
+        args.out,
+        args.device,
+        args.quick,
+        args.limit,
+        args.threads,
+        args.finetune_iterations,
+        args.exp,
+        args.until,
+        args.export,
     )

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -217,6 +218,21 @@ def save_checkpoint(model: MaskRCNN, path: str, meta: dict[str, Any], half: bool
     tmp = path + ".tmp"
     torch.save({"state_dict": state, "meta": dict(meta)}, tmp)
     os.replace(tmp, path)
+
+
+def export_half(src: str, dst: str) -> str:
+    """Copy checkpoint ``src`` to ``dst`` with its floating-point tensors in half precision and
+    write ``dst.sha256`` (for committing: about half the bytes; loading restores the model's own
+    precision). Returns the digest."""
+    from sag.integrity import write_sha256
+
+    blob = torch.load(src, map_location="cpu", weights_only=True)
+    state = {k: (v.half() if v.is_floating_point() else v) for k, v in blob["state_dict"].items()}
+    Path(dst).parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst + ".tmp"
+    torch.save({"state_dict": state, "meta": dict(blob["meta"])}, tmp)
+    os.replace(tmp, dst)
+    return write_sha256(dst)
 
 
 def load_checkpoint(

@@ -74,6 +74,25 @@ def test_a_rerun_resumes_without_redoing_steps(quick_run):
     assert {p: p.stat().st_mtime_ns for p in out.glob("*.pt")} == before
 
 
+def test_export_writes_half_precision_copies_that_the_table_scores(quick_run, tmp_path):
+    import torch
+
+    from sag.integrity import verified_bytes
+
+    out, _ = quick_run
+    steps = run(out, LabelerConfig(), QUICK, limit=1, export=str(tmp_path / "ckpt"))
+    names = {spec.split("=", 1)[0] for spec in steps["exported"]}
+    assert "initial" in names and names <= {"initial", *steps["finetune"]}
+    for spec in steps["exported"]:
+        path = spec.split("=", 1)[1]
+        verified_bytes(path)  # its .sha256 matches
+        state = torch.load(path, weights_only=True)["state_dict"]
+        floats = [v for v in state.values() if v.is_floating_point()]
+        assert floats and all(v.dtype == torch.float16 for v in floats)
+    scored = Path(steps["evaluation"]["json"]).read_text()
+    assert all(spec.split("=", 1)[1] in scored for spec in steps["exported"])  # the copies were scored
+
+
 def test_experiment_changes_are_typed_and_checked():
     from lab.segmentation_experiment import parse_changes
 
