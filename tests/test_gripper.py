@@ -130,3 +130,22 @@ def test_grasp_evaluation_in_clutter_with_rg2_and_vpg_blocks():
     assert out["summary"]["n"] == 3 and 0 <= out["doubles"] <= out["summary"]["k"]
     with pytest.raises(ValueError, match="layout"):
         evaluate(PolicySpec("random"), 6, 1, layout="heap")
+
+
+def test_no_segmenter_gives_vpg_its_blind_state_and_random_grasps_anywhere():
+    from actors.sim.policies import RandomPolicy
+
+    cfg = EnvConfig(segmenter="none", gripper="rg2", object_set="vpg-blocks", layout="random", num_objects=6)
+    env = SagEnv(cfg, seed=3)
+    try:
+        obs = env.reset(Stage.GRASPING)
+        assert not obs.state.mask.any() and len(obs.state.centers) == 0
+        assert (obs.state.depth > 0.02).sum() > 300  # the objects are there, only unsegmented
+        rng = np.random.default_rng(0)
+        picks = [RandomPolicy(cfg).act(obs, Stage.GRASPING, rng) for _ in range(200)]
+        on = sum(obs.state.depth[a.row, a.col] > cfg.component_height for a in picks)
+        assert 0 < on < 150  # uniform over the heightmap, not over objects
+        res = env.step(picks[0])
+        assert not res.observation.state.mask.any()
+    finally:
+        env.close()

@@ -102,9 +102,19 @@ def maskrcnn(cfg: EnvConfig) -> Segmenter:
     return segment
 
 
+def none(cfg: EnvConfig) -> Segmenter:
+    """No hypotheses at all (VPG's input: h_t = 0, no centres); random grasps then go anywhere."""
+
+    def segment(frame, proj, object_ids, rng):
+        return np.zeros(proj.height.shape, np.int32)
+
+    return segment
+
+
 def make_segmenter(cfg: EnvConfig) -> Segmenter:
     """Build the segmenter named by ``cfg.segmenter``."""
-    return {"components": components, "ground-truth": ground_truth, "maskrcnn": maskrcnn}[cfg.segmenter](cfg)
+    makers = {"components": components, "ground-truth": ground_truth, "maskrcnn": maskrcnn, "none": none}
+    return makers[cfg.segmenter](cfg)
 
 
 def finish_labels(labels: np.ndarray, cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -10,7 +10,7 @@ from sag.sections import check_choices, choices
 #: VPG's simulated workspace (metres, world frame): x, y, z limits.
 WORKSPACE = ((-0.724, -0.276), (-0.224, 0.224), (-0.0001, 0.4))
 Layout = Literal["random", "pile", "packed", "scattered", "auto"]
-Segmenter = Literal["components", "ground-truth", "maskrcnn"]
+Segmenter = Literal["components", "ground-truth", "maskrcnn", "none"]
 ObjectSet = Literal["toy-blocks", "novel", "vpg-blocks"]
 PushReward = Literal["sag", "sag-density", "vpg"]
 GripperKind = Literal["legacy", "rg2", "panda"]
@@ -46,7 +46,8 @@ class EnvConfig:
         num_rotations: number of end-effector orientations k (16: 22.5 degrees).
         segmenter: ``components`` (connected components of the height map; touching
             objects merge), ``ground-truth`` (simulator buffer with corruption) or
-            ``maskrcnn`` (a checkpoint, through ``sag.maskrcnn.load_segmenter``).
+            ``maskrcnn`` (a checkpoint, through ``sag.maskrcnn.load_segmenter``) or ``none``
+            (no hypotheses: VPG's input, h_t = 0; random grasps go anywhere).
         segmenter_checkpoint: the Mask R-CNN checkpoint path for ``maskrcnn``.
         component_height: height (m) above the table that counts as an object pixel.
         min_mask_pixels: hypotheses smaller than this many heightmap pixels are dropped.

@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# The paper's downstream grasping experiment (Table "ablation2", issue #22 point 2): grasp-only
+# policies trained from scratch in clutter (VPG's random drop of 6 of VPG's blocks, the RG2), one
+# per input, everything else equal (deploy/configs/cpu.yaml, learner Stage II with the trunk
+# trained, uniform exploration over the policy's own masks, no m_t):
+#   vpg   no segmentation (env.segmenter none, no h_t channel): VPG
+#   uois  the initial segmenter's masks as h_t (results/segmentation/initial/segmenter.pt): the UOIS-VPG analogue
+#   sag   the SaG fine-tuned segmenter's masks as h_t (SAG_SEGMENTER, default
+#         results/segmentation/sag/segmenter.pt): SaG-VPG
+#
+#   bash results/grasp/downstream.sh train VARIANT SECONDS [--set ...]   # resumable: same VARIANT again
+#   bash results/grasp/downstream.sh eval VARIANT                        # -> results/grasp/downstream/VARIANT/
+#
+# eval: success over the last 1,000 training attempts (`sag eval attempts`) and the greedy policy on
+# the committed clutter trials, 6 and 10 blocks (`sag eval clear --mode grasp-only`).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+SAG=${SAG:-sag}
+what=${1:?train or eval}; variant=${2:?vpg, uois or sag}
+case "$variant" in
+  vpg) inputs=(--set env.segmenter=none --set net.use_mask_h=false) ;;
+  uois) inputs=(--set env.segmenter=maskrcnn --set env.segmenter_checkpoint=results/segmentation/initial/segmenter.pt) ;;
+  sag) inputs=(--set env.segmenter=maskrcnn --set "env.segmenter_checkpoint=${SAG_SEGMENTER:-results/segmentation/sag/segmenter.pt}") ;;
+  *) echo "downstream.sh: unknown variant $variant (vpg, uois or sag)" >&2; exit 2 ;;
+esac
+scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
+run_id=grasp-$variant
+if [ "$what" = train ]; then
+  seconds=${3:?SECONDS}; shift 3
+  $SAG up --config deploy/configs/cpu.yaml --run-id "$run_id" --actors 2 --labelers 0 --duration "$seconds" \
+    --set learner.stage=2 --set learner.stage2_trunk=train --set env.num_objects=6 \
+    --set net.use_mask_m=false --set actor.explore_heuristic=0 --set actor.push_mask=none \
+    "${scene[@]}" "${inputs[@]}" "$@"
+  exit 0
+fi
+[ "$what" = eval ] || { echo "downstream.sh: train or eval, not $what" >&2; exit 2; }
+out=results/grasp/downstream/$variant
+mkdir -p "$out"
+$SAG eval attempts --run "runs/$run_id" --last 1000 --out "$out"
+ckpt=$(ls "runs/$run_id"/checkpoints/ckpt-*.pt | tail -1)
+evalset=("${scene[@]}")
+for a in "${inputs[@]}"; do [ "$a" = --set ] || case "$a" in env.*) evalset+=(--set "$a") ;; esac; done
+for n in 6 10; do
+  $SAG eval clear --policy sag --checkpoint "$ckpt" --mode grasp-only --workers 2 \
+    --trials-file "actors/testcases/clear-$n.jsonl" "${evalset[@]}" --out "$out"
+done
