@@ -44,6 +44,9 @@ class NetConfig:
             paper's; 2 = 4 mm cells, 4x fewer operations, for CPU runs).
         small_width: channels of the ``small`` trunk's first layer (then 2x, 4x, 4x).
         head_width: channels of the first conv of PushNet and GraspNet (GTI: 128).
+        small_skip: for ``small``: its stride-8 features upsampled and fused (1x1 conv) with its
+            stride-4 ones, so the heads run at stride 4 (at ``input_downsample`` 2: 1.6 cm cells
+            instead of 3.2 cm; about 1.8x the forward's operations).
     """
 
     trunk: Trunk = "densenet121"
@@ -58,6 +61,7 @@ class NetConfig:
     input_downsample: int = 1
     small_width: int = 32
     head_width: int = 128
+    small_skip: bool = False
 
     def __post_init__(self) -> None:
         check_choices(self)
@@ -71,6 +75,8 @@ class NetConfig:
             raise ValueError(f"NetConfig.input_downsample must be 1, 2 or 4, got {self.input_downsample}")
         if self.small_width < 1 or self.head_width < 1:
             raise ValueError("NetConfig.small_width and head_width must be >= 1")
+        if self.small_skip and self.trunk != "small":
+            raise ValueError(f"NetConfig.small_skip is for the small trunk, not {self.trunk!r}")
         if self.stem_width < 1:
             raise ValueError(f"NetConfig.stem_width must be >= 1, got {self.stem_width}")
 

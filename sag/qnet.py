@@ -107,9 +107,12 @@ class ResNetTrunk(nn.Module):
 
 
 class SmallTrunk(nn.Module):
-    """Four 3x3 conv/BN/ReLU layers (w, 2w, 4w, 4w channels; w = 32 by default), stride 8."""
+    """Four 3x3 conv/BN/ReLU layers (w, 2w, 4w, 4w channels; w = 32 by default), stride 8.
 
-    def __init__(self, cin: int, w: int = 32) -> None:
+    ``skip``: the stride-8 output is upsampled to the stride-4 features of the second layer and
+    fused with them (concatenation, 1x1 conv/BN/ReLU to 4w): stride 4, the same channels."""
+
+    def __init__(self, cin: int, w: int = 32, skip: bool = False) -> None:
         super().__init__()
         self.body = nn.Sequential(
             _conv_bn_relu(cin, w, 2),
@@ -117,10 +120,20 @@ class SmallTrunk(nn.Module):
             _conv_bn_relu(2 * w, 4 * w, 2),
             _conv_bn_relu(4 * w, 4 * w, 1),
         )
-        self.out_channels, self.stride = 4 * w, 8
+        self.fuse = (
+            nn.Sequential(nn.Conv2d(6 * w, 4 * w, 1, bias=False), nn.BatchNorm2d(4 * w), nn.ReLU(inplace=True))
+            if skip
+            else None
+        )
+        self.out_channels, self.stride = 4 * w, 4 if skip else 8
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.body(x)
+        if self.fuse is None:
+            return self.body(x)
+        s4 = self.body[1](self.body[0](x))
+        s8 = self.body[3](self.body[2](s4))
+        up = F.interpolate(s8, size=s4.shape[-2:], mode="bilinear", align_corners=False)
+        return self.fuse(torch.cat([up, s4], dim=1))
 
 
 def build_trunk(cfg: NetConfig, cin: int) -> nn.Module:
@@ -130,7 +143,7 @@ def build_trunk(cfg: NetConfig, cin: int) -> nn.Module:
     elif cfg.trunk == "resnet18":
         trunk = ResNetTrunk(cin, cfg.resnet_layers)
     else:
-        trunk = SmallTrunk(cin, cfg.small_width)
+        trunk = SmallTrunk(cin, cfg.small_width, cfg.small_skip)
     if cfg.trunk_weights:
         load_trunk_weights(trunk, cfg.trunk_weights)
     return trunk

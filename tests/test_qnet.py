@@ -123,3 +123,23 @@ def test_config_validation_and_input_checks() -> None:
         net(torch.zeros(1, 5, SIZE, SIZE))
     with pytest.raises(ValueError, match="rotations"):
         net(_states(2), torch.tensor([1]))
+
+
+def test_small_skip_runs_the_heads_at_stride_4_and_keeps_the_equivariance() -> None:
+    net = _net(small_skip=True, num_rotations=4)
+    assert net.trunk.stride == 4 and net.trunk.fuse is not None
+    x = _states(1)
+    with torch.no_grad():
+        feats = net.trunk(net.extractor(torch.zeros(1, 6, 64, 64)))
+        assert feats.shape[-2:] == (16, 16) and feats.shape[1] == net.trunk.out_channels
+        push, grasp = net(x)
+        push2, _ = net(torch.rot90(x, -1, (2, 3)))
+    assert push.shape == grasp.shape == (1, 4, SIZE, SIZE)
+    for r in range(4):
+        torch.testing.assert_close(push2[:, (r + 1) % 4], torch.rot90(push[:, r], -1, (1, 2)), atol=1e-5, rtol=0)
+    # the fused stride-4 features reach the Q-map: the fuse layer changes it
+    with torch.no_grad():
+        net.trunk.fuse[0].weight.mul_(2.0)
+        assert (net(x)[0] - push).abs().max() > 1e-5
+    with pytest.raises(ValueError, match="small_skip"):
+        NetConfig(trunk="resnet18", small_skip=True)
