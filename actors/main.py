@@ -29,7 +29,7 @@ from sag.config import Config
 from sag.metrics import Metrics, actor_port
 from sag.role import role_process
 from sag.store import ConnectionErrors, FrameStream, StreamFull
-from sag.types import GRASP, PUSH, Stage, Transition
+from sag.types import ANY, GRASP, PUSH, Stage, Transition
 from sag.variables import WeightsClient
 from sag.replay_client import TransitionWriter
 from sag.weights import load_arrays
@@ -192,12 +192,12 @@ class Actor:
             self.mx.explore.labels(by="heuristic" if scripted else "random").inc()
             if scripted:
                 return self.heuristic.act(obs, Stage(stage), self.rng)
-            inside = obs.primitive == PUSH and self.acfg.push_mask in EXPLORED_MASKS
+            inside = obs.primitive in (PUSH, ANY) and self.acfg.push_mask in EXPLORED_MASKS
             allowed = (movable if movable is not None else self.movable(obs)) if inside else None
             return self.random.act(obs, Stage(stage), self.rng, allowed=allowed)
         mask = obs.state.mask if self.acfg.q_filter == "mask_all" else obs.state.cluttered
         push_q, grasp_q = q if q is not None else self._q_maps(obs)
-        if movable is None and obs.primitive == PUSH:
+        if movable is None and obs.primitive in (PUSH, ANY):
             movable = self.movable(obs)
         return self.policy.choose(push_q, grasp_q, obs.primitive, mask, self.acfg.q_filter, movable)
 
@@ -213,7 +213,7 @@ class Actor:
             while not done and not stop.is_set():
                 self._maybe_switch_weights()
                 q = self._q_maps(obs) if attach else None
-                movable = self.movable(obs) if attach and obs.primitive == PUSH else None
+                movable = self.movable(obs) if attach and obs.primitive in (PUSH, ANY) else None
                 if pending is not None:
                     self._emit(*pending, next_q=self.stage_max(q, stage, movable))
                     pending = None
@@ -226,7 +226,7 @@ class Actor:
                     # a reset, not an end: the return goes on from the final observation
                     final = result.observation
                     fq = self._q_maps(final) if attach else None
-                    fm = self.movable(final) if attach and final.primitive == PUSH else None
+                    fm = self.movable(final) if attach and final.primitive in (PUSH, ANY) else None
                     self._emit(obs, action, result, stage, step, next_q=self.stage_max(fq, stage, fm), done=False)
                 elif done or not attach:
                     self._emit(obs, action, result, stage, step)  # terminal: no future term

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from sag.sections.actor import ActorConfig
-from sag.types import PUSH, Action
+from sag.types import ANY, GRASP, PUSH, Action
 
 
 def epsilon(cfg: ActorConfig, step: int) -> float:
@@ -65,7 +65,16 @@ class NetworkPolicy:
         movable: np.ndarray | None = None,
     ) -> Action:
         """The greedy action on Q-maps already computed; ``movable`` (k, H, W) keeps a push's
-        argmax among the pushes that can move something (``actor.push_mask``)."""
+        argmax among the pushes that can move something (``actor.push_mask``). ``any`` (the
+        policy picks, VPG): the primitive whose best action has the higher Q."""
+        if primitive == ANY:
+            push = self.choose(push_q, grasp_q, PUSH, filter_mask, filter_mode, movable)
+            push_best = float(self.last_q[push.rotation, push.row, push.col])
+            grasp = self.choose(push_q, grasp_q, GRASP, filter_mask, filter_mode, movable)
+            if push_best > float(self.last_q[grasp.rotation, grasp.row, grasp.col]):
+                self.last_q = keep_movable(filter_q(push_q, filter_mask, filter_mode), movable)
+                return push
+            return grasp
         q = filter_q(push_q if primitive == PUSH else grasp_q, filter_mask, filter_mode)
         if primitive == PUSH:
             q = keep_movable(q, movable)

@@ -112,7 +112,8 @@ def _parser() -> argparse.ArgumentParser:
         "clear",
         help="clear the table (Stage III, VPG's completion / grasp success / action efficiency)",
         description="Clear the table on committed clutter trials (VPG's test): push while d(G) > 0 and "
-        "grasp when singulated (--mode sag, Stage III) or grasp only; a run ends when the table is clear, "
+        "grasp when singulated (--mode sag, Stage III), grasp only, or let the policy pick push or grasp at "
+        "every step (--mode vpg: a network takes the higher max Q); a run ends when the table is clear, "
         "an object is lost, --max-actions actions were taken or more than --max-failures grasps in a row "
         "failed. Reports completion, grasp success and action efficiency (lab/evaluation/clear.py).",
     )
@@ -121,7 +122,7 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--trials-file", default=None, help="JSON-lines clutter trials (default actors/testcases/clear-6.jsonl)"
     )
-    c.add_argument("--mode", choices=("sag", "grasp-only"), default="sag")
+    c.add_argument("--mode", choices=("sag", "grasp-only", "vpg"), default="sag")
     c.add_argument(
         "--max-actions",
         type=positive_int,

@@ -24,6 +24,9 @@ import numpy as np
 PUSH = "push"
 GRASP = "grasp"
 PRIMITIVES = (PUSH, GRASP)
+#: ``Observation.primitive`` when the policy picks the primitive (``env.primitive_choice: policy``,
+#: VPG); an action is always a push or a grasp
+ANY = "any"
 
 
 class Stage(IntEnum):

@@ -363,3 +363,33 @@ def test_qrank_simulates_candidates_of_a_real_checkpoint(tmp_path):
     assert 1 <= len(states) <= 2 and all(s["candidates"] == 4 == len(s["candidate_scores"]) for s in states)
     assert doc["summary"]["states"] == len(states)
     assert main(["qrank", "--policy", "heuristic"]) == 2
+
+
+def test_clear_vpg_mode_lets_the_policy_pick_push_or_grasp(tmp_path):
+    from lab.evaluate import main
+
+    argv = ["clear", "--policy", "random", "--mode", "vpg", "--trials", "1", "--max-actions", "8"]
+    assert main([*argv, "--set", "env.gripper=rg2", "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "clear-random-vpg-clear-6.json").read_text())
+    t = doc["trials"][0]
+    assert doc["mode"] == "vpg" and doc["stage"] == 3
+    assert t["pushes"] > 0 and t["grasps"] > 0  # a push or a grasp with probability 1/2 each
+
+
+def test_network_policy_takes_the_primitive_of_the_higher_q():
+    import numpy as np
+
+    from actors.policy import NetworkPolicy
+
+    pol = NetworkPolicy(net=None, device="cpu")
+    push, grasp = np.zeros((4, 8, 8), np.float32), np.zeros((4, 8, 8), np.float32)
+    push[1, 2, 3], grasp[2, 5, 6] = 0.9, 0.4
+    none = np.zeros((8, 8), bool)
+    a = pol.choose(push, grasp, "any", none, "none")
+    assert (a.primitive, a.rotation, a.row, a.col) == ("push", 1, 2, 3) and pol.last_q[1, 2, 3] == np.float32(0.9)
+    grasp[0, 1, 1] = 1.5
+    a = pol.choose(push, grasp, "any", none, "none")
+    assert (a.primitive, a.rotation, a.row, a.col) == ("grasp", 0, 1, 1)
+    movable = np.zeros((4, 8, 8), bool)
+    movable[0, 0, 0] = True  # the allowed pushes: the best push is now worth 0 < 1.5 anyway
+    assert pol.choose(push, grasp, "any", none, "none", movable).primitive == "grasp"

@@ -159,6 +159,24 @@ def test_stage_three_switches_to_grasp_and_rejects_wrong_primitive():
         env.close()
 
 
+def test_vpg_primitive_choice_leaves_push_or_grasp_to_the_policy():
+    env = SagEnv(EnvConfig(segmenter="ground-truth", primitive_choice="policy", max_pushes=1), seed=0)
+    try:
+        obs = env.reset(Stage.COORDINATION, cubes([(-0.5, 0.0), (-0.5 + CUBE + 0.002, 0.0)]))
+        assert obs.primitive == "any"  # d(G) = 1 here: SaG's rule would ask for a push
+        far = pixel(-0.35, -0.15)
+        obs = env.step(Action("grasp", *far, 0)).observation
+        assert obs.primitive == "any"
+        obs = env.step(Action("push", *far, 0)).observation
+        obs = env.step(Action("push", *far, 0)).observation
+        assert obs.primitive == "any"  # no max-pushes switch either: the policy decides
+        with pytest.raises(ValueError, match="push or a grasp"):
+            env.step(Action("any", *far, 0))
+        assert env.reset(Stage.SINGULATION).primitive == "push"  # Stages I and II are unchanged
+    finally:
+        env.close()
+
+
 @pytest.mark.parametrize("object_set,layout", [("toy-blocks", "pile"), ("novel", "random")])
 def test_policies_run_episodes(object_set, layout):
     env = SagEnv(EnvConfig(object_set=object_set, layout=layout, num_objects=8), seed=5)

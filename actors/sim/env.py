@@ -12,8 +12,9 @@ Usage::
 
 Stages: I pushes only from packed starts; II grasps only from scattered starts; III
 pushes while d(G) > 0 and fewer than ``max_pushes`` pushes since the last grasp (the
-counter restarts after every grasp), then grasps. ``Observation.primitive`` says which
-primitive the next step must use; ``step`` rejects any other. One render per step: the
+counter restarts after every grasp), then grasps; with ``env.primitive_choice: policy`` (VPG)
+Stage III leaves the choice to the policy at every step. ``Observation.primitive`` says which
+primitive the next step must use (``any``: either); ``step`` rejects any other. One render per step: the
 after-image becomes the next before-image.
 
 Done rules, in this order: an object left the workspace or fell off the table
@@ -50,7 +51,7 @@ from actors.sim.rewards import grasp_reward, passes_mask, push_reward, vpg_push_
 from actors.sim.testcases import TestCase
 from sag.change import scene_changed
 from sag.clutter import clutter_features
-from sag.types import GRASP, PUSH, Action, ClutterFeatures, FramePair, Stage, State
+from sag.types import ANY, GRASP, PRIMITIVES, PUSH, Action, ClutterFeatures, FramePair, Stage, State
 
 
 @contextlib.contextmanager
@@ -195,6 +196,8 @@ class SagEnv:
             return PUSH
         if self.stage == Stage.GRASPING:
             return GRASP
+        if self.cfg.primitive_choice == "policy":
+            return ANY
         return PUSH if features.density > 0 and self.pushes < self.cfg.max_pushes else GRASP
 
     def _render_and_observe(self) -> None:
@@ -219,7 +222,9 @@ class SagEnv:
         """Execute ``action`` (which must use ``observation.primitive``)."""
         if self._obs is None:
             raise RuntimeError("call reset() before step()")
-        if action.primitive != self._obs.primitive:
+        if action.primitive not in PRIMITIVES:
+            raise ValueError(f"an action is a push or a grasp, got {action.primitive!r}")
+        if self._obs.primitive != ANY and action.primitive != self._obs.primitive:
             raise ValueError(f"stage {self.stage.name} needs a {self._obs.primitive} now, " f"got {action.primitive}")
         t0 = time.perf_counter()
         before, frame_before = self._obs, self._frame

@@ -13,7 +13,7 @@ import numpy as np
 from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.env import Observation
 from actors.sim.pushes import SWEEP_HALF_PX, free_patch, sample_push
-from sag.types import GRASP, PUSH, Action, Stage
+from sag.types import ANY, GRASP, PUSH, Action, Stage
 
 #: the heuristic's goal distance (m): pairs farther apart than this gain nothing more
 GOAL_DIST = 0.11
@@ -54,8 +54,10 @@ class RandomPolicy:
     def act(
         self, obs: Observation, stage: Stage, rng: np.random.Generator, allowed: np.ndarray | None = None
     ) -> Action:
-        """``allowed``: a ``(k, H, W)`` push mask (``actor.push_mask: inside``) drawn from first."""
-        if obs.primitive == PUSH:
+        """``allowed``: a ``(k, H, W)`` push mask (``actor.push_mask: inside``) drawn from first.
+        When the policy picks the primitive (``any``), a push or a grasp with probability 1/2."""
+        prim = obs.primitive if obs.primitive != ANY else (PUSH if rng.random() < 0.5 else GRASP)
+        if prim == PUSH:
             pick = sample_push(obs.state.depth, self.cfg, rng, allowed=allowed) if allowed is not None else None
             if pick is None:
                 pick = sample_push(obs.state.depth, self.cfg, rng)
@@ -63,7 +65,7 @@ class RandomPolicy:
                 rot, r, c = pick
                 return Action(PUSH, r, c, rot)
         r, c = _random_mask_pixel(obs, rng)
-        return Action(obs.primitive, r, c, int(rng.integers(self.k)))
+        return Action(prim, r, c, int(rng.integers(self.k)))
 
 
 @dataclass(frozen=True)
@@ -122,8 +124,8 @@ class HeuristicPolicy:
         s = obs.state
         if len(s.centers) == 0:
             return self.fallback.act(obs, stage, rng)
-        if obs.primitive == GRASP:
-            return self._grasp(obs)
+        if obs.primitive == GRASP or (obs.primitive == ANY and obs.features.density == 0):
+            return self._grasp(obs)  # any: SaG's rule, push while d(G) > 0
         plans = self.plans(obs)
         if plans:
             return plans[0].action

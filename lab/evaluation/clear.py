@@ -8,6 +8,9 @@ acts until the table is clear or the run gives up. Modes:
   d(G) > 0 at the env's ``cluster_threshold`` and fewer than ``max_pushes`` pushes since the last
   grasp, for a grasp otherwise; the policy acts with the primitive asked for.
 * ``grasp-only`` (:class:`~sag.types.Stage.GRASPING` on the same clutter): every action a grasp.
+* ``vpg`` (Stage III with ``env.primitive_choice: policy``): every step may be a push or a grasp;
+  a network takes the primitive whose best action has the higher Q (VPG), the heuristic SaG's
+  rule, the random policy either with probability 1/2.
 
 A run ends when no object is left (every one grasped), an object is lost (pushed off the
 table: a failed run), ``max_actions`` actions were taken, or (VPG's rule) more than
@@ -36,7 +39,7 @@ from lab.evaluation.common import TESTCASES, env_config, env_dict, init_worker, 
 from lab.evaluation.parallel import run_parallel
 from lab.evaluation.stats import rate
 
-MODES = ("sag", "grasp-only")
+MODES = ("sag", "grasp-only", "vpg")
 MAX_FAILURES = 10  #: VPG: a run fails after more than this many consecutive failed grasps
 
 
@@ -52,7 +55,7 @@ def run_trial(job: tuple[int, str, int, str, int, int]) -> dict[str, Any]:
     env = SagEnv(w["env_cfg"], seed=seed, actor_id=f"clear-{index}")
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
-    stage = Stage.COORDINATION if mode == "sag" else Stage.GRASPING
+    stage = Stage.GRASPING if mode == "grasp-only" else Stage.COORDINATION
     actions: list[str] = []
     grasps = successes = failures_in_row = 0
     reason = ""
@@ -164,6 +167,8 @@ def evaluate(
     kinds = {c.object_set for c in cases}
     if len(kinds) != 1:
         raise ValueError(f"{path} mixes object sets {sorted(kinds)}")
+    if mode == "vpg":
+        sets = [*sets, "env.primitive_choice=policy"]
     cfg = env_config(config, sets, num_objects=n_obj, object_set=kinds.pop())
     limit = max_actions if max_actions is not None else 3 * n_obj + cfg.max_pushes  # see --max-actions
     if limit < 1 or max_failures < 0:
@@ -185,7 +190,7 @@ def evaluate(
         "policy": policy_spec.label,
         "policy_spec": policy_spec.to_dict(),
         "mode": mode,
-        "stage": int(Stage.COORDINATION if mode == "sag" else Stage.GRASPING),
+        "stage": int(Stage.GRASPING if mode == "grasp-only" else Stage.COORDINATION),
         "trials_file": str(path),
         "max_actions": limit,
         "max_failures": max_failures,

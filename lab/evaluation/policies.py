@@ -109,11 +109,11 @@ class EvalPolicy:
 
     def act(self, obs, rng: np.random.Generator, env=None) -> Acted:
         """Decide on ``obs``; the oracle also needs the ``env`` to simulate in."""
-        from sag.types import PUSH, Stage
+        from sag.types import ANY, PUSH, Stage
 
         if self.spec.name == "oracle":
             return Acted(self.scripted.act(obs, Stage.SINGULATION, rng, env))
-        if self.spec.name == "random" and self.spec.push_mask in EXPLORED_MASKS and obs.primitive == PUSH:
+        if self.spec.name == "random" and self.spec.push_mask in EXPLORED_MASKS and obs.primitive in (PUSH, ANY):
             # uniform over the pushes an `inside` / `contact` policy may take (the floor at the same mask)
             from actors.sim.pushes import allowed_pushes
 
@@ -130,7 +130,7 @@ class EvalPolicy:
         if self.spec.zero_mask and self.spec.q_filter == "mask_all":
             mask = np.zeros_like(state.mask)
         movable = None
-        if obs.primitive == PUSH:
+        if obs.primitive in (PUSH, ANY):
             from actors.sim.pushes import allowed_pushes
 
             movable = allowed_pushes(state.depth, self.env_cfg, self.spec.push_mask)

@@ -14,6 +14,7 @@ Segmenter = Literal["components", "ground-truth", "maskrcnn", "none"]
 ObjectSet = Literal["toy-blocks", "novel", "vpg-blocks"]
 PushReward = Literal["sag", "sag-density", "vpg"]
 GripperKind = Literal["legacy", "rg2", "panda"]
+PrimitiveChoice = Literal["stage", "policy"]
 LAYOUTS, SEGMENTERS, OBJECT_SETS, PUSH_REWARDS, GRIPPERS = (
     choices(t) for t in (Layout, Segmenter, ObjectSet, PushReward, GripperKind)
 )
@@ -96,6 +97,10 @@ class EnvConfig:
             rising pays 0.5 with a_d and a_var; results/stage1/reward-audit: the paper's |Sigma|
             case pays spreading that singulates nothing) or ``vpg`` (VPG's: 0.5 when the push
             changed the scene, else 0), for the VPG push-only baseline.
+        primitive_choice: who picks the primitive in Stage III: ``stage`` (SaG's rule: push while
+            d(G) > 0 and fewer than ``max_pushes`` pushes since the last grasp, then grasp) or
+            ``policy`` (VPG: every step may be a push or a grasp, ``Observation.primitive`` is
+            ``any`` and a network takes the primitive of the higher max Q).
     """
 
     object_set: ObjectSet = "toy-blocks"
@@ -145,6 +150,7 @@ class EnvConfig:
     time_step: float = 1.0 / 240.0
     moved_threshold: float = 0.005
     push_reward: PushReward = "sag"
+    primitive_choice: PrimitiveChoice = "stage"
 
     def __post_init__(self) -> None:
         check_choices(self)
