@@ -6,7 +6,11 @@
 #   vpg   no segmentation (env.segmenter none, no h_t channel): VPG
 #   uois  the initial segmenter's masks as h_t (results/segmentation/initial/segmenter.pt): the UOIS-VPG analogue
 #   sag   the SaG fine-tuned segmenter's masks as h_t (SAG_SEGMENTER, default
-#         results/segmentation/sag/segmenter.pt): SaG-VPG
+#         results/segmentation/finetune-r5/sag.pt): SaG-VPG
+# and, for the Stage III comparison (issue #22 point 4), VPG itself:
+#   vpg-push-grasp  pushes and grasps, the primitive of the higher max Q at every step
+#         (env.primitive_choice policy), VPG's rewards (push 0.5 when the scene changed), no
+#         segmentation; Stage III of the learner (both heads); evaluated with --mode vpg
 #
 #   bash results/grasp/downstream.sh train VARIANT SECONDS [--set ...]   # resumable: same VARIANT again
 #   bash results/grasp/downstream.sh eval VARIANT                        # -> results/grasp/downstream/VARIANT/
@@ -16,19 +20,22 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
-what=${1:?train or eval}; variant=${2:?vpg, uois or sag}
+what=${1:?train or eval}; variant=${2:?vpg, uois, sag or vpg-push-grasp}
 case "$variant" in
   vpg) inputs=(--set env.segmenter=none --set net.use_mask_h=false) ;;
   uois) inputs=(--set env.segmenter=maskrcnn --set env.segmenter_checkpoint=results/segmentation/initial/segmenter.pt) ;;
-  sag) inputs=(--set env.segmenter=maskrcnn --set "env.segmenter_checkpoint=${SAG_SEGMENTER:-results/segmentation/sag/segmenter.pt}") ;;
-  *) echo "downstream.sh: unknown variant $variant (vpg, uois or sag)" >&2; exit 2 ;;
+  sag) inputs=(--set env.segmenter=maskrcnn --set "env.segmenter_checkpoint=${SAG_SEGMENTER:-results/segmentation/finetune-r5/sag.pt}") ;;
+  vpg-push-grasp) inputs=(--set env.segmenter=none --set net.use_mask_h=false --set env.primitive_choice=policy --set env.push_reward=vpg) ;;
+  *) echo "downstream.sh: unknown variant $variant (vpg, uois, sag or vpg-push-grasp)" >&2; exit 2 ;;
 esac
 scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
 run_id=grasp-$variant
+stage=2; mode=grasp-only
+[ "$variant" = vpg-push-grasp ] && { stage=3; mode=vpg; }
 if [ "$what" = train ]; then
   seconds=${3:?SECONDS}; shift 3
   $SAG up --config deploy/configs/cpu.yaml --run-id "$run_id" --actors 2 --labelers 0 --duration "$seconds" \
-    --set learner.stage=2 --set learner.stage2_trunk=train --set env.num_objects=6 \
+    --set learner.stage=$stage --set learner.stage2_trunk=train --set env.num_objects=6 \
     --set net.use_mask_m=false --set actor.explore_heuristic=0 --set actor.push_mask=none \
     "${scene[@]}" "${inputs[@]}" "$@"
   exit 0
@@ -41,6 +48,6 @@ ckpt=$(ls "runs/$run_id"/checkpoints/ckpt-*.pt | tail -1)
 evalset=("${scene[@]}")
 for a in "${inputs[@]}"; do [ "$a" = --set ] || case "$a" in env.*) evalset+=(--set "$a") ;; esac; done
 for n in 6 10; do
-  $SAG eval clear --policy sag --checkpoint "$ckpt" --mode grasp-only --workers 2 \
+  $SAG eval clear --policy sag --checkpoint "$ckpt" --mode $mode --workers 2 \
     --trials-file "actors/testcases/clear-$n.jsonl" "${evalset[@]}" --out "$out"
 done
