@@ -8,7 +8,7 @@ with the colour heightmap c_t, h_t, m_t, the push and grasp Q-maps (max over the
 rotations; a network policy only) with the chosen action (arrow: push along its
 direction, bar: the grasp's closing axis), the reward and the reward case; plus an
 animated GIF of the sheets.  ``labels``: for each labelled image of
-``runs/<id>/labels/*/coco/annotations.json`` the frame with its masks and the manifest's
+``runs/<id>/labels/*/coco/`` (one annotations file or its shards) the frame with its masks and the manifest's
 classifier probability and IoU against the simulator.
 """
 
@@ -184,10 +184,12 @@ def show_episode(args) -> int:
 def label_items(run: Path) -> list[dict]:
     """Every labelled image of a run: image path, masks (RLE), manifest row."""
     items = []
-    for coco in sorted(run.glob("labels/*/coco/annotations.json")):
-        data = json.loads(coco.read_text())
+    from sag.coco import has_dataset, load_dataset
+
+    for coco in sorted(d for d in run.glob("labels/*/coco") if has_dataset(str(d))):
+        data = load_dataset(str(coco))
         manifest = {}
-        mf = coco.parent.parent / "manifest.jsonl"
+        mf = coco.parent / "manifest.jsonl"
         if mf.is_file():
             for line in mf.read_text().splitlines():
                 if line.strip():
@@ -200,7 +202,7 @@ def label_items(run: Path) -> list[dict]:
             fid = img.get("sag", {}).get("frame_id") or Path(img["file_name"]).stem
             items.append(
                 {
-                    "image": coco.parent / img["file_name"],
+                    "image": coco / img["file_name"],
                     "frame_id": fid,
                     "anns": by_image.get(img["id"], []),
                     "meta": img.get("sag", {}),

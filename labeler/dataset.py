@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 
 from labeler.classifier import ClassifierSample
-from sag.coco import ANNOTATIONS, load_json
+from sag.coco import ANNOTATIONS, has_dataset, load_dataset
 
 
 def worker_dirs(labels_dir: Path) -> list[Path]:
-    return sorted(p for p in labels_dir.iterdir() if (p / "coco" / ANNOTATIONS).exists()) if labels_dir.exists() else []
+    return sorted(p for p in labels_dir.iterdir() if has_dataset(str(p / "coco"))) if labels_dir.exists() else []
 
 
 def merge(
@@ -28,7 +28,7 @@ def merge(
     """
     images, anns = {}, {}
     for d in worker_dirs(labels_dir):
-        data = load_json(str(d / "coco" / ANNOTATIONS))
+        data = load_dataset(str(d / "coco"))
         by_id = {img["id"]: img for img in data["images"]}
         for img in data["images"]:
             images[img["sag"]["frame_id"]] = (d / "coco", img)

@@ -107,7 +107,7 @@ class Worker:
     ) -> None:
         self.cfg, self.stream, self.mx, self.consumer = cfg, stream, mx, consumer
         self.dir = out_dir / consumer
-        self.writer = CocoWriter(str(self.dir / "coco"))
+        self.writer = CocoWriter(str(self.dir / "coco"), shard_images=cfg.coco_shard_images)
         self.manifest = Manifest(self.dir / "manifest.jsonl")
         self.shards = ClassifierShards(self.dir / "classifier", cfg.classifier_samples_every)
         self.carry = CarryState(cfg.carry_flow_threshold_px, cfg.carry_max_moving_fraction, cfg.carry_max_age)

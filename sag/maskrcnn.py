@@ -28,7 +28,7 @@ from torchvision.models.detection.rpn import RegionProposalNetwork
 from torchvision.ops import box_area
 from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork, LastLevelMaxPool
 
-from sag.coco import ANNOTATIONS, encode_rle_bytes, load_json
+from sag.coco import encode_rle_bytes, load_dataset
 from sag.sections.labeler import MASKRCNN_VARIANTS, LabelerConfig
 
 log = logging.getLogger(__name__)
@@ -176,7 +176,7 @@ class CocoDataset(torch.utils.data.Dataset):
     annotations (objects without a label) become :data:`IGNORE_LABEL` targets."""
 
     def __init__(self, coco_dir: str) -> None:
-        data = load_json(os.path.join(coco_dir, ANNOTATIONS))
+        data = load_dataset(coco_dir)
         by_image: dict[int, list[dict[str, Any]]] = {}
         for ann in data["annotations"]:
             by_image.setdefault(ann["image_id"], []).append(ann)

@@ -94,3 +94,38 @@ def test_flush_every_batches_writes(tmp_path):
         isinstance(rle["counts"], str)
         and mask_util.area({"size": rle["size"], "counts": rle["counts"].encode()}) == masks[0][0].sum()
     )
+
+
+def test_sharded_writer_holds_one_shard_and_its_dataset_joins_them(tmp_path):
+    """The live labeler's layout: shards of at most ``shard_images`` images, only the open one in
+    memory; ids unique across shards; a restarted writer goes on filling the open shard; a frame id
+    written again in a later shard replaces the earlier one when the shards are joined."""
+    from labeler.dataset import merge, worker_dirs
+    from sag.coco import load_dataset, shard_paths
+
+    rgb, masks = _frames()
+    coco_dir = tmp_path / "labels" / "l0" / "coco"
+    w = CocoWriter(str(coco_dir), shard_images=2)
+    for i in range(5):
+        w.add(f"a-{i}", rgb[i % 3], masks[i % 3], ["push"] * len(masks[i % 3]))
+        assert len(w._images) <= 2  # only the open shard is held
+    assert len(w) == 5 and not (coco_dir / "annotations.json").exists()
+    sizes = [len(json.loads(open(p).read())["images"]) for p in shard_paths(str(coco_dir))]
+    assert sizes == [2, 2, 1]
+    again = CocoWriter(str(coco_dir), shard_images=2)  # a restarted labeler: the open shard is filled on
+    assert len(again) == 5 and len(again._images) == 1
+    again.add("a-5", rgb[0], masks[0], ["push", "push"])
+    again.add("a-1", rgb[1], masks[1], ["grasp"])  # a-1 again (re-claimed pair): replaces the shard-0 image
+    assert [len(json.loads(open(p).read())["images"]) for p in shard_paths(str(coco_dir))] == [2, 2, 2, 1]
+    data = load_dataset(str(coco_dir))
+    fids = [i["sag"]["frame_id"] for i in data["images"]]
+    assert sorted(fids) == [f"a-{i}" for i in range(6)]
+    assert len({i["id"] for i in data["images"]}) == 6
+    assert len({a["id"] for a in data["annotations"]}) == len(data["annotations"])
+    a1 = next(i for i in data["images"] if i["sag"]["frame_id"] == "a-1")
+    assert [a["sag_source"] for a in data["annotations"] if a["image_id"] == a1["id"]] == ["grasp"]
+    coco = load_coco(str(coco_dir))
+    assert len(coco.getImgIds()) == 6 and len(coco.getAnnIds()) == len(data["annotations"])
+    assert worker_dirs(tmp_path / "labels") == [tmp_path / "labels" / "l0"]
+    assert merge(tmp_path / "labels", tmp_path / "merged") == 6
+    assert len(load_coco(str(tmp_path / "merged")).getImgIds()) == 6

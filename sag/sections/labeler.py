@@ -108,6 +108,9 @@ class LabelerConfig:
             if it exists); without one the filter is off and every pair goes to the cut.
         classifier_samples_every: write the classifier's training samples (downsampled flow,
             task features, simulator label) in shards of this many pairs.
+        coco_shard_images: the live labeler's COCO dataset is written in shards of this many
+            images (``coco/shards/annotations-<k>.json``); only the open shard is held in memory
+            and rewritten per label, so a long run's labeler neither grows nor slows down.
     """
 
     flow_method: str = "dis"
@@ -169,6 +172,7 @@ class LabelerConfig:
     output_dir: str = ""
     classifier_path: str = ""
     classifier_samples_every: int = 50
+    coco_shard_images: int = 200
 
     def __post_init__(self) -> None:
         check_choices(self)
@@ -201,6 +205,7 @@ class LabelerConfig:
             "maskrcnn_detections",
             "maskrcnn_proposals",
             "maskrcnn_roi_batch",
+            "coco_shard_images",
         ):
             _check(getattr(self, name) >= 1, f"{name} must be >= 1, got {getattr(self, name)}")
         for name in (
