@@ -16,6 +16,7 @@ and, for singulation, PNG plots (success vs pushes per threshold; mean over thre
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -300,6 +301,18 @@ def _spec(args):
         raise SystemExit(2) from None
 
 
+def trials_file_problem(path: str) -> str:
+    """Why a ``--trials-file`` cannot be read ("" when it can, or when none is given). Trial files
+    are data committed without a ``.sha256`` sidecar (``actors/testcases/``); checkpoints have one."""
+    if not path:
+        return ""
+    if not os.path.isfile(path):
+        return f"{path}: no such file"
+    if not os.access(path, os.R_OK):
+        return f"{path}: not readable"
+    return ""
+
+
 def _finish(result: dict, args, stem: str) -> int:
     from lab.evaluation.output import table_for, write_all
 
@@ -353,8 +366,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.max_failures < 0:
             print("sag eval clear: --max-failures must be >= 0", file=sys.stderr)
             return 2
-        if args.trials_file:
-            refuse_unusable_file("sag eval", args.trials_file, "--trials-file")
+        problem = trials_file_problem(args.trials_file)
+        if problem:
+            print(f"sag eval: --trials-file: {problem}", file=sys.stderr)
+            return 2
         spec = _spec(args)
         result = evaluate(
             spec,

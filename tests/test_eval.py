@@ -393,3 +393,17 @@ def test_network_policy_takes_the_primitive_of_the_higher_q():
     movable = np.zeros((4, 8, 8), bool)
     movable[0, 0, 0] = True  # the allowed pushes: the best push is now worth 0 < 1.5 anyway
     assert pol.choose(push, grasp, "any", none, "none", movable).primitive == "grasp"
+
+
+def test_the_committed_clear_trials_are_accepted_and_a_missing_file_is_named():
+    """`sag eval clear --trials-file` takes the committed trial files (data without a .sha256
+    sidecar, like every file of actors/testcases/) and refuses a missing one in one line."""
+    from pathlib import Path
+
+    from lab.evaluate import trials_file_problem
+
+    root = Path(__file__).resolve().parents[1] / "actors" / "testcases"
+    assert trials_file_problem(str(root / "clear-6.jsonl")) == ""
+    assert trials_file_problem(str(root / "clear-10.jsonl")) == ""
+    assert trials_file_problem("") == ""
+    assert trials_file_problem(str(root / "nope.jsonl")).endswith("nope.jsonl: no such file")
