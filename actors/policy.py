@@ -69,10 +69,12 @@ class NetworkPolicy:
         policy picks, VPG): the primitive whose best action has the higher Q."""
         if primitive == ANY:
             push = self.choose(push_q, grasp_q, PUSH, filter_mask, filter_mode, movable)
-            push_best = float(self.last_q[push.rotation, push.row, push.col])
+            push_map = self.last_q  # the filtered push Q, kept rather than computed again
             grasp = self.choose(push_q, grasp_q, GRASP, filter_mask, filter_mode, movable)
-            if push_best > float(self.last_q[grasp.rotation, grasp.row, grasp.col]):
-                self.last_q = keep_movable(filter_q(push_q, filter_mask, filter_mode), movable)
+            if float(push_map[push.rotation, push.row, push.col]) > float(
+                self.last_q[grasp.rotation, grasp.row, grasp.col]
+            ):
+                self.last_q = push_map
                 return push
             return grasp
         q = filter_q(push_q if primitive == PUSH else grasp_q, filter_mask, filter_mode)
