@@ -13,6 +13,7 @@ _PAD_MULTIPLE = 32
 
 Trunk = Literal["densenet121", "resnet18", "small"]
 TRUNKS = choices(Trunk)
+QUpsample = Literal["bilinear", "centred"]
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,17 @@ class NetConfig:
         small_skip: for ``small``: its stride-8 features upsampled and fused (1x1 conv) with its
             stride-4 ones, so the heads run at stride 4 (at ``input_downsample`` 2: 1.6 cm cells
             instead of 3.2 cm; about 1.8x the forward's operations).
+        q_upsample: how the heads' stride-s maps become pixel Q-maps. ``"bilinear"`` (every
+            committed checkpoint): ``interpolate(align_corners=False)``, which puts coarse cell j
+            at pixel s j + (s - 1) / 2 while its receptive field is centred at s j, so each Q pixel
+            reads features centred (s - 1) / 2 pixels behind and beside it (1.4 cm on each axis
+            for the ``small`` trunk at ``input_downsample`` 2). ``"centred"``: each pixel reads the
+            cell whose field is centred on it (bilinear between cells, ``grid_sample``).
+        push_lookahead: with ``"centred"``, PushNet's Q at a push start reads the features
+            centred this many heightmap pixels ahead along the push direction (the rotated
+            frame's +x), so its field covers the stroke and where the pushed object stops instead
+            of the free table behind the start (0: centred on the start; 25 = 5 cm at 2 mm, the
+            middle of VPG's 10 cm stroke). GraspNet is never shifted.
     """
 
     trunk: Trunk = "densenet121"
@@ -62,6 +74,8 @@ class NetConfig:
     small_width: int = 32
     head_width: int = 128
     small_skip: bool = False
+    q_upsample: QUpsample = "bilinear"
+    push_lookahead: int = 0
 
     def __post_init__(self) -> None:
         check_choices(self)
@@ -77,6 +91,10 @@ class NetConfig:
             raise ValueError("NetConfig.small_width and head_width must be >= 1")
         if self.small_skip and self.trunk != "small":
             raise ValueError(f"NetConfig.small_skip is for the small trunk, not {self.trunk!r}")
+        if self.push_lookahead < 0:
+            raise ValueError(f"NetConfig.push_lookahead must be >= 0, got {self.push_lookahead}")
+        if self.push_lookahead and self.q_upsample != "centred":
+            raise ValueError("NetConfig.push_lookahead needs q_upsample: centred")
         if self.stem_width < 1:
             raise ValueError(f"NetConfig.stem_width must be >= 1, got {self.stem_width}")
 

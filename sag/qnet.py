@@ -185,6 +185,24 @@ class QHead(nn.Module):
         return self.body(x)
 
 
+def _sample_centred(coarse: Tensor, size: tuple[int, int] | torch.Size, ahead: float) -> Tensor:
+    """Pixel maps of ``size`` from stride-s cells whose receptive fields are centred at s j.
+
+    Pixel (y, x) reads the cells at (y / s, (x + ahead) / s), bilinear between cells and the edge
+    cell beyond them (``net.q_upsample: centred``; ``ahead`` in the map's pixels along +x)."""
+    n, _, hc, wc = coarse.shape
+    h, w = int(size[0]), int(size[1])
+    sy, sx = h / hc, w / wc
+    ys = torch.arange(h, device=coarse.device, dtype=coarse.dtype) / sy
+    xs = (torch.arange(w, device=coarse.device, dtype=coarse.dtype) + ahead) / sx
+    # grid_sample, align_corners=True: -1 and +1 are the centres of the first and last cells
+    gy = ys * (2.0 / max(hc - 1, 1)) - 1.0
+    gx = xs * (2.0 / max(wc - 1, 1)) - 1.0
+    grid = torch.stack(torch.broadcast_tensors(gx[None, :], gy[:, None]), dim=-1)
+    grid = grid.unsqueeze(0).expand(n, h, w, 2)
+    return F.grid_sample(coarse, grid, mode="bilinear", padding_mode="border", align_corners=True)
+
+
 class SagQNet(nn.Module):
     """Q-maps for pushing and grasping at every pixel and orientation.
 
@@ -252,7 +270,17 @@ class SagQNet(nn.Module):
         rotated = rotate(padded.index_select(0, src), before)
         feats = self.trunk(self.extractor(rotated))
         coarse = torch.cat([self.push_head(feats), self.grasp_head(feats)], dim=1)
-        fine = F.interpolate(coarse, size=rotated.shape[-2:], mode="bilinear", align_corners=False)
+        if self.cfg.q_upsample == "centred":
+            ahead = self.cfg.push_lookahead / ds
+            fine = torch.cat(
+                [
+                    _sample_centred(coarse[:, :1], rotated.shape[-2:], ahead),
+                    _sample_centred(coarse[:, 1:], rotated.shape[-2:], 0.0),
+                ],
+                dim=1,
+            )
+        else:
+            fine = F.interpolate(coarse, size=rotated.shape[-2:], mode="bilinear", align_corners=False)
         back = rotate(fine, after)
         if ds > 1:
             back = F.interpolate(back, size=(side, side), mode="bilinear", align_corners=False)

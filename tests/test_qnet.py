@@ -143,3 +143,52 @@ def test_small_skip_runs_the_heads_at_stride_4_and_keeps_the_equivariance() -> N
         assert (net(x)[0] - push).abs().max() > 1e-5
     with pytest.raises(ValueError, match="small_skip"):
         NetConfig(trunk="resnet18", small_skip=True)
+
+
+def _field_centre(size: int, rotation: int, pixel: tuple[int, int], **kw: object) -> tuple[float, float]:
+    """Where the push Q of ``pixel`` looks: the centroid of |dQ/dinput| of a net of positive
+    constant convolutions (every field weighted evenly), relative to the pixel (rows, cols)."""
+    cfg = NetConfig(trunk="small", heightmap_size=size, input_downsample=2, stem_width=2, small_width=4, head_width=8, **kw)
+    net = SagQNet(cfg).eval()
+    with torch.no_grad():
+        for m in net.modules():
+            if isinstance(m, torch.nn.Conv2d):
+                m.weight.fill_(1.0 / m.weight[0].numel())
+                if m.bias is not None:
+                    m.bias.zero_()
+    x = torch.ones(1, 6, size, size, requires_grad=True)
+    push, _ = net(x, torch.tensor([rotation]))
+    push[0, 0, pixel[0], pixel[1]].backward()
+    g = x.grad[0].abs().sum(0)
+    ys, xs = torch.meshgrid(torch.arange(size * 1.0), torch.arange(size * 1.0), indexing="ij")
+    return float((g * ys).sum() / g.sum()) - pixel[0], float((g * xs).sum() / g.sum()) - pixel[1]
+
+
+def test_centred_q_maps_read_the_field_on_the_pixel_and_lookahead_moves_it_along_the_push() -> None:
+    size, pixel = 128, (64, 50)
+    # the legacy upsample reads features centred (s - 1) / 2 map pixels up and left (stride 8
+    # at input_downsample 2: 7 heightmap pixels)
+    dy, dx = _field_centre(size, 0, (64, 64))
+    assert abs(dy + 7) < 0.5 and abs(dx + 7) < 0.5
+    dy, dx = _field_centre(size, 0, pixel, q_upsample="centred")
+    assert abs(dy) < 0.5 and abs(dx) < 0.5
+    # rotation 0 pushes along +col; rotation 4 of 16 (90 degrees) along +row
+    dy, dx = _field_centre(size, 0, pixel, q_upsample="centred", push_lookahead=20)
+    assert abs(dy) < 0.5 and abs(dx - 20) < 0.5
+    dy, dx = _field_centre(size, 4, (50, 64), q_upsample="centred", push_lookahead=20)
+    assert abs(dy - 20) < 0.5 and abs(dx) < 0.5
+    with pytest.raises(ValueError, match="push_lookahead"):
+        NetConfig(push_lookahead=10)
+    with pytest.raises(ValueError, match="q_upsample"):
+        NetConfig(q_upsample="nearest")
+
+
+def test_centred_q_maps_keep_the_rotation_equivariance() -> None:
+    net = _net(num_rotations=4, q_upsample="centred", push_lookahead=6)
+    x = _states(1)
+    with torch.no_grad():
+        push, grasp = net(x)
+        push2, grasp2 = net(torch.rot90(x, -1, (2, 3)))
+    for r in range(4):
+        torch.testing.assert_close(push2[:, (r + 1) % 4], torch.rot90(push[:, r], -1, (1, 2)), atol=1e-5, rtol=0)
+        torch.testing.assert_close(grasp2[:, (r + 1) % 4], torch.rot90(grasp[:, r], -1, (1, 2)), atol=1e-5, rtol=0)
