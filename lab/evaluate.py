@@ -181,8 +181,9 @@ def _parser() -> argparse.ArgumentParser:
     pl.add_argument("--table", metavar="MD", help="also write the combined Markdown table")
     c = sub.add_parser(
         "compare",
-        help="successes of two singulation results (per threshold) or two grasp "
-        "results, with one-sided Fisher exact p-values both ways",
+        help="successes of two singulation results (per threshold), two grasp results, two clear "
+        "results on the same trials (completion, grasp success) or two training-attempt windows "
+        "(sag eval attempts), with one-sided Fisher exact p-values both ways",
     )
     c.add_argument("a", metavar="[NAME=]JSON")
     c.add_argument("b", metavar="[NAME=]JSON")
@@ -265,8 +266,25 @@ def compare(a: str, b: str) -> str:
             )
             + "\n"
         )
+    wa, wb = ra.get("what") == "training-attempts", rb.get("what") == "training-attempts"
+    if wa or wb:  # success over the last training attempts (sag eval attempts)
+        if not (wa and wb):
+            raise SystemExit(f"sag eval compare: {na} and {nb} must both be training-attempt windows")
+        rows = [("last attempts", ra["window"], rb["window"])]
+        return _rate_table(na, nb, rows, "window")
+    if kinds == {"clear"}:  # completion and grasp success on the same clutter trials
+        if ra.get("trials_file") != rb.get("trials_file"):
+            raise SystemExit(
+                f"sag eval compare: {na} and {nb} ran on other trials "
+                f"({ra.get('trials_file')} / {rb.get('trials_file')})"
+            )
+        sa, sb = ra["summary"], rb["summary"]
+        rows = [(key.replace("_", " "), sa[key], sb[key]) for key in ("completion", "grasp_success")]
+        return _rate_table(na, nb, rows, "rate")
     if kinds != {"singulation"}:
-        raise SystemExit(f"sag eval compare: {na} and {nb} must both be singulation or both grasp results")
+        raise SystemExit(
+            f"sag eval compare: {na} and {nb} must both be singulation, grasp, clear or training-attempt results"
+        )
     lines = [f"| p | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |", "| --- | --- | --- | --- | --- |"]
     for p_cm, ta in ra["summary"]["thresholds"].items():
         tb = rb["summary"]["thresholds"].get(p_cm)
@@ -277,6 +295,20 @@ def compare(a: str, b: str) -> str:
             f"| {p_cm} cm | {fa['k']}/{fa['n']} | {fb['k']}/{fb['n']} | "
             f"{fisher_greater(fa['k'], fa['n'], fb['k'], fb['n']):.3f} | "
             f"{fisher_greater(fb['k'], fb['n'], fa['k'], fa['n']):.3f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _rate_table(na: str, nb: str, rows: list[tuple[str, dict, dict]], what: str) -> str:
+    """One-sided Fisher tests of ``k / n`` rates, both ways, one row per measured rate."""
+    from lab.evaluation.stats import fisher_greater
+
+    lines = [f"| {what} | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |", "| --- | --- | --- | --- | --- |"]
+    for label, a, b in rows:
+        lines.append(
+            f"| {label} | {a['k']}/{a['n']} = {100 * a['k'] / max(a['n'], 1):.1f} % | "
+            f"{b['k']}/{b['n']} = {100 * b['k'] / max(b['n'], 1):.1f} % | "
+            f"{fisher_greater(a['k'], a['n'], b['k'], b['n']):.3f} | {fisher_greater(b['k'], b['n'], a['k'], a['n']):.3f} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -246,6 +246,34 @@ def test_compare_two_grasp_results(tmp_path, capsys):
         main(["compare", str(tmp_path / "a.json"), str(tmp_path / "s.json")])
 
 
+def test_compare_training_attempt_windows_and_clear_results(tmp_path, capsys):
+    import json
+
+    from lab.evaluate import main
+    from lab.evaluation.stats import fisher_greater
+
+    for name, k in (("sag", 820), ("vpg", 765)):
+        (tmp_path / f"{name}.json").write_text(
+            json.dumps({"what": "training-attempts", "window": {"k": k, "n": 1028}, "runs": [name]})
+        )
+    assert main(["compare", f"sag={tmp_path / 'sag.json'}", f"vpg={tmp_path / 'vpg.json'}"]) == 0
+    out = capsys.readouterr().out
+    assert "| last attempts | 820/1028 = 79.8 % | 765/1028 = 74.4 % |" in out
+    assert f"{fisher_greater(820, 1028, 765, 1028):.3f}" in out
+    for name, done, k, trials in (("a", 50, 296, "clear-6"), ("b", 48, 280, "clear-6"), ("c", 49, 290, "clear-10")):
+        summary = {"completion": {"k": done, "n": 50}, "grasp_success": {"k": k, "n": 310}}
+        (tmp_path / f"{name}.json").write_text(
+            json.dumps({"kind": "clear", "policy": name, "trials_file": trials, "summary": summary})
+        )
+    assert main(["compare", str(tmp_path / "a.json"), str(tmp_path / "b.json")]) == 0
+    out = capsys.readouterr().out
+    assert "| completion | 50/50 = 100.0 % | 48/50 = 96.0 % |" in out and "| grasp success | 296/310" in out
+    with pytest.raises(SystemExit, match="other trials"):
+        main(["compare", str(tmp_path / "a.json"), str(tmp_path / "c.json")])
+    with pytest.raises(SystemExit, match="training-attempt"):
+        main(["compare", str(tmp_path / "a.json"), str(tmp_path / "sag.json")])
+
+
 # ------------------------------------------------------------------ clearing the table
 def test_clear_metrics_follow_vpg():
     from lab.evaluation.clear import aggregate
