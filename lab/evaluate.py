@@ -16,6 +16,7 @@ and, for singulation, PNG plots (success vs pushes per threshold; mean over thre
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -200,6 +201,14 @@ def _parser() -> argparse.ArgumentParser:
     )
     at.add_argument("--last", type=positive_int, default=1000, help="attempts in the window")
     at.add_argument("--out", metavar="DIR", help="attempts.json, attempts.md, attempts.png")
+    at.add_argument("--name", default="", help="this run's label in the plot's legend")
+    at.add_argument(
+        "--reference",
+        action="append",
+        default=[],
+        metavar="NAME=JSON",
+        help="another row's attempts.json, drawn beside this one in attempts.png (repeatable)",
+    )
     cv = sub.add_parser("curve", help="a training run's learning curve: its checkpoints on fixed trials")
     cv.add_argument(
         "--run",
@@ -422,11 +431,20 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         try:
             result = attempts.evaluate(args.run, args.last)
+            refs = []
+            for item in args.reference:
+                label, sep, path = item.partition("=")
+                if not sep or not label:
+                    raise ValueError(f"--reference {item!r}: NAME=JSON")
+                ref = json.loads(Path(path).read_text())
+                if ref.get("what") != "training-attempts":
+                    raise ValueError(f"--reference {path}: not a sag eval attempts result")
+                refs.append((label, ref))
         except (OSError, ValueError) as exc:
             print(f"sag eval attempts: {exc}", file=sys.stderr)
             return 2
         print(attempts.table(result))
-        for k, v in attempts.write(result, args.out).items():
+        for k, v in attempts.write(result, args.out, args.name, refs).items():
             print(f"{k}: {v}")
         return 0
     if args.what == "qrank":

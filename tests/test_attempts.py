@@ -61,3 +61,20 @@ def test_too_few_attempts_give_no_window_and_no_history_is_an_error(tmp_path, ca
     assert "no history" in capsys.readouterr().err
     _write(tmp_path / "push", [{"t": 1.0, "proc": "actor-0", "role": "actor", "values": {}}])
     assert eval_main(["attempts", "--run", str(tmp_path / "push")]) == 2
+
+
+def test_reference_rows_are_drawn_beside_the_run_and_bad_ones_refused(tmp_path, capsys):
+    for name, rate in (("a", 1), ("b", 3)):
+        _write(tmp_path / name, [_rec(30.0 * i, "actor-0", 100 * i, 25 * rate * i) for i in range(1, 16)])
+    assert eval_main(["attempts", "--run", str(tmp_path / "b"), "--out", str(tmp_path / "ob")]) == 0
+    ref = tmp_path / "ob" / "attempts.json"
+    args = ["attempts", "--run", str(tmp_path / "a"), "--name", "a", "--out", str(tmp_path / "oa")]
+    assert eval_main(args + ["--reference", f"b={ref}"]) == 0
+    assert (tmp_path / "oa" / "attempts.png").stat().st_size > 0
+    capsys.readouterr()
+    assert eval_main(args + ["--reference", str(ref)]) == 2  # no NAME=
+    assert "NAME=JSON" in capsys.readouterr().err
+    (tmp_path / "other.json").write_text(json.dumps({"kind": "clear"}))
+    assert eval_main(args + ["--reference", f"x={tmp_path / 'other.json'}"]) == 2
+    assert "not a sag eval attempts result" in capsys.readouterr().err
+    assert eval_main(args + ["--reference", f"x={tmp_path / 'nothing.json'}"]) == 2

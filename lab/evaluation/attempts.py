@@ -104,7 +104,8 @@ def table(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot(result: dict, out: Path) -> Path | None:
+def plot(result: dict, out: Path, name: str = "", references: Sequence[tuple[str, dict]] = ()) -> Path | None:
+    """The sliding window's curve (and each reference result's, another row measured the same way)."""
     if not result["curve"]:
         return None
     import matplotlib
@@ -112,11 +113,14 @@ def plot(result: dict, out: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    c = result["curve"]
-    x = [p["attempts"] for p in c]
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(x, [100 * p["rate"] for p in c], marker="o")
-    ax.fill_between(x, [100 * p["ci95"][0] for p in c], [100 * p["ci95"][1] for p in c], alpha=0.2)
+    for label, res in [(name, result), *references]:
+        c = res["curve"]
+        x = [p["attempts"] for p in c]
+        ax.plot(x, [100 * p["rate"] for p in c], marker="o", label=label or None)
+        ax.fill_between(x, [100 * p["ci95"][0] for p in c], [100 * p["ci95"][1] for p in c], alpha=0.2)
+    if references:
+        ax.legend(loc="lower right")
     ax.set(
         xlabel="grasp attempts in training",
         ylabel=f"success over the previous {result['last']} (%)",
@@ -130,7 +134,9 @@ def plot(result: dict, out: Path) -> Path | None:
     return out
 
 
-def write(result: dict, out_dir: str | None) -> dict[str, str]:
+def write(
+    result: dict, out_dir: str | None, name: str = "", references: Sequence[tuple[str, dict]] = ()
+) -> dict[str, str]:
     if not out_dir:
         return {}
     d = Path(out_dir)
@@ -138,7 +144,7 @@ def write(result: dict, out_dir: str | None) -> dict[str, str]:
     (d / "attempts.json").write_text(json.dumps(result, indent=1))
     (d / "attempts.md").write_text(table(result))
     written = {"json": str(d / "attempts.json"), "table": str(d / "attempts.md")}
-    png = plot(result, d / "attempts.png")
+    png = plot(result, d / "attempts.png", name, references)
     if png:
         written["plot"] = str(png)
     return written
