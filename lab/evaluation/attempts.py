@@ -9,7 +9,7 @@ therefore made of whole recordings: it starts at the latest recording that leave
 exact for the attempts it holds (the reported n is the window's, not ``last``). Exploration is
 included, as in the paper's training curves.
 
-    sag eval attempts --run runs/grasp-vpg --last 1000 --out results/grasp/downstream/vpg
+    sag eval attempts --run runs/grasp-vpg --last 1000 --out DIR
 """
 
 from __future__ import annotations

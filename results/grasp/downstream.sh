@@ -2,7 +2,10 @@
 # The paper's downstream grasping experiment (Table "ablation2", issue #22 point 2): grasp-only
 # policies trained from scratch in clutter (VPG's random drop of 6 of VPG's blocks, the RG2), one
 # per input, everything else equal (deploy/configs/cpu.yaml, learner Stage II with the trunk
-# trained, uniform exploration over the policy's own masks, no m_t):
+# trained, no m_t, and VPG's grasp-only protocol: no exploration, every grasp the argmax of the
+# Q-map, as VPG's main.py sets explore_actions = False when grasp_only; the Stage III variant
+# explores with probability epsilon: a random primitive at a uniform location, where VPG takes
+# that primitive's argmax):
 #   vpg   no segmentation (env.segmenter none, no h_t channel): VPG
 #   uois  the initial segmenter's masks as h_t (results/segmentation/initial/segmenter.pt): the UOIS-VPG analogue
 #   sag   the SaG fine-tuned segmenter's masks as h_t (SAG_SEGMENTER, default
@@ -34,10 +37,12 @@ stage=2; mode=grasp-only
 [ "$variant" = vpg-push-grasp ] && { stage=3; mode=vpg; }
 if [ "$what" = train ]; then
   seconds=${3:?SECONDS}; shift 3
+  explore=(--set actor.epsilon_start=0 --set actor.epsilon_min=0)
+  [ "$variant" = vpg-push-grasp ] && explore=()
   $SAG up --config deploy/configs/cpu.yaml --run-id "$run_id" --actors 2 --labelers 0 --duration "$seconds" \
     --set learner.stage=$stage --set learner.stage2_trunk=train --set env.num_objects=6 \
     --set net.use_mask_m=false --set actor.explore_heuristic=0 --set actor.push_mask=none \
-    "${scene[@]}" "${inputs[@]}" "$@"
+    "${scene[@]}" "${inputs[@]}" "${explore[@]}" "$@"
   exit 0
 fi
 [ "$what" = eval ] || { echo "downstream.sh: train or eval, not $what" >&2; exit 2; }
