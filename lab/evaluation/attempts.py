@@ -88,7 +88,7 @@ def table(result: dict) -> str:
     w = result["window"]
     lines = [
         f"Grasp success over the last {result['last']} training attempts (whole history recordings; "
-        f"exploration included), runs {', '.join(result['runs'])}",
+        f"every attempt the actors made, exploratory ones too if the run explored), runs {', '.join(result['runs'])}",
         "",
         "| attempts in all | window | successes | success (95 % Wilson) |",
         "| --- | --- | --- | --- |",
