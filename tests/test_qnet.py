@@ -49,9 +49,11 @@ def test_batched_rotations_equal_one_by_one() -> None:
     assert (push[:, 0] - push[:, 3]).abs().max() > 1e-4
 
 
-def test_quarter_turn_equivariance() -> None:
-    """Rotating the scene by 90 degrees maps orientation r to r + k/4, rotated likewise."""
-    net = _net(num_rotations=4)
+@pytest.mark.parametrize("kw", [{}, {"q_upsample": "centred", "push_lookahead": 6}], ids=["bilinear", "centred"])
+def test_quarter_turn_equivariance(kw: dict) -> None:
+    """Rotating the scene by 90 degrees maps orientation r to r + k/4, rotated likewise (also
+    with the centred Q sampling and PushNet's lookahead, which live in the rotated frame)."""
+    net = _net(num_rotations=4, **kw)
     x = _states(1)
     with torch.no_grad():
         push, grasp = net(x)
@@ -182,13 +184,3 @@ def test_centred_q_maps_read_the_field_on_the_pixel_and_lookahead_moves_it_along
     with pytest.raises(ValueError, match="q_upsample"):
         NetConfig(q_upsample="nearest")
 
-
-def test_centred_q_maps_keep_the_rotation_equivariance() -> None:
-    net = _net(num_rotations=4, q_upsample="centred", push_lookahead=6)
-    x = _states(1)
-    with torch.no_grad():
-        push, grasp = net(x)
-        push2, grasp2 = net(torch.rot90(x, -1, (2, 3)))
-    for r in range(4):
-        torch.testing.assert_close(push2[:, (r + 1) % 4], torch.rot90(push[:, r], -1, (1, 2)), atol=1e-5, rtol=0)
-        torch.testing.assert_close(grasp2[:, (r + 1) % 4], torch.rot90(grasp[:, r], -1, (1, 2)), atol=1e-5, rtol=0)
