@@ -317,7 +317,8 @@ def _rate_table(na: str, nb: str, rows: list[tuple[str, dict, dict]], what: str)
         lines.append(
             f"| {label} | {a['k']}/{a['n']} = {100 * a['k'] / max(a['n'], 1):.1f} % | "
             f"{b['k']}/{b['n']} = {100 * b['k'] / max(b['n'], 1):.1f} % | "
-            f"{fisher_greater(a['k'], a['n'], b['k'], b['n']):.3f} | {fisher_greater(b['k'], b['n'], a['k'], a['n']):.3f} |"
+            f"{fisher_greater(a['k'], a['n'], b['k'], b['n']):.3f} | "
+            f"{fisher_greater(b['k'], b['n'], a['k'], a['n']):.3f} |"
         )
     return "\n".join(lines) + "\n"
 

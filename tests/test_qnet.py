@@ -150,7 +150,9 @@ def test_small_skip_runs_the_heads_at_stride_4_and_keeps_the_equivariance() -> N
 def _field_centre(size: int, rotation: int, pixel: tuple[int, int], **kw: object) -> tuple[float, float]:
     """Where the push Q of ``pixel`` looks: the centroid of |dQ/dinput| of a net of positive
     constant convolutions (every field weighted evenly), relative to the pixel (rows, cols)."""
-    cfg = NetConfig(trunk="small", heightmap_size=size, input_downsample=2, stem_width=2, small_width=4, head_width=8, **kw)
+    cfg = NetConfig(
+        trunk="small", heightmap_size=size, input_downsample=2, stem_width=2, small_width=4, head_width=8, **kw
+    )
     net = SagQNet(cfg).eval()
     with torch.no_grad():
         for m in net.modules():
@@ -183,4 +185,3 @@ def test_centred_q_maps_read_the_field_on_the_pixel_and_lookahead_moves_it_along
         NetConfig(push_lookahead=10)
     with pytest.raises(ValueError, match="q_upsample"):
         NetConfig(q_upsample="nearest")
-
