@@ -16,7 +16,6 @@ and, for singulation, PNG plots (success vs pushes per threshold; mean over thre
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -429,6 +428,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _finish(result, args, f"clear-{spec.label}-{args.mode}-{stem}")
     if args.what == "attempts":
         from lab.evaluation import attempts
+        from lab.evaluation.output import load_json
 
         try:
             result = attempts.evaluate(args.run, args.last)
@@ -437,7 +437,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 label, sep, path = item.partition("=")
                 if not sep or not label:
                     raise ValueError(f"--reference {item!r}: NAME=JSON")
-                ref = json.loads(Path(path).read_text())
+                ref = load_json(path)
                 if ref.get("what") != "training-attempts":
                     raise ValueError(f"--reference {path}: not a sag eval attempts result")
                 refs.append((label, ref))
