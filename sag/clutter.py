@@ -11,8 +11,11 @@ Conventions, where the paper is silent:
 * |Sigma| is the determinant of the maximum-likelihood covariance (``ddof=0``) of the
   centres, i.e. of the fitted 2-D Gaussian;
 * a_var is the population variance of the pairwise distances;
-* the most cluttered node is the one with the most edges, ties to the lowest index; it is
-  -1 only when there are no nodes (a single blob is its own most cluttered mask).
+* the most cluttered node is the one with the most edges; ties go to the lowest index
+  (``tie="index"``, every committed checkpoint's rule) or to the node whose nearest neighbour
+  is closest (``tie="nearest"``: once no pair is closer than p every degree is 0 and m_t still
+  marks the tightest spot); it is -1 only when there are no nodes (a single blob is its own
+  most cluttered mask).
 """
 
 from __future__ import annotations
@@ -42,13 +45,16 @@ def adjacency(centers: np.ndarray, p: float) -> np.ndarray:
     return adj
 
 
-def clutter_features(centers: np.ndarray, p: float) -> ClutterFeatures:
+def clutter_features(centers: np.ndarray, p: float, tie: str = "index") -> ClutterFeatures:
     """Compute d(G), a_d, a_var, |Sigma| and the most cluttered node of ``(n, 2)`` centres.
 
     Args:
         centers: instance centres in metres.
         p: the edge threshold in metres.
+        tie: how nodes of equal degree are ranked, ``index`` or ``nearest`` (module doc).
     """
+    if tie not in ("index", "nearest"):
+        raise ValueError(f"tie must be 'index' or 'nearest', got {tie!r}")
     c = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
     n = len(c)
     if n == 0:
@@ -57,6 +63,11 @@ def clutter_features(centers: np.ndarray, p: float) -> ClutterFeatures:
     degree = adj.sum(1)
     edges = int(adj.sum()) // 2
     most = int(np.argmax(degree))  # argmax returns the first maximum: ties -> lowest index
+    if tie == "nearest" and n >= 2:
+        dist = pairwise_distances(c)
+        np.fill_diagonal(dist, np.inf)
+        tied = np.flatnonzero(degree == degree.max())
+        most = int(tied[np.argmin(dist[tied].min(1))])  # stable: equal distances -> lowest index
     if n < 2:
         return ClutterFeatures(n, 0, 0.0, 0.0, 0.0, 0.0, most)
     iu = np.triu_indices(n, k=1)

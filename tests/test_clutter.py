@@ -31,6 +31,18 @@ def test_degree_picks_most_cluttered():
     assert clutter_features(pts, 0.05).most_cluttered == 1  # node 1 touches 2 and 3
 
 
+def test_ties_go_to_the_lowest_index_or_to_the_closest_neighbour():
+    # no pair closer than 6 cm: every degree is 0; nodes 2 and 3 are 7 cm apart, the rest 20+ cm
+    pts = np.array([[0.0, 0.0], [0.3, 0.0], [0.0, 0.3], [0.07, 0.3]])
+    assert clutter_features(pts, 0.06).most_cluttered == 0
+    assert clutter_features(pts, 0.06, tie="nearest").most_cluttered == 2
+    # degrees decide before distances: node 0 has two edges, nodes 3-4 one each but closer
+    pts = np.array([[0.0, 0.0], [0.05, 0.0], [0.0, 0.05], [0.5, 0.5], [0.51, 0.5]])
+    assert clutter_features(pts, 0.06, tie="nearest").most_cluttered == 0
+    with pytest.raises(ValueError, match="tie"):
+        clutter_features(pts, 0.06, tie="random")
+
+
 def test_small_graphs():
     f0 = clutter_features(np.zeros((0, 2)), 0.06)
     assert (f0.n, f0.density, f0.most_cluttered) == (0, 0.0, -1)

@@ -40,7 +40,7 @@ class Observer:
         raw = self._segment(frame, proj, object_ids, rng)
         labels, centers = finish_labels(raw, self.cfg)
         t0 = self._add("segmentation", t0)
-        feats = clutter_features(centers, self.cfg.cluster_threshold)
+        feats = clutter_features(centers, self.cfg.cluster_threshold, self.cfg.most_cluttered_tie)
         cluttered = most_cluttered_mask(labels, feats)
         r_b = border_occupancy(cluttered, proj.height)
         self._add("features", t0)

@@ -15,6 +15,7 @@ ObjectSet = Literal["toy-blocks", "novel", "vpg-blocks"]
 PushReward = Literal["sag", "sag-density", "vpg"]
 GripperKind = Literal["legacy", "rg2", "panda"]
 PrimitiveChoice = Literal["stage", "policy"]
+MostClutteredTie = Literal["index", "nearest"]
 LAYOUTS, SEGMENTERS, OBJECT_SETS, PUSH_REWARDS, GRIPPERS = (
     choices(t) for t in (Layout, Segmenter, ObjectSet, PushReward, GripperKind)
 )
@@ -58,6 +59,9 @@ class EnvConfig:
             principal axis.
         drop_prob: probability that a ground-truth mask is dropped.
         cluster_threshold: p (m), the edge threshold of the clutter graph.
+        most_cluttered_tie: which of the nodes with the most edges m_t marks (the paper is
+            silent): ``index`` (the lowest; every committed checkpoint) or ``nearest`` (the one
+            whose nearest neighbour is closest; :func:`sag.clutter.clutter_features`).
         singulation_done_p: the p (m) at which a Stage I episode is singulated and done:
             the largest p the evaluation scores (10 cm), so training and evaluation agree.
         max_pushes: pushes before Stage III must grasp (the paper: 8); also the push
@@ -130,6 +134,7 @@ class EnvConfig:
     split_prob: float = 0.0
     drop_prob: float = 0.0
     cluster_threshold: float = 0.06
+    most_cluttered_tie: MostClutteredTie = "index"
     singulation_done_p: float = 0.10
     max_pushes: int = 8
     max_steps_per_episode: int = 50
