@@ -3,9 +3,9 @@
 # budget as results/stage1/sag.pt (the transitions follow: replay's samples_per_insert fixes the
 # ratio), each evaluated on the 200 committed trials with its own Q filter and the recipe's push mask:
 #   bash results/stage1/baselines.sh STEPS [NAME...]     (names: vpg no-mt no-ht maskall maskone)
-# STEPS: sag.pt's learner step (`summary.txt`). Each baseline trains from scratch with today's
-# cpu.yaml throughout (push_mask inside from its first step, where SaG's first 2,915 steps had
-# movable only): the stricter comparison for SaG. About 0.55 learner steps/s on 2 cores.
+# STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
+# sag.pt's recipe (cpu.yaml and train.sh's network: net.q_upsample centred, net.push_lookahead 25),
+# with its own inputs, reward and filter. About 1.1 learner steps/s on 2 cores (25-30 min each).
 # The paper: SaG-maskall and SaG-maskone have no m_t input and filter the Q-maps by h_t / m_t.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -22,7 +22,7 @@ for name in $names; do
     *) echo "unknown baseline $name" >&2; exit 2 ;;
   esac
   $SAG up --config deploy/configs/cpu.yaml --run-id "stage1-$name" --actors 2 --labelers 0 \
-      "${sets[@]}" --set learner.max_steps="$steps"
+      --set net.q_upsample=centred --set net.push_lookahead=25 "${sets[@]}" --set learner.max_steps="$steps"
   last=$(ls "runs/stage1-$name"/checkpoints/ckpt-*.pt | tail -1)
   mkdir -p "results/stage1/baselines/$name"
   cp "$last" "results/stage1/baselines/$name/$name.pt"

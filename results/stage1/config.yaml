@@ -1,6 +1,6 @@
-# sag up --config deploy/configs/cpu.yaml --run-id stage1-inside --actors 2 --labelers 0 --duration 4800 --set learner.init_from=/work/main/results/stage1/sag.pt
+# sag up --config deploy/configs/cpu.yaml --run-id stage1-field --actors 2 --labelers 0 --duration 4500 --set net.q_upsample=centred --set net.push_lookahead=25 --set learner.max_steps=1723
 run:
-  run_id: stage1-inside
+  run_id: stage1-field
   runs_dir: runs
   seed: 0
   log_level: INFO
@@ -73,12 +73,14 @@ env:
   lift_height: 0.15
   gripper_speed: 0.2
   finger_force: 30.0
+  gripper: legacy
   rest_velocity: 0.005
   settle_steps: 960
   motion_steps: 480
   time_step: 0.004166666666666667
   moved_threshold: 0.005
   push_reward: sag
+  primitive_choice: stage
 net:
   trunk: small
   use_mask_h: true
@@ -90,6 +92,9 @@ net:
   input_downsample: 2
   small_width: 16
   head_width: 32
+  small_skip: false
+  q_upsample: centred
+  push_lookahead: 25
 actor:
   actor_id: ''
   index: 0
@@ -102,6 +107,7 @@ actor:
   explore_heuristic: 0.6
   q_filter: none
   push_mask: inside
+  continuing: false
   attach_next_q: true
   max_steps: 0
   frame_pairs: false
@@ -154,6 +160,7 @@ replay:
   tune_malloc: true
   info_period_s: 5.0
   seed: 0
+  check_bodies: true
 learner:
   stage: 1
   gamma: 0.5
@@ -177,8 +184,8 @@ learner:
   checkpoint_dir: ''
   weights_every_steps: 25
   prefetch_batches: 2
-  max_steps: 0
-  init_from: /work/main/results/stage1/sag.pt
+  max_steps: 1723
+  init_from: ''
   torch_threads: 2
 labeler:
   flow_method: dis
@@ -207,6 +214,10 @@ labeler:
   grasp_depth_change_m: 0.01
   grasp_color_change: 40
   frame_diff_threshold: 25
+  push_label: motion
+  motion_color_change: 20.0
+  motion_depth_change_m: 0.01
+  motion_grow_color: 12.0
   carry_forward: true
   carry_flow_threshold_px: 1.0
   carry_max_moving_fraction: 0.1
@@ -236,3 +247,4 @@ labeler:
   output_dir: ''
   classifier_path: ''
   classifier_samples_every: 50
+  coco_shard_images: 200

@@ -1,6 +1,6 @@
-# sag up --config deploy/configs/cpu.yaml --run-id stage1 --actors 2 --labelers 0 --duration 6000
+# sag up --config deploy/configs/cpu.yaml --run-id stage1-field2 --actors 2 --labelers 0 --duration 3600 --set net.q_upsample=centred --set net.push_lookahead=25 --set learner.init_from=results/stage1/experiments/field/field.pt
 run:
-  run_id: stage1
+  run_id: stage1-field2
   runs_dir: runs
   seed: 0
   log_level: INFO
@@ -73,25 +73,28 @@ env:
   lift_height: 0.15
   gripper_speed: 0.2
   finger_force: 30.0
+  gripper: legacy
   rest_velocity: 0.005
   settle_steps: 960
   motion_steps: 480
   time_step: 0.004166666666666667
   moved_threshold: 0.005
   push_reward: sag
+  primitive_choice: stage
 net:
   trunk: small
-  num_rotations: 16
   use_mask_h: true
   use_mask_m: true
   trunk_weights: ''
-  heightmap_size: 224
   resnet_layers: 3
   stem_width: 2
   pad_for_rotation: true
   input_downsample: 2
   small_width: 16
   head_width: 32
+  small_skip: false
+  q_upsample: centred
+  push_lookahead: 25
 actor:
   actor_id: ''
   index: 0
@@ -103,7 +106,8 @@ actor:
   epsilon_clock: learner
   explore_heuristic: 0.6
   q_filter: none
-  push_mask: movable
+  push_mask: inside
+  continuing: false
   attach_next_q: true
   max_steps: 0
   frame_pairs: false
@@ -156,6 +160,7 @@ replay:
   tune_malloc: true
   info_period_s: 5.0
   seed: 0
+  check_bodies: true
 learner:
   stage: 1
   gamma: 0.5
@@ -180,7 +185,7 @@ learner:
   weights_every_steps: 25
   prefetch_batches: 2
   max_steps: 0
-  init_from: ''
+  init_from: results/stage1/experiments/field/field.pt
   torch_threads: 2
 labeler:
   flow_method: dis
@@ -209,6 +214,10 @@ labeler:
   grasp_depth_change_m: 0.01
   grasp_color_change: 40
   frame_diff_threshold: 25
+  push_label: motion
+  motion_color_change: 20.0
+  motion_depth_change_m: 0.01
+  motion_grow_color: 12.0
   carry_forward: true
   carry_flow_threshold_px: 1.0
   carry_max_moving_fraction: 0.1
@@ -238,3 +247,4 @@ labeler:
   output_dir: ''
   classifier_path: ''
   classifier_samples_every: 50
+  coco_shard_images: 200
