@@ -88,7 +88,8 @@ def _parser() -> argparse.ArgumentParser:
         "--resume",
         action="store_true",
         help="keep the trials already logged in "
-        "--out/singulation-<policy>.trials.jsonl (same seeds) and run the rest",
+        "--out/singulation-<policy>.trials.jsonl by the same policy, checkpoint contents, env and "
+        "push budget (same seeds and run key) and run the rest",
     )
     g = sub.add_parser("grasp", help="top-down grasp success (Stage II; scattered layout unless --layout)")
     _policy_args(g)

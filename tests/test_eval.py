@@ -127,6 +127,35 @@ def test_singulation_resume_reuses_logged_trials(singulation_runs):
     assert again["summary"] == before["summary"]
 
 
+def test_singulation_resume_runs_again_what_another_policy_or_env_logged(singulation_runs, tmp_path):
+    from lab.evaluation.policies import PolicySpec
+    from lab.evaluation.singulation import evaluate
+
+    logged = (singulation_runs / "singulation-heuristic.trials.jsonl").read_text().splitlines()
+    assert logged and all(json.loads(line)["run_key"] for line in logged)
+    # the same trials under another env: none reused, the log keeps only the fresh one
+    log = tmp_path / "other-env.trials.jsonl"
+    log.write_text("\n".join(logged) + "\n")
+    other = evaluate(
+        PolicySpec("heuristic"),
+        trials=1,
+        seed=1,
+        log_path=str(log),
+        resume=True,
+        max_pushes=PUSHES,
+        sets=("env.push_length=0.08",),
+    )
+    assert other["resumed_trials"] == 0 and other["summary"]["n"] == 1
+    assert [json.loads(line)["run_key"] for line in log.read_text().splitlines()] == [other["run_key"]]
+    # a log written before run keys existed is not trusted either
+    legacy = tmp_path / "legacy.trials.jsonl"
+    legacy.write_text(
+        "".join(json.dumps({k: v for k, v in json.loads(line).items() if k != "run_key"}) + "\n" for line in logged)
+    )
+    again = evaluate(PolicySpec("heuristic"), trials=1, seed=1, log_path=str(legacy), resume=True, max_pushes=PUSHES)
+    assert again["resumed_trials"] == 0 and again["run_key"] != other["run_key"]
+
+
 def test_plot_combines_results(singulation_runs, tmp_path):
     from lab.evaluate import main
 

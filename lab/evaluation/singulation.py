@@ -17,6 +17,9 @@ first success came at a push <= n.
 
 from __future__ import annotations
 
+import hashlib
+import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -144,6 +147,17 @@ def aggregate(trials: list[dict[str, Any]], max_pushes: int = MAX_PUSHES) -> dic
     }
 
 
+def run_key(policy: dict[str, Any], env: dict[str, Any], max_pushes: int) -> str:
+    """A short digest of what decides a trial's outcome besides its case and seed: the policy
+    spec with its checkpoint's contents (sha256) in place of the path, the env and the push
+    budget. ``--resume`` reuses only logged trials of the same key."""
+    spec = dict(policy)
+    if spec.get("checkpoint"):
+        spec["checkpoint"] = hashlib.sha256(Path(spec["checkpoint"]).read_bytes()).hexdigest()
+    blob = json.dumps({"policy": spec, "env": env, "max_pushes": max_pushes}, sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
 def _note(done: list) -> str:
     ok = sum(1 for t in done if t["first_success"][str(THRESHOLDS_CM[0])] is not None)
     return f"success@{THRESHOLDS_CM[0]}cm {ok}/{len(done)}"
@@ -165,9 +179,10 @@ def evaluate(
 
     ``log_path``: each finished trial is appended there as one JSON line (a partial
     result survives an interrupted run); ``resume`` keeps the trials already logged
-    there (same index and seed) and runs only the others.
+    there with the same index, seed and :func:`run_key` (the same policy, checkpoint
+    contents, env and push budget) and runs only the others: a log of another checkpoint
+    or env, or one written before the key existed, is run again, not reused.
     """
-    import json
     from actors.sim.testcases import load_testcases
     from sag.types import Stage
 
@@ -180,6 +195,8 @@ def evaluate(
     t0 = time.perf_counter()
     on_result = None
     done: dict[int, dict] = {}
+    key = run_key(policy_spec.to_dict(), env_dict(cfg), max_pushes)
+    stale = 0
     if log_path:
         Path(log_path).parent.mkdir(parents=True, exist_ok=True)
         if resume and Path(log_path).is_file():
@@ -189,13 +206,23 @@ def evaluate(
                     r = json.loads(line)
                 except ValueError:
                     continue  # a line cut by the interruption
-                if seeds.get(r.get("index")) == r.get("seed"):
+                if not isinstance(r, dict) or seeds.get(r.get("index")) != r.get("seed"):
+                    continue
+                if r.get("run_key") == key:
                     done[r["index"]] = r
+                else:
+                    stale += 1
+            if stale:
+                print(
+                    f"resume: {stale} logged trial(s) of another policy, checkpoint, env or push budget "
+                    f"(or without a run key) are run again",
+                    file=sys.stderr,
+                )
         Path(log_path).write_text("".join(json.dumps(r) + "\n" for r in done.values()))
 
         def on_result(r):
             with open(log_path, "a") as f:
-                f.write(json.dumps(r) + "\n")
+                f.write(json.dumps({**r, "run_key": key}) + "\n")
 
     todo = [j for j in jobs if j[0] not in done]
     fresh = (
@@ -212,7 +239,7 @@ def evaluate(
         if todo
         else []
     )
-    by_index = {**done, **{r["index"]: r for r in fresh}}
+    by_index = {**done, **{r["index"]: {**r, "run_key": key} for r in fresh}}
     results = [by_index[j[0]] for j in jobs]
     policy_info = {}
     if policy_spec.name == "sag":
@@ -233,6 +260,7 @@ def evaluate(
         "workers": workers,
         "max_pushes": max_pushes,
         "resumed_trials": len(done),
+        "run_key": key,
         "seconds": round(time.perf_counter() - t0, 1),
         "summary": aggregate(results, max_pushes),
         "trials": results,

@@ -2,7 +2,8 @@
 # Every figure of results/singulation/: `sag eval singulation` under the paper's test (all
 # objects on the table), on the committed trials, with deploy/configs/cpu.yaml's env.
 #   bash results/singulation/reproduce.sh [WORKERS]     (about 2 hours on 2 cores)
-# Interrupted? Run it again: --resume keeps the trials already logged.
+# Interrupted? Run it again: --resume keeps the trials already logged by the same policy, checkpoint
+# contents, env and push budget (their run_key); other trials, and logs without a key, run again.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 W=${1:-2}
