@@ -37,14 +37,6 @@ def pairwise_distances(centers: np.ndarray) -> np.ndarray:
     return np.sqrt((diff**2).sum(-1))
 
 
-def adjacency(centers: np.ndarray, p: float) -> np.ndarray:
-    """Return the boolean adjacency matrix: an edge where centres are closer than ``p``."""
-    dist = pairwise_distances(centers)
-    adj = dist < p
-    np.fill_diagonal(adj, False)
-    return adj
-
-
 def clutter_features(centers: np.ndarray, p: float, tie: str = "index") -> ClutterFeatures:
     """Compute d(G), a_d, a_var, |Sigma| and the most cluttered node of ``(n, 2)`` centres.
 
@@ -59,19 +51,19 @@ def clutter_features(centers: np.ndarray, p: float, tie: str = "index") -> Clutt
     n = len(c)
     if n == 0:
         return ClutterFeatures(0, 0, 0.0, 0.0, 0.0, 0.0, -1)
-    adj = adjacency(c, p)
+    dist = pairwise_distances(c)  # once: the edges, the tie-break and a_d / a_var read it
+    adj = dist < p  # an edge where centres are strictly closer than p
+    np.fill_diagonal(adj, False)
     degree = adj.sum(1)
     edges = int(adj.sum()) // 2
     most = int(np.argmax(degree))  # argmax returns the first maximum: ties -> lowest index
     if tie == "nearest" and n >= 2:
-        dist = pairwise_distances(c)
-        np.fill_diagonal(dist, np.inf)
         tied = np.flatnonzero(degree == degree.max())
-        most = int(tied[np.argmin(dist[tied].min(1))])  # stable: equal distances -> lowest index
+        nearest = np.where(np.eye(n, dtype=bool), np.inf, dist)[tied].min(1)
+        most = int(tied[np.argmin(nearest)])  # stable: equal distances -> lowest index
     if n < 2:
         return ClutterFeatures(n, 0, 0.0, 0.0, 0.0, 0.0, most)
-    iu = np.triu_indices(n, k=1)
-    d = pairwise_distances(c)[iu]
+    d = dist[np.triu_indices(n, k=1)]
     cov_det = 0.0
     if n >= 3:
         cov_det = float(np.linalg.det(np.cov(c.T, ddof=0)))
