@@ -3,6 +3,7 @@
 # budget as results/stage1/sag.pt (the transitions follow: replay's samples_per_insert fixes the
 # ratio), each evaluated on the 200 committed trials with its own Q filter and the recipe's push mask:
 #   bash results/stage1/baselines.sh STEPS [NAME...]     (names: vpg no-mt no-ht maskall maskone)
+#   bash results/stage1/baselines.sh table               (-> results/stage1/baselines/{table.md,fisher.md,baselines.png})
 # STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
 # sag.pt's recipe (cpu.yaml and train.sh's network: net.q_upsample centred, net.push_lookahead 25),
 # with its own inputs, reward and filter. About 1.1 learner steps/s on 2 cores (25-30 min each).
@@ -10,6 +11,28 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
+R=results/singulation/toy
+if [ "${1:-}" = table ]; then
+  # every baseline evaluated so far beside SaG and the heuristic, on the same 200 trials; one-sided
+  # Fisher tests of SaG against each baseline at each p
+  args=("SaG=$R/sag-stage1/singulation-sag.json" "heuristic=$R/heuristic/singulation-heuristic.json")
+  for name in vpg no-mt no-ht maskall maskone; do
+    j=$R/stage1-$name/singulation-sag.json; [ -f "$j" ] && args+=("$name=$j")
+  done
+  out=results/stage1/baselines
+  $SAG eval plot --results "${args[@]}" --out "$out/baselines.png" --table "$out/table.md" > /dev/null
+  {
+    echo "# SaG against its baselines on the 200 committed trials"
+    echo
+    echo "Made by \`bash results/stage1/baselines.sh table\` (one-sided Fisher exact tests, same trials)."
+    for a in "${args[@]:2}"; do
+      echo; echo "## SaG against ${a%%=*}"; echo
+      $SAG eval compare "${args[0]}" "$a"
+    done
+  } > "$out/fisher.md"
+  echo "$out/table.md $out/fisher.md $out/baselines.png"
+  exit 0
+fi
 steps=$1; shift
 names=${*:-vpg no-mt no-ht maskall maskone}
 for name in $names; do
@@ -28,5 +51,5 @@ for name in $names; do
   cp "$last" "results/stage1/baselines/$name/$name.pt"
   (cd "results/stage1/baselines/$name" && sha256sum "$name.pt" | cut -d' ' -f1 > "$name.pt.sha256")
   $SAG eval singulation --policy sag --checkpoint "results/stage1/baselines/$name/$name.pt" --q-filter $filter \
-      --push-mask inside --workers 2 --resume --out "results/singulation/toy/stage1-$name"
+      --push-mask inside --workers 2 --resume --out "$R/stage1-$name"
 done
