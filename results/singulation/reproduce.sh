@@ -15,17 +15,18 @@ ev() { local out=$1; shift; $SAG eval singulation --workers "$W" --resume --out 
 ev toy/random --policy random
 ev toy/random-inside --policy random --push-mask inside
 ev toy/heuristic --policy heuristic
-ev toy/sag-extended --policy sag --checkpoint results/extended/stage1-cpu-ext.pt
 ev toy/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask inside
 ev toy/oracle --policy oracle --trials 100
-ev toy/vpg-push-only --policy sag --checkpoint results/ablations/vpg/vpg-push-only.pt
-ev toy/sag-no-mt --policy sag --checkpoint results/ablations/no-mt/sag-no-mt.pt
-ev toy/sag-no-ht --policy sag --checkpoint results/ablations/no-ht/sag-no-ht.pt
+# the paper's baselines, trained by results/stage1/baselines.sh at sag.pt's budget, each with its filter
+# (maskall / maskone wait for the filter fix of results/stage1/baselines/README.md)
+for b in vpg:none no-mt:none no-ht:none; do
+  name=${b%%:*}; ck=results/stage1/baselines/$name/$name.pt
+  [ -f "$ck" ] && ev "toy/stage1-$name" --policy sag --checkpoint "$ck" --q-filter "${b#*:}" --push-mask inside
+done
 # novel objects of the test split: the 100 trials (the oracle on the first 50)
 ev novel/random --policy random --trials-file $NOVEL
 ev novel/random-inside --policy random --push-mask inside --trials-file $NOVEL
 ev novel/heuristic --policy heuristic --trials-file $NOVEL
-ev novel/sag-extended --policy sag --checkpoint results/extended/stage1-cpu-ext.pt --trials-file $NOVEL
 ev novel/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask inside --trials-file $NOVEL
 ev novel/oracle --policy oracle --trials 50 --trials-file $NOVEL
 bash "$(dirname "$0")/summarize.sh"

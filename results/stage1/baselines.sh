@@ -17,7 +17,8 @@ if [ "${1:-}" = table ]; then
   # Fisher tests of SaG against each baseline at each p
   args=("SaG=$R/sag-stage1/singulation-sag.json" "heuristic=$R/heuristic/singulation-heuristic.json")
   for name in vpg no-mt no-ht maskall maskone; do
-    j=$R/stage1-$name/singulation-sag.json; [ -f "$j" ] && args+=("$name=$j")
+    # the label carries the filter: singulation-sag.json, singulation-sag-maskall.json, ...
+    for j in "$R/stage1-$name"/singulation-*.json; do [ -f "$j" ] && args+=("$name=$j"); done
   done
   out=results/stage1/baselines
   $SAG eval plot --results "${args[@]}" --out "$out/baselines.png" --table "$out/table.md" > /dev/null
