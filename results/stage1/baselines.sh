@@ -4,6 +4,7 @@
 # ratio), each evaluated on the 200 committed trials with its own Q filter and the recipe's push mask:
 #   bash results/stage1/baselines.sh STEPS [NAME...]     (names: vpg no-mt no-ht maskall maskone)
 #   bash results/stage1/baselines.sh table               (-> results/stage1/baselines/{table.md,fisher.md,baselines.png})
+#   bash results/stage1/baselines.sh eval NAME...        (evaluate the committed checkpoints again; WORKERS=2)
 # STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
 # sag.pt's recipe (cpu.yaml and train.sh's network: net.q_upsample centred, net.push_lookahead 25),
 # with its own inputs, reward and filter. About 1.1 learner steps/s on 2 cores (25-30 min each).
@@ -34,23 +35,37 @@ if [ "${1:-}" = table ]; then
   echo "$out/table.md $out/fisher.md $out/baselines.png"
   exit 0
 fi
-steps=$1; shift
-names=${*:-vpg no-mt no-ht maskall maskone}
-for name in $names; do
-  case $name in
+# each baseline's settings (sets: its `sag up` overrides; filter: its Q filter, in training and test)
+baseline() {
+  case $1 in
     vpg) sets=(--set env.push_reward=vpg --set net.use_mask_h=false --set net.use_mask_m=false); filter=none ;;
     no-mt) sets=(--set net.use_mask_m=false); filter=none ;;
     no-ht) sets=(--set net.use_mask_h=false); filter=none ;;
     maskall) sets=(--set actor.q_filter=mask_all --set net.use_mask_m=false); filter=mask_all ;;
     maskone) sets=(--set actor.q_filter=mask_one --set net.use_mask_m=false); filter=mask_one ;;
-    *) echo "unknown baseline $name" >&2; exit 2 ;;
+    *) echo "unknown baseline $1" >&2; exit 2 ;;
   esac
+}
+# the committed checkpoint of baseline $1 on the 200 trials (WORKERS processes; --resume keeps what is logged)
+evaluate() {
+  baseline "$1"
+  $SAG eval singulation --policy sag --checkpoint "results/stage1/baselines/$1/$1.pt" --q-filter "$filter" \
+      --push-mask inside --workers "${WORKERS:-2}" --resume --out "$R/stage1-$1"
+}
+if [ "${1:-}" = eval ]; then
+  shift
+  for name in "$@"; do evaluate "$name"; done
+  exit 0
+fi
+steps=$1; shift
+names=${*:-vpg no-mt no-ht maskall maskone}
+for name in $names; do
+  baseline "$name"
   $SAG up --config deploy/configs/cpu.yaml --run-id "stage1-$name" --actors 2 --labelers 0 \
       --set net.q_upsample=centred --set net.push_lookahead=25 "${sets[@]}" --set learner.max_steps="$steps"
   last=$(ls "runs/stage1-$name"/checkpoints/ckpt-*.pt | tail -1)
   mkdir -p "results/stage1/baselines/$name"
   cp "$last" "results/stage1/baselines/$name/$name.pt"
   (cd "results/stage1/baselines/$name" && sha256sum "$name.pt" | cut -d' ' -f1 > "$name.pt.sha256")
-  $SAG eval singulation --policy sag --checkpoint "results/stage1/baselines/$name/$name.pt" --q-filter $filter \
-      --push-mask inside --workers 2 --resume --out "$R/stage1-$name"
+  evaluate "$name"
 done
