@@ -65,8 +65,11 @@ class NetworkPolicy:
         movable: np.ndarray | None = None,
     ) -> Action:
         """The greedy action on Q-maps already computed; ``movable`` (k, H, W) keeps a push's
-        argmax among the pushes that can move something (``actor.push_mask``). ``any`` (the
-        policy picks, VPG): the primitive whose best action has the higher Q."""
+        argmax among the pushes that can move something (``actor.push_mask``). The Q filter
+        (``filter_mode``) is then the caller's, folded into ``movable`` by
+        :func:`actors.sim.pushes.filter_pushes` (a free-table start is never on h_t or m_t);
+        without ``movable`` it keeps Q on the pixels of ``filter_mask``. ``any`` (the policy
+        picks, VPG): the primitive whose best action has the higher Q."""
         if primitive == ANY:
             push = self.choose(push_q, grasp_q, PUSH, filter_mask, filter_mode, movable)
             push_map = self.last_q  # the filtered push Q, kept rather than computed again
@@ -77,9 +80,10 @@ class NetworkPolicy:
                 self.last_q = push_map
                 return push
             return grasp
-        q = filter_q(push_q if primitive == PUSH else grasp_q, filter_mask, filter_mode)
-        if primitive == PUSH:
-            q = keep_movable(q, movable)
+        if primitive == PUSH and movable is not None:
+            q = keep_movable(push_q, movable)
+        else:
+            q = filter_q(push_q if primitive == PUSH else grasp_q, filter_mask, filter_mode)
         self.last_q = q
         r, row, col = np.unravel_index(int(np.argmax(q)), q.shape)
         return Action(primitive, int(row), int(col), int(r))

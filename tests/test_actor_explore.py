@@ -267,3 +267,49 @@ def test_continuing_stage1_bootstraps_across_resets(make_bus):
                 assert t.done is False and t.next_q is not None and math.isfinite(t.next_q)
             else:
                 assert t.done is True and t.next_q is None
+
+
+@pytest.mark.parametrize("mode", ["mask_all", "mask_one"])
+def test_the_q_filter_keeps_pushes_whose_stroke_meets_the_mask(make_bus, mode):
+    """actor.q_filter with push_mask inside (SaG-maskall / maskone): a free-table start is never
+    on h_t, so the filter keeps the allowed pushes whose stroke meets h_t (m_t); the greedy
+    push, its bootstrap and the uniform exploration all stay in that set, which is neither
+    empty nor the whole allowed set."""
+    import numpy as np
+
+    from actors.main import Actor, ActorMetrics
+    from actors.sim.pushes import allowed_pushes, filter_pushes, swept_hits
+    from sag.config import load_config
+    from sag.types import Stage
+
+    base = ["actor.frame_pairs=false", "actor.push_mask=inside", "actor.explore_heuristic=0.0", f"actor.q_filter={mode}"]
+    cfg = load_config("deploy/configs/demo.yaml", base + ["actor.epsilon_start=0.0", "actor.epsilon_min=0.0"])
+    actor = Actor(cfg, make_bus("actor", mode), None, ActorMetrics(Metrics("actor")))
+    try:
+        obs = actor.env.reset(Stage.SINGULATION)
+        mask = obs.state.mask if mode == "mask_all" else obs.state.cluttered
+        allowed = allowed_pushes(obs.state.depth, cfg.env, "inside")
+        kept = actor.movable(obs)
+        assert kept.any() and (kept <= allowed).all()
+        if mode == "mask_one":  # one object of several: some allowed pushes miss it
+            assert kept.sum() < allowed.sum()
+        hits = np.stack([swept_hits(mask > 0, r, cfg.env) for r in range(cfg.env.num_rotations)])
+        assert np.array_equal(kept, allowed & hits)
+        assert not np.broadcast_to(mask > 0, kept.shape)[kept].any()  # the starts are on free table, off the mask
+        push_q, grasp_q = actor._q_maps(obs)
+        push_q = push_q.copy()
+        push_q[~kept] = 100.0  # the network prefers a push the filter removes
+        a = actor.choose(obs, int(Stage.SINGULATION), (push_q, grasp_q), kept)
+        assert kept[a.rotation, a.row, a.col]
+        assert actor.stage_max((push_q, grasp_q), 1, kept) == push_q[kept].max() < 100.0
+        actor.acfg = type(actor.acfg)(**{**actor.acfg.__dict__, "epsilon_start": 1.0, "epsilon_min": 1.0})
+        for _ in range(10):
+            a = actor.choose(obs, int(Stage.SINGULATION))
+            assert kept[a.rotation, a.row, a.col]
+    finally:
+        actor.close()
+    empty = np.zeros((4, 4), np.uint8)
+    some = np.ones((cfg.env.num_rotations, 4, 4), bool)
+    assert filter_pushes(some, empty, mode, cfg.env) is some  # an empty mask filters nothing
+    assert filter_pushes(None, empty + 1, mode, cfg.env) is None
+    assert filter_pushes(some, empty + 1, "none", cfg.env) is some

@@ -135,6 +135,22 @@ def allowed_pushes(height: np.ndarray, cfg: EnvConfig, mode: str) -> np.ndarray 
     return movable & ends_inside(height.shape, cfg) if mode == "inside" else movable
 
 
+def filter_pushes(allowed: np.ndarray | None, mask: np.ndarray, mode: str, cfg: EnvConfig) -> np.ndarray | None:
+    """The paper's Q filter (``actor.q_filter``) on pushes that start on free table.
+
+    SaG-maskall keeps Q on h_t, SaG-maskone on m_t: object pixels. A push here starts on free
+    table (:func:`free_patch`), so a start pixel is never on an object; the filter keeps, among
+    ``allowed`` (``(k, H, W)``), the pushes whose stroke meets ``mask`` (h_t or m_t). ``allowed``
+    unchanged for ``none``, an empty mask, or when no allowed push meets the mask (as
+    :func:`actors.policy.filter_q` leaves Q unchanged on an empty mask).
+    """
+    if allowed is None or mode == "none" or not mask.any():
+        return allowed
+    hits = np.stack([swept_hits(mask > 0, r, cfg) for r in range(cfg.num_rotations)])
+    kept = allowed & hits
+    return kept if kept.any() else allowed
+
+
 def sample_push(
     height: np.ndarray,
     cfg: EnvConfig,

@@ -26,7 +26,8 @@ class PolicySpec:
         name: ``random``, ``heuristic``, ``oracle`` or ``sag``.
         checkpoint: learner checkpoint (``sag`` only).
         q_filter: ``none`` (SaG), ``mask_all`` (SaG-maskall: Q kept on h_t) or
-            ``mask_one`` (SaG-maskone: Q kept on m_t).
+            ``mask_one`` (SaG-maskone: Q kept on m_t); with a ``push_mask``, the pushes whose
+            stroke meets that mask (``actor.q_filter``).
         zero_mask: feed h_t = 0 (VPG without masks) to the network.
         push_mask: ``none``, ``movable`` (the greedy push among those that can move
             something) or ``inside`` (movable, and the stroke ends 5 cm inside the edge): as
@@ -131,10 +132,11 @@ class EvalPolicy:
             mask = np.zeros_like(state.mask)
         movable = None
         if obs.primitive in (PUSH, ANY):
-            from actors.sim.pushes import allowed_pushes
+            from actors.sim.pushes import allowed_pushes, filter_pushes
 
-            movable = allowed_pushes(state.depth, self.env_cfg, self.spec.push_mask)
-        # the actors' own greedy choice (Q filter, then the movable pushes)
+            allowed = allowed_pushes(state.depth, self.env_cfg, self.spec.push_mask)
+            movable = filter_pushes(allowed, mask, self.spec.q_filter, self.env_cfg)
+        # the actors' own greedy choice (the movable pushes with the Q filter folded in)
         action = self.network.choose(push_q, grasp_q, obs.primitive, mask, self.spec.q_filter, movable)
         return Acted(action, push_q, grasp_q)
 

@@ -52,7 +52,10 @@ class ActorConfig:
             learner's ``target: actor`` uses it). Exploratory steps then also run the
             network's forward. Off: transitions go out at once, without it.
         q_filter: ``none``; ``mask_all`` keeps Q only on h_t (the paper's SaG-maskall);
-            ``mask_one`` keeps Q only on m_t (SaG-maskone).
+            ``mask_one`` keeps Q only on m_t (SaG-maskone). With a ``push_mask`` (pushes start
+            on free table, never on h_t) a push is kept when its stroke meets h_t / m_t
+            (``actors.sim.pushes.filter_pushes``), in the greedy push, its bootstrap and the
+            uniform exploration alike; grasps keep Q on the mask's pixels.
         max_steps: stop after this many primitives (0 = run until stopped).
         frame_pairs: push a frame pair per primitive to Redis for the labeler.
         outage_buffer: how many frame pairs to hold while Redis is away; when full the
