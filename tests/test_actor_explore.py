@@ -282,7 +282,12 @@ def test_the_q_filter_keeps_pushes_whose_stroke_meets_the_mask(make_bus, mode):
     from sag.config import load_config
     from sag.types import Stage
 
-    base = ["actor.frame_pairs=false", "actor.push_mask=inside", "actor.explore_heuristic=0.0", f"actor.q_filter={mode}"]
+    base = [
+        "actor.frame_pairs=false",
+        "actor.push_mask=inside",
+        "actor.explore_heuristic=0.0",
+        f"actor.q_filter={mode}",
+    ]
     cfg = load_config("deploy/configs/demo.yaml", base + ["actor.epsilon_start=0.0", "actor.epsilon_min=0.0"])
     actor = Actor(cfg, make_bus("actor", mode), None, ActorMetrics(Metrics("actor")))
     try:
