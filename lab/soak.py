@@ -359,9 +359,12 @@ def soak(
             if time.monotonic() > deadline or up.poll() is not None:
                 raise RuntimeError(f"sag up did not start every role; see {up_log.name}")
             time.sleep(0.5)
-        log(f"soak: run {run_id} up; killing a random role every {kill_every:.0f}s for {duration:.0f}s")
+        if kill_every > 0:
+            log(f"soak: run {run_id} up; killing a random role every {kill_every:.0f}s for {duration:.0f}s")
+        else:
+            log(f"soak: run {run_id} up; no kills, every process lives the whole {duration:.0f}s")
         t_start = time.monotonic()
-        next_kill = t_start + kill_every
+        next_kill = t_start + kill_every if kill_every > 0 else float("inf")
         pending: list[Kill] = []
         flowing: list[Kill] = []  # back, waiting for their data to move again
         last_by_pid: dict[tuple[str, int], dict[str, float]] = {}
@@ -553,7 +556,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         ),
     )
     p.add_argument("--duration", type=float, default=360, help="seconds of killing (default 360)")
-    p.add_argument("--kill-every", type=float, default=60, help="seconds between kills (default 60)")
+    p.add_argument(
+        "--kill-every",
+        type=float,
+        default=60,
+        help="seconds between kills (default 60); 0: no kills, so that each process's memory is measured over the whole run",
+    )
     p.add_argument("--json", default="", metavar="FILE", help="also write the figures to FILE")
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="the cluster's config (default %(default)s)")
     p.add_argument("--actors", type=int, default=2)
@@ -576,6 +584,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="passed to sag up (repeatable)",
     )
     args = p.parse_args(argv)
+    if args.duration <= 0:
+        p.error(f"--duration must be above 0 seconds, got {args.duration:g}")
+    if args.kill_every < 0:
+        p.error(f"--kill-every {args.kill_every:g} is below 0 (0: no kills)")
+    if args.actors < 1:
+        p.error(f"--actors {args.actors} is below 1")
+    if args.warmup < 0:
+        p.error(f"--warmup {args.warmup:g} is below 0")
     runs_dir = Path(args.runs_dir) if args.runs_dir else Path(tempfile.mkdtemp(prefix="sag-soak-"))
     run_id = args.run_id or f"soak-{int(time.time())}"
     res = soak(

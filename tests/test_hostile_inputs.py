@@ -157,6 +157,9 @@ def _run(args: list[str]):
         ["up", "--duration", "0"],
         ["scale", "-2"],
         ["eval", "singulation", "--policy", "random", "--trials", "0"],
+        ["soak", "--duration", "0"],
+        ["soak", "--kill-every", "-60"],
+        ["soak", "--actors", "0"],
     ],
 )
 def test_commands_refuse_nonsense_counts(args):
