@@ -560,7 +560,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--kill-every",
         type=float,
         default=60,
-        help="seconds between kills (default 60); 0: no kills, so that each process's memory is measured over the whole run",
+        help="seconds between kills (default 60); 0: no kills (memory measured over whole lives)",
     )
     p.add_argument("--json", default="", metavar="FILE", help="also write the figures to FILE")
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="the cluster's config (default %(default)s)")
