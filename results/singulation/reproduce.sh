@@ -18,8 +18,7 @@ ev toy/heuristic --policy heuristic
 ev toy/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask inside
 ev toy/oracle --policy oracle --trials 100
 # the paper's baselines, trained by results/stage1/baselines.sh at sag.pt's budget, each with its filter
-# (maskall / maskone wait for the filter fix of results/stage1/baselines/README.md)
-SAG="$SAG" WORKERS="$W" bash results/stage1/baselines.sh eval vpg no-mt no-ht
+SAG="$SAG" WORKERS="$W" bash results/stage1/baselines.sh eval vpg no-mt no-ht maskall maskone
 # novel objects of the test split: the 100 trials (the oracle on the first 50)
 ev novel/random --policy random --trials-file $NOVEL
 ev novel/random-inside --policy random --push-mask inside --trials-file $NOVEL

@@ -61,11 +61,17 @@ steps=$1; shift
 names=${*:-vpg no-mt no-ht maskall maskone}
 for name in $names; do
   baseline "$name"
+  run=runs/stage1-$name out=results/stage1/baselines/$name
+  mkdir -p runs "$out"
   $SAG up --config deploy/configs/cpu.yaml --run-id "stage1-$name" --actors 2 --labelers 0 \
-      --set net.q_upsample=centred --set net.push_lookahead=25 "${sets[@]}" --set learner.max_steps="$steps"
-  last=$(ls "runs/stage1-$name"/checkpoints/ckpt-*.pt | tail -1)
-  mkdir -p "results/stage1/baselines/$name"
-  cp "$last" "results/stage1/baselines/$name/$name.pt"
-  (cd "results/stage1/baselines/$name" && sha256sum "$name.pt" | cut -d' ' -f1 > "$name.pt.sha256")
+      --set net.q_upsample=centred --set net.push_lookahead=25 "${sets[@]}" --set learner.max_steps="$steps" \
+      2>&1 | tee "$run.up.log"
+  # the folder of this run only: its last checkpoint, config, history, plot and sag up's summary
+  rm -rf "$out" && mkdir -p "$out"
+  cp "$(ls "$run"/checkpoints/ckpt-*.pt | tail -1)" "$out/$name.pt"
+  (cd "$out" && sha256sum "$name.pt" | cut -d' ' -f1 > "$name.pt.sha256")
+  cp "$run/config.yaml" "$run/history.jsonl" "$out/"
+  $SAG history plot "$run" --out "$out/history.png" > /dev/null
+  sed -n '/=== sag up: summary/,$p' "$run.up.log" | sed 1d | grep -E '^(role|router|replay|learner|actor-[0-9]+|labeler-[0-9]+) ' > "$out/summary.txt"
   evaluate "$name"
 done
