@@ -16,6 +16,8 @@ ev toy/random --policy random
 ev toy/random-inside --policy random --push-mask inside
 ev toy/heuristic --policy heuristic
 ev toy/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask inside
+# a second run of sag.pt's recipe (other seeds; its last checkpoint, as the baselines')
+ev toy/sag-stage1-seed1 --policy sag --checkpoint results/stage1/experiments/seed1/seed1.pt --push-mask inside
 ev toy/oracle --policy oracle --trials 100
 # the paper's baselines, trained by results/stage1/baselines.sh at sag.pt's budget, each with its filter
 SAG="$SAG" WORKERS="$W" bash results/stage1/baselines.sh eval vpg no-mt no-ht maskall maskone
