@@ -2,7 +2,8 @@
 # The paper's Stage I baselines (Fig. "bs") with the recipe of train.sh and the same learner-step
 # budget as results/stage1/sag.pt (the transitions follow: replay's samples_per_insert fixes the
 # ratio), each evaluated on the 200 committed trials with its own Q filter and the recipe's push mask:
-#   bash results/stage1/baselines.sh STEPS [NAME...]     (names: vpg no-mt no-ht maskall maskone)
+#   bash results/stage1/baselines.sh STEPS [NAME...]     (names: vpg no-mt no-ht maskall maskone;
+#                                                         NAME-K: another run of NAME, with run.seed K)
 #   bash results/stage1/baselines.sh table               (-> results/stage1/baselines/{table.md,fisher.md,baselines.png})
 #   bash results/stage1/baselines.sh eval NAME...        (evaluate the committed checkpoints again; WORKERS=2)
 # STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
@@ -17,9 +18,10 @@ if [ "${1:-}" = table ]; then
   # every baseline evaluated so far beside SaG and the heuristic, on the same 200 trials; one-sided
   # Fisher tests of SaG against each baseline at each p
   args=("SaG=$R/sag-stage1/singulation-sag.json" "heuristic=$R/heuristic/singulation-heuristic.json")
-  for name in vpg no-mt no-ht maskall maskone; do
+  for d in "$R"/stage1-*/; do
+    name=$(basename "$d"); name=${name#stage1-}
     # the label carries the filter: singulation-sag.json, singulation-sag-maskall.json, ...
-    for j in "$R/stage1-$name"/singulation-*.json; do [ -f "$j" ] && args+=("$name=$j"); done
+    for j in "$d"singulation-*.json; do [ -f "$j" ] && args+=("$name=$j"); done
   done
   out=results/stage1/baselines
   $SAG eval plot --results "${args[@]}" --out "$out/baselines.png" --table "$out/table.md" > /dev/null
@@ -37,7 +39,11 @@ if [ "${1:-}" = table ]; then
 fi
 # each baseline's settings (sets: its `sag up` overrides; filter: its Q filter, in training and test)
 baseline() {
-  case $1 in
+  local base=$1 seed=()
+  if [[ $1 =~ ^(.*)-([0-9]+)$ ]]; then  # another run: other seeds for the scenes, actors and network
+    base=${BASH_REMATCH[1]}; seed=(--set run.seed="${BASH_REMATCH[2]}" --set learner.seed="${BASH_REMATCH[2]}")
+  fi
+  case $base in
     vpg) sets=(--set env.push_reward=vpg --set net.use_mask_h=false --set net.use_mask_m=false); filter=none ;;
     no-mt) sets=(--set net.use_mask_m=false); filter=none ;;
     no-ht) sets=(--set net.use_mask_h=false); filter=none ;;
@@ -45,6 +51,7 @@ baseline() {
     maskone) sets=(--set actor.q_filter=mask_one --set net.use_mask_m=false); filter=mask_one ;;
     *) echo "unknown baseline $1" >&2; exit 2 ;;
   esac
+  sets+=("${seed[@]}")
 }
 # the committed checkpoint of baseline $1 on the 200 trials (WORKERS processes; --resume keeps what is logged)
 evaluate() {
