@@ -163,17 +163,7 @@ def test_push_mask_inside_keeps_greedy_and_random_pushes_off_the_edge(make_bus):
         assert np.array_equal(
             allowed, movable_pushes(obs.state.depth, cfg.env) & ends_inside(allowed.shape[1:], cfg.env)
         )
-        push_q, grasp_q = actor._q_maps(obs)
-        push_q = push_q.copy()
-        push_q[~allowed] = 100.0  # the network prefers a push outside the set
-        a = actor.choose(obs, int(Stage.SINGULATION), (push_q, grasp_q))
-        assert allowed[a.rotation, a.row, a.col]
-        assert actor.stage_max((push_q, grasp_q), 1, allowed) == push_q[allowed].max() < 100.0
-        # uniform exploration draws from the same set
-        actor.acfg = type(actor.acfg)(**{**actor.acfg.__dict__, "epsilon_start": 1.0, "epsilon_min": 1.0})
-        for _ in range(10):
-            a = actor.choose(obs, int(Stage.SINGULATION))
-            assert allowed[a.rotation, a.row, a.col]
+        _greedy_bootstrap_and_exploration_stay_in(actor, obs, allowed)
     finally:
         actor.close()
     with pytest.raises(ValueError, match="push_mask"):
@@ -301,16 +291,7 @@ def test_the_q_filter_keeps_pushes_whose_stroke_meets_the_mask(make_bus, mode):
         hits = np.stack([swept_hits(mask > 0, r, cfg.env) for r in range(cfg.env.num_rotations)])
         assert np.array_equal(kept, allowed & hits)
         assert not np.broadcast_to(mask > 0, kept.shape)[kept].any()  # the starts are on free table, off the mask
-        push_q, grasp_q = actor._q_maps(obs)
-        push_q = push_q.copy()
-        push_q[~kept] = 100.0  # the network prefers a push the filter removes
-        a = actor.choose(obs, int(Stage.SINGULATION), (push_q, grasp_q), kept)
-        assert kept[a.rotation, a.row, a.col]
-        assert actor.stage_max((push_q, grasp_q), 1, kept) == push_q[kept].max() < 100.0
-        actor.acfg = type(actor.acfg)(**{**actor.acfg.__dict__, "epsilon_start": 1.0, "epsilon_min": 1.0})
-        for _ in range(10):
-            a = actor.choose(obs, int(Stage.SINGULATION))
-            assert kept[a.rotation, a.row, a.col]
+        _greedy_bootstrap_and_exploration_stay_in(actor, obs, kept)
     finally:
         actor.close()
     empty = np.zeros((4, 4), np.uint8)
@@ -318,3 +299,20 @@ def test_the_q_filter_keeps_pushes_whose_stroke_meets_the_mask(make_bus, mode):
     assert filter_pushes(some, empty, mode, cfg.env) is some  # an empty mask filters nothing
     assert filter_pushes(None, empty + 1, mode, cfg.env) is None
     assert filter_pushes(some, empty + 1, "none", cfg.env) is some
+
+
+def _greedy_bootstrap_and_exploration_stay_in(actor, obs, allowed) -> None:
+    """The greedy push (the network preferring one outside ``allowed``), the bootstrap max and
+    ten uniform exploratory pushes of ``actor`` on ``obs`` all lie in ``allowed``."""
+    from sag.types import Stage
+
+    push_q, grasp_q = actor._q_maps(obs)
+    push_q = push_q.copy()
+    push_q[~allowed] = 100.0  # the network prefers a push outside the set
+    a = actor.choose(obs, int(Stage.SINGULATION), (push_q, grasp_q))
+    assert allowed[a.rotation, a.row, a.col]
+    assert actor.stage_max((push_q, grasp_q), 1, allowed) == push_q[allowed].max() < 100.0
+    actor.acfg = type(actor.acfg)(**{**actor.acfg.__dict__, "epsilon_start": 1.0, "epsilon_min": 1.0})
+    for _ in range(10):
+        a = actor.choose(obs, int(Stage.SINGULATION))
+        assert allowed[a.rotation, a.row, a.col]
