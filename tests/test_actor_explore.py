@@ -108,13 +108,8 @@ def test_push_mask_movable_keeps_the_greedy_push_and_its_bootstrap_among_movable
         obs = actor.env.reset(Stage.SINGULATION)
         movable = movable_pushes(obs.state.depth, cfg.env)
         assert 0 < movable.sum() < movable.size
-        push_q, grasp_q = actor._q_maps(obs)
-        push_q = push_q.copy()
-        push_q[~movable] = 100.0  # the network prefers a push that moves nothing
-        a = actor.choose(obs, int(Stage.SINGULATION), (push_q, grasp_q))
-        assert movable[a.rotation, a.row, a.col]
-        assert actor.stage_max((push_q, grasp_q), 1, movable) == push_q[movable].max() < 100.0
-        assert actor.stage_max((push_q, grasp_q), 1) == 100.0
+        q = _greedy_and_bootstrap_stay_in(actor, obs, movable)  # the network prefers a push that moves nothing
+        assert actor.stage_max(q, 1) == 100.0
     finally:
         actor.close()
     q = np.zeros((2, 3, 3))
@@ -301,17 +296,25 @@ def test_the_q_filter_keeps_pushes_whose_stroke_meets_the_mask(make_bus, mode):
     assert filter_pushes(some, empty + 1, "none", cfg.env) is some
 
 
-def _greedy_bootstrap_and_exploration_stay_in(actor, obs, allowed) -> None:
-    """The greedy push (the network preferring one outside ``allowed``), the bootstrap max and
-    ten uniform exploratory pushes of ``actor`` on ``obs`` all lie in ``allowed``."""
+def _greedy_and_bootstrap_stay_in(actor, obs, allowed):
+    """With Q-maps preferring a push outside ``allowed`` (100 there), the greedy push and the
+    bootstrap max of ``actor`` on ``obs`` lie in ``allowed``; returns those Q-maps."""
     from sag.types import Stage
 
     push_q, grasp_q = actor._q_maps(obs)
     push_q = push_q.copy()
-    push_q[~allowed] = 100.0  # the network prefers a push outside the set
+    push_q[~allowed] = 100.0
     a = actor.choose(obs, int(Stage.SINGULATION), (push_q, grasp_q))
     assert allowed[a.rotation, a.row, a.col]
     assert actor.stage_max((push_q, grasp_q), 1, allowed) == push_q[allowed].max() < 100.0
+    return push_q, grasp_q
+
+
+def _greedy_bootstrap_and_exploration_stay_in(actor, obs, allowed) -> None:
+    """As :func:`_greedy_and_bootstrap_stay_in`, and ten uniform exploratory pushes too."""
+    from sag.types import Stage
+
+    _greedy_and_bootstrap_stay_in(actor, obs, allowed)
     actor.acfg = type(actor.acfg)(**{**actor.acfg.__dict__, "epsilon_start": 1.0, "epsilon_min": 1.0})
     for _ in range(10):
         a = actor.choose(obs, int(Stage.SINGULATION))
