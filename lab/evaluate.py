@@ -42,7 +42,8 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
         "--q-filter",
         choices=Q_FILTERS,
         default="none",
-        help="mask_all = SaG-maskall (Q kept on h_t), mask_one = SaG-maskone (on m_t)",
+        help="mask_all = SaG-maskall (Q kept on h_t), mask_one = SaG-maskone (on m_t); with --push-mask, "
+        "the pushes whose stroke meets that mask",
     )
     p.add_argument(
         "--push-mask",
