@@ -20,7 +20,7 @@ ev toy/sag-stage1 --policy sag --checkpoint results/stage1/sag.pt --push-mask in
 ev toy/sag-stage1-seed1 --policy sag --checkpoint results/stage1/experiments/seed1/seed1.pt --push-mask inside
 ev toy/oracle --policy oracle --trials 100
 # the paper's baselines, trained by results/stage1/baselines.sh at sag.pt's budget, each with its filter
-SAG="$SAG" WORKERS="$W" bash results/stage1/baselines.sh eval vpg no-mt no-ht maskall maskone
+SAG="$SAG" WORKERS="$W" bash results/stage1/baselines.sh eval vpg no-mt no-ht maskall maskone no-ht-1
 # novel objects of the test split: the 100 trials (the oracle on the first 50)
 ev novel/random --policy random --trials-file $NOVEL
 ev novel/random-inside --policy random --push-mask inside --trials-file $NOVEL
