@@ -195,10 +195,18 @@ def plot_policies(results: list[dict[str, Any]], path: str | Path) -> Path:
     """Fig. bs: success averaged over p vs number of pushes, one line per policy."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5, 3.6), dpi=120)
-    for r in results:
+    colours = plt.get_cmap("tab10").colors
+    for i, r in enumerate(results):
         s = r["summary"]
+        # ten colours, then the same colours dashed (then dotted): no two lines look alike
         ax.plot(
-            s["pushes"], [100 * v for v in s["mean_over_p"]], marker="o", ms=3, label=f"{r['policy']} (n = {s['n']})"
+            s["pushes"],
+            [100 * v for v in s["mean_over_p"]],
+            marker="o",
+            ms=3,
+            color=colours[i % 10],
+            linestyle=("-", "--", ":", "-.")[i // 10 % 4],
+            label=f"{r['policy']} (n = {s['n']})",
         )
     ax.set_xlabel("number of pushes")
     ax.set_ylabel("success averaged over p = 6..10 cm (%)")
