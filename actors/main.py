@@ -21,7 +21,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from actors.policy import NetworkPolicy, epsilon, keep_movable
+from actors.policy import NetworkPolicy, epsilon, filter_mask, keep_movable
 from actors.sim.pushes import EXPLORED_MASKS, allowed_pushes, filter_pushes
 from sag.bus import Bus
 from sag.cli_common import check_and_exit, resolve, role_parser
@@ -171,16 +171,12 @@ class Actor:
         heads = {1: (push_q,), 2: (grasp_q,)}.get(int(stage), (push_q, grasp_q))
         return float(max(float(np.max(h)) for h in heads))
 
-    def filter_mask(self, obs: object) -> np.ndarray:
-        """The Q filter's mask on ``obs``: h_t for ``mask_all``, m_t otherwise."""
-        return obs.state.mask if self.acfg.q_filter == "mask_all" else obs.state.cluttered
-
     def movable(self, obs: object) -> np.ndarray | None:
         """The pushes ``actor.push_mask`` allows on ``obs`` (None: every push), with the Q filter
         folded in (``filter_pushes``): the greedy push, its bootstrap and the exploration's
         uniform push all come from this set."""
         allowed = allowed_pushes(obs.state.depth, self.cfg.env, self.acfg.push_mask)
-        return filter_pushes(allowed, self.filter_mask(obs), self.acfg.q_filter, self.cfg.env)
+        return filter_pushes(allowed, filter_mask(obs.state, self.acfg.q_filter), self.acfg.q_filter, self.cfg.env)
 
     def choose(
         self, obs: object, stage: int, q: tuple[np.ndarray, np.ndarray] | None = None, movable: np.ndarray | None = None
@@ -202,7 +198,7 @@ class Actor:
             inside = obs.primitive in (PUSH, ANY) and self.acfg.push_mask in EXPLORED_MASKS
             allowed = (movable if movable is not None else self.movable(obs)) if inside else None
             return self.random.act(obs, Stage(stage), self.rng, allowed=allowed)
-        mask = self.filter_mask(obs)
+        mask = filter_mask(obs.state, self.acfg.q_filter)
         push_q, grasp_q = q if q is not None else self._q_maps(obs)
         if movable is None and obs.primitive in (PUSH, ANY):
             movable = self.movable(obs)

@@ -14,6 +14,11 @@ def epsilon(cfg: ActorConfig, step: int) -> float:
     return max(cfg.epsilon_start * cfg.epsilon_decay**step, cfg.epsilon_min)
 
 
+def filter_mask(state: object, mode: str) -> np.ndarray:
+    """The Q filter's mask on ``state`` (a :class:`~sag.types.State`): h_t for ``mask_all``, m_t otherwise."""
+    return state.mask if mode == "mask_all" else state.cluttered
+
+
 def filter_q(q: np.ndarray, mask: np.ndarray, mode: str) -> np.ndarray:
     """Apply the paper's SaG-maskall / SaG-maskone Q filters (``q``: (k, H, W))."""
     if mode == "none" or not mask.any():

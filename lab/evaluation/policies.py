@@ -127,7 +127,9 @@ class EvalPolicy:
         if self.spec.zero_mask:
             x[4] = 0.0
         push_q, grasp_q = self.network.q_maps(x)
-        mask = state.mask if self.spec.q_filter == "mask_all" else state.cluttered
+        from actors.policy import filter_mask
+
+        mask = filter_mask(state, self.spec.q_filter)
         if self.spec.zero_mask and self.spec.q_filter == "mask_all":
             mask = np.zeros_like(state.mask)
         movable = None

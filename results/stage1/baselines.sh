@@ -69,7 +69,7 @@ names=${*:-vpg no-mt no-ht maskall maskone}
 for name in $names; do
   baseline "$name"
   run=runs/stage1-$name out=results/stage1/baselines/$name
-  mkdir -p runs "$out"
+  mkdir -p runs
   $SAG up --config deploy/configs/cpu.yaml --run-id "stage1-$name" --actors 2 --labelers 0 \
       --set net.q_upsample=centred --set net.push_lookahead=25 "${sets[@]}" --set learner.max_steps="$steps" \
       2>&1 | tee "$run.up.log"
