@@ -78,6 +78,22 @@ def clutter_features(centers: np.ndarray, p: float, tie: str = "index") -> Clutt
     )
 
 
+def ladder_threshold(centers: np.ndarray, low: float, high: float, step: float = 0.01) -> float:
+    """The smallest p of ``low``, ``low + step``, ..., ``high`` at which ``centers`` are not
+    singulated (some pair of centres closer than p); ``high`` when they are apart at every rung.
+
+    ``env.cluster_ladder``: once the observed pile is apart at 6 cm the state and the reward are
+    built at 7 cm, and so on up to the largest p the evaluation scores.
+    """
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
+    rungs = np.arange(int(round((high - low) / step)) + 1) * step + low
+    if len(c) < 2:
+        return float(high)
+    d = pairwise_distances(c)[np.triu_indices(len(c), k=1)].min()
+    open_rungs = rungs[d < rungs - 1e-12]
+    return float(open_rungs[0]) if len(open_rungs) else float(high)
+
+
 def border_occupancy(
     mask: np.ndarray,
     heightmap: np.ndarray,

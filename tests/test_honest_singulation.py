@@ -191,3 +191,39 @@ def test_no_change_zeroes_the_future_term():
     assert with_rule[0].item() == pytest.approx(1.0)  # unchanged: the reward alone
     assert with_rule[1].item() == pytest.approx(without[1].item())
     assert without[0].item() != pytest.approx(1.0)
+
+
+def test_the_cluster_ladder_picks_the_first_p_the_centres_do_not_meet():
+    from sag.clutter import ladder_threshold
+
+    two = np.array([[0.0, 0.0], [0.075, 0.0]])  # 7.5 cm apart
+    assert ladder_threshold(two, 0.06, 0.10) == pytest.approx(0.08)
+    assert ladder_threshold(two * 0.5, 0.06, 0.10) == pytest.approx(0.06)  # 3.75 cm: the first rung
+    assert ladder_threshold(two * 2, 0.06, 0.10) == pytest.approx(0.10)  # apart at every rung: the top
+    assert ladder_threshold(two[:1], 0.06, 0.10) == pytest.approx(0.10)
+    with pytest.raises(ValueError, match="cluster_threshold"):
+        EnvConfig(cluster_threshold=0.12)
+
+
+def test_the_cluster_ladder_builds_the_state_and_reward_at_the_next_p():
+    """Two cubes 8.5 cm apart: singulated at 6, 7 and 8 cm, so the ladder builds G at 9 cm, where
+    they share an edge and m_t marks one of them; without it G at 6 cm has no edge.
+    A push that separates them further pays density-down at the p of the state before."""
+    cfg = EnvConfig(segmenter="ground-truth", num_objects=2, layout="packed", cluster_ladder=True)
+    e = SagEnv(cfg, seed=0)
+    try:
+        obs = e.reset(Stage.SINGULATION, cubes([(-0.5425, 0.0), (-0.4575, 0.0)]))
+        assert obs.threshold == pytest.approx(0.09)
+        assert obs.features.edges == 1 and obs.state.cluttered.any()
+        # push the right cube 10 cm further right: from free table left of it, along +x
+        res = e.step(Action("push", *pixel(-0.50, 0.0), 0))
+        assert res.observation.threshold == pytest.approx(0.10)
+        assert res.info["reward_case"] == "density-down" and res.reward == pytest.approx(1.0)
+    finally:
+        e.close()
+    flat = SagEnv(EnvConfig(segmenter="ground-truth", num_objects=2, layout="packed"), seed=0)
+    try:
+        obs = flat.reset(Stage.SINGULATION, cubes([(-0.5425, 0.0), (-0.4575, 0.0)]))
+        assert obs.threshold == pytest.approx(0.06) and obs.features.edges == 0
+    finally:
+        flat.close()

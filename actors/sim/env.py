@@ -89,6 +89,7 @@ class Observation:
         object_ids: ``(n,)`` int32 body ids of the objects in the scene.
         object_poses: ``(n, 7)`` float32 position + quaternion (xyzw).
         primitive: the primitive the next step must use (``"push"`` or ``"grasp"``).
+        threshold: the edge threshold p (m) of ``features`` and m_t (``env.cluster_ladder``).
     """
 
     state: State
@@ -100,6 +101,7 @@ class Observation:
     object_ids: np.ndarray
     object_poses: np.ndarray
     primitive: str = PUSH
+    threshold: float = 0.06
 
 
 @dataclass
@@ -206,12 +208,13 @@ class SagEnv:
         self._add("render", t0)
         ids = np.asarray(self.bodies, np.int32)
         poses = scene.poses(self.client, self.bodies).astype(np.float32)
-        state, feats, r_b = self.observer.observe(self._frame, ids, self.rng)
+        ladder = self.cfg.cluster_ladder and self.stage == Stage.SINGULATION
+        state, feats, r_b, p = self.observer.observe(self._frame, ids, self.rng, ladder=ladder)
         prim = self._next_primitive(feats)
         if prim == GRASP:
             state.cluttered = np.ones_like(state.cluttered)
         self._obs = Observation(
-            state, feats, r_b, self._frame.rgb, self._frame.depth, self._frame.seg, ids, poses, prim
+            state, feats, r_b, self._frame.rgb, self._frame.depth, self._frame.seg, ids, poses, prim, p
         )
 
     def _add(self, key: str, t0: float) -> None:
@@ -321,9 +324,12 @@ class SagEnv:
             return vpg_push_reward(changed, lost=lost)
         a = np.array([action.row, action.col], float)
         end_px = self.observer.world_to_heightmap(res.end[:2])
+        after_features = after.features
+        if after.threshold != before.threshold:  # the ladder climbed: compare at the p before
+            after_features = clutter_features(after.state.centers, before.threshold, self.cfg.most_cluttered_tie)
         return push_reward(
             before.features,
-            after.features,
+            after_features,
             passes_mask(before.state.labels, a, end_px),
             changed=changed,
             lost=lost,

@@ -9,7 +9,7 @@ import numpy as np
 from actors.sim.camera import Camera, Frame
 from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.segmentation import finish_labels, make_segmenter
-from sag.clutter import border_occupancy, clutter_features, most_cluttered_mask
+from sag.clutter import border_occupancy, clutter_features, ladder_threshold, most_cluttered_mask
 from sag.types import ClutterFeatures, State
 
 
@@ -27,10 +27,19 @@ class Observer:
         self.timings[key] = self.timings.get(key, 0.0) + now - t0
         return now
 
+    def threshold(self, centers: np.ndarray, ladder: bool) -> float:
+        """The edge threshold p (m) of G for a state with these hypothesis centres."""
+        if not ladder:
+            return self.cfg.cluster_threshold
+        return ladder_threshold(centers, self.cfg.cluster_threshold, self.cfg.singulation_done_p)
+
     def observe(
-        self, frame: Frame, object_ids: np.ndarray, rng: np.random.Generator
-    ) -> tuple[State, ClutterFeatures, float]:
-        """Return (s_t with m_t of the most cluttered mask, features, r_b of that mask)."""
+        self, frame: Frame, object_ids: np.ndarray, rng: np.random.Generator, ladder: bool = False
+    ) -> tuple[State, ClutterFeatures, float, float]:
+        """Return (s_t with m_t of the most cluttered mask, features, r_b of that mask, p).
+
+        ``ladder``: G is built at :meth:`threshold` (``env.cluster_ladder``), else at
+        ``cluster_threshold``; p (m) is the threshold used."""
         t0 = time.perf_counter()
         proj = self.camera.project(frame.depth)
         color = proj.gather(frame.rgb)
@@ -40,7 +49,8 @@ class Observer:
         raw = self._segment(frame, proj, object_ids, rng)
         labels, centers = finish_labels(raw, self.cfg)
         t0 = self._add("segmentation", t0)
-        feats = clutter_features(centers, self.cfg.cluster_threshold, self.cfg.most_cluttered_tie)
+        p = self.threshold(centers, ladder)
+        feats = clutter_features(centers, p, self.cfg.most_cluttered_tie)
         cluttered = most_cluttered_mask(labels, feats)
         r_b = border_occupancy(cluttered, proj.height)
         self._add("features", t0)
@@ -52,7 +62,7 @@ class Observer:
             labels=labels,
             centers=centers,
         )
-        return state, feats, r_b
+        return state, feats, r_b, p
 
     def world_to_heightmap(self, xy: np.ndarray) -> np.ndarray:
         """World (x, y) in metres -> continuous heightmap (row, col)."""

@@ -3,7 +3,8 @@
 # budget as results/stage1/sag.pt (the transitions follow: replay's samples_per_insert fixes the
 # ratio), each evaluated on the 200 committed trials with its own Q filter and the recipe's push mask:
 #   bash results/stage1/baselines.sh STEPS [NAME...]     (names: vpg no-mt no-ht maskall maskone;
-#                                                         NAME-K: another run of NAME, with run.seed K)
+#                                                         NAME-K: another run of NAME, with run.seed K;
+#                                                         ladder: SaG itself with env.cluster_ladder)
 #   bash results/stage1/baselines.sh table               (-> results/stage1/baselines/{table.md,fisher.md,baselines.png})
 #   bash results/stage1/baselines.sh eval NAME...        (evaluate the committed checkpoints again; WORKERS=2)
 # STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
@@ -40,6 +41,7 @@ fi
 # each baseline's settings (sets: its `sag up` overrides; filter: its Q filter, in training and test)
 baseline() {
   local base=$1 seed=()
+  evalsets=()  # env settings the policy's state needs at test time too
   if [[ $1 =~ ^(.*)-([0-9]+)$ ]]; then  # another run: other seeds for the scenes, actors and network
     base=${BASH_REMATCH[1]}; seed=(--set run.seed="${BASH_REMATCH[2]}" --set learner.seed="${BASH_REMATCH[2]}")
   fi
@@ -49,6 +51,7 @@ baseline() {
     no-ht) sets=(--set net.use_mask_h=false); filter=none ;;
     maskall) sets=(--set actor.q_filter=mask_all --set net.use_mask_m=false); filter=mask_all ;;
     maskone) sets=(--set actor.q_filter=mask_one --set net.use_mask_m=false); filter=mask_one ;;
+    ladder) evalsets=(--set env.cluster_ladder=true); sets=("${evalsets[@]}"); filter=none ;;
     *) echo "unknown baseline $1" >&2; exit 2 ;;
   esac
   sets+=("${seed[@]}")
@@ -57,7 +60,7 @@ baseline() {
 evaluate() {
   baseline "$1"
   $SAG eval singulation --policy sag --checkpoint "results/stage1/baselines/$1/$1.pt" --q-filter "$filter" \
-      --push-mask inside --workers "${WORKERS:-2}" --resume --out "$R/stage1-$1"
+      --push-mask inside "${evalsets[@]}" --workers "${WORKERS:-2}" --resume --out "$R/stage1-$1"
 }
 if [ "${1:-}" = eval ]; then
   shift

@@ -64,6 +64,12 @@ class EnvConfig:
             whose nearest neighbour is closest; :func:`sag.clutter.clutter_features`).
         singulation_done_p: the p (m) at which a Stage I episode is singulated and done:
             the largest p the evaluation scores (10 cm), so training and evaluation agree.
+        cluster_ladder: Stage I only (not in the paper, off by default): the graph G, d(G),
+            m_t and R_p are built at the smallest p of ``cluster_threshold``,
+            ``cluster_threshold`` + 1 cm, ..., ``singulation_done_p`` at which the observed
+            centres are not yet singulated, so that once the pile is apart at 6 cm the state and
+            the reward ask for 7 cm, and so on (:func:`sag.clutter.ladder_threshold`). R_p
+            compares both states at the p of the state before the push.
         max_pushes: pushes before Stage III must grasp (the paper: 8); also the push
             budget of a Stage I episode.
         max_steps_per_episode: step limit of an episode (not in the paper; chosen so that
@@ -136,6 +142,7 @@ class EnvConfig:
     cluster_threshold: float = 0.06
     most_cluttered_tie: MostClutteredTie = "index"
     singulation_done_p: float = 0.10
+    cluster_ladder: bool = False
     max_pushes: int = 8
     max_steps_per_episode: int = 50
     max_no_change: int = 10
@@ -165,6 +172,11 @@ class EnvConfig:
             raise ValueError("num_objects must be >= 1")
         if self.num_rotations < 1:
             raise ValueError(f"num_rotations must be >= 1, got {self.num_rotations}")
+        if not 0 < self.cluster_threshold <= self.singulation_done_p:
+            raise ValueError(
+                f"need 0 < cluster_threshold <= singulation_done_p, got {self.cluster_threshold} "
+                f"and {self.singulation_done_p}"
+            )
         if not self.heightmap_resolution > 0:
             raise ValueError(f"heightmap_resolution must be > 0, got {self.heightmap_resolution}")
 
