@@ -57,6 +57,13 @@ class Proc:
         return self.role if self.role in ("router", "replay", "learner") else f"{self.role}-{self.index}"
 
 
+#: jemalloc's options for redis-server (Debian links the system libjemalloc, which reads
+#: MALLOC_CONF): freed pages go back to the OS at once instead of after 10 s, so its resident
+#: memory follows what the stream holds (frame pairs pass through: added, labelled, deleted)
+#: rather than what passed through in the last seconds. An operator's own MALLOC_CONF wins.
+REDIS_MALLOC_CONF = "dirty_decay_ms:0,muzzy_decay_ms:0"
+
+
 class RedisServer:
     """A private redis-server for the run (free port, password, AOF under the run dir)."""
 
@@ -96,6 +103,7 @@ class RedisServer:
                 "--logfile",
                 "redis.log",
             ],
+            env={"MALLOC_CONF": REDIS_MALLOC_CONF, **os.environ},
             stdout=subprocess.DEVNULL,
             stderr=subprocess.STDOUT,
         )
