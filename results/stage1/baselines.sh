@@ -4,7 +4,8 @@
 # ratio), each evaluated on the 200 committed trials with its own Q filter and the recipe's push mask:
 #   bash results/stage1/baselines.sh STEPS [NAME...]     (names: vpg no-mt no-ht maskall maskone;
 #                                                         NAME-K: another run of NAME, with run.seed K;
-#                                                         ladder: SaG itself with env.cluster_ladder)
+#                                                         ladder: SaG itself with env.cluster_ladder,
+#                                                         an experiment: -> results/stage1/experiments/ladder/)
 #   bash results/stage1/baselines.sh table               (-> results/stage1/baselines/{table.md,fisher.md,baselines.png})
 #   bash results/stage1/baselines.sh eval NAME...        (evaluate the committed checkpoints again; WORKERS=2)
 # STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
@@ -56,11 +57,18 @@ baseline() {
   esac
   sets+=("${seed[@]}")
 }
+# where run $1 keeps its checkpoint folder (home) and its evaluation (evals): the experiments of SaG
+# itself (ladder) stay out of the baselines' table
+where() {
+  home=results/stage1/baselines/$1 evals=$R/stage1-$1
+  [[ $1 =~ ^ladder(-[0-9]+)?$ ]] && { home=results/stage1/experiments/$1 evals=results/stage1/experiments/$1/eval; }
+  return 0
+}
 # the committed checkpoint of baseline $1 on the 200 trials (WORKERS processes; --resume keeps what is logged)
 evaluate() {
-  baseline "$1"
-  $SAG eval singulation --policy sag --checkpoint "results/stage1/baselines/$1/$1.pt" --q-filter "$filter" \
-      --push-mask inside "${evalsets[@]}" --workers "${WORKERS:-2}" --resume --out "$R/stage1-$1"
+  baseline "$1"; where "$1"
+  $SAG eval singulation --policy sag --checkpoint "$home/$1.pt" --q-filter "$filter" \
+      --push-mask inside "${evalsets[@]}" --workers "${WORKERS:-2}" --resume --out "$evals"
 }
 if [ "${1:-}" = eval ]; then
   shift
@@ -70,8 +78,8 @@ fi
 steps=$1; shift
 names=${*:-vpg no-mt no-ht maskall maskone}
 for name in $names; do
-  baseline "$name"
-  run=runs/stage1-$name out=results/stage1/baselines/$name
+  baseline "$name"; where "$name"
+  run=runs/stage1-$name out=$home
   mkdir -p runs
   $SAG up --config deploy/configs/cpu.yaml --run-id "stage1-$name" --actors 2 --labelers 0 \
       --set net.q_upsample=centred --set net.push_lookahead=25 "${sets[@]}" --set learner.max_steps="$steps" \
