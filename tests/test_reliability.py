@@ -511,6 +511,31 @@ def test_the_launcher_restarts_its_redis_server_with_its_data(tmp_path):
         srv.stop()
 
 
+def test_the_launchers_redis_server_returns_freed_pages_at_once(tmp_path, monkeypatch):
+    """jemalloc's decay at 0 (sag.launcher.REDIS_MALLOC_CONF), read back from the running server;
+    an operator's own MALLOC_CONF wins."""
+    import redis as redis_py
+
+    from sag.launcher import RedisServer
+    from sag.ports import free_port
+
+    def decay(conf: str | None) -> str:
+        if conf is None:
+            monkeypatch.delenv("MALLOC_CONF", raising=False)
+        else:
+            monkeypatch.setenv("MALLOC_CONF", conf)
+        srv = RedisServer(tmp_path / str(conf), free_port(), "pw")
+        try:
+            stats = redis_py.Redis(port=srv.port, password="pw").execute_command("MEMORY MALLOC-STATS")
+        finally:
+            srv.stop()
+        text = stats.decode() if isinstance(stats, bytes) else str(stats)
+        return next(line.split(":")[1].split()[0] for line in text.splitlines() if "opt.dirty_decay_ms" in line)
+
+    assert decay(None) == "0"
+    assert decay("dirty_decay_ms:5000") == "5000"
+
+
 def _pings(port: int) -> bool:
     import redis as redis_py
 
