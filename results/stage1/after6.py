@@ -26,9 +26,8 @@ def main(args: list[str]) -> None:
         reached = [t["reached_before_loss"] or t["first_success"] for t in trials]
         at6 = [r["6"] for r in reached if r["6"] is not None]
         early = [r for r in reached if r["6"] is not None and r["6"] <= 4]
-        print(
-            f"{name}: {len(trials)} trials; 6 cm reached in {len(at6)}, at push {dict(sorted(collections.Counter(at6).items()))}"
-        )
+        when = dict(sorted(collections.Counter(at6).items()))
+        print(f"{name}: {len(trials)} trials; 6 cm reached in {len(at6)}, at push {when}")
         for p in (7, 8, 9, 10):
             got = sum(1 for r in reached if r[str(p)] is not None)
             late = sum(1 for r in early if r[str(p)] is not None)
