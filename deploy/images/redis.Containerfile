@@ -11,6 +11,9 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/* \
  && mkdir -p /data && chown redis:redis /data
 USER redis
+# Debian links the system libjemalloc, which reads MALLOC_CONF: freed pages back to the OS at
+# once, as `sag up` runs its redis-server (sag.launcher.REDIS_MALLOC_CONF, BENCHMARKS.md "soak")
+ENV MALLOC_CONF=dirty_decay_ms:0,muzzy_decay_ms:0
 WORKDIR /data
 VOLUME ["/data"]
 EXPOSE 6379
