@@ -88,8 +88,8 @@ class Observation:
         seg: ``(480, 640)`` int32 simulator segmentation buffer (ground truth).
         object_ids: ``(n,)`` int32 body ids of the objects in the scene.
         object_poses: ``(n, 7)`` float32 position + quaternion (xyzw).
-        primitive: the primitive the next step must use (``"push"`` or ``"grasp"``).
         threshold: the edge threshold p (m) of ``features`` and m_t (``env.cluster_ladder``).
+        primitive: the primitive the next step must use (``"push"`` or ``"grasp"``).
     """
 
     state: State
@@ -100,8 +100,8 @@ class Observation:
     seg: np.ndarray
     object_ids: np.ndarray
     object_poses: np.ndarray
+    threshold: float
     primitive: str = PUSH
-    threshold: float = 0.06
 
 
 @dataclass
@@ -214,7 +214,7 @@ class SagEnv:
         if prim == GRASP:
             state.cluttered = np.ones_like(state.cluttered)
         self._obs = Observation(
-            state, feats, r_b, self._frame.rgb, self._frame.depth, self._frame.seg, ids, poses, prim, p
+            state, feats, r_b, self._frame.rgb, self._frame.depth, self._frame.seg, ids, poses, p, prim
         )
 
     def _add(self, key: str, t0: float) -> None:
