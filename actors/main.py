@@ -95,6 +95,7 @@ class Actor:
         self.incarnation = secrets.token_hex(4)
         self.env = SagEnv(cfg.env, seed=seed, actor_id=self.actor_id, incarnation=self.incarnation)
         self.random, self.heuristic = RandomPolicy(cfg.env), HeuristicPolicy(cfg.env)
+        self.demo = False  #: the last choose() was the heuristic's plan (Transition.demo)
         self.net = SagQNet(cfg.net).to(self.acfg.device).eval()
         self.policy = NetworkPolicy(self.net, self.acfg.device)
         self.bus, self.stream, self.mx = bus, stream, metrics
@@ -183,10 +184,11 @@ class Actor:
     ) -> object:
         """The env says which primitive the stage calls for (``obs.primitive``); pick where
         (greedy on ``q``, the Q-maps of ``obs`` when already computed)."""
+        self.demo = False
         if self.acfg.policy == "random":
             return self.random.act(obs, Stage(stage), self.rng)
         if self.acfg.policy == "heuristic":
-            return self.heuristic.act(obs, Stage(stage), self.rng)
+            return self._heuristic(obs, stage)
         clock = self.acting_step if self.acfg.epsilon_clock == "learner" else self.steps
         eps = epsilon(self.acfg, clock)
         self.mx.epsilon.set(eps)
@@ -194,7 +196,7 @@ class Actor:
             scripted = self.acfg.explore_heuristic > 0 and self.rng.random() < self.acfg.explore_heuristic
             self.mx.explore.labels(by="heuristic" if scripted else "random").inc()
             if scripted:
-                return self.heuristic.act(obs, Stage(stage), self.rng)
+                return self._heuristic(obs, stage)
             inside = obs.primitive in (PUSH, ANY) and self.acfg.push_mask in EXPLORED_MASKS
             allowed = (movable if movable is not None else self.movable(obs)) if inside else None
             return self.random.act(obs, Stage(stage), self.rng, allowed=allowed)
@@ -203,6 +205,12 @@ class Actor:
         if movable is None and obs.primitive in (PUSH, ANY):
             movable = self.movable(obs)
         return self.policy.choose(push_q, grasp_q, obs.primitive, mask, self.acfg.q_filter, movable)
+
+    def _heuristic(self, obs: object, stage: int) -> object:
+        """The scripted heuristic's action; a demonstration (:attr:`demo`) when it came from a plan."""
+        action = self.heuristic.act(obs, Stage(stage), self.rng)
+        self.demo = bool(self.heuristic.planned)
+        return action
 
     def run(self, stop: threading.Event) -> None:
         self._stop = stop
@@ -218,9 +226,11 @@ class Actor:
                 q = self._q_maps(obs) if attach else None
                 movable = self.movable(obs) if attach and obs.primitive in (PUSH, ANY) else None
                 if pending is not None:
-                    self._emit(*pending, next_q=self.stage_max(q, stage, movable))
+                    *head, was_demo = pending
+                    self._emit(*head, next_q=self.stage_max(q, stage, movable), demo=was_demo)
                     pending = None
                 action = self.choose(obs, stage, q, movable)
+                demo = self.demo
                 t0 = time.perf_counter()
                 result = self.env.step(action)
                 self.mx.step_seconds.labels(part="env").observe(time.perf_counter() - t0)
@@ -230,11 +240,13 @@ class Actor:
                     final = result.observation
                     fq = self._q_maps(final) if attach else None
                     fm = self.movable(final) if attach and final.primitive in (PUSH, ANY) else None
-                    self._emit(obs, action, result, stage, step, next_q=self.stage_max(fq, stage, fm), done=False)
+                    self._emit(
+                        obs, action, result, stage, step, next_q=self.stage_max(fq, stage, fm), done=False, demo=demo
+                    )
                 elif done or not attach:
-                    self._emit(obs, action, result, stage, step)  # terminal: no future term
+                    self._emit(obs, action, result, stage, step, demo=demo)  # terminal: no future term
                 else:
-                    pending = (obs, action, result, stage, step)
+                    pending = (obs, action, result, stage, step, demo)
                 obs = result.observation
                 step += 1
                 self.steps += 1
@@ -243,7 +255,8 @@ class Actor:
                 if self.acfg.max_steps and self.steps >= self.acfg.max_steps:
                     break
             if pending is not None:  # stopped mid-episode: out without next_q (the learner's network fills in)
-                self._emit(*pending)
+                *head, was_demo = pending
+                self._emit(*head, demo=was_demo)
             self.episode += 1
             self.mx.episodes.inc()
         self._flush_frames(final=True)
@@ -268,6 +281,7 @@ class Actor:
         step: int,
         next_q: float | None = None,
         done: bool | None = None,
+        demo: bool = False,
     ) -> None:
         t = Transition(
             state=obs.state,
@@ -281,6 +295,7 @@ class Actor:
             episode=self.episode,
             step=step,
             next_q=next_q,
+            demo=demo,
         )
         resent, forgotten = self.writer.resent, self.writer.forgotten
         w = self.writer.write(t, self._stop, self._idle)

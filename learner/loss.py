@@ -11,7 +11,10 @@ For a batch of transitions (s, a, r, s', done) with a = (primitive, row, col, ro
 * prediction ``Q(s, a)``: the executed primitive's Q-map at (rotation, row, col); every
   other pixel has weight 0.  A grasp also counts at rotation ``r + k/2`` (VPG);
 * loss: the mean over the batch of ``w_i * huber(Q_i - y_i)`` with the replay's
-  importance weights ``w_i``; ``|y_i - Q_i|`` (executed orientation) are the new priorities.
+  importance weights ``w_i``; ``|y_i - Q_i|`` (executed orientation) are the new priorities;
+* with ``demo_margin_weight`` > 0, plus DQfD's large-margin loss on the demonstrations
+  (:func:`margin_loss`), which reads the executed orientation's map and one more orientation
+  per demonstration, in the same forward.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ class Batch:
         dones: ``(B,)`` float32 in {0, 1}.
         weights: ``(B,)`` float32 importance weights from the replay.
         next_q: ``(B,)`` float32 the actor's max Q(s') (NaN where it attached none).
+        demo: ``(B,)`` bool, the scripted heuristic's planned actions (None: none are).
     """
 
     states: Tensor
@@ -57,6 +61,7 @@ class Batch:
     dones: Tensor
     weights: Tensor
     next_q: Tensor | None = None
+    demo: Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -86,6 +91,7 @@ class LossOutput:
         targets: ``(B,)`` y, detached.
         push_maps, grasp_maps: the ``(N, 1, H, W)`` Q-maps of the rows (in the graph).
         rows: which sample and orientation each map row is.
+        margin: the large-margin term (detached; 0 without demonstrations), already in ``loss``.
     """
 
     loss: Tensor
@@ -95,6 +101,7 @@ class LossOutput:
     push_maps: Tensor
     grasp_maps: Tensor
     rows: Rows
+    margin: Tensor | None = None
 
 
 @contextmanager
@@ -203,8 +210,54 @@ def weighted_huber(pred: Tensor, target: Tensor, weights: Tensor, delta: float, 
     return (weights * per_row).sum() / batch_size
 
 
+def demo_rows(batch: Batch, num_rotations: int, far: int, generator: torch.Generator | None = None) -> Rows:
+    """One extra row per demonstration: an orientation drawn uniformly among those at least
+    ``far`` steps (circularly) from the executed one, and for a grasp also from its opposite
+    (the same grasp, VPG). Empty without demonstrations."""
+    dev = batch.primitive.device
+    if batch.demo is None or not bool(batch.demo.any()):
+        empty = torch.zeros(0, dtype=torch.long, device=dev)
+        return Rows(empty, empty, torch.zeros(0, dtype=torch.bool, device=dev))
+    sample = torch.nonzero(batch.demo).flatten()
+    k, half = num_rotations, num_rotations // 2
+
+    def circ(a: int, b: int) -> int:
+        return min((a - b) % k, (b - a) % k)
+
+    rotation = []
+    for i in sample.tolist():
+        grasp = int(batch.primitive[i]) == GRASP_ID and k % 2 == 0
+        offsets = [o for o in range(k) if circ(o, 0) >= far and not (grasp and circ(o, half) < far)]
+        if not offsets:  # too few orientations for the distance: any other one
+            offsets = [o for o in range(1, k)] or [0]
+        pick = offsets[int(torch.randint(len(offsets), (1,), generator=generator))]
+        rotation.append((int(batch.rotation[i]) + pick) % k)
+    return Rows(sample, torch.tensor(rotation, dtype=torch.long, device=dev), torch.zeros_like(sample, dtype=torch.bool))
+
+
+def margin_loss(
+    own: Tensor, other: Tensor, row: Tensor, col: Tensor, weights: Tensor, margin: float, radius: int, batch_size: int
+) -> Tensor:
+    """DQfD's supervised large-margin loss, ``sum_d w_d (max_a [Q(s_d, a) + l(a_E, a)] - Q(s_d, a_E)) / B``.
+
+    ``own``: ``(D, H, W)`` each demonstration's executed-orientation Q-map, ``other``: ``(D, H, W)``
+    another orientation's; ``l`` is 0 within ``radius`` pixels of ``(row, col)`` on ``own`` and
+    ``margin`` everywhere else (every pixel of ``other``). Never negative: ``a_E`` itself is in the max."""
+    d, h, w = own.shape
+    if d == 0:
+        return own.sum() * 0.0
+    ys = torch.arange(h, device=own.device).view(1, h, 1)
+    xs = torch.arange(w, device=own.device).view(1, 1, w)
+    near = (ys - row.view(d, 1, 1)) ** 2 + (xs - col.view(d, 1, 1)) ** 2 <= radius**2
+    q_e = own[torch.arange(d, device=own.device), row, col]
+    best = torch.where(near, own, own + margin).flatten(1).amax(1)
+    best = torch.maximum(best, (other + margin).flatten(1).amax(1))
+    return (weights * (best - q_e)).sum() / batch_size
+
+
 def dqn_loss(net: nn.Module, target_net: nn.Module, batch: Batch, cfg: LearnerConfig, stage: int) -> LossOutput:
-    """Forward the executed orientations, compute targets and the weighted Huber loss."""
+    """Forward the executed orientations, compute targets and the weighted Huber loss (plus the
+    large-margin loss on the demonstrations with ``cfg.demo_margin_weight`` > 0)."""
     check_primitives(batch.primitive, stage)
     k = net.cfg.num_rotations
     online = net if cfg.double_dqn else None
@@ -219,7 +272,16 @@ def dqn_loss(net: nn.Module, target_net: nn.Module, batch: Batch, cfg: LearnerCo
     )
     rows = expand_rows(batch, k, cfg.grasp_opposite_rotation)
     s = rows.sample
-    push_maps, grasp_maps = net(batch.states.index_select(0, s), rows.rotation)
+    extra = demo_rows(batch, k, cfg.demo_margin_far_rotations) if cfg.demo_margin_weight > 0 else None
+    n = len(s)
+    if extra is not None and len(extra.sample):
+        all_push, all_grasp = net(
+            batch.states.index_select(0, torch.cat([s, extra.sample])), torch.cat([rows.rotation, extra.rotation])
+        )
+        push_maps, grasp_maps = all_push[:n], all_grasp[:n]
+    else:
+        all_push = all_grasp = None
+        push_maps, grasp_maps = net(batch.states.index_select(0, s), rows.rotation)
     zeros = torch.zeros_like(s)
     pred = pixel_q(
         push_maps,
@@ -230,7 +292,19 @@ def dqn_loss(net: nn.Module, target_net: nn.Module, batch: Batch, cfg: LearnerCo
         batch.col[s],
         batch.primitive[s] == GRASP_ID,
     )
-    loss = weighted_huber(pred, targets[s], batch.weights[s], cfg.huber_delta, batch.primitive.shape[0])
+    b = batch.primitive.shape[0]
+    loss = weighted_huber(pred, targets[s], batch.weights[s], cfg.huber_delta, b)
+    margin = torch.zeros((), device=loss.device)
+    if all_push is not None:
+        d = extra.sample  # the first b rows are the samples in order (expand_rows)
+        grasp = (batch.primitive[d] == GRASP_ID).view(-1, 1, 1)
+        own = torch.where(grasp, all_grasp[d, 0], all_push[d, 0])
+        other = torch.where(grasp, all_grasp[n:, 0], all_push[n:, 0])
+        term = margin_loss(
+            own, other, batch.row[d], batch.col[d], batch.weights[d], cfg.demo_margin, cfg.demo_margin_radius, b
+        )
+        loss = loss + cfg.demo_margin_weight * term
+        margin = term.detach()
     q_pred = pred[rows.primary].detach()
     return LossOutput(
         loss=loss,
@@ -240,4 +314,5 @@ def dqn_loss(net: nn.Module, target_net: nn.Module, batch: Batch, cfg: LearnerCo
         push_maps=push_maps,
         grasp_maps=grasp_maps,
         rows=rows,
+        margin=margin,
     )

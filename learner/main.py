@@ -44,6 +44,10 @@ class LearnerMetrics:
         )
         self.q_mean = m.gauge("q_mean", "Mean Q(s,a) at executed actions of the last batch")
         self.q_max = m.gauge("q_max", "Max Q(s,a) at executed actions of the last batch")
+        self.margin_total = m.counter(
+            "demo_margin_total", "Sum over steps of the large-margin term (learner.demo_margin_weight)"
+        )
+        self.demos = m.counter("demo_samples_total", "Trained samples that were demonstrations (Transition.demo)")
         self.steps_per_s = m.gauge("steps_per_second", "Gradient steps per second (last 10 s)")
         self.wait = m.histogram("batch_wait_seconds", "Time the loop waited for a prefetched batch")
         self.step_seconds = m.histogram("step_seconds", "Time of one gradient step")
@@ -247,6 +251,8 @@ class Learner:
         self.mx.loss.set(stats.loss)
         self.mx.q_mean.set(stats.q_mean)
         self.mx.q_max.set(stats.q_max)
+        self.mx.margin_total.inc(stats.margin)
+        self.mx.demos.inc(stats.demos)
         for v in stats.td_errors[:64]:
             self.mx.td.observe(float(v))
         if self.trainer.step % 50 == 0:

@@ -35,6 +35,8 @@ class StepStats:
         target_mean: mean of the targets y.
         grad_norm: global L2 norm of the gradient (before clipping).
         target_synced: whether the target network was refreshed after this step.
+        margin: the large-margin term on the batch's demonstrations (0 without any).
+        demos: how many of the batch's samples are demonstrations.
     """
 
     step: int
@@ -46,6 +48,8 @@ class StepStats:
     target_mean: float
     grad_norm: float
     target_synced: bool
+    margin: float = 0.0
+    demos: int = 0
 
 
 def _as_tensor(x: Any, device: torch.device, dtype: torch.dtype) -> Tensor:
@@ -74,6 +78,7 @@ def make_batch(
     weights: Any = None,
     device: str | torch.device = "cpu",
     next_q: Any = None,
+    demo: Any = None,
 ) -> Batch:
     """Build a :class:`Batch` from arrays, tensors or lists."""
     dev = torch.device(device)
@@ -91,6 +96,7 @@ def make_batch(
         dones=_as_tensor(dones, dev, torch.float32),
         weights=_as_tensor(w, dev, torch.float32),
         next_q=None if next_q is None else _as_tensor(next_q, dev, torch.float32),
+        demo=None if demo is None else _as_tensor(demo, dev, torch.bool),
     )
 
 
@@ -109,6 +115,7 @@ def collate(
         weights=weights,
         device=device,
         next_q=[float("nan") if t.next_q is None else float(t.next_q) for t in transitions],
+        demo=[bool(t.demo) for t in transitions],
     )
 
 
@@ -222,6 +229,8 @@ class Trainer:
             target_mean=float(out.targets.mean()),
             grad_norm=float(grad_norm),
             target_synced=synced,
+            margin=float(out.margin) if out.margin is not None else 0.0,
+            demos=0 if batch.demo is None else int(batch.demo.sum()),
         )
 
     def state_dict(self) -> dict[str, Any]:

@@ -48,6 +48,8 @@ HISTORY_METRICS: dict[str, tuple[str, ...]] = {
         "sag_learner_q_max",
         "sag_learner_weight_version",
         "sag_learner_batch_wait_seconds_sum",
+        "sag_learner_demo_margin_total",
+        "sag_learner_demo_samples_total",
     ),
     "replay": (
         "sag_replay_items",

@@ -131,6 +131,9 @@ class Transition:
             on s_{t+1}, with the network of ``weight_version`` (as Ape-X actors compute their
             priorities); None when not computed (a terminal step, a scripted actor). The
             learner's ``target: actor`` bootstraps from it instead of a target network.
+        demo: the scripted heuristic chose the action from a plan of its own (not its random
+            fallback): a demonstration, which ``learner.demo_margin_weight`` imitates (DQfD's
+            large-margin loss).
     """
 
     state: State
@@ -145,6 +148,7 @@ class Transition:
     step: int
     priority: float | None = None
     next_q: float | None = None
+    demo: bool = False
 
 
 @dataclass

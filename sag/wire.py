@@ -96,6 +96,8 @@ class TransitionMsg:
     #: the actor's transition number (:func:`make_seq`: its process's start and counter; 0 = not
     #: numbered): replay drops one it already has and counts jumps as lost (``sag_replay_lost_items_total``)
     seq: int = 0
+    #: the scripted heuristic chose the action (Transition.demo)
+    demo: bool = False
 
 
 @dataclass
@@ -539,6 +541,7 @@ def transition_to_msg(t: Transition, seq: int = 0) -> TransitionMsg:
         priority=t.priority,
         next_q=None if t.next_q is None else float(t.next_q),
         seq=int(seq),
+        demo=bool(t.demo),
     )
 
 
@@ -557,6 +560,7 @@ def msg_to_transition(m: TransitionMsg) -> Transition:
         step=m.step,
         priority=m.priority,
         next_q=m.next_q,
+        demo=m.demo,
     )
 
 
@@ -590,7 +594,7 @@ def validate_transition_header(m: TransitionMsg, limits: ActionLimits | None = N
     a = m.action
     if not (
         type(a.rotation) is type(a.row) is type(a.col) is type(m.stage) is type(m.seq) is int
-        and type(m.done) is bool
+        and type(m.done) is type(m.demo) is bool
         and type(m.reward) in (float, int)
     ):
         raise WireError("bad_type", "transition: an int or bool field has the wrong type")
@@ -675,11 +679,11 @@ MAX_HEADER_BYTES = 1024
 
 
 #: the header's fields, derived from the message (declared once, in Action and TransitionMsg):
-#: the action's, then every field of TransitionMsg but the action, the heightmaps and next_q
-#: (the learner's), then the body's length
+#: the action's, then every field of TransitionMsg but the action, the heightmaps, next_q and
+#: demo (the learner's), then the body's length
 HEADER_ACTION_FIELDS = ("primitive", "rotation", "row", "col")
 HEADER_MSG_FIELDS = tuple(
-    f.name for f in dataclasses.fields(TransitionMsg) if f.name not in ("action", "states", "next_q")
+    f.name for f in dataclasses.fields(TransitionMsg) if f.name not in ("action", "states", "next_q", "demo")
 )
 TransitionHeader = NamedTuple(
     "TransitionHeader", [*((n, Any) for n in HEADER_ACTION_FIELDS + HEADER_MSG_FIELDS), ("nbytes", int)]

@@ -11,6 +11,10 @@ def _count(m: Metrics, by: str) -> float:
     return m.registry.get_sample_value("sag_actor_exploratory_actions_total", {"by": by}) or 0.0
 
 
+class _Captured(Exception):
+    pass
+
+
 @pytest.mark.parametrize("share,want", [(0.0, "random"), (1.0, "heuristic")])
 def test_exploration_is_random_or_scripted(make_bus, share, want):
     from actors.main import Actor, ActorMetrics
@@ -30,9 +34,25 @@ def test_exploration_is_random_or_scripted(make_bus, share, want):
     actor = Actor(cfg, make_bus("actor", want), None, ActorMetrics(m))
     try:
         obs = actor.env.reset(Stage.SINGULATION)
-        actions = [actor.choose(obs, int(Stage.SINGULATION)) for _ in range(5)]
+        actions, demos = [], []
+        for _ in range(5):
+            actions.append(actor.choose(obs, int(Stage.SINGULATION)))
+            demos.append(actor.demo)
         assert _count(m, want) == 5 and _count(m, "heuristic" if want == "random" else "random") == 0
         assert all(a.primitive == "push" for a in actions)
+        # a packed pile always gives the heuristic a plan: its pushes are demonstrations
+        assert demos == [want == "heuristic"] * 5
+        sent = []
+
+        def capture(t, *args):  # the transition as the actor would publish it, then stop
+            sent.append(t)
+            raise _Captured
+
+        actor.writer.write = capture
+        result = actor.env.step(actions[0])
+        with pytest.raises(_Captured):
+            actor._emit(obs, actions[0], result, int(Stage.SINGULATION), 0, demo=demos[0])
+        assert sent[0].demo is (want == "heuristic")
     finally:
         actor.close()
 
@@ -319,3 +339,38 @@ def _greedy_bootstrap_and_exploration_stay_in(actor, obs, allowed) -> None:
     for _ in range(10):
         a = actor.choose(obs, int(Stage.SINGULATION))
         assert allowed[a.rotation, a.row, a.col]
+
+
+@pytest.mark.parametrize("heuristic", [True, False])
+def test_published_transitions_say_whether_the_heuristic_planned_them(make_bus, heuristic):
+    """Transition.demo through the run loop (the step held for its next_q, the terminal step):
+    every push of an all-heuristic exploration is a demonstration, no greedy push is."""
+    import threading
+
+    from actors.main import Actor, ActorMetrics
+    from sag.config import load_config
+
+    eps = "1.0" if heuristic else "0.0"
+    cfg = load_config(
+        "deploy/configs/demo.yaml",
+        [
+            "actor.frame_pairs=false",
+            "actor.stage=1",
+            "env.max_pushes=2",
+            "actor.max_steps=3",
+            "actor.weights_wait_s=0.1",
+            f"actor.epsilon_start={eps}",
+            f"actor.epsilon_min={eps}",
+            "actor.explore_heuristic=1.0",
+        ],
+    )
+    actor = Actor(cfg, make_bus("actor", f"demo-{heuristic}"), None, ActorMetrics(Metrics("actor")))
+    sent = []
+    write = actor.writer.write
+    actor.writer.write = lambda t, *a, **k: (sent.append(t), write(t, *a, **k))[1]
+    try:
+        actor.run(threading.Event())
+    finally:
+        actor.close()
+    assert len(sent) == 3 and any(t.next_q is not None for t in sent)
+    assert [t.demo for t in sent] == [heuristic] * 3

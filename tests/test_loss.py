@@ -145,3 +145,70 @@ def test_stage_refuses_wrong_primitive() -> None:
         dqn_loss(net, target, _batch([PUSH_ID, GRASP_ID]), LearnerConfig(stage=1), stage=1)
     with pytest.raises(ValueError, match="stage 2 trains only"):
         dqn_loss(net, target, _batch([PUSH_ID]), LearnerConfig(stage=2), stage=2)
+
+
+def test_margin_loss_is_zero_only_when_the_demonstration_leads_by_the_margin() -> None:
+    """DQfD's large margin: 0 when Q(a_E) beats every pixel outside its neighbourhood (and the
+    other orientation) by the margin; otherwise the gap, pulling Q(a_E) up and the max down."""
+    from learner.loss import margin_loss
+
+    own = torch.zeros(1, 8, 8)
+    own[0, 4, 4] = 1.0
+    own[0, 4, 5] = 0.99  # within the radius: no margin, never the max
+    other = torch.full((1, 8, 8), 0.4)
+    args = (torch.tensor([4]), torch.tensor([4]), torch.ones(1), 0.5, 1, 1)
+    assert float(margin_loss(own, other, *args)) == 0.0
+    other[0, 2, 2] = 0.7  # 0.7 + 0.5 beats Q(a_E) = 1.0 by 0.2
+    own.requires_grad_(True)
+    other.requires_grad_(True)
+    term = margin_loss(own, other, *args)
+    assert abs(float(term.detach()) - 0.2) < 1e-6
+    term.backward()
+    assert float(own.grad[0, 4, 4]) == -1.0 and float(other.grad[0, 2, 2]) == 1.0
+    assert int((own.grad != 0).sum()) == 1 and int((other.grad != 0).sum()) == 1
+    far = own.detach().clone()
+    far[0, 0, 0] = 0.8  # outside the radius on the own map: 0.8 + 0.5 - 1.0
+    assert abs(float(margin_loss(far, other.detach() * 0, *args)) - 0.3) < 1e-6
+
+
+def test_demo_rows_draw_far_orientations_and_skip_a_grasps_opposite() -> None:
+    from learner.loss import demo_rows
+
+    batch = _batch([PUSH_ID, GRASP_ID, PUSH_ID])
+    batch = Batch(**{**batch.__dict__, "demo": torch.tensor([True, True, False])})
+    g = torch.Generator().manual_seed(0)
+
+    def circ(a: int, b: int) -> int:
+        return min((a - b) % K, (b - a) % K)
+
+    seen = set()
+    for _ in range(200):
+        rows = demo_rows(batch, K, 2, generator=g)
+        assert rows.sample.tolist() == [0, 1] and not rows.primary.any()
+        push_rot, grasp_rot = rows.rotation.tolist()
+        assert circ(push_rot, int(batch.rotation[0])) >= 2
+        assert circ(grasp_rot, int(batch.rotation[1])) >= 2
+        assert circ(grasp_rot, (int(batch.rotation[1]) + K // 2) % K) >= 2
+        seen.add(push_rot)
+    assert len(seen) == K - 3  # every orientation but the executed one and its two neighbours
+    none = Batch(**{**batch.__dict__, "demo": torch.tensor([False] * 3)})
+    assert len(demo_rows(none, K, 2).sample) == 0
+
+
+def test_dqn_loss_adds_the_weighted_margin_on_demonstrations_only() -> None:
+    """The margin term enters the loss with its weight on top of the Huber part, and only
+    demonstrations pay it (the extra orientation shares the forward, so BatchNorm's batch
+    statistics see it: the Huber part is recomputed from the same outputs)."""
+    net, target = _nets()
+    base = _batch([PUSH_ID, PUSH_ID, PUSH_ID])
+    demo = Batch(**{**base.__dict__, "demo": torch.tensor([False, True, False])})
+    off = dqn_loss(net, target, demo, LearnerConfig(stage=1), stage=1)
+    assert float(off.margin) == 0.0
+    on = dqn_loss(net, target, demo, LearnerConfig(stage=1, demo_margin_weight=2.0), stage=1)
+    assert float(on.margin) > 0.0
+    huber = weighted_huber(on.q_pred, on.targets, demo.weights, 1.0, 3)
+    assert torch.allclose(on.loss, huber + 2.0 * on.margin, atol=1e-5)
+    assert torch.allclose(on.td_abs, off.td_abs, atol=0.05)  # the same executed pixels
+    no_demo = Batch(**{**base.__dict__, "demo": torch.tensor([False] * 3)})
+    plain = dqn_loss(net, target, no_demo, LearnerConfig(stage=1, demo_margin_weight=2.0), stage=1)
+    assert float(plain.margin) == 0.0 and torch.allclose(plain.loss, off.loss)

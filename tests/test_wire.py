@@ -59,6 +59,23 @@ def test_transition_round_trip_keeps_every_field():
     assert np.abs(back.state.depth.astype(np.float32) - t.state.depth).max() < 1e-4
 
 
+def test_the_demonstration_flag_travels_and_must_be_a_bool():
+    """Transition.demo (the learner's, like next_q: not in the header) round-trips, a body
+    without it decodes as False, and a 1 or "true" in its place is refused."""
+    import dataclasses
+
+    t = dataclasses.replace(make_transition(), demo=True)
+    body, header = wire.encode_transition(transition_to_msg(t, seq=5))
+    back = wire.check_transition(body, "push", header=wire.parse_transition_header(header))
+    assert back.demo is True
+    assert msg_to_transition(decode(encode(transition_to_msg(make_transition())), TransitionMsg)).demo is False
+    for bad in (1, "true"):
+        m = dataclasses.replace(transition_to_msg(t), demo=bad)
+        with pytest.raises(WireError) as err:
+            wire.check_transition(encode(m), "push")
+        assert err.value.reason == "bad_type"
+
+
 def test_priority_update_and_compression_round_trip():
     up = PriorityUpdate(table="push", keys=np.arange(5, dtype=np.int64), priorities=np.ones(5, np.float32))
     for compress in (False, True):

@@ -119,15 +119,21 @@ class HeuristicPolicy:
         self.k = self.cfg.num_rotations
         self.res = self.cfg.heightmap_resolution
         self.fallback = RandomPolicy(self.cfg)
+        self.planned = False  #: the last act() came from a plan, not the random fallback
 
     def act(self, obs: Observation, stage: Stage, rng: np.random.Generator) -> Action:
+        """The heuristic's action; :attr:`planned` says afterwards whether it came from a plan
+        (a grasp or a push plan: a demonstration) or from the random fallback."""
         s = obs.state
+        self.planned = False
         if len(s.centers) == 0:
             return self.fallback.act(obs, stage, rng)
         if obs.primitive == GRASP or (obs.primitive == ANY and obs.features.density == 0):
+            self.planned = True
             return self._grasp(obs)  # any: SaG's rule, push while d(G) > 0
         plans = self.plans(obs)
         if plans:
+            self.planned = True
             return plans[0].action
         return self.fallback.act(obs, stage, rng)
 

@@ -5,7 +5,9 @@
 #   bash results/stage1/baselines.sh STEPS [NAME...]     (names: vpg no-mt no-ht maskall maskone;
 #                                                         NAME-K: another run of NAME, with run.seed K;
 #                                                         ladder: SaG itself with env.cluster_ladder,
-#                                                         an experiment: -> results/stage1/experiments/ladder/)
+#                                                         an experiment: -> results/stage1/experiments/ladder/;
+#                                                         margin: SaG itself with DQfD's large-margin loss
+#                                                         on the heuristic's pushes, weight 1.0 (DQfD's))
 #   bash results/stage1/baselines.sh table               (-> results/stage1/baselines/{table.md,fisher.md,baselines.png})
 #   bash results/stage1/baselines.sh eval NAME...        (evaluate the committed checkpoints again; WORKERS=2)
 # STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
@@ -53,15 +55,16 @@ baseline() {
     maskall) sets=(--set actor.q_filter=mask_all --set net.use_mask_m=false); filter=mask_all ;;
     maskone) sets=(--set actor.q_filter=mask_one --set net.use_mask_m=false); filter=mask_one ;;
     ladder) evalsets=(--set env.cluster_ladder=true); sets=("${evalsets[@]}"); filter=none ;;
+    margin) sets=(--set learner.demo_margin_weight=1.0); filter=none ;;
     *) echo "unknown baseline $1" >&2; exit 2 ;;
   esac
   sets+=("${seed[@]}")
 }
 # where run $1 keeps its checkpoint folder (home) and its evaluation (evals): the experiments of SaG
-# itself (ladder) stay out of the baselines' table
+# itself (ladder, margin) stay out of the baselines' table
 where() {
   home=results/stage1/baselines/$1 evals=$R/stage1-$1
-  [[ $1 =~ ^ladder(-[0-9]+)?$ ]] && { home=results/stage1/experiments/$1 evals=results/stage1/experiments/$1/eval; }
+  [[ $1 =~ ^(ladder|margin)(-[0-9]+)?$ ]] && { home=results/stage1/experiments/$1 evals=results/stage1/experiments/$1/eval; }
   return 0
 }
 # the committed checkpoint of baseline $1 on the 200 trials (WORKERS processes; --resume keeps what is logged)

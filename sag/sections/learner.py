@@ -64,6 +64,17 @@ class LearnerConfig:
             from a Stage I checkpoint: the network is kept, the optimiser is new); a
             restarted learner resumes from the run's latest checkpoint instead.
         torch_threads: CPU threads torch may use in the learner process.
+        demo_margin_weight: lambda of DQfD's large-margin loss (Hester et al. 2018) on the
+            demonstrations (``Transition.demo``: the scripted heuristic's planned actions among
+            the exploratory ones): ``max_a [Q(s, a) + l(a_E, a)] - Q(s, a_E)``, the max over the
+            executed orientation's map and one other orientation's (``demo_margin_far_rotations``
+            or more steps away); 0 = off (the paper and VPG).
+        demo_margin: l(a_E, a) for every a but the demonstration's neighbourhood (DQfD: 0.8 with
+            rewards in [-1, 1]; here Q lies in [-2, 2] with gamma 0.5).
+        demo_margin_radius: pixels of the executed orientation within this many pixels of the
+            demonstration's carry no margin (a push a few millimetres over is the same push).
+        demo_margin_far_rotations: the other orientation is drawn among those at least this many
+            steps (circularly) from the demonstration's.
     """
 
     stage: int = 1
@@ -91,6 +102,10 @@ class LearnerConfig:
     max_steps: int = 0
     init_from: str = ""
     torch_threads: int = 1
+    demo_margin_weight: float = 0.0
+    demo_margin: float = 0.5
+    demo_margin_radius: int = 4
+    demo_margin_far_rotations: int = 2
 
     def __post_init__(self) -> None:
         check_choices(self)
@@ -118,6 +133,13 @@ class LearnerConfig:
             (self.prefetch_batches >= 1, f"prefetch_batches must be >= 1, got {self.prefetch_batches}"),
             (self.torch_threads >= 1, f"torch_threads must be >= 1, got {self.torch_threads}"),
             (self.max_steps >= 0, f"max_steps must be >= 0, got {self.max_steps}"),
+            (self.demo_margin_weight >= 0, f"demo_margin_weight must be >= 0, got {self.demo_margin_weight}"),
+            (self.demo_margin > 0, f"demo_margin must be > 0, got {self.demo_margin}"),
+            (self.demo_margin_radius >= 0, f"demo_margin_radius must be >= 0, got {self.demo_margin_radius}"),
+            (
+                self.demo_margin_far_rotations >= 1,
+                f"demo_margin_far_rotations must be >= 1, got {self.demo_margin_far_rotations}",
+            ),
         ]
         for ok, message in checks:
             if not ok:
