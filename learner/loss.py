@@ -232,7 +232,9 @@ def demo_rows(batch: Batch, num_rotations: int, far: int, generator: torch.Gener
             offsets = [o for o in range(1, k)] or [0]
         pick = offsets[int(torch.randint(len(offsets), (1,), generator=generator))]
         rotation.append((int(batch.rotation[i]) + pick) % k)
-    return Rows(sample, torch.tensor(rotation, dtype=torch.long, device=dev), torch.zeros_like(sample, dtype=torch.bool))
+    return Rows(
+        sample, torch.tensor(rotation, dtype=torch.long, device=dev), torch.zeros_like(sample, dtype=torch.bool)
+    )
 
 
 def margin_loss(
