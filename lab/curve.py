@@ -13,6 +13,14 @@ from the runs' ``history.jsonl`` and summed over the runs. Writes ``curve.json``
 ``curve.md`` and ``curve.png`` (success at 6 and 10 cm against transitions and against wall
 time, 95 % Wilson intervals); each checkpoint's trials are logged, so an interrupted curve
 resumes.
+
+    sag eval curve --run runs/stage1-x --last 3 --select results/.../x.pt --out DIR   # a checkpoint rule
+
+``--select`` applies one rule to a run, the same for every row that uses it: of the checkpoints
+evaluated (with ``--last N``, the run's last N), the one with the highest mean over p of the
+success rates at 6-10 cm on these trials, the later one on a tie. It is copied to the path given,
+with its ``.sha256``, and ``selected.json`` beside the curve says which and why. Reading the
+development trials, never the test trials, so the rule cannot tune to a reported figure.
 """
 
 from __future__ import annotations
@@ -87,8 +95,9 @@ def run_progress(run: Path) -> dict[str, Any]:
     return {"points": points, "seconds": end, "transitions": _at(inserts, end)}
 
 
-def plan(runs: Sequence[str], every: int) -> list[dict[str, Any]]:
-    """The checkpoints to evaluate, each with its cumulative transitions and wall time."""
+def plan(runs: Sequence[str], every: int, last: int = 0) -> list[dict[str, Any]]:
+    """The checkpoints to evaluate, each with its cumulative transitions and wall time: every
+    ``every``-th and the last, or with ``last`` > 0 the last ``last`` of them."""
     out, t0, n0 = [], 0.0, 0.0
     for run in runs:
         prog = run_progress(Path(run))
@@ -97,6 +106,8 @@ def plan(runs: Sequence[str], every: int) -> list[dict[str, Any]]:
         t0, n0 = t0 + prog["seconds"], n0 + prog["transitions"]
     if not out:
         raise SystemExit(f"sag eval curve: no checkpoints under {', '.join(runs)}")
+    if last > 0:
+        return out[-last:]
     keep = out[::every]
     if keep[-1] is not out[-1]:
         keep.append(out[-1])  # the last checkpoint always
@@ -151,6 +162,45 @@ def table(points: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+ALL_CM = ("6", "7", "8", "9", "10")
+
+
+def select_best(points: list[dict[str, Any]]) -> dict[str, Any]:
+    """The point with the highest mean success rate over p = 6-10 cm (the later step on a tie)."""
+    if not points:
+        raise ValueError("select_best: no points")
+
+    def score(pt: dict[str, Any]) -> tuple[float, int]:
+        rates = [pt["success_all"][p]["k"] / pt["success_all"][p]["n"] for p in ALL_CM]
+        return (round(sum(rates) / len(rates), 12), pt["step"])
+
+    return max(points, key=score)
+
+
+def write_selected(points: list[dict[str, Any]], folder: Path, target: str, trials_path: str) -> dict[str, Any]:
+    """Copy :func:`select_best`'s checkpoint to ``target`` (+ ``.sha256``); ``selected.json``."""
+    import hashlib
+    import shutil
+
+    best = select_best(points)
+    dest = Path(target)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(best["checkpoint"], dest)
+    digest = hashlib.sha256(dest.read_bytes()).hexdigest()
+    Path(f"{dest}.sha256").write_text(digest + "\n")
+    doc = {
+        "rule": "the highest mean success over p = 6-10 cm on the trials below, the later step on a tie",
+        "trials_file": trials_path,
+        "candidates": [
+            {"step": pt["step"], "mean_over_p": sum(pt["success_all"][p]["rate"] for p in ALL_CM) / len(ALL_CM)}
+            for pt in points
+        ],
+        "selected": {"step": best["step"], "checkpoint": best["checkpoint"], "copied_to": str(dest), "sha256": digest},
+    }
+    (folder / "selected.json").write_text(json.dumps(doc, indent=1) + "\n")
+    return doc
+
+
 def curve(
     runs: Sequence[str],
     out: str,
@@ -162,27 +212,32 @@ def curve(
     sets: Sequence[str] = (),
     push_mask: str = "none",
     references: Sequence[str] = (),
+    last: int = 0,
+    select: str = "",
 ) -> dict[str, Any]:
     """Evaluate the planned checkpoints (resuming their trial logs) and write the curve;
-    ``references``: ``NAME=JSON`` results on the same trials, drawn as lines."""
+    ``references``: ``NAME=JSON`` results on the same trials, drawn as lines; ``last``: only the
+    last N checkpoints; ``select``: copy the best of them there (:func:`write_selected`)."""
     from lab.evaluation.policies import PolicySpec
     from lab.evaluation.singulation import evaluate
 
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     trials_path = str(trials_file or DEV_TRIALS)
-    points = plan(runs, every)
+    points = plan(runs, every, last)
     for pt in points:
         log = folder / f"trials-{pt['step']:010d}.jsonl"
         spec = PolicySpec("sag", pt["checkpoint"], push_mask=push_mask)
         result = evaluate(spec, trials_path, trials, workers, config, sets, log_path=str(log), resume=True)
         pt["success"] = {p: result["summary"]["thresholds"][p]["final"] for p in SHOWN_CM}
+        pt["success_all"] = {p: result["summary"]["thresholds"][p]["final"] for p in ALL_CM}
         pt["object_lost"] = result["summary"]["object_lost"]
     doc = {
         "kind": "curve",
         "runs": list(runs),
         "trials_file": trials_path,
         "every": every,
+        "last": last,
         "push_mask": push_mask,
         "points": points,
     }
@@ -193,6 +248,8 @@ def curve(
         if Path(refs[name].get("trials_file", "")).name != Path(trials_path).name:
             raise SystemExit(f"sag eval curve: {path} was not run on {trials_path}")
     doc["references"] = {n: {p: r["summary"]["thresholds"][p]["final"] for p in SHOWN_CM} for n, r in refs.items()}
+    if select:
+        doc["selected"] = write_selected(points, folder, select, trials_path)["selected"]
     (folder / "curve.json").write_text(json.dumps(doc, indent=1) + "\n")
     (folder / "curve.md").write_text(table(points))
     plot(

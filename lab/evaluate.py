@@ -221,6 +221,16 @@ def _parser() -> argparse.ArgumentParser:
     cv.add_argument("--out", required=True, metavar="DIR", help="curve.json, curve.md, curve.png and trial logs")
     cv.add_argument("--every", type=positive_int, default=1, help="evaluate every N-th checkpoint (and the last)")
     cv.add_argument(
+        "--last", type=positive_int, default=0, help="evaluate only the last N checkpoints (not with --every)"
+    )
+    cv.add_argument(
+        "--select",
+        default="",
+        metavar="PATH",
+        help="copy the evaluated checkpoint with the highest mean success over p = 6-10 cm here (+ .sha256; "
+        "selected.json in --out says which)",
+    )
+    cv.add_argument(
         "--trials-file",
         default=None,
         help="JSON-lines test cases (default: the 50 development trials, singulation-dev-6.jsonl)",
@@ -489,6 +499,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.what == "curve":
         from lab.curve import curve
 
+        if args.last and args.every != 1:
+            print("sag eval curve: --last and --every exclude each other", file=sys.stderr)
+            return 2
+
         doc = curve(
             args.run,
             args.out,
@@ -500,9 +514,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.sets,
             args.push_mask,
             args.reference,
+            args.last,
+            args.select,
         )
         print((Path(args.out) / "curve.md").read_text(), end="")
         print(f"points: {len(doc['points'])}; {args.out}/curve.png")
+        if args.select:
+            sel = doc["selected"]
+            print(f"selected: step {sel['step']} -> {sel['copied_to']} (sha256 {sel['sha256'][:12]})")
         return 0
     if args.what == "compare":
         table = compare(args.a, args.b)

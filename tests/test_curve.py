@@ -84,3 +84,38 @@ def test_the_table_and_the_plot_show_every_point_with_its_interval(tmp_path):
     ref = {"summary": {"thresholds": {"6": {"final": rate(45, 50)}, "10": {"final": rate(40, 50)}}}}
     plot(points, tmp_path / "curve.png", "t", {"heuristic": ref})
     assert (tmp_path / "curve.png").stat().st_size > 10_000
+
+
+def test_the_checkpoint_rule_takes_the_best_mean_over_p_of_the_last_few(tmp_path):
+    """--last N --select: the last N checkpoints only, the highest mean over 6-10 cm (not the
+    6 cm rate alone), the later one on a tie; copied with its sha256, selected.json says why."""
+    import hashlib
+
+    from lab.curve import plan, select_best, write_selected
+    from lab.evaluation.stats import rate
+
+    run = _run(tmp_path / "a", [(1, "learner", "learner", "sag_learner_steps_total", 0)], [250, 500, 750, 1000])
+    assert [p["step"] for p in plan([str(run)], 1, last=2)] == [750, 1000]
+    assert [p["step"] for p in plan([str(run)], 1, last=9)] == [250, 500, 750, 1000]
+
+    def point(step: int, ks: list[int]) -> dict:
+        ckpt = run / "checkpoints" / f"ckpt-{step:010d}.pt"
+        ckpt.write_bytes(f"weights of {step}".encode())
+        return {
+            "step": step,
+            "checkpoint": str(ckpt),
+            "success_all": {p: rate(k, 50) for p, k in zip(("6", "7", "8", "9", "10"), ks)},
+        }
+
+    high6 = point(500, [40, 10, 5, 2, 0])  # best at 6 cm, mean 11.4 / 50
+    even = point(750, [30, 20, 15, 10, 5])  # mean 16 / 50
+    tie = point(1000, [30, 20, 15, 5, 10])  # the same mean, later
+    assert select_best([high6, even]) is even
+    assert select_best([high6, even, tie]) is tie
+    doc = write_selected([high6, even, tie], tmp_path, str(tmp_path / "out" / "x.pt"), "dev.jsonl")
+    data = (tmp_path / "out" / "x.pt").read_bytes()
+    assert data == b"weights of 1000"
+    assert (tmp_path / "out" / "x.pt.sha256").read_text().strip() == hashlib.sha256(data).hexdigest()
+    assert json.loads((tmp_path / "selected.json").read_text())["selected"]["step"] == 1000 == doc["selected"]["step"]
+    with pytest.raises(ValueError):
+        select_best([])
