@@ -15,6 +15,23 @@ class _Captured(Exception):
     pass
 
 
+def _published(make_bus, cfg, name: str) -> list:
+    """Run an actor of ``cfg`` to its ``actor.max_steps`` and return the transitions it published."""
+    import threading
+
+    from actors.main import Actor, ActorMetrics
+
+    actor = Actor(cfg, make_bus("actor", name), None, ActorMetrics(Metrics("actor")))
+    sent = []
+    write = actor.writer.write
+    actor.writer.write = lambda t, *a, **k: (sent.append(t), write(t, *a, **k))[1]
+    try:
+        actor.run(threading.Event())
+    finally:
+        actor.close()
+    return sent
+
+
 @pytest.mark.parametrize("share,want", [(0.0, "random"), (1.0, "heuristic")])
 def test_exploration_is_random_or_scripted(make_bus, share, want):
     from actors.main import Actor, ActorMetrics
@@ -241,9 +258,7 @@ def test_continuing_stage1_bootstraps_across_resets(make_bus):
     """actor.continuing: a Stage I episode the env ends at max-pushes goes out with done false
     and max Q over its final observation; without it, done and no next_q."""
     import math
-    import threading
 
-    from actors.main import Actor, ActorMetrics
     from sag.config import load_config
 
     for continuing in (True, False):
@@ -258,14 +273,7 @@ def test_continuing_stage1_bootstraps_across_resets(make_bus):
                 f"actor.continuing={str(continuing).lower()}",
             ],
         )
-        actor = Actor(cfg, make_bus("actor", f"cont-{continuing}"), None, ActorMetrics(Metrics("actor")))
-        sent = []
-        write = actor.writer.write
-        actor.writer.write = lambda t, *a, **k: (sent.append(t), write(t, *a, **k))[1]
-        try:
-            actor.run(threading.Event())
-        finally:
-            actor.close()
+        sent = _published(make_bus, cfg, f"cont-{continuing}")
         assert len(sent) == 2
         for t in sent:
             if continuing:
@@ -345,9 +353,7 @@ def _greedy_bootstrap_and_exploration_stay_in(actor, obs, allowed) -> None:
 def test_published_transitions_say_whether_the_heuristic_planned_them(make_bus, heuristic):
     """Transition.demo through the run loop (the step held for its next_q, the terminal step):
     every push of an all-heuristic exploration is a demonstration, no greedy push is."""
-    import threading
 
-    from actors.main import Actor, ActorMetrics
     from sag.config import load_config
 
     eps = "1.0" if heuristic else "0.0"
@@ -364,13 +370,6 @@ def test_published_transitions_say_whether_the_heuristic_planned_them(make_bus, 
             "actor.explore_heuristic=1.0",
         ],
     )
-    actor = Actor(cfg, make_bus("actor", f"demo-{heuristic}"), None, ActorMetrics(Metrics("actor")))
-    sent = []
-    write = actor.writer.write
-    actor.writer.write = lambda t, *a, **k: (sent.append(t), write(t, *a, **k))[1]
-    try:
-        actor.run(threading.Event())
-    finally:
-        actor.close()
+    sent = _published(make_bus, cfg, f"demo-{heuristic}")
     assert len(sent) == 3 and any(t.next_q is not None for t in sent)
     assert [t.demo for t in sent] == [heuristic] * 3
