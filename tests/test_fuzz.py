@@ -234,6 +234,7 @@ def hostile(draw, name: str) -> bytes:
                 "data",
                 "paused",
                 "next_q",
+                "demo",
                 "incarnation",
                 "checkpointed",
                 "remove",
