@@ -226,8 +226,7 @@ class Actor:
                 q = self._q_maps(obs) if attach else None
                 movable = self.movable(obs) if attach and obs.primitive in (PUSH, ANY) else None
                 if pending is not None:
-                    *head, was_demo = pending
-                    self._emit(*head, next_q=self.stage_max(q, stage, movable), demo=was_demo)
+                    self._emit(*pending, next_q=self.stage_max(q, stage, movable))
                     pending = None
                 action = self.choose(obs, stage, q, movable)
                 demo = self.demo
@@ -255,8 +254,7 @@ class Actor:
                 if self.acfg.max_steps and self.steps >= self.acfg.max_steps:
                     break
             if pending is not None:  # stopped mid-episode: out without next_q (the learner's network fills in)
-                *head, was_demo = pending
-                self._emit(*head, demo=was_demo)
+                self._emit(*pending)
             self.episode += 1
             self.mx.episodes.inc()
         self._flush_frames(final=True)
@@ -279,9 +277,9 @@ class Actor:
         result: object,
         stage: int,
         step: int,
+        demo: bool = False,
         next_q: float | None = None,
         done: bool | None = None,
-        demo: bool = False,
     ) -> None:
         t = Transition(
             state=obs.state,

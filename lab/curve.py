@@ -165,16 +165,16 @@ def table(points: list[dict[str, Any]]) -> str:
 ALL_CM = ("6", "7", "8", "9", "10")
 
 
+def mean_over_p(pt: dict[str, Any]) -> float:
+    """A point's mean success rate over p = 6-10 cm."""
+    return sum(pt["success_all"][p]["k"] / pt["success_all"][p]["n"] for p in ALL_CM) / len(ALL_CM)
+
+
 def select_best(points: list[dict[str, Any]]) -> dict[str, Any]:
-    """The point with the highest mean success rate over p = 6-10 cm (the later step on a tie)."""
+    """The point with the highest :func:`mean_over_p` (the later step on a tie)."""
     if not points:
         raise ValueError("select_best: no points")
-
-    def score(pt: dict[str, Any]) -> tuple[float, int]:
-        rates = [pt["success_all"][p]["k"] / pt["success_all"][p]["n"] for p in ALL_CM]
-        return (round(sum(rates) / len(rates), 12), pt["step"])
-
-    return max(points, key=score)
+    return max(points, key=lambda pt: (round(mean_over_p(pt), 12), pt["step"]))
 
 
 def write_selected(points: list[dict[str, Any]], folder: Path, target: str, trials_path: str) -> dict[str, Any]:
@@ -191,10 +191,7 @@ def write_selected(points: list[dict[str, Any]], folder: Path, target: str, tria
     doc = {
         "rule": "the highest mean success over p = 6-10 cm on the trials below, the later step on a tie",
         "trials_file": trials_path,
-        "candidates": [
-            {"step": pt["step"], "mean_over_p": sum(pt["success_all"][p]["rate"] for p in ALL_CM) / len(ALL_CM)}
-            for pt in points
-        ],
+        "candidates": [{"step": pt["step"], "mean_over_p": mean_over_p(pt)} for pt in points],
         "selected": {"step": best["step"], "checkpoint": best["checkpoint"], "copied_to": str(dest), "sha256": digest},
     }
     (folder / "selected.json").write_text(json.dumps(doc, indent=1) + "\n")
@@ -229,8 +226,8 @@ def curve(
         log = folder / f"trials-{pt['step']:010d}.jsonl"
         spec = PolicySpec("sag", pt["checkpoint"], push_mask=push_mask)
         result = evaluate(spec, trials_path, trials, workers, config, sets, log_path=str(log), resume=True)
-        pt["success"] = {p: result["summary"]["thresholds"][p]["final"] for p in SHOWN_CM}
         pt["success_all"] = {p: result["summary"]["thresholds"][p]["final"] for p in ALL_CM}
+        pt["success"] = {p: pt["success_all"][p] for p in SHOWN_CM}
         pt["object_lost"] = result["summary"]["object_lost"]
     doc = {
         "kind": "curve",

@@ -101,7 +101,7 @@ class LossOutput:
     push_maps: Tensor
     grasp_maps: Tensor
     rows: Rows
-    margin: Tensor | None = None
+    margin: Tensor
 
 
 @contextmanager
@@ -229,7 +229,7 @@ def demo_rows(batch: Batch, num_rotations: int, far: int, generator: torch.Gener
         grasp = int(batch.primitive[i]) == GRASP_ID and k % 2 == 0
         offsets = [o for o in range(k) if circ(o, 0) >= far and not (grasp and circ(o, half) < far)]
         if not offsets:  # too few orientations for the distance: any other one
-            offsets = [o for o in range(1, k)] or [0]
+            offsets = list(range(1, k)) or [0]
         pick = offsets[int(torch.randint(len(offsets), (1,), generator=generator))]
         rotation.append((int(batch.rotation[i]) + pick) % k)
     return Rows(

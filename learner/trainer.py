@@ -229,7 +229,7 @@ class Trainer:
             target_mean=float(out.targets.mean()),
             grad_norm=float(grad_norm),
             target_synced=synced,
-            margin=float(out.margin) if out.margin is not None else 0.0,
+            margin=float(out.margin),
             demos=0 if batch.demo is None else int(batch.demo.sum()),
         )
 

@@ -37,7 +37,7 @@ def main(path: str, batch: int = 8) -> None:
             a, b = pts[i * q], pts[min((i + 1) * q, len(pts) - 1)]
             steps = max(1.0, b[0] - a[0])
             per_step, share = (b[1] - a[1]) / steps, (b[2] - a[2]) / (batch * steps)
-            per_demo = per_step * batch / (b[2] - a[2]) * steps if b[2] > a[2] else float("nan")
+            per_demo = (b[1] - a[1]) * batch / (b[2] - a[2]) if b[2] > a[2] else float("nan")
             print(
                 f"steps {a[0]:5.0f}-{b[0]:5.0f}: margin per step {per_step:.3f}, "
                 f"demonstrations {100 * share:.1f} % of samples, margin per demonstration {per_demo:.2f}"
