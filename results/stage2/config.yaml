@@ -1,6 +1,6 @@
-# sag up --config deploy/configs/cpu.yaml --run-id stage2-cpu --actors 2 --labelers 0 --duration 4200 --set actor.frame_pairs=false --set learner.stage=2 --set learner.init_from=results/extended/stage1-cpu-ext.pt --set learner.max_steps=1800
+# sag up --config deploy/configs/cpu.yaml --run-id stage2-rg2 --actors 2 --labelers 0 --duration 5700 --set learner.stage=2 --set learner.stage2_trunk=freeze --set learner.init_from=results/stage1/sag.pt --set learner.max_steps=4369 --set env.num_objects=6 --set actor.frame_pairs=false --set actor.epsilon_start=0 --set actor.epsilon_min=0 --set actor.explore_heuristic=0 --set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2 --set env.layout=scattered
 run:
-  run_id: stage2-cpu
+  run_id: stage2-rg2
   runs_dir: runs
   seed: 0
   log_level: INFO
@@ -15,6 +15,9 @@ bus:
   password: ''
   request_timeout_s: 5.0
   connect_retry_s: 60.0
+  shared_memory: false
+  drop_fragments_wait_s: 1.0
+  drop_wait_s: 0.02
 redis:
   host: 127.0.0.1
   port: 6379
@@ -28,11 +31,12 @@ metrics:
   host: 127.0.0.1
   port: 0
   enabled: true
+  final_file: ''
 env:
-  object_set: toy-blocks
+  object_set: vpg-blocks
   novel_split: train
   num_objects: 6
-  layout: packed
+  layout: scattered
   drop_margin: 0.1
   pile_radius: 0.07
   packed_gap: 0.004
@@ -56,51 +60,63 @@ env:
   split_prob: 0.0
   drop_prob: 0.0
   cluster_threshold: 0.06
+  most_cluttered_tie: index
+  singulation_done_p: 0.1
+  cluster_ladder: false
   max_pushes: 8
   max_steps_per_episode: 50
   max_no_change: 10
   min_occupied_pixels: 300
   push_length: 0.1
-  push_tool_offset: 0.026
+  push_tip_clearance: 0.003
   push_patch: 5
   grasp_depth: 0.04
   grasp_min_height: 0.02
   lift_height: 0.15
   gripper_speed: 0.2
   finger_force: 30.0
+  gripper: rg2
   rest_velocity: 0.005
   settle_steps: 960
   motion_steps: 480
   time_step: 0.004166666666666667
   moved_threshold: 0.005
   push_reward: sag
+  primitive_choice: stage
 net:
   trunk: small
-  num_rotations: 16
   use_mask_h: true
   use_mask_m: true
   trunk_weights: ''
-  heightmap_size: 224
   resnet_layers: 3
   stem_width: 2
   pad_for_rotation: true
   input_downsample: 2
   small_width: 16
   head_width: 32
+  small_skip: false
+  q_upsample: bilinear
+  push_lookahead: 0
 actor:
   actor_id: ''
   index: 0
   policy: network
   stage: 0
-  epsilon_start: 0.5
-  epsilon_decay: 0.999
-  epsilon_min: 0.1
-  explore_heuristic: 0.5
+  epsilon_start: 0.0
+  epsilon_decay: 0.9994
+  epsilon_min: 0.0
+  epsilon_clock: learner
+  explore_heuristic: 0.0
   q_filter: none
+  push_mask: inside
+  continuing: false
+  attach_next_q: true
   max_steps: 0
   frame_pairs: false
   outage_buffer: 64
+  resend_mb: 64.0
   flow_stale_s: 3.0
+  unreachable_wait_s: 120.0
   device: cpu
   torch_threads: 1
   heartbeat_s: 2.0
@@ -140,32 +156,43 @@ replay:
   restore: true
   max_sample_batch: 4096
   max_update_batch: 65536
+  ingest_batch: 64
+  reply_part_bytes: 2097152
+  reserve_bytes: 0
+  tune_malloc: true
   info_period_s: 5.0
   seed: 0
+  check_bodies: true
 learner:
   stage: 2
   gamma: 0.5
   huber_delta: 1.0
   target_sync_steps: 100
   double_dqn: false
-  optimizer: sgd
-  lr: 0.0001
+  no_change_zero_future: true
+  target: actor
+  optimizer: adam
+  lr: 0.0002
   momentum: 0.9
   weight_decay: 2.0e-05
   batch_size: 8
   grasp_opposite_rotation: true
-  grad_clip_norm: 0.0
-  stage2_trunk: train
+  grad_clip_norm: 10.0
+  stage2_trunk: freeze
   device: cpu
   seed: 0
-  checkpoint_every_steps: 200
-  keep_checkpoints: 3
+  checkpoint_every_steps: 250
+  keep_checkpoints: 1000
   checkpoint_dir: ''
   weights_every_steps: 25
   prefetch_batches: 2
-  max_steps: 1800
-  init_from: results/extended/stage1-cpu-ext.pt
+  max_steps: 4369
+  init_from: results/stage1/sag.pt
   torch_threads: 2
+  demo_margin_weight: 0.0
+  demo_margin: 0.5
+  demo_margin_radius: 4
+  demo_margin_far_rotations: 2
 labeler:
   flow_method: dis
   work_width: 160
@@ -193,6 +220,10 @@ labeler:
   grasp_depth_change_m: 0.01
   grasp_color_change: 40
   frame_diff_threshold: 25
+  push_label: motion
+  motion_color_change: 20.0
+  motion_depth_change_m: 0.01
+  motion_grow_color: 12.0
   carry_forward: true
   carry_flow_threshold_px: 1.0
   carry_max_moving_fraction: 0.1
@@ -222,3 +253,4 @@ labeler:
   output_dir: ''
   classifier_path: ''
   classifier_samples_every: 50
+  coco_shard_images: 200

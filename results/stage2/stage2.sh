@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# Stage II as the paper trains it (issue #22 point 3), then Stage III, the whole SaG policy, on
+# VPG's clutter trials (point 4):
+#   bash results/stage2/stage2.sh train SECONDS [--set ...]   # resumable: the same command again
+#   bash results/stage2/stage2.sh publish                     # last checkpoint -> results/stage2/sag-stage2.pt
+#   bash results/stage2/stage2.sh eval                        # Stage III on clear-6 / clear-10 -> results/stage3/sag/
+#
+# Stage II starts from results/stage1/sag.pt (step 1,723) with PushNet, the feature extractor and
+# the trunk frozen (`learner.stage2_trunk: freeze`: PushNet's Q-maps stay exactly Stage I's) and
+# trains GraspNet's head in scattered scenes (`env.layout: scattered`) of 6 of VPG's blocks with
+# the RG2, VPG's grasp-only protocol as results/grasp/downstream.sh (no exploration, every grasp the
+# argmax, m_t all ones), to learner step 4,369: 2,646 Stage II steps, the grasp-only rows' budget, so
+# SaG's two stages together take the 4,369 steps that `downstream.sh train vpg-push-grasp` gets.
+# The state's h_t is the simulator's segmentation, as in Stage I.
+#
+# Stage III (`sag eval clear --mode sag`): push (PushNet's greedy push within the `inside` mask of
+# Stage I) while d(G) > 0 at 6 cm, grasp (GraspNet's argmax) once singulated, on the committed
+# clutter trials of the grasp-only rows, 6 and 10 blocks, RG2, VPG's blocks.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+SAG=${SAG:-sag}
+what=${1:?train, publish or eval}
+run_id=stage2-rg2
+scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
+case "$what" in
+  train)
+    seconds=${2:?SECONDS}; shift 2
+    $SAG up --config deploy/configs/cpu.yaml --run-id "$run_id" --actors 2 --labelers 0 --duration "$seconds" \
+      --set learner.stage=2 --set learner.stage2_trunk=freeze --set learner.init_from=results/stage1/sag.pt \
+      --set learner.max_steps=4369 --set env.num_objects=6 --set actor.frame_pairs=false \
+      --set actor.epsilon_start=0 --set actor.epsilon_min=0 --set actor.explore_heuristic=0 \
+      "${scene[@]}" --set env.layout=scattered "$@"
+    ;;
+  publish)
+    last=$(ls "runs/$run_id"/checkpoints/ckpt-*.pt | tail -1)
+    cp "$last" results/stage2/sag-stage2.pt
+    (cd results/stage2 && sha256sum sag-stage2.pt | cut -d' ' -f1 > sag-stage2.pt.sha256)
+    cp "runs/$run_id/config.yaml" results/stage2/config.yaml
+    cp "runs/$run_id/history.jsonl" results/stage2/history.jsonl
+    $SAG eval attempts --run "runs/$run_id" --last 1000 --out results/stage2
+    echo "results/stage2/sag-stage2.pt <- $last"
+    ;;
+  eval)
+    out=results/stage3/sag
+    mkdir -p "$out"
+    for n in 6 10; do
+      $SAG eval clear --policy sag --checkpoint results/stage2/sag-stage2.pt --mode sag --push-mask inside \
+        --workers 2 --trials-file "actors/testcases/clear-$n.jsonl" "${scene[@]}" --out "$out"
+    done
+    ;;
+  *) echo "stage2.sh: train, publish or eval, not $what" >&2; exit 2 ;;
+esac

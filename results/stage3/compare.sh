@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# Stage III, the whole SaG policy, against VPG and the grasp-only rows on the committed clutter
+# trials (issue #22 point 4), VPG's metrics (`sag eval clear`: completion, grasp success, action
+# efficiency), 6 and 10 of VPG's blocks, the RG2:
+#   bash results/stage3/compare.sh        # after stage2.sh eval and downstream.sh eval vpg-push-grasp
+# Rows it evaluates here (the others are read from their folders):
+#   sag-grasp-only/  SaG's Stage II network grasping only (no pushes): its GraspNet alone in clutter
+#   heuristic/       the scripted singulator and scripted grasp under Stage III's rule (a yardstick)
+# and writes fisher.md: one-sided Fisher exact tests of SaG (results/stage3/sag/) against VPG
+# push + grasp (results/grasp/downstream/vpg-push-grasp/), the grasp-only VPG row
+# (results/grasp/downstream/vpg/) and SaG's GraspNet alone.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+SAG=${SAG:-sag}
+out=results/stage3
+scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
+for n in 6 10; do
+  trials=(--trials-file "actors/testcases/clear-$n.jsonl")
+  [ -f "$out/sag-grasp-only/clear-sag-grasp-only-clear-$n.json" ] ||
+    $SAG eval clear --policy sag --checkpoint results/stage2/sag-stage2.pt --mode grasp-only --workers 2 \
+      "${trials[@]}" "${scene[@]}" --out "$out/sag-grasp-only"
+  [ -f "$out/heuristic/clear-heuristic-sag-clear-$n.json" ] ||
+    $SAG eval clear --policy heuristic --mode sag --workers 2 "${trials[@]}" "${scene[@]}" --out "$out/heuristic"
+done
+tmp=$(mktemp -d)
+{
+  echo "# Stage III: SaG against VPG and grasp-only on the committed clutter trials"
+  echo
+  echo "Made by \`bash results/stage3/compare.sh\` (\`sag eval compare\`, one-sided Fisher exact tests)."
+  for n in 6 10; do
+    sag_json=$out/sag/clear-sag-sag-clear-$n.json
+    for other in "vpg-push-grasp=results/grasp/downstream/vpg-push-grasp/clear-sag-vpg-clear-$n.json" \
+                 "vpg-grasp-only=results/grasp/downstream/vpg/clear-sag-grasp-only-clear-$n.json" \
+                 "sag-grasp-only=$out/sag-grasp-only/clear-sag-grasp-only-clear-$n.json"; do
+      [ -f "${other#*=}" ] || { echo "compare.sh: missing ${other#*=}" >&2; exit 1; }
+      $SAG eval compare "sag=$sag_json" "$other" --out "$tmp/t.md" > /dev/null
+      echo
+      echo "## clear-$n: sag against ${other%%=*}"
+      echo
+      sed -n '/^|/p' "$tmp/t.md"
+    done
+  done
+} > "$out/fisher.md"
+rm -rf "$tmp"
+echo "$out/fisher.md"
