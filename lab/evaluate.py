@@ -3,7 +3,7 @@
     sag eval singulation --policy heuristic --trials 200 --workers 2 --out results/
     sag eval singulation --policy sag --checkpoint runs/<id>/checkpoints/ckpt-....pt --q-filter mask_all
     sag eval grasp --policy heuristic --objects 6 --attempts 100 --segmenter components
-    sag eval clear --policy sag --checkpoint results/stage2/sag-stage2.pt --mode sag --push-mask inside --trials-file actors/testcases/clear-10.jsonl
+    sag eval clear --policy sag --checkpoint results/stage2/sag-stage2.pt --mode sag --push-mask inside
     sag eval segmentation --checkpoint SaG=runs/<id>/labels/maskrcnn.pt --baseline components
     sag eval plot --results SaG=a.json "VPG push-only=b.json" --out fig.png --table fig.md
     sag eval compare SaG=a.json VPG=b.json      # successes per p, one-sided Fisher exact tests
