@@ -7,7 +7,8 @@
 #                                                         ladder: SaG itself with env.cluster_ladder,
 #                                                         an experiment: -> results/stage1/experiments/ladder/;
 #                                                         margin: SaG itself with DQfD's large-margin loss
-#                                                         on the heuristic's pushes, weight 1.0 (DQfD's))
+#                                                         on the heuristic's pushes, weight 1.0 (DQfD's);
+#                                                         gamma: SaG itself with discount 0.8, not VPG's 0.5)
 #   bash results/stage1/baselines.sh table               (-> results/stage1/baselines/{table.md,fisher.md,baselines.png})
 #   bash results/stage1/baselines.sh eval NAME...        (evaluate the committed checkpoints again; WORKERS=2)
 # STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
@@ -56,15 +57,16 @@ baseline() {
     maskone) sets=(--set actor.q_filter=mask_one --set net.use_mask_m=false); filter=mask_one ;;
     ladder) evalsets=(--set env.cluster_ladder=true); sets=("${evalsets[@]}"); filter=none ;;
     margin) sets=(--set learner.demo_margin_weight=1.0); filter=none ;;
+    gamma) sets=(--set learner.gamma=0.8); filter=none ;;
     *) echo "unknown baseline $1" >&2; exit 2 ;;
   esac
   sets+=("${seed[@]}")
 }
 # where run $1 keeps its checkpoint folder (home) and its evaluation (evals): the experiments of SaG
-# itself (ladder, margin) stay out of the baselines' table
+# itself (ladder, margin, gamma) stay out of the baselines' table
 where() {
   home=results/stage1/baselines/$1 evals=$R/stage1-$1
-  [[ $1 =~ ^(ladder|margin)(-[0-9]+)?$ ]] && { home=results/stage1/experiments/$1 evals=results/stage1/experiments/$1/eval; }
+  [[ $1 =~ ^(ladder|margin|gamma)(-[0-9]+)?$ ]] && { home=results/stage1/experiments/$1 evals=results/stage1/experiments/$1/eval; }
   return 0
 }
 # the committed checkpoint of baseline $1 on the 200 trials (WORKERS processes; --resume keeps what is logged)
