@@ -39,6 +39,12 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--checkpoint", default="", help="learner checkpoint for --policy sag")
     p.add_argument(
+        "--grasp-checkpoint",
+        default="",
+        help="--policy sag: a second checkpoint whose GraspNet chooses the grasps (--checkpoint's PushNet "
+        "the pushes; VPG's separate push and grasp networks)",
+    )
+    p.add_argument(
         "--q-filter",
         choices=Q_FILTERS,
         default="none",
@@ -339,6 +345,14 @@ def _spec(args):
 
     if args.policy == "sag":
         refuse_unusable_file("sag eval", args.checkpoint, "--checkpoint")
+        refuse_unusable_file("sag eval", getattr(args, "grasp_checkpoint", ""), "--grasp-checkpoint")
+        if args.checkpoint and getattr(args, "grasp_checkpoint", ""):
+            from lab.evaluation.policies import load_network, pair_problem
+
+            problem = pair_problem(load_network(args.checkpoint)[1], load_network(args.grasp_checkpoint)[1])
+            if problem:
+                print(f"sag eval: --grasp-checkpoint: {problem}", file=sys.stderr)
+                raise SystemExit(2)
     try:
         return PolicySpec(
             args.policy,
@@ -348,6 +362,7 @@ def _spec(args):
             device=args.device,
             candidates=args.candidates,
             push_mask=args.push_mask,
+            grasp_checkpoint=getattr(args, "grasp_checkpoint", ""),
         )
     except ValueError as e:
         print(f"sag eval: {e}", file=sys.stderr)

@@ -464,3 +464,44 @@ def test_the_committed_clear_trials_are_accepted_and_a_missing_file_is_named():
     assert trials_file_problem(str(root / "clear-10.jsonl")) == ""
     assert trials_file_problem("") == ""
     assert trials_file_problem(str(root / "nope.jsonl")).endswith("nope.jsonl: no such file")
+
+
+def test_a_grasp_checkpoint_chooses_the_grasps_and_the_push_checkpoint_the_pushes(tmp_path):
+    """--grasp-checkpoint (VPG's separate networks): grasps from the second checkpoint's GraspNet,
+    pushes from the first's PushNet; checkpoints that read other state channels are refused."""
+    import dataclasses
+
+    import numpy as np
+
+    from actors.policy import NetworkPolicy
+    from actors.sim.env import SagEnv
+    from lab.evaluate import main
+    from lab.evaluation.common import env_config
+    from lab.evaluation.policies import PolicySpec, build, load_network
+    from sag.types import GRASP, PUSH, Stage
+
+    push_pt, grasp_pt = ROOT / "results/stage1/sag.pt", ROOT / "results/stage2/sag-stage2.pt"
+    cfg = env_config(None)
+    pair = build(PolicySpec("sag", str(push_pt), push_mask="inside", grasp_checkpoint=str(grasp_pt)), cfg)
+    env = SagEnv(cfg, seed=5)
+    try:
+        obs = env.reset(Stage.COORDINATION)
+        x = obs.state.as_network_input()
+        push_q, pushed_grasp_q = NetworkPolicy(load_network(str(push_pt))[0], "cpu").q_maps(x)
+        grasp_q = NetworkPolicy(load_network(str(grasp_pt))[0], "cpu").q_maps(x)[1]
+        assert not np.allclose(grasp_q, pushed_grasp_q)  # the two GraspNets differ: the test can tell them apart
+        acted = pair.act(dataclasses.replace(obs, primitive=GRASP), np.random.default_rng(0))
+        assert acted.action.primitive == GRASP and np.allclose(acted.grasp_q, grasp_q)
+        acted = pair.act(dataclasses.replace(obs, primitive=PUSH), np.random.default_rng(0))
+        assert acted.action.primitive == PUSH and np.allclose(acted.push_q, push_q)
+    finally:
+        env.close()
+    no_h = ROOT / "results/grasp/downstream/vpg/vpg.pt"  # trained without h_t
+    with pytest.raises(ValueError, match="same state"):
+        build(PolicySpec("sag", str(push_pt), grasp_checkpoint=str(no_h)), cfg)
+    argv = ["clear", "--policy", "sag", "--checkpoint", str(push_pt), "--grasp-checkpoint", str(no_h), "--trials", "1"]
+    with pytest.raises(SystemExit) as exit_:
+        main([*argv, "--out", str(tmp_path)])
+    assert exit_.value.code == 2
+    with pytest.raises(ValueError, match="sag policy"):
+        PolicySpec("heuristic", grasp_checkpoint=str(grasp_pt))

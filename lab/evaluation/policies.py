@@ -36,6 +36,10 @@ class PolicySpec:
             draws uniformly from the same set (already movable without it).
         candidates: pushes the oracle simulates before each push.
         device: torch device of the network.
+        grasp_checkpoint: ``sag`` only: a second learner checkpoint whose GraspNet chooses the
+            grasps, while ``checkpoint``'s PushNet chooses the pushes (VPG's separate push and
+            grasp networks: Stage III from a Stage II run that trained its own copy of the trunk,
+            with Stage I's PushNet untouched). Both must read the same state channels.
     """
 
     name: str
@@ -45,6 +49,7 @@ class PolicySpec:
     device: str = "cpu"
     push_mask: str = "none"
     candidates: int = 16
+    grasp_checkpoint: str = ""
 
     def __post_init__(self) -> None:
         if self.name not in POLICIES:
@@ -61,6 +66,8 @@ class PolicySpec:
             raise ValueError("the random policy's pushes are always movable ones: push_mask none, inside or contact")
         if self.candidates < 1:
             raise ValueError(f"candidates must be >= 1, got {self.candidates}")
+        if self.grasp_checkpoint and self.name != "sag":
+            raise ValueError(f"grasp_checkpoint applies to the sag policy, not {self.name!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -89,6 +96,19 @@ def load_network(path: str, device: str = "cpu"):
     return net, cfg, state
 
 
+def pair_problem(push_cfg, grasp_cfg) -> str:
+    """Why two checkpoints' networks cannot act together on one state ("" when they can): the
+    push network and the grasp network of ``PolicySpec.grasp_checkpoint`` must read the same
+    channels."""
+    a, b = (push_cfg.use_mask_h, push_cfg.use_mask_m), (grasp_cfg.use_mask_h, grasp_cfg.use_mask_m)
+    if a != b:
+        return (
+            f"the grasp checkpoint reads h_t, m_t = {b[0]}, {b[1]} but the push checkpoint {a[0]}, {a[1]}: "
+            "they must read the same state"
+        )
+    return ""
+
+
 @dataclass
 class Acted:
     """One decision: the action and, for the network, its Q-maps ``(k, H, W)``."""
@@ -105,6 +125,7 @@ class EvalPolicy:
     spec: PolicySpec
     scripted: Any = None
     network: Any = None
+    grasp_network: Any = None  #: chooses the grasps when set (``PolicySpec.grasp_checkpoint``)
     info: dict = field(default_factory=dict)
     env_cfg: Any = None  #: the scene's EnvConfig (push_mask: movable reads the push geometry off it)
 
@@ -127,6 +148,8 @@ class EvalPolicy:
         if self.spec.zero_mask:
             x[4] = 0.0
         push_q, grasp_q = self.network.q_maps(x)
+        if self.grasp_network is not None and obs.primitive != PUSH:
+            _, grasp_q = self.grasp_network.q_maps(x)
         from actors.policy import filter_mask
 
         mask = filter_mask(state, self.spec.q_filter)
@@ -173,4 +196,14 @@ def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
         "use_mask_h": cfg.use_mask_h,
         "use_mask_m": cfg.use_mask_m,
     }
-    return EvalPolicy(spec, network=NetworkPolicy(net, spec.device), info=info, env_cfg=cfg_env)
+    grasp_network = None
+    if spec.grasp_checkpoint:
+        gnet, gcfg, gstate = load_network(spec.grasp_checkpoint, spec.device)
+        problem = pair_problem(cfg, gcfg)
+        if problem:
+            raise ValueError(problem)
+        grasp_network = NetworkPolicy(gnet, spec.device)
+        info.update(grasp_checkpoint_step=int(gstate["step"]), grasp_checkpoint_stage=int(gstate["stage"]))
+    return EvalPolicy(
+        spec, network=NetworkPolicy(net, spec.device), grasp_network=grasp_network, info=info, env_cfg=cfg_env
+    )

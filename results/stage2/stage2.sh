@@ -4,6 +4,11 @@
 #   bash results/stage2/stage2.sh train SECONDS [--set ...]   # resumable: the same command again
 #   bash results/stage2/stage2.sh publish                     # last checkpoint -> results/stage2/sag-stage2.pt
 #   bash results/stage2/stage2.sh eval                        # Stage III on clear-6 / clear-10 -> results/stage3/sag/
+# TRUNK=train (each of the three): the variant that trains its own copy of the extractor and trunk
+# with GraspNet (`learner.stage2_trunk: train`, run stage2-rg2-trunk, sag-stage2-trunk.pt). Its
+# PushNet drifts with the trunk, so Stage III takes the pushes from results/stage1/sag.pt and the
+# grasps from this checkpoint (`sag eval clear --grasp-checkpoint`: VPG's separate push and grasp
+# networks) -> results/stage3/sag-trunk/.
 #
 # Stage II starts from results/stage1/sag.pt (step 1,723) with PushNet, the feature extractor and
 # the trunk frozen (`learner.stage2_trunk: freeze`: PushNet's Q-maps stay exactly Stage I's) and
@@ -20,32 +25,40 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
 what=${1:?train, publish or eval}
-run_id=stage2-rg2
+trunk=${TRUNK:-freeze}
+case "$trunk" in
+  freeze) run_id=stage2-rg2 ckpt=sag-stage2.pt evalout=results/stage3/sag pair=() ;;
+  train) run_id=stage2-rg2-trunk ckpt=sag-stage2-trunk.pt evalout=results/stage3/sag-trunk
+    pair=(--grasp-checkpoint results/stage2/sag-stage2-trunk.pt) ;;
+  *) echo "stage2.sh: TRUNK is freeze or train, not $trunk" >&2; exit 2 ;;
+esac
 scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
 case "$what" in
   train)
     seconds=${2:?SECONDS}; shift 2
     $SAG up --config deploy/configs/cpu.yaml --run-id "$run_id" --actors 2 --labelers 0 --duration "$seconds" \
-      --set learner.stage=2 --set learner.stage2_trunk=freeze --set learner.init_from=results/stage1/sag.pt \
+      --set learner.stage=2 --set learner.stage2_trunk=$trunk --set learner.init_from=results/stage1/sag.pt \
       --set learner.max_steps=4369 --set env.num_objects=6 --set actor.frame_pairs=false \
       --set actor.epsilon_start=0 --set actor.epsilon_min=0 --set actor.explore_heuristic=0 \
       "${scene[@]}" --set env.layout=scattered "$@"
     ;;
   publish)
     last=$(ls "runs/$run_id"/checkpoints/ckpt-*.pt | tail -1)
-    cp "$last" results/stage2/sag-stage2.pt
-    (cd results/stage2 && sha256sum sag-stage2.pt | cut -d' ' -f1 > sag-stage2.pt.sha256)
-    cp "runs/$run_id/config.yaml" results/stage2/config.yaml
-    cp "runs/$run_id/history.jsonl" results/stage2/history.jsonl
-    $SAG eval attempts --run "runs/$run_id" --last 1000 --out results/stage2
-    echo "results/stage2/sag-stage2.pt <- $last"
+    dest=results/stage2; [ "$trunk" = train ] && dest=results/stage2/trunk
+    mkdir -p "$dest"
+    cp "$last" "results/stage2/$ckpt"
+    (cd results/stage2 && sha256sum "$ckpt" | cut -d' ' -f1 > "$ckpt.sha256")
+    cp "runs/$run_id/config.yaml" "runs/$run_id/history.jsonl" "$dest/"
+    $SAG eval attempts --run "runs/$run_id" --last 1000 --out "$dest"
+    $SAG history plot "runs/$run_id" --out "$dest/history.png" > /dev/null
+    echo "results/stage2/$ckpt <- $last"
     ;;
   eval)
-    out=results/stage3/sag
-    mkdir -p "$out"
+    mkdir -p "$evalout"
+    push=results/stage2/sag-stage2.pt; [ "$trunk" = train ] && push=results/stage1/sag.pt
     for n in 6 10; do
-      $SAG eval clear --policy sag --checkpoint results/stage2/sag-stage2.pt --mode sag --push-mask inside \
-        --workers 2 --trials-file "actors/testcases/clear-$n.jsonl" "${scene[@]}" --out "$out"
+      $SAG eval clear --policy sag --checkpoint "$push" "${pair[@]}" --mode sag --push-mask inside \
+        --workers 2 --trials-file "actors/testcases/clear-$n.jsonl" "${scene[@]}" --out "$evalout"
     done
     ;;
   *) echo "stage2.sh: train, publish or eval, not $what" >&2; exit 2 ;;
