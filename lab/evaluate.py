@@ -345,8 +345,8 @@ def _spec(args):
 
     if args.policy == "sag":
         refuse_unusable_file("sag eval", args.checkpoint, "--checkpoint")
-        refuse_unusable_file("sag eval", getattr(args, "grasp_checkpoint", ""), "--grasp-checkpoint")
-        if args.checkpoint and getattr(args, "grasp_checkpoint", ""):
+        refuse_unusable_file("sag eval", args.grasp_checkpoint, "--grasp-checkpoint")
+        if args.checkpoint and args.grasp_checkpoint:
             from lab.evaluation.policies import load_network, pair_problem
 
             problem = pair_problem(load_network(args.checkpoint)[1], load_network(args.grasp_checkpoint)[1])
@@ -362,7 +362,7 @@ def _spec(args):
             device=args.device,
             candidates=args.candidates,
             push_mask=args.push_mask,
-            grasp_checkpoint=getattr(args, "grasp_checkpoint", ""),
+            grasp_checkpoint=args.grasp_checkpoint,
         )
     except ValueError as e:
         print(f"sag eval: {e}", file=sys.stderr)

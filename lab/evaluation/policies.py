@@ -131,7 +131,7 @@ class EvalPolicy:
 
     def act(self, obs, rng: np.random.Generator, env=None) -> Acted:
         """Decide on ``obs``; the oracle also needs the ``env`` to simulate in."""
-        from sag.types import ANY, PUSH, Stage
+        from sag.types import ANY, GRASP, PUSH, Stage
 
         if self.spec.name == "oracle":
             return Acted(self.scripted.act(obs, Stage.SINGULATION, rng, env))
@@ -147,8 +147,10 @@ class EvalPolicy:
         x = state.as_network_input()
         if self.spec.zero_mask:
             x[4] = 0.0
-        push_q, grasp_q = self.network.q_maps(x)
-        if self.grasp_network is not None and obs.primitive != PUSH:
+        # with a grasp network, a grasp reads that network alone (one forward; its push map is not used)
+        paired = self.grasp_network is not None
+        push_q, grasp_q = (self.grasp_network if paired and obs.primitive == GRASP else self.network).q_maps(x)
+        if paired and obs.primitive == ANY:
             _, grasp_q = self.grasp_network.q_maps(x)
         from actors.policy import filter_mask
 

@@ -27,9 +27,10 @@ SAG=${SAG:-sag}
 what=${1:?train, publish or eval}
 trunk=${TRUNK:-freeze}
 case "$trunk" in
-  freeze) run_id=stage2-rg2 ckpt=sag-stage2.pt evalout=results/stage3/sag pair=() ;;
+  freeze) run_id=stage2-rg2 ckpt=sag-stage2.pt evalout=results/stage3/sag
+    policy=(--checkpoint results/stage2/sag-stage2.pt) ;;
   train) run_id=stage2-rg2-trunk ckpt=sag-stage2-trunk.pt evalout=results/stage3/sag-trunk
-    pair=(--grasp-checkpoint results/stage2/sag-stage2-trunk.pt) ;;
+    policy=(--checkpoint results/stage1/sag.pt --grasp-checkpoint results/stage2/sag-stage2-trunk.pt) ;;
   *) echo "stage2.sh: TRUNK is freeze or train, not $trunk" >&2; exit 2 ;;
 esac
 scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
@@ -55,9 +56,8 @@ case "$what" in
     ;;
   eval)
     mkdir -p "$evalout"
-    push=results/stage2/sag-stage2.pt; [ "$trunk" = train ] && push=results/stage1/sag.pt
     for n in 6 10; do
-      $SAG eval clear --policy sag --checkpoint "$push" "${pair[@]}" --mode sag --push-mask inside \
+      $SAG eval clear --policy sag "${policy[@]}" --mode sag --push-mask inside \
         --workers 2 --trials-file "actors/testcases/clear-$n.jsonl" "${scene[@]}" --out "$evalout"
     done
     ;;
