@@ -9,6 +9,10 @@
 # PushNet drifts with the trunk, so Stage III takes the pushes from results/stage1/sag.pt and the
 # grasps from this checkpoint (`sag eval clear --grasp-checkpoint`: VPG's separate push and grasp
 # networks) -> results/stage3/sag-trunk/.
+# MASKS=initial (eval only): h_t, m_t and the rule's d(G) from the initial Mask R-CNN
+# (results/segmentation/initial/segmenter.pt, trained on toy-block scenes, never on VPG's blocks)
+# instead of the simulator's segmentation, the input the VPG rows never had -> results/stage3/sag-maskrcnn/
+# (sag-trunk-maskrcnn/ with TRUNK=train).
 #
 # Stage II starts from results/stage1/sag.pt (step 1,723) with PushNet, the feature extractor and
 # the trunk frozen (`learner.stage2_trunk: freeze`: PushNet's Q-maps stay exactly Stage I's) and
@@ -34,6 +38,13 @@ case "$trunk" in
   *) echo "stage2.sh: TRUNK is freeze or train, not $trunk" >&2; exit 2 ;;
 esac
 scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
+masks=()
+case "${MASKS:-sim}" in
+  sim) ;;
+  initial) evalout=$evalout-maskrcnn
+    masks=(--set env.segmenter=maskrcnn --set env.segmenter_checkpoint=results/segmentation/initial/segmenter.pt) ;;
+  *) echo "stage2.sh: MASKS is sim or initial, not $MASKS" >&2; exit 2 ;;
+esac
 case "$what" in
   train)
     seconds=${2:?SECONDS}; shift 2
@@ -58,7 +69,7 @@ case "$what" in
     mkdir -p "$evalout"
     for n in 6 10; do
       $SAG eval clear --policy sag "${policy[@]}" --mode sag --push-mask inside \
-        --workers 2 --trials-file "actors/testcases/clear-$n.jsonl" "${scene[@]}" --out "$evalout"
+        --workers 2 --trials-file "actors/testcases/clear-$n.jsonl" "${scene[@]}" "${masks[@]}" --out "$evalout"
     done
     ;;
   *) echo "stage2.sh: train, publish or eval, not $what" >&2; exit 2 ;;

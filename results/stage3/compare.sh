@@ -7,9 +7,10 @@
 #   sag-grasp-only/  SaG's Stage II network grasping only (no pushes): its GraspNet alone in clutter
 #   heuristic/       the scripted singulator and scripted grasp under Stage III's rule (a yardstick)
 # and writes fisher.md: one-sided Fisher exact tests of SaG (results/stage3/sag/, and
-# results/stage3/sag-trunk/ where `TRUNK=train stage2.sh eval` made it) against VPG push + grasp
-# (results/grasp/downstream/vpg-push-grasp/), the grasp-only VPG row (results/grasp/downstream/vpg/)
-# and SaG's GraspNet alone.
+# results/stage3/sag-trunk/ where `TRUNK=train stage2.sh eval` made it, and the -maskrcnn rows of
+# `MASKS=initial stage2.sh eval`) against VPG push + grasp (results/grasp/downstream/vpg-push-grasp/),
+# the grasp-only VPG row (results/grasp/downstream/vpg/), the UOIS grasp-only row (the same
+# initial Mask R-CNN's masks, results/grasp/downstream/uois/) and SaG's GraspNet alone.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
@@ -29,14 +30,15 @@ tmp=$(mktemp -d)
   echo
   echo "Made by \`bash results/stage3/compare.sh\` (\`sag eval compare\`, one-sided Fisher exact tests)."
   for n in 6 10; do
-    for row in sag sag-trunk; do
+    for row in sag sag-trunk sag-maskrcnn sag-trunk-maskrcnn; do
       sag_json=$out/$row/clear-sag-sag-clear-$n.json
       if [ ! -f "$sag_json" ]; then
-        [ "$row" = sag-trunk ] && continue
+        [ "$row" != sag ] && continue
         echo "compare.sh: missing $sag_json" >&2; exit 1
       fi
       for other in "vpg-push-grasp=results/grasp/downstream/vpg-push-grasp/clear-sag-vpg-clear-$n.json" \
                    "vpg-grasp-only=results/grasp/downstream/vpg/clear-sag-grasp-only-clear-$n.json" \
+                   "uois-grasp-only=results/grasp/downstream/uois/clear-sag-grasp-only-clear-$n.json" \
                    "sag-grasp-only=$out/sag-grasp-only/clear-sag-grasp-only-clear-$n.json"; do
         [ -f "${other#*=}" ] || { echo "compare.sh: missing ${other#*=}" >&2; exit 1; }
         $SAG eval compare "$row=$sag_json" "$other" --out "$tmp/t.md" > /dev/null
