@@ -8,7 +8,11 @@
 #                                                         an experiment: -> results/stage1/experiments/ladder/;
 #                                                         margin: SaG itself with DQfD's large-margin loss
 #                                                         on the heuristic's pushes, weight 1.0 (DQfD's);
-#                                                         gamma: SaG itself with discount 0.8, not VPG's 0.5)
+#                                                         gamma: SaG itself with discount 0.8, not VPG's 0.5;
+#                                                         pretrain: DQfD's pretraining phase, the first
+#                                                         PRETRAIN_STEPS (500) of the STEPS on the heuristic's
+#                                                         pushes alone with the large-margin loss, then
+#                                                         sag.pt's recipe from that checkpoint)
 #   bash results/stage1/baselines.sh table               (-> results/stage1/baselines/{table.md,fisher.md,baselines.png})
 #   bash results/stage1/baselines.sh eval NAME...        (evaluate the committed checkpoints again; WORKERS=2)
 # STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
@@ -46,6 +50,7 @@ fi
 baseline() {
   local base=$1 seed=()
   evalsets=()  # env settings the policy's state needs at test time too
+  pre=()       # a first phase's `sag up` overrides (run stage1-NAME-demos), empty: none
   if [[ $1 =~ ^(.*)-([0-9]+)$ ]]; then  # another run: other seeds for the scenes, actors and network
     base=${BASH_REMATCH[1]}; seed=(--set run.seed="${BASH_REMATCH[2]}" --set learner.seed="${BASH_REMATCH[2]}")
   fi
@@ -58,15 +63,19 @@ baseline() {
     ladder) evalsets=(--set env.cluster_ladder=true); sets=("${evalsets[@]}"); filter=none ;;
     margin) sets=(--set learner.demo_margin_weight=1.0); filter=none ;;
     gamma) sets=(--set learner.gamma=0.8); filter=none ;;
+    pretrain) sets=(); filter=none  # every action the heuristic's (epsilon 1, all scripted): DQfD's demonstrations
+      pre=(--set learner.demo_margin_weight=1.0 --set actor.epsilon_start=1 --set actor.epsilon_min=1
+           --set actor.explore_heuristic=1 --set learner.max_steps="${PRETRAIN_STEPS:-500}") ;;
     *) echo "unknown baseline $1" >&2; exit 2 ;;
   esac
   sets+=("${seed[@]}")
+  [ ${#pre[@]} -eq 0 ] || pre+=("${seed[@]}")
 }
 # where run $1 keeps its checkpoint folder (home) and its evaluation (evals): the experiments of SaG
-# itself (ladder, margin, gamma) stay out of the baselines' table
+# itself (ladder, margin, gamma, pretrain) stay out of the baselines' table
 where() {
   home=results/stage1/baselines/$1 evals=$R/stage1-$1
-  [[ $1 =~ ^(ladder|margin|gamma)(-[0-9]+)?$ ]] && { home=results/stage1/experiments/$1 evals=results/stage1/experiments/$1/eval; }
+  [[ $1 =~ ^(ladder|margin|gamma|pretrain)(-[0-9]+)?$ ]] && { home=results/stage1/experiments/$1 evals=results/stage1/experiments/$1/eval; }
   return 0
 }
 # the committed checkpoint of baseline $1 on the 200 trials (WORKERS processes; --resume keeps what is logged)
@@ -86,6 +95,11 @@ for name in $names; do
   baseline "$name"; where "$name"
   run=runs/stage1-$name out=$home
   mkdir -p runs
+  if [ ${#pre[@]} -gt 0 ]; then  # the first phase, then the recipe resumes from its last checkpoint
+    $SAG up --config deploy/configs/cpu.yaml --run-id "stage1-$name-demos" --actors 2 --labelers 0 \
+        --set net.q_upsample=centred --set net.push_lookahead=25 "${pre[@]}" 2>&1 | tee "$run-demos.up.log"
+    sets+=(--set "learner.init_from=$(ls "$run-demos"/checkpoints/ckpt-*.pt | tail -1)")
+  fi
   $SAG up --config deploy/configs/cpu.yaml --run-id "stage1-$name" --actors 2 --labelers 0 \
       --set net.q_upsample=centred --set net.push_lookahead=25 "${sets[@]}" --set learner.max_steps="$steps" \
       2>&1 | tee "$run.up.log"
@@ -94,6 +108,8 @@ for name in $names; do
   cp "$(ls "$run"/checkpoints/ckpt-*.pt | tail -1)" "$out/$name.pt"
   (cd "$out" && sha256sum "$name.pt" | cut -d' ' -f1 > "$name.pt.sha256")
   cp "$run/config.yaml" "$run/history.jsonl" "$out/"
+  [ ${#pre[@]} -eq 0 ] || cp "$run-demos/config.yaml" "$out/demos-config.yaml"
+  [ ${#pre[@]} -eq 0 ] || cp "$run-demos/history.jsonl" "$out/demos-history.jsonl"
   $SAG history plot "$run" --out "$out/history.png" > /dev/null
   sed -n '/=== sag up: summary/,$p' "$run.up.log" | sed 1d | grep -E '^(role|router|replay|learner|actor-[0-9]+|labeler-[0-9]+) ' > "$out/summary.txt"
   evaluate "$name"
