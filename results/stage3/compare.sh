@@ -10,7 +10,8 @@
 # results/stage3/sag-trunk/ where `TRUNK=train stage2.sh eval` made it, and the -maskrcnn rows of
 # `MASKS=initial stage2.sh eval`) against VPG push + grasp (results/grasp/downstream/vpg-push-grasp/),
 # the grasp-only VPG row (results/grasp/downstream/vpg/), the UOIS grasp-only row (the same
-# initial Mask R-CNN's masks, results/grasp/downstream/uois/) and SaG's GraspNet alone.
+# initial Mask R-CNN's masks, results/grasp/downstream/uois/), SaG's GraspNet alone and (each row but
+# sag itself) the frozen-trunk SaG row.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
@@ -39,7 +40,9 @@ tmp=$(mktemp -d)
       for other in "vpg-push-grasp=results/grasp/downstream/vpg-push-grasp/clear-sag-vpg-clear-$n.json" \
                    "vpg-grasp-only=results/grasp/downstream/vpg/clear-sag-grasp-only-clear-$n.json" \
                    "uois-grasp-only=results/grasp/downstream/uois/clear-sag-grasp-only-clear-$n.json" \
-                   "sag-grasp-only=$out/sag-grasp-only/clear-sag-grasp-only-clear-$n.json"; do
+                   "sag-grasp-only=$out/sag-grasp-only/clear-sag-grasp-only-clear-$n.json" \
+                   "$([ "$row" = sag ] && echo skip || echo "sag=$out/sag/clear-sag-sag-clear-$n.json")"; do
+        [ "$other" = skip ] && continue
         [ -f "${other#*=}" ] || { echo "compare.sh: missing ${other#*=}" >&2; exit 1; }
         $SAG eval compare "$row=$sag_json" "$other" --out "$tmp/t.md" > /dev/null
         echo
