@@ -153,16 +153,17 @@ def test_push_mask_movable_keeps_the_greedy_push_and_its_bootstrap_among_movable
     assert keep_movable(q, np.zeros((2, 3, 3), bool)) is q  # no movable push: the network's own argmax
 
 
-def test_ends_inside_is_the_stroke_end_five_cm_from_the_edge():
+@pytest.mark.parametrize("edge", [0.05, 0.10])
+def test_ends_inside_is_the_stroke_end_push_edge_margin_from_the_edge(edge):
     """push_mask = inside: a start is kept when start + push_length along the rotation lies
-    at least EDGE_MARGIN_M inside the workspace (the heightmap's border)."""
-    from actors.sim.pushes import EDGE_MARGIN_M, ends_inside
+    at least env.push_edge_margin inside the workspace (the heightmap's border)."""
+    from actors.sim.pushes import ends_inside
     from sag.sections.env import EnvConfig
 
-    cfg = EnvConfig()
+    cfg = EnvConfig(push_edge_margin=edge)
     n = cfg.heightmap_size
     m = ends_inside((n, n), cfg)
-    length, margin = cfg.push_length / cfg.heightmap_resolution, EDGE_MARGIN_M / cfg.heightmap_resolution
+    length, margin = cfg.push_length / cfg.heightmap_resolution, edge / cfg.heightmap_resolution
     mid = n // 2
     # rotation 0 pushes along +column: the last start column is n - margin - length
     cols = m[0, mid].nonzero()[0]
@@ -174,6 +175,18 @@ def test_ends_inside_is_the_stroke_end_five_cm_from_the_edge():
     assert cols[-1] == n - 1 and abs(cols[0] + 0.5 - length - margin) <= 1.0
     # a start at the centre ends inside whatever the rotation; a corner start pushing out does not
     assert m[:, mid, mid].all() and not m[0, mid, n - 1]
+    # a wider margin keeps a strict subset of the default's starts
+    if edge > EnvConfig().push_edge_margin:
+        default = ends_inside((n, n), EnvConfig())
+        assert not (m & ~default).any() and (default & ~m).any()
+
+
+def test_push_edge_margin_outside_the_workspace_is_refused():
+    from sag.sections.env import EnvConfig
+
+    for bad in (-0.01, 0.3):
+        with pytest.raises(ValueError, match="push_edge_margin"):
+            EnvConfig(push_edge_margin=bad)
 
 
 def test_push_mask_inside_keeps_greedy_and_random_pushes_off_the_edge(make_bus):

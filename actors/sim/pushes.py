@@ -22,10 +22,6 @@ from sag.sections.env import EnvConfig
 
 #: finger half-width across the push direction in heightmap pixels (the 2 cm finger at 2 mm)
 SWEEP_HALF_PX = 5
-#: ``push_mask: inside``: the stroke's end stays this far (m) from the workspace edge. A block
-#: the finger drives ahead of it lies beyond the stroke's end by up to its own length (toy
-#: blocks: at most 5 cm), so a stroke ending 5 cm inside the edge leaves it on the workspace.
-EDGE_MARGIN_M = 0.05
 #: ``push_mask: contact``: the finger meets an object within this distance (m) of its start, so
 #: most of the stroke drives it (a movable push may first travel 9 cm over free table)
 CONTACT_M = 0.03
@@ -89,9 +85,11 @@ def movable_pushes(height: np.ndarray, cfg: EnvConfig, objects: np.ndarray | Non
     return np.stack([free & swept_hits(occupied, r, cfg) for r in range(cfg.num_rotations)])
 
 
-def ends_inside(shape: tuple[int, int], cfg: EnvConfig, margin: float = EDGE_MARGIN_M) -> np.ndarray:
+def ends_inside(shape: tuple[int, int], cfg: EnvConfig, margin: float | None = None) -> np.ndarray:
     """``(k, H, W)`` bool: a push starting here ends (after ``push_length``) at least ``margin``
-    metres inside the workspace's edge (the heightmap covers exactly the workspace)."""
+    metres (default ``cfg.push_edge_margin``) inside the workspace's edge (the heightmap covers
+    exactly the workspace)."""
+    margin = cfg.push_edge_margin if margin is None else margin
     key = (tuple(shape), cfg.num_rotations, cfg.heightmap_resolution, cfg.push_length, margin)
     if key not in _INSIDE:
         _INSIDE[key] = _ends_inside(shape, cfg, margin)

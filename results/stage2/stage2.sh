@@ -13,6 +13,9 @@
 # (results/segmentation/initial/segmenter.pt, trained on toy-block scenes, never on VPG's blocks)
 # instead of the simulator's segmentation, the input the VPG rows never had -> results/stage3/sag-maskrcnn/
 # (sag-trunk-maskrcnn/ with TRUNK=train).
+# EDGE=0.10 (eval only): `push_mask: inside` with the stroke's end 10 cm inside the edge
+# (`env.push_edge_margin`), VPG's longest block, instead of the toy blocks' 5 cm that Stage I
+# trained with -> a folder with -edge10 after the others' suffixes.
 #
 # Stage II starts from results/stage1/sag.pt (step 1,723) with PushNet, the feature extractor and
 # the trunk frozen (`learner.stage2_trunk: freeze`: PushNet's Q-maps stay exactly Stage I's) and
@@ -44,6 +47,11 @@ case "${MASKS:-sim}" in
   initial) evalout=$evalout-maskrcnn
     masks=(--set env.segmenter=maskrcnn --set env.segmenter_checkpoint=results/segmentation/initial/segmenter.pt) ;;
   *) echo "stage2.sh: MASKS is sim or initial, not $MASKS" >&2; exit 2 ;;
+esac
+case "${EDGE:-0.05}" in
+  0.05) ;;
+  0.10) evalout=$evalout-edge10; masks+=(--set env.push_edge_margin=0.10) ;;
+  *) echo "stage2.sh: EDGE is 0.05 or 0.10, not $EDGE" >&2; exit 2 ;;
 esac
 case "$what" in
   train)

@@ -6,12 +6,12 @@
 # Rows it evaluates here (the others are read from their folders):
 #   sag-grasp-only/  SaG's Stage II network grasping only (no pushes): its GraspNet alone in clutter
 #   heuristic/       the scripted singulator and scripted grasp under Stage III's rule (a yardstick)
-# and writes fisher.md: one-sided Fisher exact tests of SaG (results/stage3/sag/, and
-# results/stage3/sag-trunk/ where `TRUNK=train stage2.sh eval` made it, and the -maskrcnn rows of
-# `MASKS=initial stage2.sh eval`) against VPG push + grasp (results/grasp/downstream/vpg-push-grasp/),
-# the grasp-only VPG row (results/grasp/downstream/vpg/), the UOIS grasp-only row (the same
-# initial Mask R-CNN's masks, results/grasp/downstream/uois/), SaG's GraspNet alone and (each row but
-# sag itself) the frozen-trunk SaG row.
+# and writes fisher.md: one-sided Fisher exact tests of each SaG row, results/stage3/sag/ and every
+# other folder stage2.sh eval wrote (results/stage3/sag-*/: sag-trunk/ of `TRUNK=train`, -maskrcnn
+# of `MASKS=initial`, -edge10 of `EDGE=0.10`), against VPG push + grasp
+# (results/grasp/downstream/vpg-push-grasp/), the grasp-only VPG row (results/grasp/downstream/vpg/),
+# the UOIS grasp-only row (the same initial Mask R-CNN's masks, results/grasp/downstream/uois/),
+# SaG's GraspNet alone and (each row but sag itself) the frozen-trunk SaG row.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
@@ -31,12 +31,10 @@ tmp=$(mktemp -d)
   echo
   echo "Made by \`bash results/stage3/compare.sh\` (\`sag eval compare\`, one-sided Fisher exact tests)."
   for n in 6 10; do
-    for row in sag sag-trunk sag-maskrcnn sag-trunk-maskrcnn; do
-      sag_json=$out/$row/clear-sag-sag-clear-$n.json
-      if [ ! -f "$sag_json" ]; then
-        [ "$row" != sag ] && continue
-        echo "compare.sh: missing $sag_json" >&2; exit 1
-      fi
+    [ -f "$out/sag/clear-sag-sag-clear-$n.json" ] || { echo "compare.sh: missing $out/sag/clear-sag-sag-clear-$n.json" >&2; exit 1; }
+    for sag_json in "$out"/sag/clear-sag-sag-clear-$n.json "$out"/sag-*/clear-sag-sag-clear-$n.json; do
+      [ -f "$sag_json" ] || continue
+      row=$(basename "$(dirname "$sag_json")")
       for other in "vpg-push-grasp=results/grasp/downstream/vpg-push-grasp/clear-sag-vpg-clear-$n.json" \
                    "vpg-grasp-only=results/grasp/downstream/vpg/clear-sag-grasp-only-clear-$n.json" \
                    "uois-grasp-only=results/grasp/downstream/uois/clear-sag-grasp-only-clear-$n.json" \

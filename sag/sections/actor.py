@@ -33,7 +33,7 @@ class ActorConfig:
             on free table, stroke meeting an object: ``actors.sim.pushes.movable_pushes``, read
             off the heightmap d_t), the set exploration draws from; the attached ``next_q`` is
             then the max over the same set. A greedy push from elsewhere changes nothing.
-            ``inside``: the movable pushes whose stroke also ends ``EDGE_MARGIN_M`` (5 cm)
+            ``inside``: the movable pushes whose stroke also ends ``env.push_edge_margin`` (5 cm)
             inside the workspace's edge (``actors.sim.pushes.allowed_pushes``); the uniform
             exploration draws from the same set. A stroke that ends at the edge drives the
             block ahead of it out, and a lost block fails the trial. ``contact``: the inside

@@ -77,6 +77,11 @@ class EnvConfig:
         max_no_change: VPG's reset after this many steps that changed nothing.
         min_occupied_pixels: VPG's reset when fewer heightmap pixels are above 0.02 m.
         push_length: VPG's straight push stroke (m).
+        push_edge_margin: ``actor.push_mask: inside`` keeps the pushes whose stroke ends at least
+            this far (m) inside the workspace's edge. A block the finger drives ahead of it lies
+            beyond the stroke's end by up to its own length, so the margin is the object set's
+            longest side: 5 cm for the toy blocks (the default, every Stage I result), 10 cm for
+            VPG's blocks (three of the eight are 10 cm long).
         push_tip_clearance: height (m) of the fingertips above the highest point of the
             push patch at the start of a push. VPG adds 0.026 m to the local maximum to put
             the *fingertip* of its RG2 there (its tool frame sits 0.026 m above the tip), so
@@ -148,6 +153,7 @@ class EnvConfig:
     max_no_change: int = 10
     min_occupied_pixels: int = 300
     push_length: float = 0.10
+    push_edge_margin: float = 0.05
     push_tip_clearance: float = 0.003
     push_patch: int = 5
     grasp_depth: float = 0.04
@@ -177,6 +183,9 @@ class EnvConfig:
                 f"need 0 < cluster_threshold <= singulation_done_p, got {self.cluster_threshold} "
                 f"and {self.singulation_done_p}"
             )
+        half = (WORKSPACE[0][1] - WORKSPACE[0][0]) / 2
+        if not 0 <= self.push_edge_margin < half:
+            raise ValueError(f"push_edge_margin must be in [0, {half:.3f}) m, got {self.push_edge_margin}")
         if not self.heightmap_resolution > 0:
             raise ValueError(f"heightmap_resolution must be > 0, got {self.heightmap_resolution}")
 
