@@ -15,6 +15,8 @@
 #                                                         sag.pt's recipe from that checkpoint)
 #   bash results/stage1/baselines.sh table               (-> results/stage1/baselines/{table.md,fisher.md,baselines.png})
 #   bash results/stage1/baselines.sh eval NAME...        (evaluate the committed checkpoints again; WORKERS=2)
+#   bash results/stage1/baselines.sh fisher NAME...      (an experiment's fisher.md: sag.pt, seed1 and the
+#                                                         heuristic against it on the 200 trials)
 # STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
 # sag.pt's recipe (cpu.yaml and train.sh's network: net.q_upsample centred, net.push_lookahead 25),
 # with its own inputs, reward and filter. About 1.1 learner steps/s on 2 cores (25-30 min each).
@@ -84,6 +86,25 @@ evaluate() {
   $SAG eval singulation --policy sag --checkpoint "$home/$1.pt" --q-filter "$filter" \
       --push-mask inside "${evalsets[@]}" --workers "${WORKERS:-2}" --resume --out "$evals"
 }
+if [ "${1:-}" = fisher ]; then
+  shift
+  for name in "$@"; do
+    where "$name"
+    mine=$(ls "$evals"/singulation-sag*.json | head -1)
+    {
+      echo "# SaG's experiment $name against the field recipe's two runs and the heuristic (200 committed trials)"
+      echo
+      echo "Made by \`bash results/stage1/baselines.sh fisher $name\` (\`sag eval compare\`, one-sided Fisher exact tests, same trials)."
+      for a in "sag.pt=$R/sag-stage1/singulation-sag.json" "seed1=$R/sag-stage1-seed1/singulation-sag.json" \
+               "heuristic=$R/heuristic/singulation-heuristic.json"; do
+        echo; echo "## ${a%%=*} against $name"; echo
+        $SAG eval compare "$a" "$name=$mine" | grep '^|'
+      done
+    } > "$home/fisher.md"
+    echo "$home/fisher.md"
+  done
+  exit 0
+fi
 if [ "${1:-}" = eval ]; then
   shift
   for name in "$@"; do evaluate "$name"; done
