@@ -11,7 +11,8 @@
 # of `MASKS=initial`, -edge10 of `EDGE=0.10`), against VPG push + grasp
 # (results/grasp/downstream/vpg-push-grasp/), the grasp-only VPG row (results/grasp/downstream/vpg/),
 # the UOIS grasp-only row (the same initial Mask R-CNN's masks, results/grasp/downstream/uois/),
-# SaG's GraspNet alone and (each row but sag itself) the frozen-trunk SaG row.
+# SaG's GraspNet alone, (each row but sag itself) the frozen-trunk SaG row, and (a -maskrcnn or
+# -edge10 row) the row it varies, e.g. sag-trunk-edge10 against sag-trunk.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
@@ -39,7 +40,10 @@ tmp=$(mktemp -d)
                    "vpg-grasp-only=results/grasp/downstream/vpg/clear-sag-grasp-only-clear-$n.json" \
                    "uois-grasp-only=results/grasp/downstream/uois/clear-sag-grasp-only-clear-$n.json" \
                    "sag-grasp-only=$out/sag-grasp-only/clear-sag-grasp-only-clear-$n.json" \
-                   "$([ "$row" = sag ] && echo skip || echo "sag=$out/sag/clear-sag-sag-clear-$n.json")"; do
+                   "$([ "$row" = sag ] && echo skip || echo "sag=$out/sag/clear-sag-sag-clear-$n.json")" \
+                   "$(base=${row%-edge10}; base=${base%-maskrcnn}
+                      [ "$base" = "$row" ] || [ "$base" = sag ] || [ ! -d "$out/$base" ] && echo skip ||
+                        echo "$base=$out/$base/clear-sag-sag-clear-$n.json")"; do
         [ "$other" = skip ] && continue
         [ -f "${other#*=}" ] || { echo "compare.sh: missing ${other#*=}" >&2; exit 1; }
         $SAG eval compare "$row=$sag_json" "$other" --out "$tmp/t.md" > /dev/null
