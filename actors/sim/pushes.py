@@ -85,11 +85,11 @@ def movable_pushes(height: np.ndarray, cfg: EnvConfig, objects: np.ndarray | Non
     return np.stack([free & swept_hits(occupied, r, cfg) for r in range(cfg.num_rotations)])
 
 
-def ends_inside(shape: tuple[int, int], cfg: EnvConfig, margin: float | None = None) -> np.ndarray:
-    """``(k, H, W)`` bool: a push starting here ends (after ``push_length``) at least ``margin``
-    metres (default ``cfg.push_edge_margin``) inside the workspace's edge (the heightmap covers
-    exactly the workspace)."""
-    margin = cfg.push_edge_margin if margin is None else margin
+def ends_inside(shape: tuple[int, int], cfg: EnvConfig) -> np.ndarray:
+    """``(k, H, W)`` bool: a push starting here ends (after ``push_length``) at least
+    ``cfg.push_edge_margin`` metres inside the workspace's edge (the heightmap covers exactly the
+    workspace)."""
+    margin = cfg.push_edge_margin
     key = (tuple(shape), cfg.num_rotations, cfg.heightmap_resolution, cfg.push_length, margin)
     if key not in _INSIDE:
         _INSIDE[key] = _ends_inside(shape, cfg, margin)

@@ -129,8 +129,9 @@ for name in $names; do
   cp "$(ls "$run"/checkpoints/ckpt-*.pt | tail -1)" "$out/$name.pt"
   (cd "$out" && sha256sum "$name.pt" | cut -d' ' -f1 > "$name.pt.sha256")
   cp "$run/config.yaml" "$run/history.jsonl" "$out/"
-  [ ${#pre[@]} -eq 0 ] || cp "$run-demos/config.yaml" "$out/demos-config.yaml"
-  [ ${#pre[@]} -eq 0 ] || cp "$run-demos/history.jsonl" "$out/demos-history.jsonl"
+  if [ ${#pre[@]} -gt 0 ]; then
+    cp "$run-demos/config.yaml" "$out/demos-config.yaml" && cp "$run-demos/history.jsonl" "$out/demos-history.jsonl"
+  fi
   $SAG history plot "$run" --out "$out/history.png" > /dev/null
   sed -n '/=== sag up: summary/,$p' "$run.up.log" | sed 1d | grep -E '^(role|router|replay|learner|actor-[0-9]+|labeler-[0-9]+) ' > "$out/summary.txt"
   evaluate "$name"

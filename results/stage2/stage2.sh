@@ -3,7 +3,8 @@
 # VPG's clutter trials (point 4):
 #   bash results/stage2/stage2.sh train SECONDS [--set ...]   # resumable: the same command again
 #   bash results/stage2/stage2.sh publish                     # last checkpoint -> results/stage2/sag-stage2.pt
-#   bash results/stage2/stage2.sh eval                        # Stage III on clear-6 / clear-10 -> results/stage3/sag/
+#   bash results/stage2/stage2.sh eval [TRIALS_FILE...]       # Stage III on clear-6 / clear-10 -> results/stage3/sag/
+#                                                             # (OUT=DIR: another folder, e.g. for fresh trials)
 # TRUNK=train (each of the three): the variant that trains its own copy of the extractor and trunk
 # with GraspNet (`learner.stage2_trunk: train`, run stage2-rg2-trunk, sag-stage2-trunk.pt). Its
 # PushNet drifts with the trunk, so Stage III takes the pushes from results/stage1/sag.pt and the
@@ -41,16 +42,16 @@ case "$trunk" in
   *) echo "stage2.sh: TRUNK is freeze or train, not $trunk" >&2; exit 2 ;;
 esac
 scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
-masks=()
+evalsets=()  # the variant's env settings at test time
 case "${MASKS:-sim}" in
   sim) ;;
   initial) evalout=$evalout-maskrcnn
-    masks=(--set env.segmenter=maskrcnn --set env.segmenter_checkpoint=results/segmentation/initial/segmenter.pt) ;;
+    evalsets=(--set env.segmenter=maskrcnn --set env.segmenter_checkpoint=results/segmentation/initial/segmenter.pt) ;;
   *) echo "stage2.sh: MASKS is sim or initial, not $MASKS" >&2; exit 2 ;;
 esac
 case "${EDGE:-0.05}" in
   0.05) ;;
-  0.10) evalout=$evalout-edge10; masks+=(--set env.push_edge_margin=0.10) ;;
+  0.10) evalout=$evalout-edge10; evalsets+=(--set env.push_edge_margin=0.10) ;;
   *) echo "stage2.sh: EDGE is 0.05 or 0.10, not $EDGE" >&2; exit 2 ;;
 esac
 case "$what" in
@@ -74,10 +75,13 @@ case "$what" in
     echo "results/stage2/$ckpt <- $last"
     ;;
   eval)
+    shift
+    [ $# -gt 0 ] || set -- actors/testcases/clear-6.jsonl actors/testcases/clear-10.jsonl
+    evalout=${OUT:-$evalout}
     mkdir -p "$evalout"
-    for n in 6 10; do
+    for trials in "$@"; do
       $SAG eval clear --policy sag "${policy[@]}" --mode sag --push-mask inside \
-        --workers 2 --trials-file "actors/testcases/clear-$n.jsonl" "${scene[@]}" "${masks[@]}" --out "$evalout"
+        --workers 2 --trials-file "$trials" "${scene[@]}" "${evalsets[@]}" --out "$evalout"
     done
     ;;
   *) echo "stage2.sh: train, publish or eval, not $what" >&2; exit 2 ;;

@@ -36,15 +36,15 @@ tmp=$(mktemp -d)
     for sag_json in "$out"/sag/clear-sag-sag-clear-$n.json "$out"/sag-*/clear-sag-sag-clear-$n.json; do
       [ -f "$sag_json" ] || continue
       row=$(basename "$(dirname "$sag_json")")
-      for other in "vpg-push-grasp=results/grasp/downstream/vpg-push-grasp/clear-sag-vpg-clear-$n.json" \
-                   "vpg-grasp-only=results/grasp/downstream/vpg/clear-sag-grasp-only-clear-$n.json" \
-                   "uois-grasp-only=results/grasp/downstream/uois/clear-sag-grasp-only-clear-$n.json" \
-                   "sag-grasp-only=$out/sag-grasp-only/clear-sag-grasp-only-clear-$n.json" \
-                   "$([ "$row" = sag ] && echo skip || echo "sag=$out/sag/clear-sag-sag-clear-$n.json")" \
-                   "$(base=${row%-edge10}; base=${base%-maskrcnn}
-                      [ "$base" = "$row" ] || [ "$base" = sag ] || [ ! -d "$out/$base" ] && echo skip ||
-                        echo "$base=$out/$base/clear-sag-sag-clear-$n.json")"; do
-        [ "$other" = skip ] && continue
+      others=("vpg-push-grasp=results/grasp/downstream/vpg-push-grasp/clear-sag-vpg-clear-$n.json"
+              "vpg-grasp-only=results/grasp/downstream/vpg/clear-sag-grasp-only-clear-$n.json"
+              "uois-grasp-only=results/grasp/downstream/uois/clear-sag-grasp-only-clear-$n.json"
+              "sag-grasp-only=$out/sag-grasp-only/clear-sag-grasp-only-clear-$n.json")
+      [ "$row" = sag ] || others+=("sag=$out/sag/clear-sag-sag-clear-$n.json")
+      base=${row%-edge10}; base=${base%-maskrcnn}  # the row this one varies
+      [ "$base" = "$row" ] || [ "$base" = sag ] || [ ! -d "$out/$base" ] ||
+        others+=("$base=$out/$base/clear-sag-sag-clear-$n.json")
+      for other in "${others[@]}"; do
         [ -f "${other#*=}" ] || { echo "compare.sh: missing ${other#*=}" >&2; exit 1; }
         $SAG eval compare "$row=$sag_json" "$other" --out "$tmp/t.md" > /dev/null
         echo

@@ -10,11 +10,8 @@ out=results/stage3/fresh-clear-10
 tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
 $SAG testcases --only clear-10 --seed "$seed" --count "$count" --out "$tmp" > /dev/null
 mkdir -p "$out"; cp "$tmp/clear-10.jsonl" "$out/trials-seed$seed.jsonl"
-scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
-for edge in 0.05 0.10; do
-  $SAG eval clear --policy sag --checkpoint results/stage1/sag.pt --grasp-checkpoint results/stage2/sag-stage2-trunk.pt \
-    --mode sag --push-mask inside --workers 2 --trials-file "$out/trials-seed$seed.jsonl" "${scene[@]}" \
-    --set env.push_edge_margin=$edge --out "$out/edge${edge#0.}"
+for edge in 0.05 0.10; do  # stage2.sh's own-trunk Stage III row, at each margin, on these trials
+  EDGE=$edge TRUNK=train OUT="$out/edge${edge#0.}" bash results/stage2/stage2.sh eval "$out/trials-seed$seed.jsonl"
 done
 $SAG eval compare "edge10=$out/edge10/clear-sag-sag-trials-seed$seed.json" "edge05=$out/edge05/clear-sag-sag-trials-seed$seed.json" \
   --out "$out/fisher.md" > /dev/null
