@@ -45,6 +45,14 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
         "the pushes; VPG's separate push and grasp networks)",
     )
     p.add_argument(
+        "--ensemble",
+        action="append",
+        default=[],
+        metavar="CHECKPOINT",
+        help="--policy sag: another checkpoint (another run of the recipe) whose PushNet Q-maps are averaged "
+        "with --checkpoint's before the greedy push (repeatable)",
+    )
+    p.add_argument(
         "--q-filter",
         choices=Q_FILTERS,
         default="none",
@@ -346,6 +354,8 @@ def _spec(args):
     if args.policy == "sag":
         refuse_unusable_file("sag eval", args.checkpoint, "--checkpoint")
         refuse_unusable_file("sag eval", args.grasp_checkpoint, "--grasp-checkpoint")
+        for path in getattr(args, "ensemble", []):
+            refuse_unusable_file("sag eval", path, "--ensemble")
         if args.checkpoint and args.grasp_checkpoint:
             from lab.evaluation.policies import load_network, pair_problem
 
@@ -353,6 +363,15 @@ def _spec(args):
             if problem:
                 print(f"sag eval: --grasp-checkpoint: {problem}", file=sys.stderr)
                 raise SystemExit(2)
+        if args.checkpoint and getattr(args, "ensemble", []):
+            from lab.evaluation.policies import load_network, pair_problem
+
+            mine = load_network(args.checkpoint)[1]
+            for path in args.ensemble:
+                problem = pair_problem(mine, load_network(path)[1])
+                if problem:
+                    print(f"sag eval: --ensemble {path}: {problem}", file=sys.stderr)
+                    raise SystemExit(2)
     try:
         return PolicySpec(
             args.policy,
@@ -363,6 +382,7 @@ def _spec(args):
             candidates=args.candidates,
             push_mask=args.push_mask,
             grasp_checkpoint=args.grasp_checkpoint,
+            push_ensemble=tuple(getattr(args, "ensemble", [])),
         )
     except ValueError as e:
         print(f"sag eval: {e}", file=sys.stderr)

@@ -30,6 +30,7 @@ import math
 import os
 import sys
 import time
+import typing
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -37,6 +38,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from sag.cli_common import check_and_exit, parse_field_changes, resolve, role_parser
+from sag.sections.env import ObjectSet
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +52,12 @@ class PretrainConfig:
         dev_scenes: development scenes for the curve (same distribution, another seed).
         min_objects / max_objects: objects per scene, uniform (the test sets hold 10 and 18).
         layouts: scene layouts, uniform.
+        object_sets: object sets, uniform per scene (``toy-blocks``; ``vpg-blocks`` adds VPG's
+            eight blocks, up to 10 cm long, which Stage III's clutter trials drop).
+        init_from: a segmenter checkpoint (``sag.maskrcnn.save_checkpoint``) whose weights the
+            model starts from instead of random ones: a second phase of the same toy-block
+            pretraining (its variant and sizes must be this recipe's); the optimizer and the
+            schedule start afresh. Empty: from scratch.
         iterations: SGD iterations in all (across runs).
         batch: images per iteration.
         lr / momentum / weight_decay: SGD; the learning rate follows a cosine from ``lr`` to 0
@@ -68,6 +76,8 @@ class PretrainConfig:
     min_objects: int = 4
     max_objects: int = 20
     layouts: tuple[str, ...] = ("random", "pile", "scattered")
+    object_sets: tuple[str, ...] = ("toy-blocks",)
+    init_from: str = ""
     iterations: int = 2400
     batch: int = 2
     lr: float = 0.02
@@ -123,11 +133,13 @@ def render_dataset(coco_dir: Path, n: int, seed: int, pcfg: PretrainConfig, conf
     images = 0
     try:
         for i in range(n):
-            env.cfg = dataclasses.replace(
-                env.cfg,
-                num_objects=int(rng.integers(pcfg.min_objects, pcfg.max_objects + 1)),
-                layout=str(rng.choice(list(pcfg.layouts))),
-            )
+            changes = {
+                "num_objects": int(rng.integers(pcfg.min_objects, pcfg.max_objects + 1)),
+                "layout": str(rng.choice(list(pcfg.layouts))),
+            }
+            if pcfg.object_sets != ("toy-blocks",):  # the toy-only recipe's draws stay as they were
+                changes["object_set"] = str(rng.choice(list(pcfg.object_sets)))
+            env.cfg = dataclasses.replace(env.cfg, **changes)
             obs = env.reset(Stage.SINGULATION)
             masks = [m for m in (obs.seg == int(k) for k in obs.object_ids) if m.sum() >= pcfg.min_mask_px]
             if masks:
@@ -245,6 +257,14 @@ def pretrain(
     opt = torch.optim.SGD(params, lr=pcfg.lr, momentum=pcfg.momentum, weight_decay=pcfg.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda it: lr_factor(it, pcfg))
     it, trained_s = 0, 0.0
+    if state is None and pcfg.init_from:
+        start = torch.load(pcfg.init_from, map_location=device, weights_only=True)
+        meta0 = start["meta"]
+        mine = {"variant": pcfg.variant, "min_size": pcfg.min_size, "num_classes": 2}
+        if {k: meta0.get(k) for k in mine} != mine:
+            raise ValueError(f"init_from {pcfg.init_from} is {meta0}, not this recipe's {mine}")
+        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in start["state_dict"].items()})
+        log.info("weights from %s (%s iterations)", pcfg.init_from, meta0.get("iterations"))
     if state is not None:
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
@@ -350,6 +370,8 @@ def pretrain(
         "trainable": "all",
         "roi_batch": pcfg.roi_batch,
         "images": n_train,
+        "object_sets": ",".join(pcfg.object_sets),
+        "init_from": pcfg.init_from,
         "final_loss": float("nan"),  # curve.json holds the figures
     }
     if it >= pcfg.iterations:
@@ -403,6 +425,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.minutes < 0:
         p.error("--minutes must be >= 0")
     pcfg = dataclasses.replace(QUICK if args.quick else PretrainConfig(), **changes)
+    known = tuple(o for o in typing.get_args(ObjectSet) if o != "novel")  # novel: the held-out domain
+    if not pcfg.object_sets or any(o not in known for o in pcfg.object_sets):
+        p.error(f"object_sets must name some of {', '.join(known)}, not {','.join(pcfg.object_sets)!r}")
+    if pcfg.init_from and not Path(pcfg.init_from).is_file():
+        p.error(f"init_from {pcfg.init_from}: no such file")
     try:
         summary = pretrain(Path(args.out), pcfg, args.minutes, args.config, args.device, args.export or None)
     except ValueError as e:  # another recipe in --out, an empty dataset: a usage error, not a crash

@@ -505,3 +505,52 @@ def test_a_grasp_checkpoint_chooses_the_grasps_and_the_push_checkpoint_the_pushe
     assert exit_.value.code == 2
     with pytest.raises(ValueError, match="sag policy"):
         PolicySpec("heuristic", grasp_checkpoint=str(grasp_pt))
+
+
+def test_a_push_ensemble_averages_the_push_q_maps_of_its_checkpoints(tmp_path):
+    """--ensemble: the greedy push reads the mean of the PushNet Q-maps of --checkpoint and the
+    other runs' checkpoints; the grasp map stays --checkpoint's; checkpoints that read other
+    state channels, a repeated checkpoint and a scripted policy are refused."""
+    import dataclasses
+
+    import numpy as np
+
+    from actors.policy import NetworkPolicy
+    from actors.sim.env import SagEnv
+    from lab.evaluate import main
+    from lab.evaluation.common import env_config
+    from lab.evaluation.policies import PolicySpec, build, load_network
+    from lab.evaluation.singulation import run_key
+    from sag.types import PUSH, Stage
+
+    a, b = ROOT / "results/stage1/sag.pt", ROOT / "results/stage1/experiments/seed1/seed1.pt"
+    cfg = env_config(None)
+    spec = PolicySpec("sag", str(a), push_mask="inside", push_ensemble=(str(b),))
+    pair = build(spec, cfg)
+    env = SagEnv(cfg, seed=5)
+    try:
+        obs = dataclasses.replace(env.reset(Stage.SINGULATION), primitive=PUSH)
+        x = obs.state.as_network_input()
+        qa, ga = NetworkPolicy(load_network(str(a))[0], "cpu").q_maps(x)
+        qb = NetworkPolicy(load_network(str(b))[0], "cpu").q_maps(x)[0]
+        assert not np.allclose(qa, qb)  # two runs: the mean differs from either
+        acted = pair.act(obs, np.random.default_rng(0))
+        assert np.allclose(acted.push_q, (qa + qb) / 2, atol=1e-6) and np.allclose(acted.grasp_q, ga)
+    finally:
+        env.close()
+    alone = PolicySpec("sag", str(a), push_mask="inside").to_dict()
+    assert run_key(spec.to_dict(), {}, 8) != run_key(alone, {}, 8)
+    alone.pop("push_ensemble")  # a trial logged before the field existed keeps its key
+    assert run_key(alone, {}, 8) == run_key(PolicySpec("sag", str(a), push_mask="inside").to_dict(), {}, 8)
+    no_h = ROOT / "results/grasp/downstream/vpg/vpg.pt"  # trained without h_t
+    with pytest.raises(ValueError, match="same state"):
+        build(PolicySpec("sag", str(a), push_ensemble=(str(no_h),)), cfg)
+    argv = ["singulation", "--policy", "sag", "--checkpoint", str(a), "--ensemble", str(no_h), "--trials", "1"]
+    with pytest.raises(SystemExit) as exit_:
+        main([*argv, "--out", str(tmp_path)])
+    assert exit_.value.code == 2
+    for bad in ((str(a),), (str(b), str(b))):
+        with pytest.raises(ValueError, match="each checkpoint once"):
+            PolicySpec("sag", str(a), push_ensemble=bad)
+    with pytest.raises(ValueError, match="sag policy"):
+        PolicySpec("heuristic", push_ensemble=(str(b),))

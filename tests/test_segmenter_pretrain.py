@@ -107,3 +107,33 @@ def test_the_total_may_change_during_the_warm_up_only(tmp_path, capsys):
     assert main(base + ["--exp", "iterations=4", "--minutes", "1e-9"]) == 0  # now at 3: warm-up over
     assert main(base + ["--exp", "iterations=5"]) == 2
     assert "holds another recipe" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_second_phase_starts_from_a_checkpoint_on_vpg_blocks_too(tmp_path, capsys):
+    """``init_from``: the model starts from a checkpoint's weights (not random ones), and
+    ``object_sets`` draws the scenes' object set; the novel set (the held-out domain), unknown sets,
+    a missing file and a checkpoint of another recipe are refused."""
+    first = tmp_path / "first.pt"
+    assert main(["--quick", "--out", str(tmp_path / "a"), "--threads", "1", "--export", str(first)]) == 0
+    capsys.readouterr()
+    base = ["--quick", "--out", str(tmp_path / "b"), "--threads", "1", "--exp", "iterations=1"]
+    args = base + ["--exp", f"init_from={first}", "--exp", "object_sets=toy-blocks,vpg-blocks", "--exp", "lr=0"]
+    assert main(args) == 0
+    capsys.readouterr()
+    start, _ = load_checkpoint(str(first))
+    after, meta = load_checkpoint(str(tmp_path / "b" / "initial.pt"))
+    assert meta["init_from"] == str(first) and meta["object_sets"] == "toy-blocks,vpg-blocks"
+    # lr 0 (the warm-up's first step: lr x 1e-3 x 0): the weights stay those of the checkpoint
+    key = next(k for k, v in start.state_dict().items() if v.is_floating_point() and v.dim() == 4)
+    assert torch.allclose(start.state_dict()[key].float(), after.state_dict()[key].float(), atol=1e-3)
+    sets = json.loads((tmp_path / "b" / "datasets" / "train" / "complete.json").read_text())
+    assert sets["images"] >= 1
+    for bad in (["--exp", "object_sets=novel"], ["--exp", "object_sets=toy-blocks,foo"]):
+        with pytest.raises(SystemExit):
+            main(base + bad)
+    with pytest.raises(SystemExit):
+        main(base + ["--exp", f"init_from={tmp_path / 'missing.pt'}"])
+    other = ["--quick", "--out", str(tmp_path / "c"), "--threads", "1", "--exp", "min_size=200"]
+    assert main(other + ["--exp", f"init_from={first}"]) == 2
+    assert "not this recipe's" in capsys.readouterr().err

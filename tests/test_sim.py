@@ -85,9 +85,13 @@ def test_corruption():
 def test_maskrcnn_masks_are_projected(monkeypatch):
     fake = types.ModuleType("sag.maskrcnn")
 
+    class Predictor:
+        def predict_with_scores(self, rgb):
+            return np.stack([rgb[..., 1] > 120, np.zeros(rgb.shape[:2], bool)]), np.array([0.9, 0.8])
+
     def load_segmenter(path):
         assert path == "ckpt.pt"
-        return lambda rgb: np.stack([rgb[..., 1] > 120, np.zeros(rgb.shape[:2], bool)])
+        return Predictor()
 
     fake.load_segmenter = load_segmenter
     monkeypatch.setitem(sys.modules, "sag.maskrcnn", fake)
@@ -99,6 +103,29 @@ def test_maskrcnn_masks_are_projected(monkeypatch):
         np.testing.assert_allclose(obs.state.centers[0] + [x0, y0], [-0.5, 0.0], atol=0.004)
     finally:
         env.close()
+
+
+def test_instances_are_painted_best_first_and_duplicates_dropped():
+    """The Mask R-CNN's overlapping masks -> one label image: the higher score keeps the pixels
+    two masks share, a mask mostly inside a better one (half of a long block) is dropped, and one
+    that overlaps a little keeps its own pixels."""
+    from actors.sim.segmentation import paint_instances
+
+    whole = np.zeros((4, 10), bool)
+    whole[1:3, 0:8] = True  # a long block
+    half = np.zeros_like(whole)
+    half[1:3, 4:8] = True  # its right half, detected again
+    other = np.zeros_like(whole)
+    other[0:4, 7:10] = True  # a neighbour that touches it
+    labels = paint_instances(np.stack([half, whole, other]), np.array([0.6, 0.9, 0.7]))
+    assert sorted(np.unique(labels).tolist()) == [0, 1, 2]  # the half is gone
+    assert (labels[whole] == 1).all()  # the best mask holds every pixel of its own
+    assert (labels[other & ~whole] == 2).all() and (labels == 2).sum() == (other & ~whole).sum()
+    # best first whatever the order: the half first, scored higher, claims its pixels and the whole
+    # (8 of 16 pixels left, exactly the overlap share) stays as a second instance
+    flipped = paint_instances(np.stack([half, whole]), np.array([0.95, 0.9]))
+    assert (flipped[half] == 1).all() and (flipped[whole & ~half] == 2).all()
+    assert paint_instances(np.zeros((0, 4, 10), bool), np.zeros(0)).max() == 0
 
 
 def test_grasp_lifts_and_removes_an_isolated_cube():

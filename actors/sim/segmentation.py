@@ -8,7 +8,7 @@ computes the centres of their axis-aligned boxes.
 
 from __future__ import annotations
 
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 from scipy import ndimage
@@ -85,21 +85,42 @@ def ground_truth(cfg: EnvConfig) -> Segmenter:
 def maskrcnn(cfg: EnvConfig) -> Segmenter:
     """A Mask R-CNN checkpoint; ``sag.maskrcnn.load_segmenter`` is imported lazily.
 
-    The predictor returns ``(n, H, W)`` bool camera-space masks; later masks overwrite
-    earlier ones where they overlap, then the label image is projected.
+    The predictor's ``(n, H, W)`` bool camera-space masks become one label image by
+    :func:`paint_instances` (highest score first, duplicates dropped), which is then projected.
     """
     from sag.maskrcnn import load_segmenter  # lazy: torch only when asked for
 
-    predict: Callable[[np.ndarray], np.ndarray] = load_segmenter(cfg.segmenter_checkpoint)
+    predictor = load_segmenter(cfg.segmenter_checkpoint)
 
     def segment(frame, proj, object_ids, rng):
-        masks = np.asarray(predict(frame.rgb), dtype=bool)
-        cam = np.zeros(frame.rgb.shape[:2], np.int32)
-        for i, m in enumerate(masks):
-            cam[m] = i + 1
-        return proj.gather(cam, fill=0)
+        masks, scores = predictor.predict_with_scores(frame.rgb)
+        return proj.gather(paint_instances(masks, scores), fill=0)
 
     return segment
+
+
+#: a lower-scoring mask is dropped when less than this share of its pixels is still unclaimed
+#: (Detectron2's panoptic merge, ``overlap_threshold`` 0.5)
+PAINT_OVERLAP = 0.5
+
+
+def paint_instances(masks: np.ndarray, scores: np.ndarray, overlap: float = PAINT_OVERLAP) -> np.ndarray:
+    """One instance label image (0 background, 1..k) from overlapping scored masks, as a
+    panoptic merge does: masks in descending score claim only pixels no better mask holds, and a
+    mask left with less than ``overlap`` of its own pixels is a duplicate (a part of an object a
+    better mask already covers) and is dropped. Painting in the detector's order instead, with
+    later masks overwriting, let a low-scoring half of a long block cut a better mask in two."""
+    masks = np.asarray(masks, dtype=bool)
+    out = np.zeros(masks.shape[1:], np.int32)
+    label = 0
+    for i in np.argsort(-np.asarray(scores, dtype=np.float64), kind="stable"):
+        area = int(masks[i].sum())
+        free = masks[i] & (out == 0)
+        if area == 0 or free.sum() < overlap * area:
+            continue
+        label += 1
+        out[free] = label
+    return out
 
 
 def none(cfg: EnvConfig) -> Segmenter:

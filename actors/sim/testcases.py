@@ -36,6 +36,8 @@ DEFAULT_SETS = {
     "segmentation-toy-18": ("pile", 18, "toy-blocks", 20, 20_000),
     "segmentation-novel-8": ("random", 8, "novel", 20, 30_000),
     "segmentation-novel-15": ("pile", 15, "novel", 20, 40_000),
+    # VPG's blocks dropped at random, as Stage III's clutter trials (the segmenter's own domain)
+    "segmentation-vpg-10": ("random", 10, "vpg-blocks", 20, 70_000),
     "singulation-novel-6": ("packed", 6, "novel", 100, 50_000),
     # development trials (seeds of the heuristic's development and of the learning curve):
     # never the figures a result is judged by

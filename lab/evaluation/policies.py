@@ -40,6 +40,10 @@ class PolicySpec:
             grasps, while ``checkpoint``'s PushNet chooses the pushes (VPG's separate push and
             grasp networks: Stage III from a Stage II run that trained its own copy of the trunk,
             with Stage I's PushNet untouched). Both must read the same state channels.
+        push_ensemble: ``sag`` only: more learner checkpoints (other runs of the recipe) whose
+            PushNet Q-maps are averaged with ``checkpoint``'s before the greedy push is taken
+            (an ensemble of independent Q estimates; the grasp map stays ``checkpoint``'s). All
+            must read the same state channels.
     """
 
     name: str
@@ -50,6 +54,7 @@ class PolicySpec:
     push_mask: str = "none"
     candidates: int = 16
     grasp_checkpoint: str = ""
+    push_ensemble: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.name not in POLICIES:
@@ -68,6 +73,10 @@ class PolicySpec:
             raise ValueError(f"candidates must be >= 1, got {self.candidates}")
         if self.grasp_checkpoint and self.name != "sag":
             raise ValueError(f"grasp_checkpoint applies to the sag policy, not {self.name!r}")
+        if self.push_ensemble and self.name != "sag":
+            raise ValueError(f"push_ensemble applies to the sag policy, not {self.name!r}")
+        if self.checkpoint in self.push_ensemble or len(set(self.push_ensemble)) < len(self.push_ensemble):
+            raise ValueError("push_ensemble: each checkpoint once, and not --checkpoint itself")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -126,6 +135,7 @@ class EvalPolicy:
     scripted: Any = None
     network: Any = None
     grasp_network: Any = None  #: chooses the grasps when set (``PolicySpec.grasp_checkpoint``)
+    push_networks: tuple = ()  #: ``PolicySpec.push_ensemble``: their push Q-maps are averaged in
     info: dict = field(default_factory=dict)
     env_cfg: Any = None  #: the scene's EnvConfig (push_mask: movable reads the push geometry off it)
 
@@ -152,6 +162,8 @@ class EvalPolicy:
         push_q, grasp_q = (self.grasp_network if paired and obs.primitive == GRASP else self.network).q_maps(x)
         if paired and obs.primitive == ANY:
             _, grasp_q = self.grasp_network.q_maps(x)
+        if self.push_networks and obs.primitive in (PUSH, ANY):
+            push_q = (push_q + sum(n.q_maps(x)[0] for n in self.push_networks)) / (1 + len(self.push_networks))
         from actors.policy import filter_mask
 
         mask = filter_mask(state, self.spec.q_filter)
@@ -206,6 +218,19 @@ def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
             raise ValueError(problem)
         grasp_network = NetworkPolicy(gnet, spec.device)
         info.update(grasp_checkpoint_step=int(gstate["step"]), grasp_checkpoint_stage=int(gstate["stage"]))
+    push_networks = []
+    for path in spec.push_ensemble:
+        enet, ecfg, estate = load_network(path, spec.device)
+        problem = pair_problem(cfg, ecfg)
+        if problem:
+            raise ValueError(f"push_ensemble {path}: {problem.replace('grasp checkpoint', 'ensemble checkpoint')}")
+        push_networks.append(NetworkPolicy(enet, spec.device))
+        info.setdefault("push_ensemble_steps", []).append(int(estate["step"]))
     return EvalPolicy(
-        spec, network=NetworkPolicy(net, spec.device), grasp_network=grasp_network, info=info, env_cfg=cfg_env
+        spec,
+        network=NetworkPolicy(net, spec.device),
+        grasp_network=grasp_network,
+        push_networks=tuple(push_networks),
+        info=info,
+        env_cfg=cfg_env,
     )

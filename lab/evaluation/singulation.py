@@ -152,8 +152,14 @@ def run_key(policy: dict[str, Any], env: dict[str, Any], max_pushes: int) -> str
     spec with its checkpoint's contents (sha256) in place of the path, the env and the push
     budget. ``--resume`` reuses only logged trials of the same key."""
     spec = dict(policy)
-    if spec.get("checkpoint"):
-        spec["checkpoint"] = hashlib.sha256(Path(spec["checkpoint"]).read_bytes()).hexdigest()
+    digest = lambda path: hashlib.sha256(Path(path).read_bytes()).hexdigest()  # noqa: E731
+    for k in ("checkpoint", "grasp_checkpoint"):
+        if spec.get(k):
+            spec[k] = digest(spec[k])
+    if spec.get("push_ensemble"):
+        spec["push_ensemble"] = [digest(x) for x in spec["push_ensemble"]]
+    else:  # the keys of the trials logged before the field existed stay valid
+        spec.pop("push_ensemble", None)
     blob = json.dumps({"policy": spec, "env": env, "max_pushes": max_pushes}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

@@ -14,6 +14,9 @@
 # (results/segmentation/initial/segmenter.pt, trained on toy-block scenes, never on VPG's blocks)
 # instead of the simulator's segmentation, the input the VPG rows never had -> results/stage3/sag-maskrcnn/
 # (sag-trunk-maskrcnn/ with TRUNK=train).
+# MASKS=vpg (eval only): the same from results/segmentation/initial-vpg/segmenter.pt, the initial
+# segmenter trained further on toy-block and VPG-block scenes (results/segmentation/initial-vpg/)
+# -> a folder with -maskrcnn-vpg.
 # EDGE=0.10 (eval only): `push_mask: inside` with the stroke's end 10 cm inside the edge
 # (`env.push_edge_margin`), VPG's longest block, instead of the toy blocks' 5 cm that Stage I
 # trained with -> a folder with -edge10 after the others' suffixes.
@@ -47,7 +50,9 @@ case "${MASKS:-sim}" in
   sim) ;;
   initial) evalout=$evalout-maskrcnn
     evalsets=(--set env.segmenter=maskrcnn --set env.segmenter_checkpoint=results/segmentation/initial/segmenter.pt) ;;
-  *) echo "stage2.sh: MASKS is sim or initial, not $MASKS" >&2; exit 2 ;;
+  vpg) evalout=$evalout-maskrcnn-vpg
+    evalsets=(--set env.segmenter=maskrcnn --set env.segmenter_checkpoint=results/segmentation/initial-vpg/segmenter.pt) ;;
+  *) echo "stage2.sh: MASKS is sim, initial or vpg, not $MASKS" >&2; exit 2 ;;
 esac
 case "${EDGE:-0.05}" in
   0.05) ;;
