@@ -8,11 +8,12 @@
 #   heuristic/       the scripted singulator and scripted grasp under Stage III's rule (a yardstick)
 # and writes fisher.md: one-sided Fisher exact tests of each SaG row, results/stage3/sag/ and every
 # other folder stage2.sh eval wrote (results/stage3/sag-*/: sag-trunk/ of `TRUNK=train`, -maskrcnn
-# of `MASKS=initial`, -edge10 of `EDGE=0.10`), against VPG push + grasp
+# of `MASKS=initial`, -maskrcnn-vpg of `MASKS=vpg`, -edge10 of `EDGE=0.10`), against VPG push + grasp
 # (results/grasp/downstream/vpg-push-grasp/), the grasp-only VPG row (results/grasp/downstream/vpg/),
 # the UOIS grasp-only row (the same initial Mask R-CNN's masks, results/grasp/downstream/uois/),
-# SaG's GraspNet alone, (each row but sag itself) the frozen-trunk SaG row, and (a -maskrcnn or
-# -edge10 row) the row it varies, e.g. sag-trunk-edge10 against sag-trunk.
+# SaG's GraspNet alone, (each row but sag itself) the frozen-trunk SaG row, and (a -maskrcnn,
+# -maskrcnn-vpg or -edge10 row) the rows it varies, e.g. sag-trunk-edge10 against sag-trunk and
+# sag-trunk-maskrcnn-vpg-edge10 against sag-trunk-edge10 and sag-trunk-maskrcnn-edge10.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
@@ -41,9 +42,15 @@ tmp=$(mktemp -d)
               "uois-grasp-only=results/grasp/downstream/uois/clear-sag-grasp-only-clear-$n.json"
               "sag-grasp-only=$out/sag-grasp-only/clear-sag-grasp-only-clear-$n.json")
       [ "$row" = sag ] || others+=("sag=$out/sag/clear-sag-sag-clear-$n.json")
-      base=${row%-edge10}; base=${base%-maskrcnn}  # the row this one varies
-      [ "$base" = "$row" ] || [ "$base" = sag ] || [ ! -d "$out/$base" ] ||
-        others+=("$base=$out/$base/clear-sag-sag-clear-$n.json")
+      vary=()  # the rows this one varies: the simulator's masks, the initial segmenter's, the 5 cm margin
+      case "$row" in
+        *-maskrcnn-vpg*) vary+=("${row/-maskrcnn-vpg/}" "${row/-maskrcnn-vpg/-maskrcnn}") ;;
+        *-maskrcnn*) vary+=("${row/-maskrcnn/}") ;;
+      esac
+      [ "${row%-edge10}" = "$row" ] || vary+=("${row%-edge10}")
+      for base in "${vary[@]}"; do
+        [ "$base" = sag ] || [ ! -d "$out/$base" ] || others+=("$base=$out/$base/clear-sag-sag-clear-$n.json")
+      done
       for other in "${others[@]}"; do
         [ -f "${other#*=}" ] || { echo "compare.sh: missing ${other#*=}" >&2; exit 1; }
         $SAG eval compare "$row=$sag_json" "$other" --out "$tmp/t.md" > /dev/null

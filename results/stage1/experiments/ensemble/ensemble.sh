@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# Stage I as an ensemble of independent runs of sag.pt's recipe (the field recipe, other seeds):
+# the greedy push reads the mean of their PushNet Q-maps (`sag eval singulation --ensemble`).
+#   bash results/stage1/experiments/ensemble/ensemble.sh train       # the third run, seeds 2 (about 25 min)
+#   bash results/stage1/experiments/ensemble/ensemble.sh dev         # sag.pt + seed1 on the 50 development trials
+#   bash results/stage1/experiments/ensemble/ensemble.sh eval        # the rows on the 200 committed trials
+#   bash results/stage1/experiments/ensemble/ensemble.sh fresh [N]   # and on N never-committed trials
+#   bash results/stage1/experiments/ensemble/ensemble.sh fisher
+# The baselines get the same: `no-ht-ens2` is the two committed runs of SaG without h_t.
+set -euo pipefail
+cd "$(dirname "$0")/../../../.."
+SAG=${SAG:-sag}
+here=results/stage1/experiments/ensemble
+s0=results/stage1/sag.pt s1=results/stage1/experiments/seed1/seed1.pt s2=$here/seed2.pt
+nh0=results/stage1/baselines/no-ht/no-ht.pt nh1=results/stage1/baselines/no-ht-1/no-ht-1.pt
+ev() { local out=$1; shift; $SAG eval singulation --workers 2 --resume --push-mask inside --out "$out" "$@"; }
+case "${1:?train, dev, eval, fresh or fisher}" in
+  train)
+    bash results/stage1/train.sh 4500 stage1-field-s2 --set net.q_upsample=centred --set net.push_lookahead=25 \
+      --set learner.max_steps=1723 --set run.seed=2 --set learner.seed=2
+    last=$(ls runs/stage1-field-s2/checkpoints/ckpt-*.pt | tail -1)
+    cp "$last" "$s2"; (cd $here && sha256sum seed2.pt | cut -d' ' -f1 > seed2.pt.sha256)
+    cp runs/stage1-field-s2/config.yaml $here/seed2-config.yaml
+    cp runs/stage1-field-s2/history.jsonl $here/seed2-history.jsonl
+    ;;
+  dev)
+    ev $here/dev-ens2 --policy sag --checkpoint $s0 --ensemble $s1 --trials-file actors/testcases/singulation-dev-6.jsonl
+    ;;
+  eval)
+    ev results/singulation/toy/sag-ens3 --policy sag --checkpoint $s0 --ensemble $s1 --ensemble $s2
+    ev results/singulation/toy/sag-ens2 --policy sag --checkpoint $s0 --ensemble $s1
+    ev results/singulation/toy/stage1-no-ht-ens2 --policy sag --checkpoint $nh0 --ensemble $nh1
+    ;;
+  fresh)
+    n=${2:-100} seed=300000
+    out=results/singulation/fresh-toy
+    tmp=$(mktemp -d); trap 'rm -rf "$tmp"' EXIT
+    $SAG testcases --only singulation-6 --seed $seed --count "$n" --out "$tmp" > /dev/null
+    mkdir -p $out; cp "$tmp/singulation-6.jsonl" "$out/trials-seed$seed.jsonl"
+    t=(--trials-file "$out/trials-seed$seed.jsonl")
+    $SAG eval singulation --workers 2 --resume --policy heuristic "${t[@]}" --out $out/heuristic
+    ev $out/sag-stage1 --policy sag --checkpoint $s0 "${t[@]}"
+    ev $out/sag-ens3 --policy sag --checkpoint $s0 --ensemble $s1 --ensemble $s2 "${t[@]}"
+    ;;
+  fisher)
+    cmp() { $SAG eval compare "$1" "$2" --out "$3" > /dev/null; echo "$3"; }
+    toy=results/singulation/toy
+    cmp ens3=$toy/sag-ens3/singulation-sag.json sag=$toy/sag-stage1/singulation-sag.json $here/fisher-ens3-sag.md
+    cmp ens3=$toy/sag-ens3/singulation-sag.json heuristic=$toy/heuristic/singulation-heuristic.json $here/fisher-ens3-heuristic.md
+    cmp ens2=$toy/sag-ens2/singulation-sag.json sag=$toy/sag-stage1/singulation-sag.json $here/fisher-ens2-sag.md
+    cmp ens2=$toy/sag-ens2/singulation-sag.json no-ht-ens2=$toy/stage1-no-ht-ens2/singulation-sag.json $here/fisher-ens2-no-ht-ens2.md
+    fr=results/singulation/fresh-toy
+    if [ -d $fr/sag-ens3 ]; then
+      cmp ens3=$fr/sag-ens3/singulation-sag.json sag=$fr/sag-stage1/singulation-sag.json $here/fisher-fresh-ens3-sag.md
+      cmp ens3=$fr/sag-ens3/singulation-sag.json heuristic=$fr/heuristic/singulation-heuristic.json $here/fisher-fresh-ens3-heuristic.md
+    fi
+    ;;
+  *) echo "ensemble.sh: train, dev, eval, fresh or fisher, not $1" >&2; exit 2 ;;
+esac
