@@ -21,6 +21,8 @@ ev toy/sag-stage1-seed1 --policy sag --checkpoint results/stage1/experiments/see
 ev toy/oracle --policy oracle --trials 100
 # the paper's baselines, trained by results/stage1/baselines.sh at sag.pt's budget, each with its filter
 SAG="$SAG" WORKERS="$W" bash results/stage1/baselines.sh eval vpg no-mt no-ht maskall maskone no-ht-1
+# the ensembles of runs of one recipe (sag-ens3, sag-ens2, stage1-no-ht-ens2; 2 workers)
+SAG="$SAG" bash results/stage1/experiments/ensemble/ensemble.sh eval
 # novel objects of the test split: the 100 trials (the oracle on the first 50)
 ev novel/random --policy random --trials-file $NOVEL
 ev novel/random-inside --policy random --push-mask inside --trials-file $NOVEL
