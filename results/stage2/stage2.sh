@@ -17,6 +17,8 @@
 # MASKS=vpg (eval only): the same from results/segmentation/initial-vpg/segmenter.pt, the initial
 # segmenter trained further on toy-block and VPG-block scenes (results/segmentation/initial-vpg/)
 # -> a folder with -maskrcnn-vpg.
+# ENS=3 (eval only, with TRUNK=train): the pushes from the mean of the push Q-maps of Stage I's
+# three runs (results/stage1/experiments/ensemble/) -> a folder with -ens3 before -edge10.
 # EDGE=0.10 (eval only): `push_mask: inside` with the stroke's end 10 cm inside the edge
 # (`env.push_edge_margin`), VPG's longest block, instead of the toy blocks' 5 cm that Stage I
 # trained with -> a folder with -edge10 after the others' suffixes.
@@ -53,6 +55,13 @@ case "${MASKS:-sim}" in
   vpg) evalout=$evalout-maskrcnn-vpg
     evalsets=(--set env.segmenter=maskrcnn --set env.segmenter_checkpoint=results/segmentation/initial-vpg/segmenter.pt) ;;
   *) echo "stage2.sh: MASKS is sim, initial or vpg, not $MASKS" >&2; exit 2 ;;
+esac
+case "${ENS:-1}" in  # ENS=3 (eval only, TRUNK=train): the pushes from the 3-run Stage I ensemble -> -ens3
+  1) ;;
+  3) [ "$trunk" = train ] || { echo "stage2.sh: ENS=3 needs TRUNK=train (the pushes from Stage I's runs)" >&2; exit 2; }
+    evalout=$evalout-ens3
+    policy+=(--ensemble results/stage1/experiments/seed1/seed1.pt --ensemble results/stage1/experiments/ensemble/seed2.pt) ;;
+  *) echo "stage2.sh: ENS is 1 or 3, not $ENS" >&2; exit 2 ;;
 esac
 case "${EDGE:-0.05}" in
   0.05) ;;

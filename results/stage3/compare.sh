@@ -8,7 +8,7 @@
 #   heuristic/       the scripted singulator and scripted grasp under Stage III's rule (a yardstick)
 # and writes fisher.md: one-sided Fisher exact tests of each SaG row, results/stage3/sag/ and every
 # other folder stage2.sh eval wrote (results/stage3/sag-*/: sag-trunk/ of `TRUNK=train`, -maskrcnn
-# of `MASKS=initial`, -maskrcnn-vpg of `MASKS=vpg`, -edge10 of `EDGE=0.10`), against VPG push + grasp
+# of `MASKS=initial`, -maskrcnn-vpg of `MASKS=vpg`, -ens3 of `ENS=3`, -edge10 of `EDGE=0.10`), against VPG push + grasp
 # (results/grasp/downstream/vpg-push-grasp/), the grasp-only VPG row (results/grasp/downstream/vpg/),
 # the UOIS grasp-only row (the same initial Mask R-CNN's masks, results/grasp/downstream/uois/),
 # SaG's GraspNet alone, (each row but sag itself) the frozen-trunk SaG row, and (a -maskrcnn,
@@ -46,6 +46,7 @@ tmp=$(mktemp -d)
       case "$row" in
         *-maskrcnn-vpg*) vary+=("${row/-maskrcnn-vpg/}" "${row/-maskrcnn-vpg/-maskrcnn}") ;;
         *-maskrcnn*) vary+=("${row/-maskrcnn/}") ;;
+        *-ens3*) vary+=("${row/-ens3/}") ;;
       esac
       [ "${row%-edge10}" = "$row" ] || vary+=("${row%-edge10}")
       for base in "${vary[@]}"; do
