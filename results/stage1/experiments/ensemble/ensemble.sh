@@ -30,6 +30,8 @@ case "${1:?train, dev, eval, fresh or fisher}" in
     ev results/singulation/toy/sag-ens3 --policy sag --checkpoint $s0 --ensemble $s1 --ensemble $s2
     ev results/singulation/toy/sag-ens2 --policy sag --checkpoint $s0 --ensemble $s1
     ev results/singulation/toy/stage1-no-ht-ens2 --policy sag --checkpoint $nh0 --ensemble $nh1
+    ev results/singulation/novel/sag-ens3 --policy sag --checkpoint $s0 --ensemble $s1 --ensemble $s2 \
+      --trials-file actors/testcases/singulation-novel-6.jsonl
     ;;
   fresh)
     n=${2:-100} seed=300000
