@@ -353,24 +353,19 @@ def _spec(args):
 
     if args.policy == "sag":
         refuse_unusable_file("sag eval", args.checkpoint, "--checkpoint")
-        refuse_unusable_file("sag eval", args.grasp_checkpoint, "--grasp-checkpoint")
-        for path in getattr(args, "ensemble", []):
-            refuse_unusable_file("sag eval", path, "--ensemble")
-        if args.checkpoint and args.grasp_checkpoint:
-            from lab.evaluation.policies import load_network, pair_problem
-
-            problem = pair_problem(load_network(args.checkpoint)[1], load_network(args.grasp_checkpoint)[1])
-            if problem:
-                print(f"sag eval: --grasp-checkpoint: {problem}", file=sys.stderr)
-                raise SystemExit(2)
-        if args.checkpoint and getattr(args, "ensemble", []):
+        # every other checkpoint that acts on the same state must read its channels
+        others = [("--grasp-checkpoint", args.grasp_checkpoint, "grasp checkpoint")] if args.grasp_checkpoint else []
+        others += [(f"--ensemble {path}", path, "ensemble checkpoint") for path in args.ensemble]
+        for flag, path, _ in others:
+            refuse_unusable_file("sag eval", path, flag.split()[0])
+        if args.checkpoint and others:
             from lab.evaluation.policies import load_network, pair_problem
 
             mine = load_network(args.checkpoint)[1]
-            for path in args.ensemble:
-                problem = pair_problem(mine, load_network(path)[1])
+            for flag, path, what in others:
+                problem = pair_problem(mine, load_network(path)[1], what)
                 if problem:
-                    print(f"sag eval: --ensemble {path}: {problem}", file=sys.stderr)
+                    print(f"sag eval: {flag}: {problem}", file=sys.stderr)
                     raise SystemExit(2)
     try:
         return PolicySpec(
@@ -382,7 +377,7 @@ def _spec(args):
             candidates=args.candidates,
             push_mask=args.push_mask,
             grasp_checkpoint=args.grasp_checkpoint,
-            push_ensemble=tuple(getattr(args, "ensemble", [])),
+            push_ensemble=tuple(args.ensemble),
         )
     except ValueError as e:
         print(f"sag eval: {e}", file=sys.stderr)

@@ -263,7 +263,7 @@ def pretrain(
         mine = {"variant": pcfg.variant, "min_size": pcfg.min_size, "num_classes": 2}
         if {k: meta0.get(k) for k in mine} != mine:
             raise ValueError(f"init_from {pcfg.init_from} is {meta0}, not this recipe's {mine}")
-        model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in start["state_dict"].items()})
+        model.load_state_dict(start["state_dict"])  # a half-precision export is copied into float weights
         log.info("weights from %s (%s iterations)", pcfg.init_from, meta0.get("iterations"))
     if state is not None:
         model.load_state_dict(state["model"])

@@ -105,14 +105,14 @@ def load_network(path: str, device: str = "cpu"):
     return net, cfg, state
 
 
-def pair_problem(push_cfg, grasp_cfg) -> str:
+def pair_problem(push_cfg, other_cfg, what: str = "grasp checkpoint") -> str:
     """Why two checkpoints' networks cannot act together on one state ("" when they can): the
-    push network and the grasp network of ``PolicySpec.grasp_checkpoint`` must read the same
-    channels."""
-    a, b = (push_cfg.use_mask_h, push_cfg.use_mask_m), (grasp_cfg.use_mask_h, grasp_cfg.use_mask_m)
+    push network and the other (``what``: the grasp network of ``PolicySpec.grasp_checkpoint``,
+    a member of ``PolicySpec.push_ensemble``) must read the same channels."""
+    a, b = (push_cfg.use_mask_h, push_cfg.use_mask_m), (other_cfg.use_mask_h, other_cfg.use_mask_m)
     if a != b:
         return (
-            f"the grasp checkpoint reads h_t, m_t = {b[0]}, {b[1]} but the push checkpoint {a[0]}, {a[1]}: "
+            f"the {what} reads h_t, m_t = {b[0]}, {b[1]} but the push checkpoint {a[0]}, {a[1]}: "
             "they must read the same state"
         )
     return ""
@@ -221,9 +221,9 @@ def build(spec: PolicySpec, env_cfg=None) -> EvalPolicy:
     push_networks = []
     for path in spec.push_ensemble:
         enet, ecfg, estate = load_network(path, spec.device)
-        problem = pair_problem(cfg, ecfg)
+        problem = pair_problem(cfg, ecfg, "ensemble checkpoint")
         if problem:
-            raise ValueError(f"push_ensemble {path}: {problem.replace('grasp checkpoint', 'ensemble checkpoint')}")
+            raise ValueError(f"push_ensemble {path}: {problem}")
         push_networks.append(NetworkPolicy(enet, spec.device))
         info.setdefault("push_ensemble_steps", []).append(int(estate["step"]))
     return EvalPolicy(

@@ -56,7 +56,7 @@ def main() -> None:
     text = "\n".join(
         [
             f"Stage III's rule on the first scenes of `{args.trials_file}` before any action "
-            f"(`python results/stage3/masks.py`), p = {base.cluster_threshold} m",
+            f"(`python results/stage3/masks.py --segmenter {args.segmenter}`), p = {base.cluster_threshold} m",
             "",
             "| masks | scenes | objects (mean) | hypotheses |V| (mean) | scenes with more | scenes with fewer "
             "| edges |E| (mean) | scenes with d(G) = 0 |",
