@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Stage I as an ensemble of independent runs of sag.pt's recipe (the field recipe, other seeds):
 # the greedy push reads the mean of their PushNet Q-maps (`sag eval singulation --ensemble`).
-#   bash results/stage1/experiments/ensemble/ensemble.sh train       # the third run, seeds 2 (about 25 min)
+#   bash results/stage1/experiments/ensemble/ensemble.sh train [K]   # run K of the recipe, seeds K (default 2; about 30 min)
 #   bash results/stage1/experiments/ensemble/ensemble.sh dev         # sag.pt + seed1 on the 50 development trials
 #   bash results/stage1/experiments/ensemble/ensemble.sh eval        # the rows on the 200 committed trials
 #   bash results/stage1/experiments/ensemble/ensemble.sh fresh [N]   # and on N never-committed trials
@@ -16,12 +16,13 @@ nh0=results/stage1/baselines/no-ht/no-ht.pt nh1=results/stage1/baselines/no-ht-1
 ev() { local out=$1; shift; $SAG eval singulation --workers 2 --resume --push-mask inside --out "$out" "$@"; }
 case "${1:?train, dev, eval, fresh or fisher}" in
   train)
-    bash results/stage1/train.sh 4500 stage1-field-s2 --set net.q_upsample=centred --set net.push_lookahead=25 \
-      --set learner.max_steps=1723 --set run.seed=2 --set learner.seed=2
-    last=$(ls runs/stage1-field-s2/checkpoints/ckpt-*.pt | tail -1)
-    cp "$last" "$s2"; (cd $here && sha256sum seed2.pt | cut -d' ' -f1 > seed2.pt.sha256)
-    cp runs/stage1-field-s2/config.yaml $here/seed2-config.yaml
-    cp runs/stage1-field-s2/history.jsonl $here/seed2-history.jsonl
+    k=${2:-2}
+    bash results/stage1/train.sh 4500 stage1-field-s$k --set net.q_upsample=centred --set net.push_lookahead=25 \
+      --set learner.max_steps=1723 --set run.seed=$k --set learner.seed=$k
+    last=$(ls runs/stage1-field-s$k/checkpoints/ckpt-*.pt | tail -1)
+    cp "$last" $here/seed$k.pt; (cd $here && sha256sum seed$k.pt | cut -d' ' -f1 > seed$k.pt.sha256)
+    cp runs/stage1-field-s$k/config.yaml $here/seed$k-config.yaml
+    cp runs/stage1-field-s$k/history.jsonl $here/seed$k-history.jsonl
     ;;
   dev)
     ev $here/dev-ens2 --policy sag --checkpoint $s0 --ensemble $s1 --trials-file actors/testcases/singulation-dev-6.jsonl
