@@ -26,6 +26,7 @@ from sag.cli_common import positive_int, refuse_unusable_file
 
 def _policy_args(p: argparse.ArgumentParser) -> None:
     from lab.evaluation.policies import POLICIES, PUSH_MASKS, Q_FILTERS
+    from lab.evaluation.views import VIEW_SETS
 
     p.add_argument(
         "--policy",
@@ -51,6 +52,13 @@ def _policy_args(p: argparse.ArgumentParser) -> None:
         metavar="CHECKPOINT",
         help="--policy sag: another checkpoint (another run of the recipe) whose PushNet Q-maps are averaged "
         "with --checkpoint's before the greedy push (repeatable)",
+    )
+    p.add_argument(
+        "--push-views",
+        choices=tuple(VIEW_SETS),
+        default="none",
+        help="--policy sag: also average the push Q-maps of test-time views of the state: flip (the mirror "
+        "image), shift (moved by half a Q cell, 4 views), flip-shift (8 views); lab/evaluation/views.py",
     )
     p.add_argument(
         "--q-filter",
@@ -378,6 +386,7 @@ def _spec(args):
             push_mask=args.push_mask,
             grasp_checkpoint=args.grasp_checkpoint,
             push_ensemble=tuple(args.ensemble),
+            push_views=args.push_views,
         )
     except ValueError as e:
         print(f"sag eval: {e}", file=sys.stderr)

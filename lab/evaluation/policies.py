@@ -44,6 +44,9 @@ class PolicySpec:
             PushNet Q-maps are averaged with ``checkpoint``'s before the greedy push is taken
             (an ensemble of independent Q estimates; the grasp map stays ``checkpoint``'s). All
             must read the same state channels.
+        push_views: ``sag`` only: the test-time views of the state whose push Q-maps (of every
+            network above) are averaged too (:data:`lab.evaluation.views.VIEW_SETS`: ``none``,
+            ``flip``: the mirror image, ``shift``: moves of half a Q cell, ``flip-shift``: both).
     """
 
     name: str
@@ -55,6 +58,7 @@ class PolicySpec:
     candidates: int = 16
     grasp_checkpoint: str = ""
     push_ensemble: tuple[str, ...] = ()
+    push_views: str = "none"
 
     def __post_init__(self) -> None:
         if self.name not in POLICIES:
@@ -75,6 +79,12 @@ class PolicySpec:
             raise ValueError(f"grasp_checkpoint applies to the sag policy, not {self.name!r}")
         if self.push_ensemble and self.name != "sag":
             raise ValueError(f"push_ensemble applies to the sag policy, not {self.name!r}")
+        from lab.evaluation.views import VIEW_SETS
+
+        if self.push_views not in VIEW_SETS:
+            raise ValueError(f"push_views must be one of {tuple(VIEW_SETS)}, got {self.push_views!r}")
+        if self.push_views != "none" and self.name != "sag":
+            raise ValueError(f"push_views applies to the sag policy, not {self.name!r}")
         if self.checkpoint in self.push_ensemble or len(set(self.push_ensemble)) < len(self.push_ensemble):
             raise ValueError("push_ensemble: each checkpoint once, and not --checkpoint itself")
 
@@ -139,6 +149,23 @@ class EvalPolicy:
     info: dict = field(default_factory=dict)
     env_cfg: Any = None  #: the scene's EnvConfig (push_mask: movable reads the push geometry off it)
 
+    def _mean_push_q(self, x: np.ndarray, push_q: np.ndarray) -> np.ndarray:
+        """The mean push Q-map over the network, ``push_networks`` and the views of
+        ``spec.push_views`` (:mod:`lab.evaluation.views`); ``push_q`` is the network's own map
+        of the original state, not computed again."""
+        from lab.evaluation.views import VIEW_SETS, restore_q, view_state
+
+        nets = (self.network, *self.push_networks)
+        total, count = push_q.astype(np.float64), 1
+        for view in VIEW_SETS[self.spec.push_views]:
+            xv = view_state(x, view)
+            for i, net in enumerate(nets):
+                if i == 0 and view == (False, 0, 0):
+                    continue  # push_q
+                total += restore_q(net.q_maps(xv)[0], view)
+                count += 1
+        return (total / count).astype(push_q.dtype)
+
     def act(self, obs, rng: np.random.Generator, env=None) -> Acted:
         """Decide on ``obs``; the oracle also needs the ``env`` to simulate in."""
         from sag.types import ANY, GRASP, PUSH, Stage
@@ -162,8 +189,8 @@ class EvalPolicy:
         push_q, grasp_q = (self.grasp_network if paired and obs.primitive == GRASP else self.network).q_maps(x)
         if paired and obs.primitive == ANY:
             _, grasp_q = self.grasp_network.q_maps(x)
-        if self.push_networks and obs.primitive in (PUSH, ANY):
-            push_q = (push_q + sum(n.q_maps(x)[0] for n in self.push_networks)) / (1 + len(self.push_networks))
+        if (self.push_networks or self.spec.push_views != "none") and obs.primitive in (PUSH, ANY):
+            push_q = self._mean_push_q(x, push_q)
         from actors.policy import filter_mask
 
         mask = filter_mask(state, self.spec.q_filter)

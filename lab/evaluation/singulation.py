@@ -160,6 +160,8 @@ def run_key(policy: dict[str, Any], env: dict[str, Any], max_pushes: int) -> str
         spec["push_ensemble"] = [digest(x) for x in spec["push_ensemble"]]
     else:  # the keys of the trials logged before the field existed stay valid
         spec.pop("push_ensemble", None)
+    if spec.get("push_views", "none") == "none":
+        spec.pop("push_views", None)
     blob = json.dumps({"policy": spec, "env": env, "max_pushes": max_pushes}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

@@ -17,6 +17,9 @@
 #   bash results/stage1/baselines.sh eval NAME...        (evaluate the committed checkpoints again; WORKERS=2)
 #   bash results/stage1/baselines.sh fisher NAME...      (an experiment's fisher.md: sag.pt, seed1 and the
 #                                                         heuristic against it on the 200 trials)
+#   VIEWS=flip bash results/stage1/baselines.sh eval NAME... / table   (each policy with `--push-views flip`, as
+#                                                         SaG's row sag-stage1-flip: rows stage1-NAME-flip,
+#                                                         the table in results/stage1/baselines/flip/)
 # STEPS: sag.pt's learner step (`summary.txt`: 1723). Each baseline trains from scratch with
 # sag.pt's recipe (cpu.yaml and train.sh's network: net.q_upsample centred, net.push_lookahead 25),
 # with its own inputs, reward and filter. About 1.1 learner steps/s on 2 cores (25-30 min each).
@@ -25,21 +28,26 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
 R=results/singulation/toy
+VIEWS=${VIEWS:-none}
+views=(--push-views "$VIEWS") suffix=${VIEWS/#none/}; suffix=${suffix:+-$suffix}
 if [ "${1:-}" = table ]; then
   # every baseline evaluated so far beside SaG and the heuristic, on the same 200 trials; one-sided
-  # Fisher tests of SaG against each baseline at each p
-  args=("SaG=$R/sag-stage1/singulation-sag.json" "heuristic=$R/heuristic/singulation-heuristic.json")
-  for d in "$R"/stage1-*/; do
+  # Fisher tests of SaG against each baseline at each p (with VIEWS: the rows of those views alone)
+  args=("SaG=$R/sag-stage1$suffix/singulation-sag.json" "heuristic=$R/heuristic/singulation-heuristic.json")
+  for d in "$R"/stage1-*"$suffix"/; do
     name=$(basename "$d"); name=${name#stage1-}
+    if [ -z "$suffix" ]; then [[ $name =~ -(flip|shift|flip-shift)$ ]] && continue; else name=${name%"$suffix"}; fi
+    [[ $name =~ -ens[0-9]+$ ]] && continue  # ensembles: results/stage1/experiments/ensemble/
     # the label carries the filter: singulation-sag.json, singulation-sag-maskall.json, ...
     for j in "$d"singulation-*.json; do [ -f "$j" ] && args+=("$name=$j"); done
   done
-  out=results/stage1/baselines
+  out=results/stage1/baselines${suffix:+/${suffix#-}}
+  mkdir -p "$out"
   $SAG eval plot --results "${args[@]}" --out "$out/baselines.png" --table "$out/table.md" > /dev/null
   {
     echo "# SaG against its baselines on the 200 committed trials"
     echo
-    echo "Made by \`bash results/stage1/baselines.sh table\` (one-sided Fisher exact tests, same trials)."
+    echo "Made by \`${suffix:+VIEWS=$VIEWS }bash results/stage1/baselines.sh table\` (one-sided Fisher exact tests, same trials)."
     for a in "${args[@]:2}"; do
       echo; echo "## SaG against ${a%%=*}"; echo
       $SAG eval compare "${args[0]}" "$a"
@@ -76,15 +84,15 @@ baseline() {
 # where run $1 keeps its checkpoint folder (home) and its evaluation (evals): the experiments of SaG
 # itself (ladder, margin, gamma, pretrain) stay out of the baselines' table
 where() {
-  home=results/stage1/baselines/$1 evals=$R/stage1-$1
-  [[ $1 =~ ^(ladder|margin|gamma|pretrain)(-[0-9]+)?$ ]] && { home=results/stage1/experiments/$1 evals=results/stage1/experiments/$1/eval; }
+  home=results/stage1/baselines/$1 evals=$R/stage1-$1$suffix
+  [[ $1 =~ ^(ladder|margin|gamma|pretrain)(-[0-9]+)?$ ]] && { home=results/stage1/experiments/$1 evals=results/stage1/experiments/$1/eval$suffix; }
   return 0
 }
 # the committed checkpoint of baseline $1 on the 200 trials (WORKERS processes; --resume keeps what is logged)
 evaluate() {
   baseline "$1"; where "$1"
   $SAG eval singulation --policy sag --checkpoint "$home/$1.pt" --q-filter "$filter" \
-      --push-mask inside "${evalsets[@]}" --workers "${WORKERS:-2}" --resume --out "$evals"
+      --push-mask inside "${views[@]}" "${evalsets[@]}" --workers "${WORKERS:-2}" --resume --out "$evals"
 }
 if [ "${1:-}" = fisher ]; then
   shift
