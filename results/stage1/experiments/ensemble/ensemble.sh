@@ -4,6 +4,9 @@
 #   bash results/stage1/experiments/ensemble/ensemble.sh train [K]   # run K of the recipe, seeds K (default 2; about 30 min)
 #   bash results/stage1/experiments/ensemble/ensemble.sh dev         # sag.pt + seed1 on the 50 development trials
 #   bash results/stage1/experiments/ensemble/ensemble.sh eval        # the rows on the 200 committed trials
+#   bash results/stage1/experiments/ensemble/ensemble.sh all [VIEWS [SETS]]  # every run of the recipe (sag.pt,
+#                        # seed1, seedK.pt here) on the 200 committed toy and the 100 novel trials (SETS: "toy novel"):
+#                        # rows sag-ensN[-VIEWS], --push-views VIEWS (none)
 #   bash results/stage1/experiments/ensemble/ensemble.sh fresh [N]   # and on N never-committed trials
 #   bash results/stage1/experiments/ensemble/ensemble.sh fisher
 # The baselines get the same: `no-ht-ens2` is the two committed runs of SaG without h_t.
@@ -14,7 +17,11 @@ here=results/stage1/experiments/ensemble
 s0=results/stage1/sag.pt s1=results/stage1/experiments/seed1/seed1.pt s2=$here/seed2.pt
 nh0=results/stage1/baselines/no-ht/no-ht.pt nh1=results/stage1/baselines/no-ht-1/no-ht-1.pt
 ev() { local out=$1; shift; $SAG eval singulation --workers 2 --resume --push-mask inside --out "$out" "$@"; }
-case "${1:?train, dev, eval, fresh or fisher}" in
+# every run of the recipe committed: sag.pt, seed1 and the seedK.pt trained here (K = 2, 3, ...)
+members=("$s1" $(ls $here/seed[0-9]*.pt | sort -V))
+ens=(); for m in "${members[@]}"; do ens+=(--ensemble "$m"); done
+n_all=$(( ${#members[@]} + 1 ))
+case "${1:?train, dev, eval, all, fresh or fisher}" in
   train)
     k=${2:-2}
     bash results/stage1/train.sh 4500 stage1-field-s$k --set net.q_upsample=centred --set net.push_lookahead=25 \
@@ -34,6 +41,17 @@ case "${1:?train, dev, eval, fresh or fisher}" in
     ev results/singulation/novel/sag-ens3 --policy sag --checkpoint $s0 --ensemble $s1 --ensemble $s2 \
       --trials-file actors/testcases/singulation-novel-6.jsonl
     ;;
+  all)
+    v=${2:-none} sets=${3:-toy novel}; suffix=${v/#none/}; suffix=${suffix:+-$suffix}
+    for set in $sets; do
+      case $set in
+        toy) t=() ;;
+        novel) t=(--trials-file actors/testcases/singulation-novel-6.jsonl) ;;
+        *) echo "ensemble.sh all: toy or novel, not $set" >&2; exit 2 ;;
+      esac
+      ev results/singulation/$set/sag-ens$n_all$suffix --policy sag --checkpoint $s0 "${ens[@]}" --push-views "$v" "${t[@]}"
+    done
+    ;;
   fresh)
     n=${2:-100} seed=300000
     out=results/singulation/fresh-toy
@@ -44,6 +62,8 @@ case "${1:?train, dev, eval, fresh or fisher}" in
     $SAG eval singulation --workers 2 --resume --policy heuristic "${t[@]}" --out $out/heuristic
     ev $out/sag-stage1 --policy sag --checkpoint $s0 "${t[@]}"
     ev $out/sag-ens3 --policy sag --checkpoint $s0 --ensemble $s1 --ensemble $s2 "${t[@]}"
+    ev $out/sag-stage1-flip --policy sag --checkpoint $s0 --push-views flip "${t[@]}"
+    ev $out/sag-ens$n_all-flip --policy sag --checkpoint $s0 "${ens[@]}" --push-views flip "${t[@]}"
     ;;
   fisher)
     cmp() { $SAG eval compare "$1" "$2" --out "$3" > /dev/null; echo "$3"; }
@@ -58,5 +78,5 @@ case "${1:?train, dev, eval, fresh or fisher}" in
       cmp ens3=$fr/sag-ens3/singulation-sag.json heuristic=$fr/heuristic/singulation-heuristic.json $here/fisher-fresh-ens3-heuristic.md
     fi
     ;;
-  *) echo "ensemble.sh: train, dev, eval, fresh or fisher, not $1" >&2; exit 2 ;;
+  *) echo "ensemble.sh: train, dev, eval, all, fresh or fisher, not $1" >&2; exit 2 ;;
 esac

@@ -2,6 +2,7 @@
 # Test-time views for the greedy push (`sag eval --push-views`, lab/evaluation/views.py): the push
 # Q-maps of the mirror image and of states moved by half a Q cell, mapped back and averaged.
 #   bash results/stage1/experiments/views/views.sh dev      # sag.pt with each view set, the 50 development trials
+#   bash results/stage1/experiments/views/views.sh eval     # sag.pt with the mirror image, the 200 committed trials
 #   bash results/stage1/experiments/views/views.sh fisher   # each against sag.pt alone on the same trials
 # No training: the checkpoints are the committed ones.
 set -euo pipefail
@@ -11,12 +12,15 @@ here=results/stage1/experiments/views
 s0=results/stage1/sag.pt
 dev=(--trials-file actors/testcases/singulation-dev-6.jsonl)
 ev() { local out=$1; shift; $SAG eval singulation --workers "${WORKERS:-2}" --resume --push-mask inside --out "$out" "$@"; }
-case "${1:?dev or fisher}" in
+case "${1:?dev, eval or fisher}" in
   dev)
     ev $here/dev-none --policy sag --checkpoint $s0 "${dev[@]}"
     for v in ${VIEWS:-flip shift flip-shift}; do
       ev $here/dev-$v --policy sag --checkpoint $s0 --push-views "$v" "${dev[@]}"
     done
+    ;;
+  eval)  # sag.pt with the mirror image on the 200 committed trials (the ensembles: ../ensemble/ensemble.sh all flip)
+    ev results/singulation/toy/sag-stage1-flip --policy sag --checkpoint $s0 --push-views flip
     ;;
   fisher)
     for v in flip shift flip-shift; do
@@ -26,5 +30,5 @@ case "${1:?dev or fisher}" in
       echo $here/fisher-dev-$v.md
     done
     ;;
-  *) echo "views.sh: dev or fisher, not $1" >&2; exit 2 ;;
+  *) echo "views.sh: dev, eval or fisher, not $1" >&2; exit 2 ;;
 esac
