@@ -7,7 +7,8 @@
 #   bash results/stage1/experiments/ensemble/ensemble.sh all [VIEWS [SETS]]  # every run of the recipe (sag.pt,
 #                        # seed1, seedK.pt here) on the 200 committed toy and the 100 novel trials (SETS: "toy novel"):
 #                        # rows sag-ensN[-VIEWS], --push-views VIEWS (none)
-#   bash results/stage1/experiments/ensemble/ensemble.sh fresh [N]   # and on N never-committed trials
+#   bash results/stage1/experiments/ensemble/ensemble.sh fresh [N [ROWS]]  # and on N never-committed trials (ROWS:
+#                        # "heuristic sag-stage1 sag-ens3 sag-stage1-flip sag-ensN-flip"; sag-ens3 was run on the first 50)
 #   bash results/stage1/experiments/ensemble/ensemble.sh fisher
 # The baselines get the same: `no-ht-ens2` is the two committed runs of SaG without h_t.
 set -euo pipefail
@@ -59,11 +60,16 @@ case "${1:?train, dev, eval, all, fresh or fisher}" in
     $SAG testcases --only singulation-6 --seed $seed --count "$n" --out "$tmp" > /dev/null
     mkdir -p $out; cp "$tmp/singulation-6.jsonl" "$out/trials-seed$seed.jsonl"
     t=(--trials-file "$out/trials-seed$seed.jsonl")
-    $SAG eval singulation --workers 2 --resume --policy heuristic "${t[@]}" --out $out/heuristic
-    ev $out/sag-stage1 --policy sag --checkpoint $s0 "${t[@]}"
-    ev $out/sag-ens3 --policy sag --checkpoint $s0 --ensemble $s1 --ensemble $s2 "${t[@]}"
-    ev $out/sag-stage1-flip --policy sag --checkpoint $s0 --push-views flip "${t[@]}"
-    ev $out/sag-ens$n_all-flip --policy sag --checkpoint $s0 "${ens[@]}" --push-views flip "${t[@]}"
+    for row in ${3:-heuristic sag-stage1 sag-ens3 sag-stage1-flip sag-ens$n_all-flip}; do
+      case $row in
+        heuristic) $SAG eval singulation --workers 2 --resume --policy heuristic "${t[@]}" --out $out/heuristic ;;
+        sag-stage1) ev $out/$row --policy sag --checkpoint $s0 "${t[@]}" ;;
+        sag-ens3) ev $out/$row --policy sag --checkpoint $s0 --ensemble $s1 --ensemble $s2 "${t[@]}" ;;
+        sag-stage1-flip) ev $out/$row --policy sag --checkpoint $s0 --push-views flip "${t[@]}" ;;
+        sag-ens$n_all-flip) ev $out/$row --policy sag --checkpoint $s0 "${ens[@]}" --push-views flip "${t[@]}" ;;
+        *) echo "ensemble.sh fresh: no row $row" >&2; exit 2 ;;
+      esac
+    done
     ;;
   fisher)
     cmp() { $SAG eval compare "$1" "$2" --out "$3" > /dev/null; echo "$3"; }

@@ -23,11 +23,26 @@ case "${1:?dev, eval or fisher}" in
     ev results/singulation/toy/sag-stage1-flip --policy sag --checkpoint $s0 --push-views flip
     ;;
   fisher)
+    cmp() {  # A=row B=row OUT: one-sided Fisher tests per p, when both rows exist
+      [ -f "${1#*=}" ] && [ -f "${2#*=}" ] || return 0
+      $SAG eval compare "$1" "$2" --out "$3" > /dev/null; echo "$3"
+    }
     for v in flip shift flip-shift; do
-      [ -d $here/dev-$v ] || continue
-      $SAG eval compare "$v=$here/dev-$v/singulation-sag.json" "none=$here/dev-none/singulation-sag.json" \
-        --out $here/fisher-dev-$v.md > /dev/null
-      echo $here/fisher-dev-$v.md
+      cmp "$v=$here/dev-$v/singulation-sag.json" "none=$here/dev-none/singulation-sag.json" $here/fisher-dev-$v.md
+    done
+    j() { echo "$1/$2/singulation-${3:-sag}.json"; }
+    for set in toy fresh-toy; do
+      r=results/singulation/$set
+      h="heuristic=$(j $r heuristic heuristic)"
+      cmp "flip=$(j $r sag-stage1-flip)" "sag.pt=$(j $r sag-stage1)" $here/fisher-$set-flip-sag.md
+      cmp "flip=$(j $r sag-stage1-flip)" "$h" $here/fisher-$set-flip-heuristic.md
+      for e in $r/sag-ens[0-9]*-flip; do
+        [ -d "$e" ] || continue
+        n=$(basename "$e"); n=${n#sag-}; n=${n%-flip}
+        cmp "$n-flip=$(j $r sag-$n-flip)" "flip=$(j $r sag-stage1-flip)" $here/fisher-$set-$n-flip-flip.md
+        cmp "$n-flip=$(j $r sag-$n-flip)" "$n=$(j $r sag-$n)" $here/fisher-$set-$n-flip-$n.md
+        cmp "$n-flip=$(j $r sag-$n-flip)" "$h" $here/fisher-$set-$n-flip-heuristic.md
+      done
     done
     ;;
   *) echo "views.sh: dev, eval or fisher, not $1" >&2; exit 2 ;;
