@@ -59,16 +59,3 @@ def restore_q(q: np.ndarray, view: tuple[bool, int, int]) -> np.ndarray:
         out = out[(k // 2 - np.arange(k)) % k, :, ::-1]
     return np.ascontiguousarray(out)
 
-
-def mean_push_q(networks, x: np.ndarray, views: str) -> np.ndarray:
-    """The mean push Q-map (k, H, W) over ``networks`` (each with ``q_maps``) and the views of
-    the set ``views`` (:data:`VIEW_SETS`)."""
-    total = None
-    count = 0
-    for view in VIEW_SETS[views]:
-        xv = view_state(x, view)
-        for net in networks:
-            q = restore_q(net.q_maps(xv)[0], view)
-            total = q if total is None else total + q
-            count += 1
-    return total / count
