@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Every figure of results/singulation/: `sag eval singulation` under the paper's test (all
 # objects on the table), on the committed trials, with deploy/configs/cpu.yaml's env.
-#   bash results/singulation/reproduce.sh [WORKERS]     (about 2 hours on 2 cores)
+#   bash results/singulation/reproduce.sh [WORKERS]     (about 3 hours on 2 cores)
 # Interrupted? Run it again: --resume keeps the trials already logged by the same policy, checkpoint
 # contents, env and push budget (their run_key); other trials, and logs without a key, run again.
 set -euo pipefail
@@ -23,6 +23,10 @@ ev toy/oracle --policy oracle --trials 100
 SAG="$SAG" WORKERS="$W" bash results/stage1/baselines.sh eval vpg no-mt no-ht maskall maskone no-ht-1
 # the ensembles of runs of one recipe (sag-ens3, sag-ens2, stage1-no-ht-ens2; 2 workers)
 SAG="$SAG" bash results/stage1/experiments/ensemble/ensemble.sh eval
+# the state's mirror image averaged in (--push-views flip): sag.pt, the four runs, the baselines
+SAG="$SAG" bash results/stage1/experiments/views/views.sh eval
+SAG="$SAG" bash results/stage1/experiments/ensemble/ensemble.sh all flip toy
+SAG="$SAG" WORKERS="$W" VIEWS=flip bash results/stage1/baselines.sh eval no-ht no-mt maskone maskall
 # novel objects of the test split: the 100 trials (the oracle on the first 50)
 ev novel/random --policy random --trials-file $NOVEL
 ev novel/random-inside --policy random --push-mask inside --trials-file $NOVEL

@@ -41,6 +41,7 @@ case "${1:?dev, eval or fisher}" in
         n=$(basename "$e"); n=${n#sag-}; n=${n%-flip}
         cmp "$n-flip=$(j $r sag-$n-flip)" "flip=$(j $r sag-stage1-flip)" $here/fisher-$set-$n-flip-flip.md
         cmp "$n-flip=$(j $r sag-$n-flip)" "$n=$(j $r sag-$n)" $here/fisher-$set-$n-flip-$n.md
+        cmp "$n-flip=$(j $r sag-$n-flip)" "sag.pt=$(j $r sag-stage1)" $here/fisher-$set-$n-flip-sag.md
         cmp "$n-flip=$(j $r sag-$n-flip)" "$h" $here/fisher-$set-$n-flip-heuristic.md
       done
     done
