@@ -58,4 +58,3 @@ def restore_q(q: np.ndarray, view: tuple[bool, int, int]) -> np.ndarray:
         k = out.shape[0]
         out = out[(k // 2 - np.arange(k)) % k, :, ::-1]
     return np.ascontiguousarray(out)
-
