@@ -26,7 +26,7 @@ SAG="$SAG" bash results/stage1/experiments/ensemble/ensemble.sh eval
 # the state's mirror image averaged in (--push-views flip): sag.pt, the four runs, the baselines
 SAG="$SAG" bash results/stage1/experiments/views/views.sh eval
 SAG="$SAG" bash results/stage1/experiments/ensemble/ensemble.sh all flip toy
-SAG="$SAG" WORKERS="$W" VIEWS=flip bash results/stage1/baselines.sh eval no-ht no-mt maskone maskall
+SAG="$SAG" WORKERS="$W" VIEWS=flip bash results/stage1/baselines.sh eval no-ht no-mt maskone maskall vpg
 # novel objects of the test split: the 100 trials (the oracle on the first 50)
 ev novel/random --policy random --trials-file $NOVEL
 ev novel/random-inside --policy random --push-mask inside --trials-file $NOVEL
