@@ -80,6 +80,9 @@ class ExperimentConfig:
         random_push: fraction of pushes drawn uniformly at random instead of the heuristic.
         classifier_episodes: the first this many episodes train the classifier only.
         finetune_iterations: fine-tuning iterations per variant (paper: 150-250).
+        finetune_variants: the label variants fine-tuned and scored (every one of ``VARIANTS``
+            by default; fewer to spend a larger budget, e.g. ``labeler.maskrcnn_batch_size``,
+            on some).
         scene_sets: the test scene sets of the evaluation.
         min_size: Mask R-CNN's input resize (shorter side); 240 halves 640 x 480.
         proposals: RPN proposals kept while training (torchvision: 2000).
@@ -103,6 +106,7 @@ class ExperimentConfig:
     random_push: float = 0.3
     classifier_episodes: int = 20
     finetune_iterations: int = 200
+    finetune_variants: tuple[str, ...] = VARIANTS
     scene_sets: tuple[str, ...] = ("novel-8", "novel-15", "toy-10", "toy-18")
     min_size: int = 240
     proposals: int = 500
@@ -131,6 +135,9 @@ def parse_changes(changes: list[str]) -> dict[str, Any]:
     out = parse_field_changes(ExperimentConfig(), changes)
     if out.get("episode_stage", "coordination") not in ("coordination", "singulation"):
         raise ValueError(f"episode_stage is coordination or singulation, got {out['episode_stage']!r}")
+    unknown = set(out.get("finetune_variants", ())) - set(VARIANTS)
+    if unknown:
+        raise ValueError(f"finetune_variants: unknown {sorted(unknown)}; known: {', '.join(VARIANTS)}")
     return out
 
 
@@ -397,7 +404,7 @@ def finetune_all(out: Path, lcfg, xcfg: ExperimentConfig, device: str) -> dict[s
     from sag.maskrcnn import CocoDataset, finetune
 
     done = {}
-    for v in VARIANTS:
+    for v in xcfg.finetune_variants:
         ckpt = out / f"{v}.pt"
         coco = out / "datasets" / v
         if ckpt.exists():
@@ -419,6 +426,7 @@ def finetune_all(out: Path, lcfg, xcfg: ExperimentConfig, device: str) -> dict[s
         done[v] = {
             "checkpoint": str(ckpt),
             "images": res["images"],
+            "images_seen": res["images_seen"],
             "seconds": res["seconds"],
             "final_loss": res["losses"][-1],
         }

@@ -339,6 +339,7 @@ def finetune(
         "max_size": int(model.transform.max_size),
         "detections": int(model.roi_heads.detections_per_img),
         "iterations": cfg.maskrcnn_iterations,
+        "batch_size": cfg.maskrcnn_batch_size,
         "proposals": int(model.rpn._post_nms_top_n["training"]),
         "trainable": cfg.maskrcnn_trainable,
         "roi_batch": int(model.roi_heads.fg_bg_sampler.batch_size_per_image),
@@ -350,6 +351,7 @@ def finetune(
         "losses": losses,
         "seconds": time.perf_counter() - t0,
         "images": len(data),
+        "images_seen": cfg.maskrcnn_iterations * min(cfg.maskrcnn_batch_size, len(data)),
         "checkpoint": out_path,
         "skipped_steps": skipped,
     }
