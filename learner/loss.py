@@ -12,6 +12,8 @@ For a batch of transitions (s, a, r, s', done) with a = (primitive, row, col, ro
   other pixel has weight 0.  A grasp also counts at rotation ``r + k/2`` (VPG);
 * loss: the mean over the batch of ``w_i * huber(Q_i - y_i)`` with the replay's
   importance weights ``w_i``; ``|y_i - Q_i|`` (executed orientation) are the new priorities;
+* with ``mirror_prob`` > 0, a random subset of the samples is read as its mirror image
+  (:func:`mirror_batch`) once the targets are computed: data augmentation at no extra cost;
 * with ``demo_margin_weight`` > 0, plus DQfD's large-margin loss on the demonstrations
   (:func:`margin_loss`), which reads the executed orientation's map and one more orientation
   per demonstration, in the same forward.
@@ -20,7 +22,7 @@ For a batch of transitions (s, a, r, s', done) with a = (primitive, row, col, ro
 from __future__ import annotations
 
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Iterator
 
 import torch
@@ -181,6 +183,22 @@ def td_targets(
     return batch.rewards + gamma * keep * future
 
 
+def mirror_batch(batch: Batch, flip: Tensor, num_rotations: int) -> Batch:
+    """The samples where ``flip`` (``(B,)`` bool) is True as their mirror images: the state's
+    columns reversed, the action at column ``W-1-col`` and orientation ``(k/2 - r) mod k``.
+
+    Orientation ``r`` pushes (and closes) along ``(cos t, sin t)`` in (x = column, y = row),
+    ``t = 2 pi r / k`` (:mod:`sag.qnet`); reversing the columns turns it into ``pi - t``.
+    ``next_states`` stay as they are: only the targets read them, and they come first."""
+    if not bool(flip.any()):
+        return batch
+    w = batch.states.shape[-1]
+    states = torch.where(flip.view(-1, 1, 1, 1), batch.states.flip(-1), batch.states)
+    col = torch.where(flip, w - 1 - batch.col, batch.col)
+    rotation = torch.where(flip, (num_rotations // 2 - batch.rotation) % num_rotations, batch.rotation)
+    return replace(batch, states=states, col=col, rotation=rotation)
+
+
 def expand_rows(batch: Batch, num_rotations: int, opposite: bool) -> Rows:
     """One row per sample, then one per grasp at ``rotation + k/2`` if ``opposite``."""
     b = batch.primitive.shape[0]
@@ -272,6 +290,9 @@ def dqn_loss(net: nn.Module, target_net: nn.Module, batch: Batch, cfg: LearnerCo
         no_change_zero_future=cfg.no_change_zero_future,
         use_actor_q=cfg.target == "actor",
     )
+    if cfg.mirror_prob > 0:
+        flip = torch.rand(batch.primitive.shape[0], device=batch.primitive.device) < cfg.mirror_prob
+        batch = mirror_batch(batch, flip, k)
     rows = expand_rows(batch, k, cfg.grasp_opposite_rotation)
     s = rows.sample
     extra = demo_rows(batch, k, cfg.demo_margin_far_rotations) if cfg.demo_margin_weight > 0 else None

@@ -212,3 +212,44 @@ def test_dqn_loss_adds_the_weighted_margin_on_demonstrations_only() -> None:
     no_demo = Batch(**{**base.__dict__, "demo": torch.tensor([False] * 3)})
     plain = dqn_loss(net, target, no_demo, LearnerConfig(stage=1, demo_margin_weight=2.0), stage=1)
     assert float(plain.margin) == 0.0 and torch.allclose(plain.loss, off.loss)
+
+
+def test_mirror_batch_is_the_test_time_mirror_view_and_an_involution() -> None:
+    """The learner's mirrored action indexes the same Q value as the evaluation's mirror view
+    (lab/evaluation/views.py, whose mapping tests/test_views.py checks against the push geometry)."""
+    import numpy as np
+
+    from lab.evaluation.views import restore_q
+    from learner.loss import mirror_batch
+
+    batch = _batch([PUSH_ID, GRASP_ID, PUSH_ID, GRASP_ID], seed=7)
+    flip = torch.tensor([True, True, False, True])
+    m = mirror_batch(batch, flip, K)
+    assert torch.equal(m.states[0], batch.states[0].flip(-1)) and torch.equal(m.states[2], batch.states[2])
+    assert torch.equal(m.next_states, batch.next_states) and torch.equal(m.row, batch.row)
+    assert int(m.col[2]) == int(batch.col[2]) and int(m.rotation[2]) == int(batch.rotation[2])
+    q_view = np.random.default_rng(0).normal(size=(K, SIZE, SIZE)).astype(np.float32)  # a map seen in the mirror
+    back = restore_q(q_view, (True, 0, 0))  # the same map on the original's pixels and orientations
+    for i in (0, 1, 3):
+        r, y, x = int(batch.rotation[i]), int(batch.row[i]), int(batch.col[i])
+        assert back[r, y, x] == q_view[int(m.rotation[i]), int(m.row[i]), int(m.col[i])]
+    twice = mirror_batch(m, flip, K)
+    for f in ("states", "col", "rotation"):
+        assert torch.equal(getattr(twice, f), getattr(batch, f)), f
+    assert mirror_batch(batch, torch.zeros(4, dtype=torch.bool), K) is batch
+
+
+def test_mirror_prob_trains_the_mirror_image_with_the_originals_target() -> None:
+    from learner.loss import mirror_batch
+
+    net, target = _nets()
+    batch = _batch([PUSH_ID, PUSH_ID, PUSH_ID], seed=11)
+    cfg = LearnerConfig(target_sync_steps=100, mirror_prob=1.0)
+    out = dqn_loss(net, target, batch, cfg, stage=1)
+    plain = dqn_loss(net, target, batch, LearnerConfig(target_sync_steps=100), stage=1)
+    manual = dqn_loss(net, target, mirror_batch(batch, torch.ones(3, dtype=torch.bool), K), LearnerConfig(), stage=1)
+    assert torch.allclose(out.targets, plain.targets)  # the target is the original's
+    assert torch.allclose(out.q_pred, manual.q_pred) and torch.allclose(out.loss, manual.loss)
+    assert not torch.allclose(out.q_pred, plain.q_pred)  # the prediction reads the mirror image
+    with pytest.raises(ValueError, match="mirror_prob"):
+        LearnerConfig(mirror_prob=1.5)

@@ -75,6 +75,10 @@ class LearnerConfig:
             demonstration's carry no margin (a push a few millimetres over is the same push).
         demo_margin_far_rotations: the other orientation is drawn among those at least this many
             steps (circularly) from the demonstration's.
+        mirror_prob: each sampled transition is trained as its mirror image (the state's
+            columns reversed, the action at column ``W-1-col`` and orientation ``(k/2 - r) mod k``)
+            with this probability; its target is the original's (a mirrored table is another
+            table of the same distribution, so r and max Q(s') are the same). 0 = off (the paper).
     """
 
     stage: int = 1
@@ -106,6 +110,7 @@ class LearnerConfig:
     demo_margin: float = 0.5
     demo_margin_radius: int = 4
     demo_margin_far_rotations: int = 2
+    mirror_prob: float = 0.0
 
     def __post_init__(self) -> None:
         check_choices(self)
@@ -133,6 +138,7 @@ class LearnerConfig:
             (self.prefetch_batches >= 1, f"prefetch_batches must be >= 1, got {self.prefetch_batches}"),
             (self.torch_threads >= 1, f"torch_threads must be >= 1, got {self.torch_threads}"),
             (self.max_steps >= 0, f"max_steps must be >= 0, got {self.max_steps}"),
+            (0.0 <= self.mirror_prob <= 1.0, f"mirror_prob must be in [0, 1], got {self.mirror_prob}"),
             (self.demo_margin_weight >= 0, f"demo_margin_weight must be >= 0, got {self.demo_margin_weight}"),
             (self.demo_margin > 0, f"demo_margin must be > 0, got {self.demo_margin}"),
             (self.demo_margin_radius >= 0, f"demo_margin_radius must be >= 0, got {self.demo_margin_radius}"),
