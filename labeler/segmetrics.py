@@ -127,3 +127,45 @@ def boundary_prf(preds: list[np.ndarray], gts: list[np.ndarray], tol_px: int = 2
         tp_p += float((bp[i] & (cv2.dilate(bg[j].astype(np.uint8), k) > 0)).sum())
         tp_r += float((bg[j] & (cv2.dilate(bp[i].astype(np.uint8), k) > 0)).sum())
     return _prf(tp_p, float(sum(b.sum() for b in bp)), tp_r, float(sum(b.sum() for b in bg)))
+
+
+#: the kinds of :func:`object_errors`, in the order of the tests
+ERROR_KINDS = ("good", "loose", "merged", "split", "missed")
+
+
+def object_errors(preds: list[np.ndarray], gts: list[np.ndarray], good_iou: float = 0.75) -> dict[str, int]:
+    """What happened to each ground-truth object, by the first test it passes:
+
+    * ``good``: a predicted mask has IoU >= ``good_iou`` with it (AP75 counts it);
+    * ``loose``: the best IoU is in [0.5, ``good_iou``) (AP50 counts it, AP75 does not);
+    * ``merged``: below 0.5, and a predicted mask covers at least half of the object while
+      most of that mask is something else (the object is part of a larger mask);
+    * ``split``: below 0.5, and masks lying mostly on the object cover at least half of it
+      together but none does alone;
+    * ``missed``: none of these (no mask, or only masks that miss most of it).
+
+    One count per object; ``preds`` are the masks kept (the caller's score threshold)."""
+    out = dict.fromkeys(ERROR_KINDS, 0)
+    if not gts:
+        return out
+    iou = iou_matrix(preds, gts)
+    areas_p = np.array([float(m.sum()) for m in preds])
+    for j, g in enumerate(gts):
+        area_g = float(g.sum())
+        best = float(iou[:, j].max()) if len(preds) else 0.0
+        if best >= good_iou:
+            out["good"] += 1
+            continue
+        if best >= 0.5:
+            out["loose"] += 1
+            continue
+        inter = np.array([float((p & g).sum()) for p in preds])
+        covers = inter >= 0.5 * area_g
+        mostly_on = inter >= 0.5 * np.maximum(areas_p, 1.0)
+        if (covers & ~mostly_on).any():
+            out["merged"] += 1
+        elif inter[mostly_on].sum() >= 0.5 * area_g:
+            out["split"] += 1
+        else:
+            out["missed"] += 1
+    return out

@@ -65,3 +65,27 @@ def test_coco_ap_perfect_and_imperfect():
     # a hit at IoU 0.50 and 0.55 (AP 1), a miss at the 8 higher thresholds
     assert ap["AP"] == pytest.approx((2 * 1.0 + 8 * 51 * 0.5 / 101) / 10)
     assert coco_mask_ap([([], [])], g)["AP"] == 0.0
+
+
+def test_object_errors_tell_each_kind_apart() -> None:
+    from labeler.segmetrics import object_errors
+
+    def box(y0, y1, x0, x1):
+        m = np.zeros((60, 60), bool)
+        m[y0:y1, x0:x1] = True
+        return m
+
+    gts = [box(0, 10, 0, 10), box(0, 10, 20, 30), box(20, 30, 0, 10), box(20, 30, 20, 25), box(20, 30, 25, 30)]
+    gts += [box(40, 50, 0, 10), box(40, 50, 40, 50)]
+    preds = [
+        box(0, 10, 0, 10),  # object 0 exactly: good
+        box(0, 10, 20, 27),  # 70 % of object 1: IoU 0.7, loose
+        box(20, 30, 0, 3),
+        box(20, 30, 3, 6),
+        box(20, 30, 6, 10),  # object 2 in three parts (IoU 0.3-0.4 each): split
+        box(20, 30, 20, 35),  # objects 3 and 4 and some table in one mask (IoU 0.33 each): merged
+        box(40, 42, 0, 10),  # a sliver of object 5: missed
+    ]  # object 6: no mask at all, missed
+    assert object_errors(preds, gts) == {"good": 1, "loose": 1, "merged": 2, "split": 1, "missed": 2}
+    assert object_errors([], gts)["missed"] == len(gts)
+    assert sum(object_errors(preds, []).values()) == 0

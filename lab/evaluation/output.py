@@ -135,6 +135,21 @@ def segmentation_table(result: dict[str, Any]) -> str:
             )
     lines.append("")
     lines.append("Connected components have no scores (1.0 each): their AP is not meaningful (n/a).")
+    kinds = ("good", "loose", "merged", "split", "missed")
+    rows = [(m["name"], s, r) for m in result["methods"] for s, r in m["per_set"].items() if "objects_by_kind" in r]
+    if rows:
+        lines += [
+            "",
+            "What became of each object (the masks of the P/R/F columns; labeler.segmetrics.object_errors): "
+            "good IoU >= 0.75, loose 0.5-0.75, merged into a larger mask, split into smaller ones, missed",
+            "",
+            "| method | scenes | objects | " + " | ".join(kinds) + " |",
+            "|" + " --- |" * (3 + len(kinds)),
+        ]
+        for name, s, r in rows:
+            e, n = r["objects_by_kind"], max(1, r["objects"])
+            cells = " | ".join(f"{e[k]} ({100 * e[k] / n:.0f} %)" for k in kinds)
+            lines.append(f"| {name} | {s} | {r['objects']} | {cells} |")
     return "\n".join(lines) + "\n"
 
 

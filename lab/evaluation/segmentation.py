@@ -14,7 +14,9 @@ Methods:
 
 Metrics: COCO mask AP50 / AP75 / AP50:95 over all images of a set
 (``labeler.segmetrics.coco_mask_ap``); overlap and boundary P/R/F
-(``overlap_prf``, ``boundary_prf``, Hungarian matching) per image, averaged over images.
+(``overlap_prf``, ``boundary_prf``, Hungarian matching) per image, averaged over images; and
+what became of each object at the P/R/F threshold (``object_errors``: good, loose, merged,
+split, missed), summed over the set.
 """
 
 from __future__ import annotations
@@ -90,15 +92,18 @@ def score(
     frames: list[dict[str, Any]], predictions: list[tuple[list[np.ndarray], list[float]]], prf_thresh: float = 0.0
 ) -> dict[str, Any]:
     """AP over the set and image-averaged overlap / boundary P/R/F."""
-    from labeler.segmetrics import boundary_prf, coco_mask_ap, overlap_prf
+    from labeler.segmetrics import ERROR_KINDS, boundary_prf, coco_mask_ap, object_errors, overlap_prf
 
     gts = [f["gt"] for f in frames]
     ap = coco_mask_ap([(list(m), list(s)) for m, s in predictions], gts)
     over, bound = [], []
+    errors = dict.fromkeys(ERROR_KINDS, 0)
     for (masks, scores), gt in zip(predictions, gts):
         kept = [m.astype(bool) for m, s in zip(masks, scores) if s >= prf_thresh]
         over.append(asdict(overlap_prf(kept, gt)))
         bound.append(asdict(boundary_prf(kept, gt)))
+        for k, v in object_errors(kept, gt).items():
+            errors[k] += v
 
     def mean(rows):
         return {k: float(np.mean([r[k] for r in rows])) if rows else 0.0 for k in ("precision", "recall", "f")}
@@ -110,6 +115,7 @@ def score(
         "ap": ap,
         "overlap": mean(over),
         "boundary": mean(bound),
+        "objects_by_kind": errors,
     }
 
 
