@@ -20,7 +20,8 @@ segmenter; ``--until label`` stops there), then 1, 5 and 6.
    ``classifier.json``); those episodes are not labelled.
 4. **Labels**, one COCO dataset per variant, from the pairs of the other episodes and the same flow:
    ``sag`` (classifier filter on, the paper's SaG), ``sag-noopf`` (filter off), ``sag-push``
-   (SaG's push labels only: the paper's "SaG push"),
+   (SaG's push labels only: the paper's "SaG push"), ``sag-grasp`` (its grasp labels only: not
+   the paper's, a measure of what the best label source alone does),
    ``sag-carried`` (SaG plus the masks carried forward, this project's extension) and
    ``sbi`` (the frame-difference baseline); push masks from motion cues
    (``labeler.push_label: motion``), and ``sag-ncut``, scored but not fine-tuned on, with the
@@ -29,7 +30,7 @@ segmenter; ``--until label`` stops there), then 1, 5 and 6.
 5. **Fine-tuning** (``<variant>.pt``): each dataset fine-tunes the initial segmenter with
    the paper's SGD (lr 0.0005, momentum 0.9, weight decay 1e-4), the same iterations.
 6. **Evaluation** (``segmentation.json`` / ``.md``): ``sag eval segmentation`` of the
-   initial segmenter and the four fine-tuned ones on the held-out novel-object scenes
+   initial segmenter and the fine-tuned ones on the held-out novel-object scenes
    (and the toy-block ones), ground truth from the simulator.
 """
 
@@ -53,7 +54,7 @@ from sag.config import Config
 
 log = logging.getLogger(__name__)
 
-VARIANTS = ("sag", "sag-noopf", "sag-push", "sag-carried", "sbi")
+VARIANTS = ("sag", "sag-noopf", "sag-push", "sag-grasp", "sag-carried", "sbi")
 #: label sets scored for label quality but not fine-tuned on: ``sag-ncut``, SaG with the paper's
 #: flow + normalized-cut push masks (``labeler.push_label: ncut``) instead of the motion cues
 LABEL_ONLY = ("sag-ncut",)
@@ -345,6 +346,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
             "sag-ncut": list(zip(paper.masks, paper.sources)),
             "sag": own,
             "sag-push": [(m, s) for m, s in own if s == PUSH_SOURCE],  # the paper's "SaG push"
+            "sag-grasp": [(m, s) for m, s in own if s == GRASP],  # not the paper's: grasp labels alone
             "sag-carried": list(zip(with_opf.masks, with_opf.sources)),
             "sag-noopf": list(zip(no_opf.masks, no_opf.sources)),
             "sbi": [(sbi, "sbi")] if sbi is not None else [],
