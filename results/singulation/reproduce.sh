@@ -27,6 +27,9 @@ SAG="$SAG" bash results/stage1/experiments/ensemble/ensemble.sh eval
 SAG="$SAG" bash results/stage1/experiments/views/views.sh eval
 SAG="$SAG" bash results/stage1/experiments/ensemble/ensemble.sh all flip toy
 SAG="$SAG" WORKERS="$W" VIEWS=flip bash results/stage1/baselines.sh eval no-ht no-mt maskone maskall vpg
+# the four runs without the view (sag-ens4), and the run trained on the mirror image (sag-mirror-flip)
+SAG="$SAG" bash results/stage1/experiments/ensemble/ensemble.sh all none toy
+SAG="$SAG" WORKERS="$W" bash results/stage1/experiments/mirror/mirror.sh eval
 # novel objects of the test split: the 100 trials (the oracle on the first 50)
 ev novel/random --policy random --trials-file $NOVEL
 ev novel/random-inside --policy random --push-mask inside --trials-file $NOVEL
