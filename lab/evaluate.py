@@ -288,6 +288,32 @@ def _named(item: str) -> tuple[str, dict]:
     return name or result.get("policy", path), result
 
 
+def _same_trials(na: str, ra: dict, nb: str, rb: dict) -> tuple[dict, dict, str]:
+    """Two singulation results restricted to the trials both ran, by (name, seed): a Fisher
+    test compares rates on the same trials or not at all. Returns the two results (re-aggregated
+    when they had to be cut) and a note line ("" when they ran the same trials)."""
+    from lab.evaluation.singulation import aggregate
+
+    def key(t: dict) -> tuple[str, int]:
+        return str(t.get("name")), int(t.get("seed", -1))
+
+    ka, kb = [key(t) for t in ra["trials"]], [key(t) for t in rb["trials"]]
+    if set(ka) == set(kb):
+        return ra, rb, ""
+    common = set(ka) & set(kb)
+    if not common:
+        raise SystemExit(f"sag eval compare: {na} and {nb} share no trial (by name and seed): other trials")
+    if ra.get("max_pushes") != rb.get("max_pushes"):
+        raise SystemExit(f"sag eval compare: {na} and {nb} ran other push budgets")
+
+    def cut(r: dict) -> dict:
+        trials = [t for t in r["trials"] if key(t) in common]
+        return dict(r, trials=trials, summary=aggregate(trials, r["max_pushes"]))
+
+    note = f"On the {len(common)} trials both ran ({na}: {len(ka)}, {nb}: {len(kb)}).\n\n"
+    return cut(ra), cut(rb), note
+
+
 def compare(a: str, b: str) -> str:
     """The Markdown table of ``sag eval compare``."""
     from lab.evaluation.stats import fisher_greater
@@ -327,6 +353,7 @@ def compare(a: str, b: str) -> str:
         raise SystemExit(
             f"sag eval compare: {na} and {nb} must both be singulation, grasp, clear or training-attempt results"
         )
+    ra, rb, note = _same_trials(na, ra, nb, rb)
     lines = [f"| p | {na} | {nb} | p-value {na} > {nb} | p-value {nb} > {na} |", "| --- | --- | --- | --- | --- |"]
     for p_cm, ta in ra["summary"]["thresholds"].items():
         tb = rb["summary"]["thresholds"].get(p_cm)
@@ -338,7 +365,7 @@ def compare(a: str, b: str) -> str:
             f"{fisher_greater(fa['k'], fa['n'], fb['k'], fb['n']):.3f} | "
             f"{fisher_greater(fb['k'], fb['n'], fa['k'], fa['n']):.3f} |"
         )
-    return "\n".join(lines) + "\n"
+    return note + "\n".join(lines) + "\n"
 
 
 def _rate_table(na: str, nb: str, rows: list[tuple[str, dict, dict]], what: str) -> str:

@@ -256,6 +256,30 @@ def test_fisher_greater_matches_known_values_and_compare_prints_them(singulation
     assert "| p | scripted | random |" in out and "| 6 cm |" in out
 
 
+def test_compare_tests_singulation_rows_on_the_trials_both_ran_only(singulation_runs, tmp_path, capsys):
+    """A row of 3 trials against one of its first 2: the test runs on those 2 (re-aggregated), and
+    rows with no trial in common (other seeds) are refused."""
+    import json
+
+    from lab.evaluate import main
+
+    full = json.loads((singulation_runs / "singulation-heuristic.json").read_text())
+    part = dict(full, trials=full["trials"][:2])
+    (tmp_path / "part.json").write_text(json.dumps(part))
+    assert (
+        main(["compare", f"part={tmp_path / 'part.json'}", f"full={singulation_runs / 'singulation-heuristic.json'}"])
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "On the 2 trials both ran (part: 2, full: 3)" in out
+    six = [line for line in out.splitlines() if line.startswith("| 6 cm")]
+    assert len(six) == 1 and six[0].count("/2 |") == 2
+    other = dict(full, trials=[dict(t, seed=t["seed"] + 10**6) for t in full["trials"]])
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    with pytest.raises(SystemExit, match="share no trial"):
+        main(["compare", str(tmp_path / "other.json"), str(singulation_runs / "singulation-heuristic.json")])
+
+
 def test_compare_two_grasp_results(tmp_path, capsys):
     import json
 

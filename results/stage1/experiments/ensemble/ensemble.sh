@@ -78,6 +78,12 @@ case "${1:?train, dev, eval, all, fresh or fisher}" in
     cmp ens3=$toy/sag-ens3/singulation-sag.json heuristic=$toy/heuristic/singulation-heuristic.json $here/fisher-ens3-heuristic.md
     cmp ens2=$toy/sag-ens2/singulation-sag.json sag=$toy/sag-stage1/singulation-sag.json $here/fisher-ens2-sag.md
     cmp ens2=$toy/sag-ens2/singulation-sag.json no-ht-ens2=$toy/stage1-no-ht-ens2/singulation-sag.json $here/fisher-ens2-no-ht-ens2.md
+    e=$toy/sag-ens$n_all/singulation-sag.json  # every run of the recipe, without the view
+    if [ -f $e ]; then
+      cmp ens$n_all=$e sag=$toy/sag-stage1/singulation-sag.json $here/fisher-ens$n_all-sag.md
+      cmp ens$n_all=$e ens3=$toy/sag-ens3/singulation-sag.json $here/fisher-ens$n_all-ens3.md
+      cmp ens$n_all=$e heuristic=$toy/heuristic/singulation-heuristic.json $here/fisher-ens$n_all-heuristic.md
+    fi
     fr=results/singulation/fresh-toy
     if [ -d $fr/sag-ens3 ]; then
       cmp ens3=$fr/sag-ens3/singulation-sag.json sag=$fr/sag-stage1/singulation-sag.json $here/fisher-fresh-ens3-sag.md
