@@ -209,7 +209,8 @@ def plot_thresholds(result: dict[str, Any], path: str | Path) -> Path:
 def plot_policies(results: list[dict[str, Any]], path: str | Path) -> Path:
     """Fig. bs: success averaged over p vs number of pushes, one line per policy."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(5, 3.6), dpi=120)
+    many = len(results) > 8  # the legend goes beside the axes, so it never covers the lines
+    fig, ax = plt.subplots(figsize=(8.5 if many else 5, max(3.6, 0.19 * len(results) + 0.8)), dpi=120)
     colours = plt.get_cmap("tab10").colors
     for i, r in enumerate(results):
         s = r["summary"]
@@ -227,7 +228,10 @@ def plot_policies(results: list[dict[str, Any]], path: str | Path) -> Path:
     ax.set_ylabel("success averaged over p = 6..10 cm (%)")
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    if many:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    else:
+        ax.legend(fontsize=7)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
