@@ -168,6 +168,13 @@ def test_plot_combines_results(singulation_runs, tmp_path):
     # NAME=JSON labels a result (e.g. the same policy name from two checkpoints)
     assert main(["plot", "--results", f"random push={res[0]}", res[1], "--out", str(png), "--table", str(md)]) == 0
     assert "| random push | 3 |" in md.read_text()
+    # many rows: the legend goes beside the axes (a wider figure), every row still in the table
+    many = [f"row{i}={res[i % 2]}" for i in range(12)]
+    assert main(["plot", "--results", *many, "--out", str(png), "--table", str(md)]) == 0
+    from PIL import Image
+
+    assert Image.open(png).size[0] > 1.5 * 5 * 120
+    assert all(f"| row{i} | 3 |" in md.read_text() for i in range(12))
 
 
 def test_report_collects_eval_results(singulation_runs, tmp_path):
