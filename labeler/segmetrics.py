@@ -80,15 +80,27 @@ def _bbox(m: np.ndarray) -> list[float]:
     return [float(xs.min()), float(ys.min()), float(xs.max() - xs.min() + 1), float(ys.max() - ys.min() + 1)]
 
 
-def iou_matrix(preds: list[np.ndarray], gts: list[np.ndarray]) -> np.ndarray:
-    """``(len(preds), len(gts))`` IoU of bool masks."""
+def overlaps(preds: list[np.ndarray], gts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(len(preds), len(gts))`` pixel intersections of bool masks, and each mask's area."""
     if not preds or not gts:
-        return np.zeros((len(preds), len(gts)))
+        return (
+            np.zeros((len(preds), len(gts))),
+            np.array([float(m.sum()) for m in preds]),
+            np.array([float(m.sum()) for m in gts]),
+        )
     p = np.stack([m.reshape(-1) for m in preds]).astype(np.float64)
     g = np.stack([m.reshape(-1) for m in gts]).astype(np.float64)
-    inter = p @ g.T
-    union = p.sum(1)[:, None] + g.sum(1)[None, :] - inter
+    return p @ g.T, p.sum(1), g.sum(1)
+
+
+def _iou(inter: np.ndarray, area_p: np.ndarray, area_g: np.ndarray) -> np.ndarray:
+    union = area_p[:, None] + area_g[None, :] - inter
     return np.where(union > 0, inter / np.maximum(union, 1), 0.0)
+
+
+def iou_matrix(preds: list[np.ndarray], gts: list[np.ndarray]) -> np.ndarray:
+    """``(len(preds), len(gts))`` IoU of bool masks."""
+    return _iou(*overlaps(preds, gts))
 
 
 def hungarian_match(preds: list[np.ndarray], gts: list[np.ndarray]) -> list[tuple[int, int]]:
@@ -148,10 +160,9 @@ def object_errors(preds: list[np.ndarray], gts: list[np.ndarray], good_iou: floa
     out = dict.fromkeys(ERROR_KINDS, 0)
     if not gts:
         return out
-    iou = iou_matrix(preds, gts)
-    areas_p = np.array([float(m.sum()) for m in preds])
-    for j, g in enumerate(gts):
-        area_g = float(g.sum())
+    inters, areas_p, areas_g = overlaps(preds, gts)
+    iou = _iou(inters, areas_p, areas_g)
+    for j in range(len(gts)):
         best = float(iou[:, j].max()) if len(preds) else 0.0
         if best >= good_iou:
             out["good"] += 1
@@ -159,12 +170,12 @@ def object_errors(preds: list[np.ndarray], gts: list[np.ndarray], good_iou: floa
         if best >= 0.5:
             out["loose"] += 1
             continue
-        inter = np.array([float((p & g).sum()) for p in preds])
-        covers = inter >= 0.5 * area_g
+        inter = inters[:, j]
+        covers = inter >= 0.5 * areas_g[j]
         mostly_on = inter >= 0.5 * np.maximum(areas_p, 1.0)
         if (covers & ~mostly_on).any():
             out["merged"] += 1
-        elif inter[mostly_on].sum() >= 0.5 * area_g:
+        elif inter[mostly_on].sum() >= 0.5 * areas_g[j]:
             out["split"] += 1
         else:
             out["missed"] += 1

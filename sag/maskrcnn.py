@@ -318,8 +318,9 @@ def finetune(
     model.train()
     if cfg.maskrcnn_trainable == "mask_head":
         model.backbone.eval()  # frozen: its BatchNorm statistics stay the initial segmenter's
+    batch_size = min(cfg.maskrcnn_batch_size, len(data))
     for it in range(cfg.maskrcnn_iterations):
-        idx = rng.choice(len(data), size=min(cfg.maskrcnn_batch_size, len(data)), replace=False)
+        idx = rng.choice(len(data), size=batch_size, replace=False)
         batch = [data[int(i)] for i in idx]
         images = [b[0].to(device) for b in batch]
         targets = [{k: v.to(device) for k, v in b[1].items()} for b in batch]
@@ -351,7 +352,7 @@ def finetune(
         "losses": losses,
         "seconds": time.perf_counter() - t0,
         "images": len(data),
-        "images_seen": cfg.maskrcnn_iterations * min(cfg.maskrcnn_batch_size, len(data)),
+        "images_seen": cfg.maskrcnn_iterations * batch_size,
         "checkpoint": out_path,
         "skipped_steps": skipped,
     }

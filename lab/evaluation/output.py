@@ -135,7 +135,8 @@ def segmentation_table(result: dict[str, Any]) -> str:
             )
     lines.append("")
     lines.append("Connected components have no scores (1.0 each): their AP is not meaningful (n/a).")
-    kinds = ("good", "loose", "merged", "split", "missed")
+    from labeler.segmetrics import ERROR_KINDS as kinds
+
     rows = [(m["name"], s, r) for m in result["methods"] for s, r in m["per_set"].items() if "objects_by_kind" in r]
     if rows:
         lines += [
