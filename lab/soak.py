@@ -21,8 +21,10 @@ At the end (after a clean stop of ``sag up``) it reports:
   lines replay logs for sequence gaps; the same numbers feed
   ``sag_replay_lost_items_total``; target 0), items restored and held at the end;
 * RSS growth per role, MB per hour (``VmRSS`` of ``/proc/<pid>/status`` sampled
-  every 5 s; first vs last sample of the longest-lived process of the role, as a
-  restart resets the memory).
+  every 5 s; the least-squares slope over the longest-lived process of the role after
+  its warm-up, as a restart resets the memory). The memory bar reads only the roles
+  measured for at least ``--min-life`` (15 min): a role killed every few minutes has no
+  such life, and is measured by the soak without kills (``--kill-every 0``).
 
 Exits 1 when a role did not come back (or ``sag up`` failed), 0 otherwise.
 """
@@ -97,6 +99,11 @@ class SoakResult:
     #: per role, :func:`growth_profile` (whole and second-half slopes, mean, peak)
     rss_profile: dict[str, dict[str, float | None]] = field(default_factory=dict)
     warmup_s: float = 120.0
+    #: the shortest measured life (after the warm-up) whose slope the memory bar reads: a role
+    #: killed every few minutes has no hour-long life, and a slope over minutes is start-up
+    #: (buffers filling to their bounds), not growth; such roles are shown, marked, and left to
+    #: the soak without kills (``--kill-every 0``)
+    min_life_s: float = 900.0
     up_rc: int | None = None
     dead_lettered: int = 0
     #: transitions: the actors' counters (the last scrape of every actor process, summed), what
@@ -116,9 +123,11 @@ class SoakResult:
 
     @property
     def meets_bar(self) -> bool:
-        """The issue's bar: every role back, nothing lost, memory under 5 % per hour."""
-        pct = [v for v in growth_percent_per_h(self).values() if v is not None]
-        return self.ok and self.frames_lost == 0 and self.replay_lost == 0 and all(v < 5.0 for v in pct)
+        """The issue's bar: every role back, nothing lost, memory under 5 % per hour (on the roles
+        that lived ``min_life_s``; with none of them the memory part is not measured, so not met)."""
+        held, _ = memory_held(self)
+        pct = [v for v in held.values() if v is not None]
+        return self.ok and self.frames_lost == 0 and self.replay_lost == 0 and bool(held) and all(v < 5.0 for v in pct)
 
 
 # ---------------------------------------------------------------- helpers (also used by the tests)
@@ -307,6 +316,21 @@ def growth_percent_per_h(res: "SoakResult") -> dict[str, float | None]:
     }
 
 
+def memory_held(res: "SoakResult") -> tuple[dict[str, float | None], dict[str, float]]:
+    """The roles the memory bar reads (role -> % per hour) and those whose longest measured life was
+    shorter than ``res.min_life_s`` (role -> seconds measured). A role without a profile is held
+    to the bar (the stricter reading)."""
+    held: dict[str, float | None] = {}
+    short: dict[str, float] = {}
+    for role, v in growth_percent_per_h(res).items():
+        measured = res.rss_profile.get(role, {}).get("measured_s")
+        if measured is not None and measured < res.min_life_s:
+            short[role] = float(measured)
+        else:
+            held[role] = v
+    return held, short
+
+
 # ---------------------------------------------------------------- the soak
 def soak(
     duration: float,
@@ -320,6 +344,7 @@ def soak(
     log=print,
     warmup_s: float = 120.0,
     sets: Sequence[str] = (),
+    min_life_s: float = 900.0,
 ) -> SoakResult:
     rng = random.Random(seed)
     password = secrets.token_hex(12)
@@ -349,7 +374,7 @@ def soak(
     up_log = open(runs_dir / f"{run_id}-up.log", "w")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     up = subprocess.Popen(cmd, cwd=ROOT, stdout=up_log, stderr=subprocess.STDOUT, env=env)
-    res = SoakResult(duration_s=duration, warmup_s=warmup_s)
+    res = SoakResult(duration_s=duration, warmup_s=warmup_s, min_life_s=min_life_s)
     rss: dict[str, list[tuple[float, int, int]]] = {}
     t_start = time.monotonic()
     try:
@@ -527,23 +552,33 @@ def table(res: SoakResult) -> str:
         "",
         f"RSS of each role's longest-lived process, after its first {res.warmup_s:.0f} s",
         f"{'role':<10} {'last MB':>8} {'peak MB':>8} {'MB/h':>8} {'% per h':>8} {'MB/h, 2nd half':>15} "
-        f"{'peak MB/h':>10} {'peak %/h':>9}",
+        f"{'peak MB/h':>10} {'peak %/h':>9} {'measured min':>13}",
     ]
     pct = growth_percent_per_h(res)
+    _, short = memory_held(res)
 
     def f(v: float | None, spec: str) -> str:
         return "n/a" if v is None else format(v, spec)
 
     for role in sorted(res.rss_last_mb):
         prof = res.rss_profile.get(role, {})
+        minutes = None if prof.get("measured_s") is None else prof["measured_s"] / 60
         rows.append(
             f"{role:<10} {res.rss_last_mb[role]:>8.0f} {f(prof.get('peak_mb'), '.0f'):>8} "
             f"{f(res.rss_mb_per_h.get(role), '+.1f'):>8} {f(pct.get(role), '+.1f'):>8} "
             f"{f(prof.get('late_mb_per_h'), '+.1f'):>15} {f(prof.get('peak_mb_per_h'), '+.1f'):>10} "
-            f"{f(peak_pct(prof), '+.1f'):>9}"
+            f"{f(peak_pct(prof), '+.1f'):>9} "
+            f"{f(minutes, '.1f'):>12}{'*' if role in short else ' '}"
+        )
+    if short:
+        rows.append(
+            f"* measured for under {res.min_life_s / 60:.0f} min (its lives end in kills): shown, not read by the "
+            "memory bar; the soak without kills (--kill-every 0) measures it"
         )
     rows.append(f"\nsag up exit code {res.up_rc}; {'OK' if res.ok else 'FAILED: a role did not come back'}")
-    rows.append("bar (every role back, 0 lost, memory < 5 %/h): " + ("met" if res.meets_bar else "NOT met"))
+    held, _ = memory_held(res)
+    why = "" if held else f" (memory not measured: no role lived {res.min_life_s / 60:.0f} min)"
+    rows.append("bar (every role back, 0 lost, memory < 5 %/h): " + ("met" if res.meets_bar else "NOT met" + why))
     return "\n".join(rows)
 
 
@@ -576,6 +611,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="seconds of each process's life left out of its memory growth (start-up)",
     )
     p.add_argument(
+        "--min-life",
+        type=float,
+        default=900.0,
+        help="seconds a process must be measured (after --warmup) for the memory bar to read its growth "
+        "(default %(default)s; shorter lives are shown and marked)",
+    )
+    p.add_argument(
         "--set",
         dest="sets",
         action="append",
@@ -592,6 +634,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--actors {args.actors} is below 1")
     if args.warmup < 0:
         p.error(f"--warmup {args.warmup:g} is below 0")
+    if args.min_life < 0:
+        p.error(f"--min-life {args.min_life:g} is below 0")
     runs_dir = Path(args.runs_dir) if args.runs_dir else Path(tempfile.mkdtemp(prefix="sag-soak-"))
     run_id = args.run_id or f"soak-{int(time.time())}"
     res = soak(
@@ -606,6 +650,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log=lambda s: print(s, flush=True),
         warmup_s=args.warmup,
         sets=args.sets,
+        min_life_s=args.min_life,
     )
     print(table(res), flush=True)
     print(f"run folder: {runs_dir / run_id}")
@@ -617,6 +662,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "kills_survived": sum(k.survived for k in res.kills),
             "meets_bar": res.meets_bar,
             "rss_percent_per_h": growth_percent_per_h(res),
+            "memory_not_read_s": memory_held(res)[1],
         }
         Path(args.json).write_text(json.dumps(doc, indent=2))
     return 0 if res.ok else 1

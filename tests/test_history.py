@@ -137,7 +137,8 @@ def test_soak_profile_separates_a_plateau_from_growth_and_the_table_prints_it():
         warmup_s=60.0,
     )
     text = table(res)
-    assert "after its first 60 s" in text and "replay" in text and "0.0\n" in text
+    row = [ln for ln in text.splitlines() if ln.startswith("replay ")][-1]  # the RSS table's
+    assert "after its first 60 s" in text and row.split()[-2:] == ["+0.0", f"{prof['measured_s'] / 60:.1f}"]
 
 
 def test_soak_frame_accounting_counts_dead_letters_apart_from_losses(redis_server, tmp_path):
@@ -193,3 +194,32 @@ def test_soak_flow_and_bar_logic():
     assert not SoakResult(duration_s=1, up_rc=0, replay_lost=1).meets_bar
     assert not SoakResult(duration_s=1, up_rc=0, rss_mb_per_h={"x": 6.0}, rss_last_mb={"x": 100.0}).meets_bar
     assert not SoakResult(duration_s=1, up_rc=0, kills=[Kill("replay", 1, 1.0)]).meets_bar
+
+
+def test_soak_memory_bar_reads_only_lives_long_enough_to_measure():
+    """A role whose longest life is minutes (killed often) is shown and marked, not read by the
+    memory bar; a long life that grows fails it; with no long life the memory part is not met."""
+    from lab.soak import SoakResult, memory_held, table
+
+    short = {"measured_s": 300.0, "peak_mb": 13.0}
+    long = {"measured_s": 1500.0, "peak_mb": 100.0}
+    res = SoakResult(
+        duration_s=1800,
+        up_rc=0,
+        rss_mb_per_h={"redis": 4.0, "replay": 1.0},  # redis +31 %/h over 5 min; replay +1 %/h
+        rss_last_mb={"redis": 13.0, "replay": 100.0},
+        rss_profile={"redis": short, "replay": long},
+    )
+    held, not_read = memory_held(res)
+    assert set(held) == {"replay"} and not_read == {"redis": 300.0}
+    assert res.meets_bar
+    text = table(res)
+    assert "5.0*" in text and "measured for under 15 min" in text and ": met" in text
+    res.rss_mb_per_h["replay"] = 6.0
+    assert not res.meets_bar  # a long life growing 6 %/h
+    res.rss_mb_per_h["replay"] = 1.0
+    res.rss_profile["replay"] = {"measured_s": 600.0}
+    assert not res.meets_bar  # no role measured 15 min: memory not measured
+    assert "no role lived 15 min" in table(res)
+    res.min_life_s = 0.0
+    assert res.meets_bar is False  # redis's 31 %/h is read now
