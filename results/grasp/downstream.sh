@@ -17,6 +17,8 @@
 #
 #   bash results/grasp/downstream.sh train VARIANT SECONDS [--set ...]   # resumable: same VARIANT again
 #   bash results/grasp/downstream.sh eval VARIANT                        # -> results/grasp/downstream/VARIANT/
+#   TAG=T (both): run runs/grasp-VARIANT-T and folder downstream/VARIANT-T, e.g. a row trained on
+#   from a committed checkpoint (`--set learner.init_from=...`) to another budget
 #
 # eval: success over the last 1,000 training attempts (`sag eval attempts`) and the greedy policy on
 # the committed clutter trials, 6 and 10 blocks (`sag eval clear --mode grasp-only`).
@@ -32,7 +34,7 @@ case "$variant" in
   *) echo "downstream.sh: unknown variant $variant (vpg, uois, sag or vpg-push-grasp)" >&2; exit 2 ;;
 esac
 scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
-run_id=grasp-$variant
+run_id=grasp-$variant${TAG:+-$TAG}
 stage=2; mode=grasp-only
 [ "$variant" = vpg-push-grasp ] && { stage=3; mode=vpg; }
 if [ "$what" = train ]; then
@@ -46,7 +48,7 @@ if [ "$what" = train ]; then
   exit 0
 fi
 [ "$what" = eval ] || { echo "downstream.sh: train or eval, not $what" >&2; exit 2; }
-out=results/grasp/downstream/$variant
+out=results/grasp/downstream/$variant${TAG:+-$TAG}
 mkdir -p "$out"
 $SAG eval attempts --run "runs/$run_id" --last 1000 --out "$out"
 ckpt=$(ls "runs/$run_id"/checkpoints/ckpt-*.pt | tail -1)
