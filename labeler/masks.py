@@ -217,6 +217,34 @@ def push_mask(pair: FramePair, flow: np.ndarray, cfg: LabelerConfig) -> MaskResu
     return MaskResult(mask, PUSH_SOURCE, why or reason, timings)
 
 
+def motion_seed(pair: FramePair, cfg: LabelerConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(fg, lab0, seed)``: I_t's foreground, its CIE Lab image, and the connected component
+    nearest the action of the foreground pixels whose colour changed by more than
+    ``motion_color_change`` or whose depth by more than ``motion_depth_change_m``."""
+    fg = full_foreground(pair.depth_before, cfg)
+    lab0 = cv2.cvtColor(pair.rgb_before, cv2.COLOR_RGB2LAB).astype(np.float32)
+    lab1 = cv2.cvtColor(pair.rgb_after, cv2.COLOR_RGB2LAB).astype(np.float32)
+    changed = (np.linalg.norm(lab1 - lab0, axis=2) > cfg.motion_color_change) | (
+        np.abs(pair.depth_after - pair.depth_before) > cfg.motion_depth_change_m
+    )
+    changed = cv2.morphologyEx((changed & fg).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+    return fg, lab0, component_near(changed, pair.action_px)
+
+
+def rigid_mask(pair: FramePair, cfg: LabelerConfig) -> MaskResult:
+    """The pushed object's mask in I_t from its rigid motion (``push_label: rigid``,
+    :mod:`labeler.rigid`), seeded by :func:`motion_seed`."""
+    from labeler.rigid import rigid_motion_mask
+
+    t0 = time.perf_counter()
+    fg, _, seed = motion_seed(pair, cfg)
+    if seed.sum() < cfg.min_mask_area_px / 4:
+        timings = {"cut": 0.0, "post": time.perf_counter() - t0}
+        return MaskResult(None, PUSH_SOURCE, f"rigid: {int(seed.sum())} changed pixels near the action", timings)
+    mask, reason, _ = rigid_motion_mask(pair, fg, seed, cfg)
+    return MaskResult(mask, PUSH_SOURCE, reason, {"cut": 0.0, "post": time.perf_counter() - t0})
+
+
 def motion_cue_mask(pair: FramePair, cfg: LabelerConfig) -> MaskResult:
     """The pushed object's mask in I_t from motion cues at full resolution (``push_label: motion``).
 
@@ -231,14 +259,7 @@ def motion_cue_mask(pair: FramePair, cfg: LabelerConfig) -> MaskResult:
     nearest the action and check the size.
     """
     t0 = time.perf_counter()
-    fg = full_foreground(pair.depth_before, cfg)
-    lab0 = cv2.cvtColor(pair.rgb_before, cv2.COLOR_RGB2LAB).astype(np.float32)
-    lab1 = cv2.cvtColor(pair.rgb_after, cv2.COLOR_RGB2LAB).astype(np.float32)
-    changed = (np.linalg.norm(lab1 - lab0, axis=2) > cfg.motion_color_change) | (
-        np.abs(pair.depth_after - pair.depth_before) > cfg.motion_depth_change_m
-    )
-    changed = cv2.morphologyEx((changed & fg).astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
-    seed = component_near(changed, pair.action_px)
+    fg, lab0, seed = motion_seed(pair, cfg)
     timings = {"cut": 0.0}
     if seed.sum() < cfg.min_mask_area_px / 4:
         timings["post"] = time.perf_counter() - t0
@@ -319,4 +340,6 @@ def generate_mask(pair: FramePair, flow: np.ndarray, cfg: LabelerConfig) -> Mask
         return grasp_mask(pair, cfg)
     if cfg.push_label == "motion":
         return motion_cue_mask(pair, cfg)
+    if cfg.push_label == "rigid":
+        return rigid_mask(pair, cfg)
     return push_mask(pair, flow, cfg)

@@ -283,7 +283,7 @@ def test_push_into_a_touching_box(scene):
     both = np.isin(scene.frame[2], [other, scene.ids[2]]).astype(np.uint8)
     assert cv2.connectedComponents(cv2.dilate(both, np.ones((3, 3), np.uint8)))[0] == 2
     pair = scene.move({2: (-0.03, -0.01)})
-    for push_label in ("motion", "ncut"):
+    for push_label in ("motion", "ncut", "rigid"):
         result = label_pair(pair, None, LabelerConfig(push_label=push_label))
         assert result.accepted, (push_label, result.reason)
         assert mask_iou_vs_gt(pair, result.masks[0]) > 0.8, push_label
@@ -306,3 +306,41 @@ def test_unlabelled_objects_are_the_other_boxes(scene):
         assert inside < 0.05 if i == 0 else inside > 0.8, (i, inside)
     table = ~np.isin(seg, scene.ids)
     assert rest[table].mean() < 0.01
+
+
+@pytest.mark.parametrize("move,turn_deg", [((0.04, 0.01), 0.0), ((0.0, 0.05), 0.0), ((0.03, -0.03), 20.0)])
+def test_rigid_mask_is_the_box_that_moved_and_turned(scene, move, turn_deg):
+    """push_label = rigid: the box's planar motion is found (shift and turn), and the mask is the
+    box in I_t, whatever it still covers after the push; a nudge shorter than rigid_min_shift_m
+    and a static pair give no label, each with its reason."""
+    from labeler.masks import motion_seed
+    from labeler.rigid import rigid_motion_mask
+
+    p, q = pb.getBasePositionAndOrientation(scene.ids[0], physicsClientId=scene.cid)
+    pair = scene.move({0: move})
+    yaw = pb.getEulerFromQuaternion(q)[2] + math.radians(turn_deg)
+    p2, _ = pb.getBasePositionAndOrientation(scene.ids[0], physicsClientId=scene.cid)
+    pb.resetBasePositionAndOrientation(
+        scene.ids[0], p2, pb.getQuaternionFromEuler([0, 0, yaw]), physicsClientId=scene.cid
+    )
+    rgb1, d1, s1, p1 = scene.frame = scene._capture()
+    pair.rgb_after, pair.depth_after, pair.gt_seg_after, pair.gt_poses_after = rgb1, d1, s1, p1
+    cfg = LabelerConfig(push_label="rigid")
+    result = label_pair(pair, None, cfg)
+    assert result.accepted, result.reason
+    assert (
+        mask_iou_vs_gt(pair, result.masks[0]) > 0.8
+    )  # as the other push labels: the side faces near the table are not foreground
+    fg, _, seed = motion_seed(pair, cfg)
+    _, _, fig = rigid_motion_mask(pair, fg, seed, cfg)
+    assert abs(fig["t_m"] - math.hypot(*move)) < 0.015  # the turn about the seed's centre adds a little
+    assert abs(abs(fig["theta_deg"]) - turn_deg) < 4.0 and fig["fit"] > 0.8
+
+
+def test_rigid_mask_refuses_a_nudge_and_a_static_pair(scene):
+    pair = scene.move({0: (0.015, 0.0)})
+    result = label_pair(pair, None, LabelerConfig(push_label="rigid"))
+    assert not result.accepted and "less than the minimum" in result.reason
+    pair = scene.move({0: (0.0, 0.0)})
+    result = label_pair(pair, None, LabelerConfig(push_label="rigid"))
+    assert not result.accepted and "0 changed pixels" in result.reason

@@ -56,7 +56,9 @@ class LabelerConfig:
             than this belong to the removed object.
         grasp_color_change: ... or whose colour changed by more than this (max over RGB).
         frame_diff_threshold: grey-level difference of the SBI frame-difference baseline.
-        push_label: how a push's mask is made: ``motion`` (motion cues at full resolution:
+        push_label: how a push's mask is made: ``rigid`` (the motion cues' changed pixels seed
+            a search for the object's planar rigid motion; the mask is the pixels that move with
+            it, completed by a watershed; ``labeler.rigid``), ``motion`` (motion cues at full resolution:
             the pixels of I_t whose colour or depth changed, near the action, grown over the
             foreground of their own colour; ``labeler.masks.motion_cue_mask``) or ``ncut`` (flow
             superpixels and the normalized cut on the work grid, the paper's; 0.63 mean IoU on
@@ -67,6 +69,14 @@ class LabelerConfig:
         motion_depth_change_m: ... or its depth by more than this.
         motion_grow_color: ``motion``: the changed pixels grow over foreground pixels of I_t
             within this Lab distance of their median colour (the rest of the pushed object).
+        rigid_color_tol: ``rigid``: a pixel agrees with I_t+1 where its Lab colour is within this ...
+        rigid_depth_tol_m: ... and its depth within this.
+        rigid_max_shift_m: ``rigid``: the motion search's largest shift per axis (camera X, Y).
+        rigid_max_turn_deg: ``rigid``: its largest turn about the vertical.
+        rigid_min_score: ``rigid``: no label when the best motion explains less than this share
+            of the changed pixels near the push.
+        rigid_min_fit: ``rigid``: no label when less than this share of the mask moves with it.
+        rigid_min_shift_m: ``rigid``: no label when the motion's shift is shorter than this.
         carry_forward: carry masks of objects that did not move to later frames.
         carry_flow_threshold_px: a carried-mask pixel is "moving" above this magnitude.
         carry_max_moving_fraction: a carried mask is dropped when more than this
@@ -139,10 +149,17 @@ class LabelerConfig:
     grasp_depth_change_m: float = 0.01
     grasp_color_change: int = 40
     frame_diff_threshold: int = 25
-    push_label: Literal["motion", "ncut"] = "motion"
+    push_label: Literal["rigid", "motion", "ncut"] = "motion"
     motion_color_change: float = 20.0
     motion_depth_change_m: float = 0.01
     motion_grow_color: float = 12.0
+    rigid_color_tol: float = 15.0
+    rigid_depth_tol_m: float = 0.006
+    rigid_max_shift_m: float = 0.12
+    rigid_max_turn_deg: float = 45.0
+    rigid_min_score: float = 0.6
+    rigid_min_fit: float = 0.5
+    rigid_min_shift_m: float = 0.03
     carry_forward: bool = True
     carry_flow_threshold_px: float = 1.0
     carry_max_moving_fraction: float = 0.1
@@ -220,6 +237,11 @@ class LabelerConfig:
             "maskrcnn_lr",
             "clf_lr",
             "maskrcnn_clip_grad",
+            "rigid_color_tol",
+            "rigid_depth_tol_m",
+            "rigid_max_shift_m",
+            "rigid_max_turn_deg",
+            "rigid_min_shift_m",
         ):
             _check(getattr(self, name) > 0, f"{name} must be > 0, got {getattr(self, name)}")
         for name in (
@@ -239,6 +261,8 @@ class LabelerConfig:
             "carry_max_moving_fraction",
             "maskrcnn_momentum",
             "maskrcnn_score_thresh",
+            "rigid_min_score",
+            "rigid_min_fit",
         ):
             _check(0.0 <= getattr(self, name) <= 1.0, f"{name} must be in [0, 1], got {getattr(self, name)}")
         _check(0.0 < self.clf_val_fraction < 1.0, f"clf_val_fraction must be in (0, 1), got {self.clf_val_fraction}")
