@@ -17,7 +17,8 @@
 #
 #   bash results/grasp/downstream.sh train VARIANT SECONDS [--set ...]   # resumable: same VARIANT again
 #   bash results/grasp/downstream.sh eval VARIANT                        # -> results/grasp/downstream/VARIANT/
-#   TAG=T (both): run runs/grasp-VARIANT-T and folder downstream/VARIANT-T, e.g. a row trained on
+#   bash results/grasp/downstream.sh fisher VARIANT REF...             # -> downstream/VARIANT/fisher.md
+#   TAG=T (all): run runs/grasp-VARIANT-T and folder downstream/VARIANT-T, e.g. a row trained on
 #   from a committed checkpoint (`--set learner.init_from=...`) to another budget
 #
 # eval: success over the last 1,000 training attempts (`sag eval attempts`) and the greedy policy on
@@ -47,8 +48,28 @@ if [ "$what" = train ]; then
     "${scene[@]}" "${inputs[@]}" "${explore[@]}" "$@"
   exit 0
 fi
-[ "$what" = eval ] || { echo "downstream.sh: train or eval, not $what" >&2; exit 2; }
 out=results/grasp/downstream/$variant${TAG:+-$TAG}
+if [ "$what" = fisher ]; then  # one-sided Fisher tests of this row against each REF row, every metric
+  shift 2
+  [ $# -gt 0 ] || { echo "downstream.sh fisher: name the rows to compare with (e.g. vpg uois)" >&2; exit 2; }
+  name=$variant${TAG:+-$TAG}
+  {
+    echo "# The $name row against $* (VPG's grasp-only protocol)"; echo
+    echo 'Made by `bash results/grasp/downstream.sh fisher '"$name $*"'` (`sag eval compare`, one-sided Fisher exact tests).'
+    for ref in "$@"; do
+      r=results/grasp/downstream/$ref
+      echo; echo "## Against $ref: success over the last 1,000 training attempts"; echo
+      $SAG eval compare "$ref=$r/attempts.json" "$name=$out/attempts.json"
+      for n in 6 10; do
+        echo; echo "## Against $ref: the greedy policies on the committed clear-$n trials"; echo
+        $SAG eval compare "$ref=$r/clear-sag-grasp-only-clear-$n.json" "$name=$out/clear-sag-grasp-only-clear-$n.json"
+      done
+    done
+  } > "$out/fisher.md"
+  echo "$out/fisher.md"
+  exit 0
+fi
+[ "$what" = eval ] || { echo "downstream.sh: train, eval or fisher, not $what" >&2; exit 2; }
 mkdir -p "$out"
 $SAG eval attempts --run "runs/$run_id" --last 1000 --out "$out"
 ckpt=$(ls "runs/$run_id"/checkpoints/ckpt-*.pt | tail -1)
