@@ -211,7 +211,7 @@ def rigid_motion_mask(
     pair: FramePair, fg: np.ndarray, seed: np.ndarray, cfg: LabelerConfig, rng: np.random.Generator | None = None
 ) -> tuple[np.ndarray | None, str, dict[str, float]]:
     """The pushed object's mask in I_t: ``fg`` is I_t's foreground (objects), ``seed`` the
-    changed pixels near the push (``labeler.masks.motion_cue_mask`` finds them). Returns
+    changed pixels near the push (``labeler.masks.motion_seed``). Returns
     ``(mask or None, reason, figures)`` with the motion's ``score`` and the mask's ``fit``."""
     from labeler.masks import clean_mask, component_near
 
