@@ -35,7 +35,9 @@ from skimage import measure
 
 from sag.sections.labeler import LabelerConfig
 from labeler.flow import flow_magnitude
+from labeler.morph import clean_mask, component_near
 from labeler.ncut import adjacent_pairs, mean_per_label, ncut_segments, superpixels
+from labeler.rigid import rigid_motion_mask
 from sag.types import GRASP, FramePair
 
 PUSH_SOURCE = "push"
@@ -99,26 +101,6 @@ def full_foreground(depth: np.ndarray, cfg: LabelerConfig) -> np.ndarray:
     """:func:`foreground` of a full-resolution depth image, the table plane fitted on the work grid."""
     depth_w = cv2.resize(depth, (cfg.work_width, cfg.work_height), interpolation=cv2.INTER_NEAREST)
     return foreground(depth, table_depth(depth_w, cfg, depth.shape), cfg)
-
-
-def clean_mask(mask: np.ndarray, cfg: LabelerConfig) -> np.ndarray:
-    """Open, close and fill holes."""
-    k = np.ones((cfg.morph_kernel_px, cfg.morph_kernel_px), np.uint8)
-    m = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, k)
-    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, k)
-    return ndimage.binary_fill_holes(m > 0)
-
-
-def component_near(mask: np.ndarray, point: np.ndarray | None = None) -> np.ndarray:
-    """The connected component containing/nearest ``point`` (u, v), else the largest."""
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    if n <= 1:
-        return np.zeros(mask.shape, bool)
-    if point is None:
-        return lab == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    ys, xs = np.nonzero(lab > 0)
-    d2 = (xs - float(point[0])) ** 2 + (ys - float(point[1])) ** 2
-    return lab == lab[ys[np.argmin(d2)], xs[np.argmin(d2)]]
 
 
 def depth_consistent(mask: np.ndarray, depth: np.ndarray, tol_m: float) -> np.ndarray:
@@ -234,8 +216,6 @@ def motion_seed(pair: FramePair, cfg: LabelerConfig) -> tuple[np.ndarray, np.nda
 def rigid_mask(pair: FramePair, cfg: LabelerConfig) -> MaskResult:
     """The pushed object's mask in I_t from its rigid motion (``push_label: rigid``,
     :mod:`labeler.rigid`), seeded by :func:`motion_seed`."""
-    from labeler.rigid import rigid_motion_mask
-
     t0 = time.perf_counter()
     fg, _, seed = motion_seed(pair, cfg)
     if seed.sum() < cfg.min_mask_area_px / 4:

@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from labeler.morph import clean_mask, component_near
 from sag.sections.labeler import LabelerConfig
 from sag.types import FramePair
 
@@ -213,8 +214,6 @@ def rigid_motion_mask(
     """The pushed object's mask in I_t: ``fg`` is I_t's foreground (objects), ``seed`` the
     changed pixels near the push (``labeler.masks.motion_seed``). Returns
     ``(mask or None, reason, figures)`` with the motion's ``score`` and the mask's ``fit``."""
-    from labeler.masks import clean_mask, component_near
-
     t0 = time.perf_counter()
     rng = rng or np.random.default_rng(0)
     lab0 = cv2.cvtColor(pair.rgb_before, cv2.COLOR_RGB2LAB).astype(np.float64)
