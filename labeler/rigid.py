@@ -108,15 +108,22 @@ def _agrees(
 
 
 def estimate_motion(
-    pair: FramePair, seed: np.ndarray, lab0: np.ndarray, lab1: np.ndarray, cfg: LabelerConfig, rng: np.random.Generator
+    pair: FramePair,
+    seed: np.ndarray,
+    lab0: np.ndarray,
+    lab1: np.ndarray,
+    cfg: LabelerConfig,
+    rng: np.random.Generator,
+    xyz: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> Motion:
     """The planar motion under which most of ``seed``'s pixels of I_t reappear in I_t+1.
 
     Coarse to fine (:data:`LEVELS`): a pixel's agreement is sharp (one pixel off and an edge no
     longer matches), so each level compares images blurred to about its grid's step. The first
     level keeps its :data:`HYPOTHESES` best motions (apart from each other), each is refined on
-    the finer levels around itself, and :func:`_shortest` picks among the refined ones."""
-    x, y, z = _camera_xy(pair)
+    the finer levels around itself, and :func:`_shortest` picks among the refined ones. ``xyz``:
+    :func:`_camera_xy` of the pair, when the caller has it."""
+    x, y, z = xyz if xyz is not None else _camera_xy(pair)
     k = pair.intrinsics.astype(np.float64)
     ys, xs = np.nonzero(seed)
     pick = rng.choice(len(ys), size=min(SEARCH_SAMPLES, len(ys)), replace=False)
@@ -182,11 +189,17 @@ def _shortest(motions: list[Motion]) -> Motion:
 
 
 def consistency(
-    pair: FramePair, motion: Motion, region: np.ndarray, lab0: np.ndarray, lab1: np.ndarray, cfg: LabelerConfig
+    pair: FramePair,
+    motion: Motion,
+    region: np.ndarray,
+    lab0: np.ndarray,
+    lab1: np.ndarray,
+    cfg: LabelerConfig,
+    xyz: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``(moves, stays)``: bool images over ``region`` (False elsewhere): which pixels of I_t
     reappear under ``motion``, and which are unchanged."""
-    x, y, z = _camera_xy(pair)
+    x, y, z = xyz if xyz is not None else _camera_xy(pair)
     k = pair.intrinsics.astype(np.float64)
     ys, xs = np.nonzero(region)
     u, v = _moved_pixels(
@@ -218,7 +231,8 @@ def rigid_motion_mask(
     rng = rng or np.random.default_rng(0)
     lab0 = cv2.cvtColor(pair.rgb_before, cv2.COLOR_RGB2LAB).astype(np.float64)
     lab1 = cv2.cvtColor(pair.rgb_after, cv2.COLOR_RGB2LAB).astype(np.float64)
-    motion = estimate_motion(pair, seed, lab0, lab1, cfg, rng)
+    xyz = _camera_xy(pair)  # one back-projection for the search and the check
+    motion = estimate_motion(pair, seed, lab0, lab1, cfg, rng, xyz)
     figures = {"score": motion.score, "theta_deg": math.degrees(motion.theta), "t_m": math.hypot(*motion.t)}
     if motion.score < cfg.rigid_min_score:
         figures["seconds"] = time.perf_counter() - t0
@@ -232,7 +246,7 @@ def rigid_motion_mask(
         )
     )
     near = ndimage.binary_dilation(seed, iterations=max(3, reach)) & fg
-    moves, stays = consistency(pair, motion, near, lab0, lab1, cfg)
+    moves, stays = consistency(pair, motion, near, lab0, lab1, cfg, xyz)
     sure = moves & ~stays
     sure = component_near(ndimage.binary_opening(sure, iterations=1) | (sure & seed), pair.action_px)
     if not sure.any():
