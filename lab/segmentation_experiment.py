@@ -23,8 +23,11 @@ segmenter; ``--until label`` stops there), then 1, 5 and 6.
    (SaG's push labels only: the paper's "SaG push"), ``sag-grasp`` (its grasp labels only: not
    the paper's, a measure of what the best label source alone does),
    ``sag-carried`` (SaG plus the masks carried forward, this project's extension) and
-   ``sbi`` (the frame-difference baseline); push masks from motion cues
-   (``labeler.push_label: motion``), and ``sag-ncut``, scored but not fine-tuned on, with the
+   ``sbi`` (the frame-difference baseline), and two ceilings on the images ``sag`` labels:
+   ``oracle-sag`` (the simulator's mask of each object SaG labelled, in place of SaG's mask:
+   what perfect label precision would give) and ``oracle`` (the simulator's masks of every
+   visible object: what perfect precision and coverage would give); push masks from the pushed
+   object's rigid motion (``labeler.push_label: rigid``, the default), and ``sag-ncut``, scored but not fine-tuned on, with the
    paper's flow + normalized-cut push masks.  Label quality per variant: accepted pairs,
    masks, and IoU of each push/grasp mask with the simulator's mask of the moved object.
 5. **Fine-tuning** (``<variant>.pt``): each dataset fine-tunes the initial segmenter with
@@ -54,9 +57,12 @@ from sag.config import Config
 
 log = logging.getLogger(__name__)
 
-VARIANTS = ("sag", "sag-noopf", "sag-push", "sag-grasp", "sag-carried", "sbi")
+#: ceilings, not methods: the images SaG labels, with the simulator's masks in place of its labels
+#: (``oracle-sag``: of the objects SaG labelled; ``oracle``: of every visible object)
+CEILINGS = ("oracle-sag", "oracle")
+VARIANTS = ("sag", "sag-noopf", "sag-push", "sag-grasp", "sag-carried", "sbi") + CEILINGS
 #: label sets scored for label quality but not fine-tuned on: ``sag-ncut``, SaG with the paper's
-#: flow + normalized-cut push masks (``labeler.push_label: ncut``) instead of the motion cues
+#: flow + normalized-cut push masks (``labeler.push_label: ncut``) instead of the configured ones
 LABEL_ONLY = ("sag-ncut",)
 
 
@@ -273,6 +279,23 @@ def _episode_of(path: Path) -> tuple[int, int]:
 
 
 # ---------------------------------------------------------------- 3.-4. classifier and labels
+#: the smallest visible part of an object the ``oracle`` ceiling labels (the pretraining's rule)
+ORACLE_MIN_PX = 20
+
+
+def _gt_masks(pair) -> list[np.ndarray]:
+    """The simulator's mask of every object visible in I_t (at least :data:`ORACLE_MIN_PX`)."""
+    masks = [pair.gt_seg_before == int(i) for i in pair.gt_ids]
+    return [m for m in masks if int(m.sum()) >= ORACLE_MIN_PX]
+
+
+def _gt_mask_of(pair, mask: np.ndarray) -> np.ndarray:
+    """The simulator's mask of the object ``mask`` overlaps most (by IoU)."""
+    from labeler.carry import mask_iou
+
+    return max(_gt_masks(pair), key=lambda g: mask_iou(mask.astype(bool), g), default=mask.astype(bool))
+
+
 def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[str, Any]:
     """Train the classifier on the first episodes, then write one COCO dataset per variant."""
     import torch
@@ -350,6 +373,8 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
             "sag-carried": list(zip(with_opf.masks, with_opf.sources)),
             "sag-noopf": list(zip(no_opf.masks, no_opf.sources)),
             "sbi": [(sbi, "sbi")] if sbi is not None else [],
+            "oracle-sag": [(_gt_mask_of(pair, m), s) for m, s in own],
+            "oracle": [(m, "oracle") for m in _gt_masks(pair)] if own else [],
         }
         for v, ms in results.items():
             if not ms:

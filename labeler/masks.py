@@ -1,7 +1,9 @@
 """Mask generation from one frame pair (paper section 4.3).
 
-A push (``push_label: motion``, the default): :func:`motion_cue_mask`, the changed pixels near
-the action grown over the pushed object's colour at full resolution. A push (``push_label:
+A push (``push_label: rigid``, the default): :func:`rigid_mask`, the pixels that move with the
+pushed object's planar rigid motion (``labeler.rigid``). A push (``push_label: motion``):
+:func:`motion_cue_mask`, the changed pixels near the action grown over the pushed object's colour
+at full resolution. A push (``push_label:
 ncut``, the paper's pipeline): flow -> SLIC superpixels on the foreground -> numpy RAG -> normalized cut ->
 the segment that satisfies the constraints below -> motion-cue post-processing -> a
 binary mask in frame I_t.  A successful grasp: the removed object's mask from the

@@ -62,6 +62,13 @@ def test_labels_are_scored_against_the_simulator(quick_run):
     assert v["sag-noopf"]["accepted"] >= 1 and v["sag-noopf"]["mean_iou"] > 0.25
     assert v["sag-ncut"]["pairs"] == v["sag"]["pairs"]  # the paper's push masks, scored on the same pairs
     assert v["sag-carried"]["masks"] >= v["sag"]["masks"]
+    # the ceilings label exactly the images SaG labels: oracle-sag one simulator mask per SaG
+    # label (each exactly one object's), oracle every visible object
+    assert v["oracle-sag"]["accepted"] == v["oracle"]["accepted"] == v["sag"]["accepted"]
+    assert v["oracle-sag"]["masks"] == v["sag"]["masks"] <= v["oracle"]["masks"]
+    if v["sag"]["accepted"]:
+        assert v["oracle-sag"]["mean_best_iou"] == pytest.approx(1.0)
+        assert v["oracle"]["masks"] > v["oracle"]["accepted"]  # 4 objects in each scene
     table = labels_table(steps["labels"])
     assert "| sbi |" in table and "ROC AUC" in table
 

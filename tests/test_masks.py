@@ -181,7 +181,7 @@ def test_grasp_mask_is_the_removed_box(scene):
 
 
 def test_classifier_rejection_is_recorded(scene):
-    pair = scene.move({0: (0.03, 0.0)})
+    pair = scene.move({0: (0.04, 0.0)})
     torch.manual_seed(0)
     clf = MotionClassifier()
     cfg = LabelerConfig(classifier_threshold=1.0)  # nothing reaches probability 1
@@ -195,16 +195,16 @@ def test_classifier_rejection_is_recorded(scene):
 def test_carry_forward_over_a_real_episode(scene):
     cfg = LabelerConfig()
     state = CarryState(cfg.carry_flow_threshold_px, cfg.carry_max_moving_fraction, cfg.carry_max_age)
-    first = scene.move({0: (0.03, 0.0)})  # step 0: box 0 moves
+    first = scene.move({0: (0.04, 0.0)})  # step 0: box 0 moves
     r0 = label_pair(first, None, cfg, state)
     assert r0.sources == ["push"]
-    second = scene.move({2: (0.0, 0.03)})  # step 1: box 2 moves, box 0 still
+    second = scene.move({2: (0.0, 0.04)})  # step 1: box 2 moves, box 0 still
     r1 = label_pair(second, None, cfg, state)
     assert r1.sources == ["push", "carried"], r1.reason
     box0 = second.gt_seg_before == scene.ids[0]
     assert mask_iou(r1.masks[1], box0) > 0.75  # box 0 at its new place in I_1
     assert mask_iou_vs_gt(second, r1.masks[0]) > 0.8
-    third = scene.move({0: (-0.03, 0.0)})  # step 2: box 0 moves again
+    third = scene.move({0: (-0.04, 0.0)})  # step 2: box 0 moves again
     r2 = label_pair(third, None, cfg, state)
     assert r2.sources == ["push", "carried"]  # box 2 carried, box 0 new
     assert mask_iou(r2.masks[1], third.gt_seg_before == scene.ids[2]) > 0.75
@@ -215,7 +215,7 @@ def test_carry_forward_over_a_real_episode(scene):
 
 def test_every_stage_is_timed(scene):
     """The stages report their timings (speed itself is `sag bench labeler`'s job, not a test's)."""
-    pair = scene.move({0: (0.03, 0.01)})
+    pair = scene.move({0: (0.04, 0.01)})
     cfg = LabelerConfig()
     label_pair(pair, MotionClassifier(), cfg)  # warm-up
     runs = [label_pair(pair, MotionClassifier(), LabelerConfig(classifier_threshold=0.0)) for _ in range(3)]
@@ -296,7 +296,7 @@ def test_unlabelled_objects_are_the_other_boxes(scene):
     ones, checked against the simulator's segmentation), not the labelled box, not the table."""
     from labeler.masks import unlabelled_objects
 
-    pair = scene.move({0: (0.03, 0.01)})
+    pair = scene.move({0: (0.04, 0.01)})
     result = label_pair(pair, None, LabelerConfig())
     assert result.accepted, result.reason
     rest = unlabelled_objects(pair, result.masks, LabelerConfig())

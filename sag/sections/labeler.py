@@ -56,9 +56,10 @@ class LabelerConfig:
             than this belong to the removed object.
         grasp_color_change: ... or whose colour changed by more than this (max over RGB).
         frame_diff_threshold: grey-level difference of the SBI frame-difference baseline.
-        push_label: how a push's mask is made: ``rigid`` (the motion cues' changed pixels seed
+        push_label: how a push's mask is made: ``rigid``, the default (the motion cues' changed pixels seed
             a search for the object's planar rigid motion; the mask is the pixels that move with
-            it, completed by a watershed; ``labeler.rigid``), ``motion`` (motion cues at full resolution:
+            it, completed by a watershed; ``labeler.rigid``; mean IoU 0.80 against the simulator at
+            0.54-0.57 labels per push, ``results/segmentation/labels-r5/``), ``motion`` (motion cues at full resolution:
             the pixels of I_t whose colour or depth changed, near the action, grown over the
             foreground of their own colour; ``labeler.masks.motion_cue_mask``) or ``ncut`` (flow
             superpixels and the normalized cut on the work grid, the paper's; 0.63 mean IoU on
@@ -149,7 +150,7 @@ class LabelerConfig:
     grasp_depth_change_m: float = 0.01
     grasp_color_change: int = 40
     frame_diff_threshold: int = 25
-    push_label: Literal["rigid", "motion", "ncut"] = "motion"
+    push_label: Literal["rigid", "motion", "ncut"] = "rigid"
     motion_color_change: float = 20.0
     motion_depth_change_m: float = 0.01
     motion_grow_color: float = 12.0
