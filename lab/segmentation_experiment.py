@@ -84,6 +84,9 @@ class ExperimentConfig:
             ``iscrowd`` regions, which fine-tuning ignores instead of teaching them as
             background (``labeler.masks.unlabelled_objects``).
         num_objects: novel objects per episode (the paper's default novel scene: 8).
+        novel_split: the novel ids the episodes draw from: ``train`` (000-799) or ``pool``
+            (000-039, the objects of the ``seen-8`` / ``seen-15`` test scenes: the paper's
+            protocol, where the test objects are the ones the robot interacted with).
         random_push: fraction of pushes drawn uniformly at random instead of the heuristic.
         classifier_episodes: the first this many episodes train the classifier only.
         finetune_iterations: fine-tuning iterations per variant (paper: 150-250).
@@ -110,6 +113,7 @@ class ExperimentConfig:
     episode_stage: str = "coordination"
     ignore_unlabelled: bool = True
     num_objects: int = 8
+    novel_split: str = "train"
     random_push: float = 0.3
     classifier_episodes: int = 20
     finetune_iterations: int = 200
@@ -145,16 +149,20 @@ def parse_changes(changes: list[str]) -> dict[str, Any]:
     unknown = set(out.get("finetune_variants", ())) - set(VARIANTS)
     if unknown:
         raise ValueError(f"finetune_variants: unknown {sorted(unknown)}; known: {', '.join(VARIANTS)}")
+    if out.get("novel_split", "train") not in ("train", "pool"):
+        raise ValueError(
+            f"novel_split must be train or pool (test ids are never trained on), not {out['novel_split']!r}"
+        )
     return out
 
 
-def _env(object_set: str, num_objects: int, layout: str, config: str | None):
+def _env(object_set: str, num_objects: int, layout: str, config: str | None, novel_split: str = "train"):
     from lab.evaluation.common import env_config
 
     return env_config(
         config,
         object_set=object_set,
-        novel_split="train",
+        novel_split=novel_split,
         num_objects=num_objects,
         layout=layout,
         segmenter="ground-truth",
@@ -246,7 +254,7 @@ def collect(out: Path, xcfg: ExperimentConfig, config: str | None) -> list[Path]
     if done.exists():
         return sorted(pairs_dir.glob("*.sagmsg"))
     pairs_dir.mkdir(parents=True, exist_ok=True)
-    cfg = _env("novel", xcfg.num_objects, "pile", config)
+    cfg = _env("novel", xcfg.num_objects, "pile", config, xcfg.novel_split)
     rng = np.random.default_rng(xcfg.seed + 1)
     env = SagEnv(cfg, seed=xcfg.seed + 1, actor_id="exp")
     heuristic, rand = HeuristicPolicy(cfg), RandomPolicy(cfg)

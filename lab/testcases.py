@@ -9,17 +9,20 @@ from __future__ import annotations
 from pathlib import Path
 
 from actors.sim.env import SagEnv
-from actors.sim.testcases import DEFAULT_SETS, TESTCASE_DIR, TestCase, save_testcases
+from actors.sim.testcases import DEFAULT_SETS, NOVEL_SPLIT_OF, TESTCASE_DIR, TestCase, save_testcases
 from sag.sections.env import EnvConfig
 from sag.types import Stage
 
 
-def generate(kind: str, n: int, seed: int, object_set: str = "toy-blocks", name: str = "") -> TestCase:
+def generate(
+    kind: str, n: int, seed: int, object_set: str = "toy-blocks", name: str = "", novel_split: str = "test"
+) -> TestCase:
     """Build and settle a ``kind`` layout of ``n`` objects with ``seed``; record it.
 
-    Novel objects come from the test split (ids 800-999).
+    Novel objects come from ``novel_split``: the test split (ids 800-999) unless a set says
+    otherwise (:data:`actors.sim.testcases.NOVEL_SPLIT_OF`).
     """
-    cfg = EnvConfig(object_set=object_set, novel_split="test", num_objects=n, layout=kind)
+    cfg = EnvConfig(object_set=object_set, novel_split=novel_split, num_objects=n, layout=kind)
     env = SagEnv(cfg, seed)
     try:
         env.reset(Stage.SINGULATION, render=False)
@@ -34,7 +37,7 @@ def generate_set(name: str, seed: int | None = None, count: int | None = None) -
     layout, n, object_set, default_count, seed0 = DEFAULT_SETS[name]
     seed0 = seed0 if seed is None else seed
     return [
-        generate(layout, n, seed0 + i, object_set, f"{name}-{i:04d}")
+        generate(layout, n, seed0 + i, object_set, f"{name}-{i:04d}", NOVEL_SPLIT_OF.get(name, "test"))
         for i in range(default_count if count is None else count)
     ]
 

@@ -5,8 +5,8 @@ import pytest
 
 from sag.sections.env import EnvConfig
 from actors.sim.env import SagEnv
-from actors.sim.objects import NOVEL_TEST_IDS
-from actors.sim.testcases import DEFAULT_SETS, TESTCASE_DIR, TestCase, load_testcases, save_testcases
+from actors.sim.objects import NOVEL_POOL_IDS, NOVEL_SPLITS, NOVEL_TEST_IDS, NOVEL_TRAIN_IDS
+from actors.sim.testcases import DEFAULT_SETS, NOVEL_SPLIT_OF, TESTCASE_DIR, TestCase, load_testcases, save_testcases
 from lab.testcases import generate
 from sag.types import Stage
 
@@ -40,9 +40,11 @@ def test_committed_sets():
         assert len(cases) == count, name
         assert all(c.layout == layout and c.object_set == object_set for c in cases)
         assert all(n - 3 <= len(c.objects) <= n for c in cases), name
-        if object_set == "novel":  # test split only
+        if object_set == "novel":  # test split only, but the seen-object sets: the pool
             ids = {int(o.kind.split(":")[1]) for c in cases for o in c.objects}
-            assert ids <= set(NOVEL_TEST_IDS)
+            assert ids <= set(NOVEL_SPLITS[NOVEL_SPLIT_OF.get(name, "test")]), name
+    # the pool is part of the train split, never of the test split
+    assert set(NOVEL_POOL_IDS) <= set(NOVEL_TRAIN_IDS) and not set(NOVEL_POOL_IDS) & set(NOVEL_TEST_IDS)
 
 
 def test_committed_case_reproduces_from_its_seed():

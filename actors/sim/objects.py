@@ -19,7 +19,10 @@ its own; a 5 cm wooden cube is about 75-90 g); friction ``FRICTION`` (0.6, wood 
 rubber or plastic).
 
 Novel objects are ``random_urdfs/NNN``. The split is fixed by id: **000-799 train,
-800-999 test**; test ids are never drawn with ``split="train"``. Their meshes are about
+800-999 test**; test ids are never drawn with ``split="train"``. ``split="pool"`` draws from
+the 40 train ids 000-039 only (``NOVEL_POOL_IDS``): a small object set that interaction episodes
+and the "seen objects" test scenes share, as the paper's real robot interacts with 41 training
+objects (the segmentation issue's bar is on test-split objects). Their meshes are about
 10 cm across at scale 1, too large for the 8.5 cm gripper, so they are loaded with a
 global scaling in ``NOVEL_SCALE`` (stored as ``size[0]``), i.e. roughly 4-6 cm.
 """
@@ -47,6 +50,8 @@ VPG_BLOCKS = (
 )
 NOVEL_TRAIN_IDS = tuple(range(0, 800))
 NOVEL_TEST_IDS = tuple(range(800, 1000))
+NOVEL_POOL_IDS = NOVEL_TRAIN_IDS[:40]
+NOVEL_SPLITS = {"train": NOVEL_TRAIN_IDS, "test": NOVEL_TEST_IDS, "pool": NOVEL_POOL_IDS}
 NOVEL_SCALE = (0.4, 0.6)
 OBJECT_MASS = 0.1
 FRICTION = 0.6
@@ -108,7 +113,7 @@ def sample_spec(object_set: str, split: str, rng: np.random.Generator) -> Object
     """Draw an object's kind, size and colour (pose left at the origin)."""
     color = tuple(float(c) for c in TABLEAU[rng.integers(len(TABLEAU))])
     if object_set == "novel":
-        ids = NOVEL_TRAIN_IDS if split == "train" else NOVEL_TEST_IDS
+        ids = NOVEL_SPLITS[split]
         s = float(rng.uniform(*NOVEL_SCALE))
         return ObjectSpec(f"urdf:{int(rng.choice(ids)):03d}", (s, s, s), color)
     if object_set == "vpg-blocks":

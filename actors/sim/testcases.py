@@ -13,7 +13,8 @@ give the same scene. Committed sets (``actors/testcases/``, :data:`DEFAULT_SETS`
 200 singulation trials with 6 toy blocks packed together, 100 with 6 novel objects of the test
 split packed together, 50 development trials like the first (seed 900000: the learning
 curve's and the heuristic's development, never a reported result), and 20 segmentation scenes
-for each of toy blocks 10 (random drop) / 18 (pile) and novel test-split objects 8 / 15; 50
+for each of toy blocks 10 (random drop) / 18 (pile) and novel test-split objects 8 / 15 (and
+``seen`` 8 / 15: the objects of the ``pool`` split, which interaction episodes may share); 50
 clearing trials each of 6 and 10 of VPG's blocks dropped at random (``sag eval clear``).
 ``sag testcases --only NAME --seed S --count N``
 makes fresh sets like them from other seeds (trials the project has never seen).
@@ -39,6 +40,10 @@ DEFAULT_SETS = {
     # VPG's blocks dropped at random, as Stage III's clutter trials (the segmenter's own domain)
     "segmentation-vpg-10": ("random", 10, "vpg-blocks", 20, 70_000),
     "singulation-novel-6": ("packed", 6, "novel", 100, 50_000),
+    # the novel objects of the `pool` split (ids 000-039), which the segmentation experiment's
+    # episodes draw from with `--exp novel_split=pool`: seen objects, unseen scenes
+    "segmentation-seen-8": ("random", 8, "novel", 20, 80_000),
+    "segmentation-seen-15": ("pile", 15, "novel", 20, 90_000),
     # development trials (seeds of the heuristic's development and of the learning curve):
     # never the figures a result is judged by
     "singulation-dev-6": ("packed", 6, "toy-blocks", 50, 900_000),
@@ -46,6 +51,8 @@ DEFAULT_SETS = {
     "clear-6": ("random", 6, "vpg-blocks", 50, 60_000),
     "clear-10": ("random", 10, "vpg-blocks", 50, 61_000),
 }
+#: the novel split each set draws from (every other novel set: ``test``)
+NOVEL_SPLIT_OF = {"segmentation-seen-8": "pool", "segmentation-seen-15": "pool"}
 
 
 @dataclass

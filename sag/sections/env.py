@@ -29,8 +29,9 @@ class EnvConfig:
         object_set: ``"toy-blocks"`` (generated basic shapes, every side 2.5-5 cm),
             ``"vpg-blocks"`` (VPG's eight blocks at their sizes, up to 10 cm long) or
             ``"novel"`` (pybullet_data ``random_urdfs``); see :mod:`actors.sim.objects`.
-        novel_split: which ids of the novel set to draw from: ``"train"`` (000-799) or
-            ``"test"`` (800-999); test ids are never used in training.
+        novel_split: which ids of the novel set to draw from: ``"train"`` (000-799),
+            ``"test"`` (800-999; never used in training) or ``"pool"`` (000-039, a part of the
+            train split: episodes and "seen objects" test scenes that share their objects).
         num_objects: objects per scene (VPG: 10 toy blocks; the paper's defaults are 10
             toy / 8 novel, cluttered 18 / 15; see :func:`default_num_objects`).
         layout: ``random`` (VPG's drop), ``pile`` (dense drop), ``packed`` (objects flat
@@ -119,7 +120,7 @@ class EnvConfig:
     """
 
     object_set: ObjectSet = "toy-blocks"
-    novel_split: Literal["train", "test"] = "train"
+    novel_split: Literal["train", "test", "pool"] = "train"
     num_objects: int = 10
     layout: Layout = "random"
     drop_margin: float = 0.1
