@@ -101,9 +101,10 @@ def _agrees(
     """Whether I_t+1 at (u, v) shows the colours ``lab0`` at depths ``z0`` (outside the image: no)."""
     h, w = depth1.shape
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    uc, vc = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
-    colour = np.linalg.norm(lab1[vc, uc] - lab0, axis=-1) <= cfg.rigid_color_tol
-    depth = np.abs(depth1[vc, uc] - z0) <= cfg.rigid_depth_tol_m
+    at = np.clip(v, 0, h - 1) * w + np.clip(u, 0, w - 1)  # flat indices: one gather per image
+    diff = lab1.reshape(-1, lab1.shape[-1])[at] - lab0
+    colour = np.einsum("...c,...c->...", diff, diff) <= cfg.rigid_color_tol**2
+    depth = np.abs(depth1.reshape(-1)[at] - z0) <= cfg.rigid_depth_tol_m
     return inside & colour & depth
 
 
@@ -131,12 +132,15 @@ def estimate_motion(
     px, py, pz = x[ys, xs], y[ys, xs], z[ys, xs]
     pivot = (float(px.mean()), float(py.mean()))
     depth0, depth1 = pair.depth_before.astype(np.float64), pair.depth_after.astype(np.float64)
+    blurred: dict[float, tuple[np.ndarray, ...]] = {}
 
     def search(
         thetas: np.ndarray, shifts_x: np.ndarray, shifts_y: np.ndarray, sigma: float, keep: int = 1
     ) -> list[Motion]:
-        blur = (lambda a: cv2.GaussianBlur(a, (0, 0), sigma)) if sigma > 0 else (lambda a: a)
-        l0, l1, d0, d1 = blur(lab0), blur(lab1), blur(depth0), blur(depth1)
+        if sigma not in blurred:  # each level's images once, for all its hypotheses
+            blur = (lambda a: cv2.GaussianBlur(a, (0, 0), sigma)) if sigma > 0 else (lambda a: a)
+            blurred[sigma] = blur(lab0), blur(lab1), blur(depth0), blur(depth1)
+        l0, l1, d0, d1 = blurred[sigma]
         pl, pd = l0[ys, xs], d0[ys, xs]
         th, sx, sy = (a.reshape(-1) for a in np.meshgrid(thetas, shifts_x, shifts_y, indexing="ij"))
         score = np.empty(len(th))
