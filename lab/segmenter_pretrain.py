@@ -42,6 +42,11 @@ from sag.sections.env import ObjectSet
 
 log = logging.getLogger(__name__)
 
+#: ``object_sets`` name of the novel objects' train split (ids 000-799): not the initial
+#: segmenter's domain but the supervised ceiling of fine-tuning (the simulator's masks of novel
+#: objects in many scenes; the test scenes hold the test split, ids 800-999)
+NOVEL_TRAIN = "novel-train"
+
 
 @dataclass(frozen=True)
 class PretrainConfig:
@@ -53,7 +58,9 @@ class PretrainConfig:
         min_objects / max_objects: objects per scene, uniform (the test sets hold 10 and 18).
         layouts: scene layouts, uniform.
         object_sets: object sets, uniform per scene (``toy-blocks``; ``vpg-blocks`` adds VPG's
-            eight blocks, up to 10 cm long, which Stage III's clutter trials drop).
+            eight blocks, up to 10 cm long, which Stage III's clutter trials drop;
+            ``novel-train`` the novel objects' train split, for the supervised ceiling of
+            fine-tuning only: :data:`NOVEL_TRAIN`).
         init_from: a segmenter checkpoint (``sag.maskrcnn.save_checkpoint``) whose weights the
             model starts from instead of random ones: a second phase of the same toy-block
             pretraining (its variant and sizes must be this recipe's); the optimizer and the
@@ -138,7 +145,10 @@ def render_dataset(coco_dir: Path, n: int, seed: int, pcfg: PretrainConfig, conf
                 "layout": str(rng.choice(list(pcfg.layouts))),
             }
             if pcfg.object_sets != ("toy-blocks",):  # the toy-only recipe's draws stay as they were
-                changes["object_set"] = str(rng.choice(list(pcfg.object_sets)))
+                chosen = str(rng.choice(list(pcfg.object_sets)))
+                changes["object_set"] = "novel" if chosen == NOVEL_TRAIN else chosen
+                if chosen == NOVEL_TRAIN:
+                    changes["novel_split"] = "train"
             env.cfg = dataclasses.replace(env.cfg, **changes)
             obs = env.reset(Stage.SINGULATION)
             masks = [m for m in (obs.seg == int(k) for k in obs.object_ids) if m.sum() >= pcfg.min_mask_px]
@@ -425,7 +435,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.minutes < 0:
         p.error("--minutes must be >= 0")
     pcfg = dataclasses.replace(QUICK if args.quick else PretrainConfig(), **changes)
-    known = tuple(o for o in typing.get_args(ObjectSet) if o != "novel")  # novel: the held-out domain
+    # novel: the held-out domain; novel-train (its train split) only for the supervised ceiling
+    known = tuple(o for o in typing.get_args(ObjectSet) if o != "novel") + (NOVEL_TRAIN,)
     if not pcfg.object_sets or any(o not in known for o in pcfg.object_sets):
         p.error(f"object_sets must name some of {', '.join(known)}, not {','.join(pcfg.object_sets)!r}")
     if pcfg.init_from and not Path(pcfg.init_from).is_file():

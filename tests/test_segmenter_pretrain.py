@@ -137,3 +137,24 @@ def test_a_second_phase_starts_from_a_checkpoint_on_vpg_blocks_too(tmp_path, cap
     other = ["--quick", "--out", str(tmp_path / "c"), "--threads", "1", "--exp", "min_size=200"]
     assert main(other + ["--exp", f"init_from={first}"]) == 2
     assert "not this recipe's" in capsys.readouterr().err
+
+
+def test_the_supervised_ceiling_draws_novel_objects_of_the_train_split_only(tmp_path, monkeypatch):
+    """``object_sets=novel-train`` (the supervised ceiling of fine-tuning, not an initial
+    segmenter): its scenes hold novel objects, drawn from the train split, never the test split."""
+    import dataclasses
+
+    import actors.sim.env as envmod
+    from lab.segmenter_pretrain import NOVEL_TRAIN, QUICK, render_dataset
+
+    drawn = []
+    real = envmod.sample_spec
+
+    def spy(object_set, split, rng):
+        drawn.append((object_set, split))
+        return real(object_set, split, rng)
+
+    monkeypatch.setattr(envmod, "sample_spec", spy)
+    pcfg = dataclasses.replace(QUICK, object_sets=(NOVEL_TRAIN,), min_objects=2, max_objects=3)
+    assert render_dataset(tmp_path / "coco", 2, 0, pcfg, None) >= 1
+    assert drawn and set(drawn) == {("novel", "train")}
