@@ -28,8 +28,10 @@ segmenter; ``--until label`` stops there), then 1, 5 and 6.
    what perfect label precision would give) and ``oracle`` (the simulator's masks of every
    visible object: what perfect precision and coverage would give); push masks from the pushed
    object's rigid motion (``labeler.push_label: rigid``, the default), and ``sag-ncut``, scored
-   but not fine-tuned on, with the paper's flow + normalized-cut push masks.  Label quality per variant: accepted pairs,
-   masks, and IoU of each push/grasp mask with the simulator's mask of the moved object.
+   but not fine-tuned on, with the paper's flow + normalized-cut push masks.  Label quality per
+   variant: accepted pairs, masks, and IoU of each push/grasp mask with the simulator's mask of
+   the moved object (a ceiling's IoU against the moved object is not a label quality: ``oracle``
+   labels every object).
 5. **Fine-tuning** (``<variant>.pt``): each dataset fine-tunes the initial segmenter with
    the paper's SGD (lr 0.0005, momentum 0.9, weight decay 1e-4), the same iterations.
 6. **Evaluation** (``segmentation.json`` / ``.md``): ``sag eval segmentation`` of the
