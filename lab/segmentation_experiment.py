@@ -299,11 +299,11 @@ def _gt_masks(pair) -> list[np.ndarray]:
     return [m for m in masks if int(m.sum()) >= ORACLE_MIN_PX]
 
 
-def _gt_mask_of(pair, mask: np.ndarray) -> np.ndarray:
-    """The simulator's mask of the object ``mask`` overlaps most (by IoU)."""
+def _gt_mask_of(gt: list[np.ndarray], mask: np.ndarray) -> np.ndarray:
+    """Of the simulator's masks ``gt`` (:func:`_gt_masks`), the one ``mask`` overlaps most (IoU)."""
     from labeler.carry import mask_iou
 
-    return max(_gt_masks(pair), key=lambda g: mask_iou(mask.astype(bool), g), default=mask.astype(bool))
+    return max(gt, key=lambda g: mask_iou(mask.astype(bool), g), default=mask.astype(bool))
 
 
 def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[str, Any]:
@@ -374,6 +374,7 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
         no_opf = label_pair(pair, None, nocarry, None, flow=flow)  # SaG without OPF
         sbi = frame_difference_mask(pair, lcfg)
         own = [(m, s) for m, s in zip(with_opf.masks, with_opf.sources) if s != CARRIED_SOURCE]
+        gt = _gt_masks(pair) if own else []  # the ceilings' masks, once per pair
         paper = label_pair(pair, clf, ncut, None, flow=flow)  # the paper's normalized-cut push masks
         results = {
             "sag-ncut": list(zip(paper.masks, paper.sources)),
@@ -383,8 +384,8 @@ def label(out: Path, paths: list[Path], lcfg, xcfg: ExperimentConfig) -> dict[st
             "sag-carried": list(zip(with_opf.masks, with_opf.sources)),
             "sag-noopf": list(zip(no_opf.masks, no_opf.sources)),
             "sbi": [(sbi, "sbi")] if sbi is not None else [],
-            "oracle-sag": [(_gt_mask_of(pair, m), s) for m, s in own],
-            "oracle": [(m, "oracle") for m in _gt_masks(pair)] if own else [],
+            "oracle-sag": [(_gt_mask_of(gt, m), s) for m, s in own],
+            "oracle": [(m, "oracle") for m in gt] if own else [],
         }
         for v, ms in results.items():
             if not ms:

@@ -146,9 +146,9 @@ def render_dataset(coco_dir: Path, n: int, seed: int, pcfg: PretrainConfig, conf
             }
             if pcfg.object_sets != ("toy-blocks",):  # the toy-only recipe's draws stay as they were
                 chosen = str(rng.choice(list(pcfg.object_sets)))
-                changes["object_set"] = "novel" if chosen == NOVEL_TRAIN else chosen
+                changes["object_set"] = chosen
                 if chosen == NOVEL_TRAIN:
-                    changes["novel_split"] = "train"
+                    changes.update(object_set="novel", novel_split="train")
             env.cfg = dataclasses.replace(env.cfg, **changes)
             obs = env.reset(Stage.SINGULATION)
             masks = [m for m in (obs.seg == int(k) for k in obs.object_ids) if m.sum() >= pcfg.min_mask_px]
