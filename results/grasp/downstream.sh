@@ -18,6 +18,7 @@
 #   bash results/grasp/downstream.sh train VARIANT SECONDS [--set ...]   # resumable: same VARIANT again
 #   bash results/grasp/downstream.sh eval VARIANT                        # -> results/grasp/downstream/VARIANT/
 #   bash results/grasp/downstream.sh fisher VARIANT REF...             # -> downstream/VARIANT/fisher.md
+#   bash results/grasp/downstream.sh fresh VARIANT TRIALS.jsonl OUT    # the committed checkpoint on other trials
 #   TAG=T (all): run runs/grasp-VARIANT-T and folder downstream/VARIANT-T, e.g. a row trained on
 #   from a committed checkpoint (`--set learner.init_from=...`) to another budget
 #
@@ -69,12 +70,20 @@ if [ "$what" = fisher ]; then  # one-sided Fisher tests of this row against each
   echo "$out/fisher.md"
   exit 0
 fi
-[ "$what" = eval ] || { echo "downstream.sh: train, eval or fisher, not $what" >&2; exit 2; }
+evalset=("${scene[@]}")
+for a in "${inputs[@]}"; do [ "$a" = --set ] || case "$a" in env.*) evalset+=(--set "$a") ;; esac; done
+if [ "$what" = fresh ]; then  # the row's committed checkpoint, greedy, on a trials file it never saw
+  trials=${3:?TRIALS.jsonl}; dest=${4:?OUT folder}
+  ckpt=$out/$variant${TAG:+-$TAG}.pt
+  [ -f "$ckpt" ] || { echo "downstream.sh fresh: $ckpt: no committed checkpoint for this row" >&2; exit 2; }
+  $SAG eval clear --policy sag --checkpoint "$ckpt" --mode $mode --workers 2 \
+    --trials-file "$trials" "${evalset[@]}" --out "$dest"
+  exit 0
+fi
+[ "$what" = eval ] || { echo "downstream.sh: train, eval, fisher or fresh, not $what" >&2; exit 2; }
 mkdir -p "$out"
 $SAG eval attempts --run "runs/$run_id" --last 1000 --out "$out"
 ckpt=$(ls "runs/$run_id"/checkpoints/ckpt-*.pt | tail -1)
-evalset=("${scene[@]}")
-for a in "${inputs[@]}"; do [ "$a" = --set ] || case "$a" in env.*) evalset+=(--set "$a") ;; esac; done
 for n in 6 10; do
   $SAG eval clear --policy sag --checkpoint "$ckpt" --mode $mode --workers 2 \
     --trials-file "actors/testcases/clear-$n.jsonl" "${evalset[@]}" --out "$out"
