@@ -7,7 +7,8 @@
 #           one), greedy, on fresh clear-6 and clear-10 trials (`sag testcases --seed`), with the
 #           settings of `downstream.sh eval`
 #   tests   one-sided Fisher tests: the scripted grasp against random on-mask; each row against VPG
-# Results that exist are kept (rerun after an interruption).
+#           (and a row trained with 10 blocks also against VPG trained with 10)
+# Results that exist are kept (rerun after an interruption); table.md gathers them.
 #   bash results/grasp/fresh.sh [SEED] [COUNT] [ATTEMPTS]     -> results/grasp/fresh/
 #   ROWS="vpg sag-10" bash results/grasp/fresh.sh ...         only these rows (VARIANT or VARIANT-TAG)
 #   OUT=DIR bash results/grasp/fresh.sh ...                     write there instead
@@ -46,10 +47,41 @@ for n in 6 10; do
     f=$out/$row/clear-sag-grasp-only-$(basename "$trials" .jsonl).json
     [ -f "$f" ] || TAG=$tag bash results/grasp/downstream.sh fresh "$variant" "$trials" "$out/$row"
   done
-  for row in $rows; do
-    [ "$row" = vpg ] && continue
-    $SAG eval compare "vpg=$out/vpg/clear-sag-grasp-only-$(basename "$trials" .jsonl).json" \
-      "$row=$out/$row/clear-sag-grasp-only-$(basename "$trials" .jsonl).json" > "$out/$row/fisher-vpg-clear-$n.md"
+  for row in $rows; do  # against VPG trained with the same number of blocks, and with 6
+    result() { echo "$out/$1/clear-sag-grasp-only-$(basename "$trials" .jsonl).json"; }
+    refs=vpg; [ "$row" != vpg-10 ] && [ "${row%-10}" != "$row" ] && refs="vpg vpg-10"
+    for ref in $refs; do
+      [ "$row" = "$ref" ] || [ ! -f "$(result "$ref")" ] ||
+        $SAG eval compare "$ref=$(result "$ref")" "$row=$(result "$row")" > "$out/$row/fisher-$ref-clear-$n.md"
+    done
   done
 done
+python - "$out" $rows <<'PY' > "$out/table.md"  # every figure above in two tables
+import json, sys
+from pathlib import Path
+from lab.evaluation.stats import wilson
+out, rows = Path(sys.argv[1]), sys.argv[2:]
+def pct(k, n):
+    lo, hi = wilson(k, n)
+    return f"{100 * k / n:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] ({k}/{n})"
+print("| blocks | grasp | success (95 % Wilson) | double grasps | descent stopped |")
+print("| --- | --- | --- | --- | --- |")
+for f in sorted((out / "grasps").glob("rg2-*.json"), key=lambda f: (json.load(open(f))["objects"], f.name)):
+    d = json.load(open(f))
+    what = {"random-none": "random pixel anywhere", "random-components": "random pixel on an object mask",
+            "heuristic-components": "scripted grasp"}[f"{d['policy']}-{d['segmenter']}"]
+    print(f"| {d['objects']} | {what} | {pct(d['summary']['k'], d['summary']['n'])} | {d['doubles']} | {d['blocked']} |")
+print()
+print("| row | trials | completion | grasp success | action efficiency | objects lost |")
+print("| --- | --- | --- | --- | --- | --- |")
+for trials in sorted({f.name for f in out.glob("*/clear-sag-grasp-only-*.json")}, key=lambda n: int(n.split("-")[-2])):
+    for row in rows:
+        f = out / row / trials
+        if f.exists():
+            s = json.load(open(f))["summary"]
+            c, g = s["completion"], s["grasp_success"]
+            print(f"| {row} | {trials.removeprefix('clear-sag-grasp-only-').removesuffix('.json')} | "
+                  f"{pct(c['k'], c['n'])} | {pct(g['k'], g['n'])} | {100 * s['action_efficiency']:.1f} % | "
+                  f"{s['objects_lost']} |")
+PY
 ls "$out"
