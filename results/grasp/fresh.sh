@@ -18,7 +18,6 @@ SAG=${SAG:-sag}
 seed=${1:-74000} count=${2:-30} attempts=${3:-200}
 out=${OUT:-results/grasp/fresh}
 mkdir -p "$out/grasps"
-scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
 
 # The grasp streams: the faithful-gripper/ commands with another seed.
 for n in 6 10; do
