@@ -34,6 +34,7 @@ done
 # The trained rows on fresh clutter trials.
 rows=${ROWS:-$(for d in results/grasp/downstream/*/; do r=$(basename "$d"); case $r in
   vpg | uois | sag | vpg-10 | uois-10 | sag-10) [ -f "$d/$r.pt" ] && echo "$r" ;; esac; done)}
+result() { echo "$out/$1/clear-sag-grasp-only-$(basename "$trials" .jsonl).json"; }  # row $1 on $trials
 for n in 6 10; do
   trials=$out/clear-$n-seed$((seed + 1000 * n)).jsonl
   [ -f "$trials" ] || {
@@ -43,11 +44,9 @@ for n in 6 10; do
   }
   for row in $rows; do
     variant=${row%-*}; tag=; [ "$variant" = "$row" ] || tag=${row##*-}
-    f=$out/$row/clear-sag-grasp-only-$(basename "$trials" .jsonl).json
-    [ -f "$f" ] || TAG=$tag bash results/grasp/downstream.sh fresh "$variant" "$trials" "$out/$row"
+    [ -f "$(result "$row")" ] || TAG=$tag bash results/grasp/downstream.sh fresh "$variant" "$trials" "$out/$row"
   done
   for row in $rows; do  # against VPG trained with the same number of blocks, and with 6
-    result() { echo "$out/$1/clear-sag-grasp-only-$(basename "$trials" .jsonl).json"; }
     refs=vpg; [ "$row" != vpg-10 ] && [ "${row%-10}" != "$row" ] && refs="vpg vpg-10"
     for ref in $refs; do
       [ "$row" = "$ref" ] || [ ! -f "$(result "$ref")" ] ||
@@ -58,18 +57,17 @@ done
 python - "$out" $rows <<'PY' > "$out/table.md"  # every figure above in two tables
 import json, sys
 from pathlib import Path
-from lab.evaluation.stats import wilson
 out, rows = Path(sys.argv[1]), sys.argv[2:]
-def pct(k, n):
-    lo, hi = wilson(k, n)
-    return f"{100 * k / n:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] ({k}/{n})"
+def pct(r):  # a result's rate (lab.evaluation.stats.rate) with its Wilson interval and counts
+    lo, hi = r["ci95"]
+    return f"{100 * r['rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] ({r['k']}/{r['n']})"
 print("| blocks | grasp | success (95 % Wilson) | double grasps | descent stopped |")
 print("| --- | --- | --- | --- | --- |")
 for f in sorted((out / "grasps").glob("rg2-*.json"), key=lambda f: (json.load(open(f))["objects"], f.name)):
     d = json.load(open(f))
     what = {"random-none": "random pixel anywhere", "random-components": "random pixel on an object mask",
             "heuristic-components": "scripted grasp"}[f"{d['policy']}-{d['segmenter']}"]
-    print(f"| {d['objects']} | {what} | {pct(d['summary']['k'], d['summary']['n'])} | {d['doubles']} | {d['blocked']} |")
+    print(f"| {d['objects']} | {what} | {pct(d['summary'])} | {d['doubles']} | {d['blocked']} |")
 print()
 print("| row | trials | completion | grasp success | action efficiency | objects lost |")
 print("| --- | --- | --- | --- | --- | --- |")
@@ -78,9 +76,8 @@ for trials in sorted({f.name for f in out.glob("*/clear-sag-grasp-only-*.json")}
         f = out / row / trials
         if f.exists():
             s = json.load(open(f))["summary"]
-            c, g = s["completion"], s["grasp_success"]
             print(f"| {row} | {trials.removeprefix('clear-sag-grasp-only-').removesuffix('.json')} | "
-                  f"{pct(c['k'], c['n'])} | {pct(g['k'], g['n'])} | {100 * s['action_efficiency']:.1f} % | "
+                  f"{pct(s['completion'])} | {pct(s['grasp_success'])} | {100 * s['action_efficiency']:.1f} % | "
                   f"{s['objects_lost']} |")
 PY
 ls "$out"
