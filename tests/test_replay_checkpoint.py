@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+import hashlib
+import os
+import tracemalloc
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
+import zstandard
 
 from replay.checkpoint import (
+    _HEADER,
+    FORMAT_VERSION,
+    MAGIC,
     CheckpointError,
+    _encode,
+    encode_checkpoint,
     decode_checkpoint,
     list_checkpoints,
     load_latest,
@@ -152,3 +162,46 @@ def test_an_inconsistent_state_is_rejected(tmp_path: Path) -> None:
     state["priorities"] = state["priorities"][:-1]
     with pytest.raises(ValueError, match="lengths"):
         Table.from_state(table.cfg, state)
+
+
+def _big_table(n: int = 80, item: int = 100_000) -> Table:
+    table = Table(TableConfig(name="push", max_items=2 * n), rng=0)
+    for i in range(n):
+        table.insert(os.urandom(item + i), {"reward": 0.0, "actor": "a0", "seq": i + 1})
+    return table
+
+
+def test_a_checkpoint_is_written_and_read_as_a_stream(tmp_path: Path) -> None:
+    """Writing holds no copy of the tables (the old single buffer held three: packed,
+    compressed, header + body); reading holds the tables and a bounded buffer, not the file
+    and the whole uncompressed document beside them."""
+    table = _big_table()
+    size = table.info()["bytes"]
+    tracemalloc.start()
+    try:
+        base = tracemalloc.get_traced_memory()[0]
+        path = save_checkpoint(tmp_path / "replay-00000001.ckpt", {"push": table})
+        written = tracemalloc.get_traced_memory()[1] - base
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        restored = read_tables(path)
+        read = tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+    assert restored["push"].state()["data"] == table.state()["data"]
+    assert written < 0.25 * size, (written, size)
+    assert read < 1.75 * size, (read, size)  # the tables themselves, and 1 MiB buffers
+
+
+def test_a_checkpoint_of_the_single_buffer_format_still_reads() -> None:
+    """Files written before the stream (one zstd frame with its content size) restore alike."""
+    table = _filled("push", 6)
+    packed = msgpack.packb({"created_unix": 1.0, "tables": {"push": table.state()}}, default=_encode, use_bin_type=True)
+    body = zstandard.ZstdCompressor(level=3).compress(packed)
+    blob = _HEADER.pack(MAGIC, FORMAT_VERSION, len(body), hashlib.sha256(body).digest()) + body
+    _assert_same_state(decode_checkpoint(blob)["tables"]["push"], table.state())
+    assert encode_checkpoint({"push": table})[_HEADER.size :] != body  # the stream's frame differs
+    extra = zstandard.ZstdCompressor(level=3).compress(packed + msgpack.packb(1))
+    blob = _HEADER.pack(MAGIC, FORMAT_VERSION, len(extra), hashlib.sha256(extra).digest()) + extra
+    with pytest.raises(CheckpointError, match="data after the document"):
+        decode_checkpoint(blob)
