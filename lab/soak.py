@@ -345,6 +345,7 @@ def soak(
     warmup_s: float = 120.0,
     sets: Sequence[str] = (),
     min_life_s: float = 900.0,
+    labelers: int = 1,
 ) -> SoakResult:
     rng = random.Random(seed)
     password = secrets.token_hex(12)
@@ -358,6 +359,8 @@ def soak(
         config,
         "--actors",
         str(actors),
+        "--labelers",
+        str(labelers),
         "--run-id",
         run_id,
         "--max-restarts",
@@ -378,7 +381,8 @@ def soak(
     rss: dict[str, list[tuple[float, int, int]]] = {}
     t_start = time.monotonic()
     try:
-        want = {"router", "replay", "learner", "labeler-0", *(f"actor-{i}" for i in range(actors))}
+        want = {"router", "replay", "learner", *(f"labeler-{i}" for i in range(labelers))}
+        want |= {f"actor-{i}" for i in range(actors)}
         deadline = time.monotonic() + 120
         while not want <= set(read_ports(run_dir).get("pids", {})):
             if time.monotonic() > deadline or up.poll() is not None:
@@ -600,6 +604,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", default="", metavar="FILE", help="also write the figures to FILE")
     p.add_argument("--config", default=str(DEFAULT_CONFIG), help="the cluster's config (default %(default)s)")
     p.add_argument("--actors", type=int, default=2)
+    p.add_argument(
+        "--labelers",
+        type=int,
+        default=1,
+        help="labeler processes (default 1; a soak whose labelling falls behind measures the backlog in Redis)",
+    )
     p.add_argument("--roles", default="", help="comma-separated roles to kill from (default: all)")
     p.add_argument("--runs-dir", default="", help="where the run goes (default: a temporary folder)")
     p.add_argument("--run-id", default="", help="run id (default soak-<time>)")
@@ -632,6 +642,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--kill-every {args.kill_every:g} is below 0 (0: no kills)")
     if args.actors < 1:
         p.error(f"--actors {args.actors} is below 1")
+    if args.labelers < 1:
+        p.error(f"--labelers {args.labelers} is below 1")
     if args.warmup < 0:
         p.error(f"--warmup {args.warmup:g} is below 0")
     if args.min_life < 0:
@@ -651,6 +663,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         warmup_s=args.warmup,
         sets=args.sets,
         min_life_s=args.min_life,
+        labelers=args.labelers,
     )
     print(table(res), flush=True)
     print(f"run folder: {runs_dir / run_id}")

@@ -160,6 +160,7 @@ def _run(args: list[str]):
         ["soak", "--duration", "0"],
         ["soak", "--kill-every", "-60"],
         ["soak", "--actors", "0"],
+        ["soak", "--labelers", "0"],
     ],
 )
 def test_commands_refuse_nonsense_counts(args):
