@@ -1,7 +1,7 @@
 """Mean and peak RSS (MB) of each sixth of a soak, per role, after the warm-up, and the range of
 every sample after it (BENCHMARKS.md):
 
-    python results/soak-sixths.py results/soak-60min-nokill.json
+    python results/soak-sixths.py results/soak-70min-nokill.json
 
 A role's sixths that keep rising are growth; sixths that move up and down are a plateau.
 Reads the soak JSON's ``rss_series`` ((t s, pid, MB) samples) and ``warmup_s``.
