@@ -38,17 +38,8 @@ ROOT = Path(__file__).resolve().parents[1]
 class _MallInfo2(ctypes.Structure):
     _fields_ = [
         (n, ctypes.c_size_t)
-        for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks")
-        + ("keepcost",)
+        for n in "arena ordblks smblks hblks hblkhd usmblks fsmblks uordblks fordblks keepcost".split()
     ]
-
-
-def _rss_mb() -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    return float("nan")
 
 
 def _smaps() -> dict[tuple[str, str], int]:
@@ -103,6 +94,7 @@ def _feeder(bcfg, rid: str, rate: float, duration: float, item: int, root: str) 
 
 def serve(args: argparse.Namespace) -> int:
     from lab.bench import common
+    from lab.soak import rss_kb
     from replay import heap
     from replay.server import ReplayMetrics, ReplayServer
     from sag.bus import Bus
@@ -129,7 +121,7 @@ def serve(args: argparse.Namespace) -> int:
             mi = libc.mallinfo2()
             row = {
                 "t": round(t),
-                "rss_mb": round(_rss_mb(), 1),
+                "rss_mb": round((rss_kb(os.getpid()) or 0) / 1024, 1),
                 "heap_in_use_mb": round((mi.uordblks + mi.hblkhd) / 2**20, 1),
                 "heap_free_mb": round(mi.fordblks / 2**20, 1),
                 "tables_mb": round(sum(tb.info()["bytes"] for tb in server.tables.values()) / 2**20, 1),
