@@ -223,6 +223,13 @@ def _parser() -> argparse.ArgumentParser:
         "--run", action="append", required=True, metavar="DIR", help="run folder (repeatable, in training order)"
     )
     at.add_argument("--last", type=positive_int, default=1000, help="attempts in the window")
+    at.add_argument(
+        "--first",
+        type=positive_int,
+        default=1000,
+        help="also the run's first N attempts from scratch (the paper's 'trained for 1000 epochs', "
+        "one attempt per epoch); none for a run started from a checkpoint",
+    )
     at.add_argument("--out", metavar="DIR", help="attempts.json, attempts.md, attempts.png")
     at.add_argument("--name", default="", help="this run's label in the plot's legend")
     at.add_argument(
@@ -339,6 +346,8 @@ def compare(a: str, b: str) -> str:
         if not (wa and wb):
             raise SystemExit(f"sag eval compare: {na} and {nb} must both be training-attempt windows")
         rows = [("last attempts", ra["window"], rb["window"])]
+        if ra.get("first") and rb.get("first"):  # both from scratch: the paper's 1000 epochs
+            rows.append(("first attempts", ra["first"], rb["first"]))
         return _rate_table(na, nb, rows, "window")
     if kinds == {"clear"}:  # completion and grasp success on the same clutter trials
         if ra.get("trials_file") != rb.get("trials_file"):
@@ -509,7 +518,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from lab.evaluation.output import load_json
 
         try:
-            result = attempts.evaluate(args.run, args.last)
+            result = attempts.evaluate(args.run, args.last, args.first)
             refs = []
             for item in args.reference:
                 label, sep, path = item.partition("=")

@@ -44,11 +44,12 @@ class State:
     Attributes:
         color: c_t, ``(H, W, 3)`` uint8 colour projection.
         depth: d_t, ``(H, W)`` float32 height above the table in metres.
-        mask: h_t, ``(H, W)`` uint8 in {0, 1}: the union of the segmentation hypotheses.
+        mask: h_t, ``(H, W)`` uint8 in {0, 1}: the union of the segmentation hypotheses
+            (``env.mask_h: separated``: less a gap where two of them meet).
         cluttered: m_t, ``(H, W)`` uint8 in {0, 1}: the most-cluttered mask
             (all ones in the grasping stage).
         labels: ``(H, W)`` int16 instance labels of the hypotheses (0 = none),
-            relabelled 1..n; h_t is ``labels > 0``.
+            relabelled 1..n; h_t is ``labels > 0`` (or within it, ``separated``).
         centers: ``(n, 2)`` float32 instance centres in metres (workspace frame x, y),
             from the axis-aligned boxes of the components.
     """

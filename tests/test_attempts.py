@@ -7,7 +7,7 @@ import json
 import pytest
 
 from lab.evaluate import main as eval_main
-from lab.evaluation.attempts import evaluate, window
+from lab.evaluation.attempts import evaluate, table, window
 
 
 def _write(run, rows):
@@ -78,3 +78,30 @@ def test_reference_rows_are_drawn_beside_the_run_and_bad_ones_refused(tmp_path, 
     assert eval_main(args + ["--reference", f"x={tmp_path / 'other.json'}"]) == 2
     assert "not a sag eval attempts result" in capsys.readouterr().err
     assert eval_main(args + ["--reference", f"x={tmp_path / 'nothing.json'}"]) == 2
+
+
+def test_the_first_window_counts_from_the_start_and_not_for_a_resumed_run(tmp_path, capsys):
+    # 120 attempts per 30 s; 30 % succeed in the first 600 s, 90 % after
+    rows = [_rec(30.0 * i, "actor-0", 120 * i, 36 * min(i, 20) + 108 * max(0, i - 20)) for i in range(1, 31)]
+    _write(tmp_path / "r", rows)
+    res = evaluate([str(tmp_path / "r")], 1000, first=1000)
+    f = res["first"]
+    assert (f["attempts_before"], f["n"], f["k"]) == (0, 1080, 36 * 9)  # recordings 1-9, from 0
+    assert f["rate"] == pytest.approx(0.3) and res["window"]["rate"] == pytest.approx(0.9, abs=0.01)
+    assert "the first 1000 | 1-1080 (n = 1080) | 324 | 30.0 %" in table(res)
+    # the same history, but the run started from a checkpoint: no from-scratch figure
+    (tmp_path / "r" / "config.yaml").write_text("learner:\n  init_from: runs/x/ckpt.pt\n")
+    res = evaluate([str(tmp_path / "r")], 1000, first=1000)
+    assert res["first"] is None and res["init_from"] == "runs/x/ckpt.pt"
+    assert eval_main(["attempts", "--run", str(tmp_path / "r"), "--out", str(tmp_path / "o")]) == 0
+    assert "started from runs/x/ckpt.pt" in (tmp_path / "o" / "attempts.md").read_text()
+    # two from-scratch runs compare on both windows
+    (tmp_path / "r" / "config.yaml").unlink()
+    _write(tmp_path / "s", [_rec(30.0 * i, "actor-0", 120 * i, 60 * i) for i in range(1, 31)])
+    for name in "rs":
+        assert eval_main(["attempts", "--run", str(tmp_path / name), "--out", str(tmp_path / f"o{name}")]) == 0
+    capsys.readouterr()
+    a, b = (f"{name}={tmp_path / f'o{name}' / 'attempts.json'}" for name in "rs")
+    assert eval_main(["compare", a, b]) == 0
+    out = capsys.readouterr().out
+    assert "| first attempts | 324/1080 = 30.0 % | 540/1080 = 50.0 %" in out and "| last attempts |" in out

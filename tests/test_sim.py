@@ -11,6 +11,7 @@ from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.env import SagEnv
 from actors.sim.objects import TOY_KINDS, ObjectSpec
 from actors.sim.policies import HeuristicPolicy, RandomPolicy
+from actors.sim.segmentation import separated
 from actors.sim.testcases import TestCase
 from sag.types import Action, Stage
 
@@ -70,6 +71,30 @@ def test_components_merge_touching_objects():
         np.testing.assert_array_equal(obs.state.cluttered, big.astype(np.uint8))
     finally:
         env.close()
+
+
+def test_separated_h_t_cuts_a_gap_where_two_hypotheses_meet():
+    labels = np.zeros((12, 16), np.int16)
+    labels[2:10, 1:7], labels[2:10, 7:13] = 1, 2  # two masks side by side, touching at columns 6|7
+    h = separated(labels, 2)
+    np.testing.assert_array_equal(h[2:10, 5:9], 0)  # 2 pixels cut on each side of the boundary
+    np.testing.assert_array_equal(h[2:10, 1:5], 1)  # no cut against the background
+    np.testing.assert_array_equal(h[2:10, 9:13], 1)
+    assert h[labels == 0].sum() == 0
+    # in the env: the simulator's masks of two touching cubes, as h_t
+    env = SagEnv(EnvConfig(segmenter="ground-truth", mask_h="separated"), seed=0)
+    try:
+        obs = env.reset(Stage.SINGULATION, cubes([(-0.5, 0.0), (-0.5 + CUBE + 0.001, 0.0), (-0.4, 0.12)]))
+        st = obs.state
+        assert st.labels.max() == 3 and (st.mask <= (st.labels > 0)).all()
+        np.testing.assert_array_equal(st.mask, separated(st.labels, 2))
+        assert 0 < (st.labels > 0).sum() - st.mask.sum() < 0.3 * st.mask.sum()
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="mask_h"):
+        EnvConfig(mask_h="edges")
+    with pytest.raises(ValueError, match="mask_gap_px"):
+        EnvConfig(mask_gap_px=0)
 
 
 def test_corruption():

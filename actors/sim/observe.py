@@ -8,7 +8,7 @@ import numpy as np
 
 from actors.sim.camera import Camera, Frame
 from sag.sections.env import WORKSPACE, EnvConfig
-from actors.sim.segmentation import finish_labels, make_segmenter
+from actors.sim.segmentation import finish_labels, make_segmenter, separated
 from sag.clutter import border_occupancy, clutter_features, ladder_threshold, most_cluttered_mask
 from sag.types import ClutterFeatures, State
 
@@ -54,10 +54,14 @@ class Observer:
         cluttered = most_cluttered_mask(labels, feats)
         r_b = border_occupancy(cluttered, proj.height)
         self._add("features", t0)
+        if self.cfg.mask_h == "separated":
+            mask = separated(labels, self.cfg.mask_gap_px)
+        else:
+            mask = (labels > 0).astype(np.uint8)
         state = State(
             color=color,
             depth=proj.height,
-            mask=(labels > 0).astype(np.uint8),
+            mask=mask,
             cluttered=cluttered,
             labels=labels,
             centers=centers,

@@ -37,6 +37,19 @@ def components(cfg: EnvConfig) -> Segmenter:
     return segment
 
 
+def separated(labels: np.ndarray, gap: int) -> np.ndarray:
+    """h_t as the hypotheses' union less every pixel within ``gap`` pixels (Chebyshev) of a
+    pixel of another hypothesis: a cut ``2 * gap`` pixels wide where two masks meet, none
+    where a mask meets the background."""
+    size = 2 * gap + 1
+    big = np.iinfo(np.int32).max
+    lab = labels.astype(np.int32)
+    hi = ndimage.maximum_filter(lab, size=size, mode="constant", cval=0)
+    lo = ndimage.minimum_filter(np.where(lab > 0, lab, big), size=size, mode="constant", cval=big)
+    inside = lab > 0
+    return (inside & (hi == lab) & (lo == lab)).astype(np.uint8)
+
+
 def _split(labels: np.ndarray, lab: int, new: int) -> None:
     """Split mask ``lab`` in two along its principal axis (in place); one half -> ``new``."""
     rr, cc = np.nonzero(labels == lab)

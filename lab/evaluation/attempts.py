@@ -9,7 +9,15 @@ therefore made of whole recordings: it starts at the latest recording that leave
 exact for the attempts it holds (the reported n is the window's, not ``last``). Exploration is
 included, as in the paper's training curves.
 
-    sag eval attempts --run runs/grasp-vpg --last 1000 --out DIR
+The paper trains its grasp-only rows "from scratch for 1000 epochs" and reports "the last 1000
+attempts": read with one grasp attempt per epoch (VPG's training loop executes one action per
+iteration), those are all of the run's attempts, the learning included. ``first`` is that
+reading: the attempts from the run's start to the first recording that holds at least ``first``
+of them, counted exactly because the actors' counters start at 0 with the run. It is only a
+from-scratch figure for a run that did not start from a checkpoint (``learner.init_from`` in the
+first run's ``config.yaml``); for one that did, it is ``None``.
+
+    sag eval attempts --run runs/grasp-vpg --last 1000 --first 1000 --out DIR
 """
 
 from __future__ import annotations
@@ -52,8 +60,30 @@ def window(points: list[tuple[float, float, float]], last: int, end: int | None 
     return None
 
 
-def evaluate(runs: Sequence[str], last: int) -> dict:
-    """The last-``last`` window of the (resumed) runs, in order, and the curve of such windows."""
+def first_window(points: list[tuple[float, float, float]], first: int) -> dict | None:
+    """The attempts from the start (0) to the first recording holding at least ``first`` of them;
+    None when the run has fewer."""
+    for t, a, s in points:
+        if a >= first:
+            return {"t_start_s": 0.0, "t_end_s": t, "attempts_before": 0, **rate(int(round(s)), int(round(a)))}
+    return None
+
+
+def started_from_checkpoint(run: str) -> str:
+    """The ``learner.init_from`` of a run folder's ``config.yaml`` ("" when none or no config)."""
+    path = Path(run) / "config.yaml"
+    if not path.exists():
+        return ""
+    import yaml
+
+    cfg = yaml.safe_load(path.read_text()) or {}
+    learner = cfg.get("learner") if isinstance(cfg, dict) else None
+    return str((learner or {}).get("init_from") or "") if isinstance(learner, dict) else ""
+
+
+def evaluate(runs: Sequence[str], last: int, first: int = 1000) -> dict:
+    """The last-``last`` window of the (resumed) runs, in order, the curve of such windows, and the
+    first ``first`` attempts of the first run when it started from scratch."""
     points: list[tuple[float, float, float]] = []
     offset_t = offset_a = offset_s = 0.0
     for run in runs:
@@ -73,10 +103,14 @@ def evaluate(runs: Sequence[str], last: int) -> dict:
         w = window(points, last, i)
         if w is not None and (not curve or points[i][1] - curve[-1]["attempts"] >= last / 4):
             curve.append({"attempts": int(round(points[i][1])), "minutes": points[i][0] / 60.0, **w})
+    init_from = started_from_checkpoint(runs[0])
     return {
         "what": "training-attempts",
         "runs": list(runs),
         "last": last,
+        "first_n": first,
+        "init_from": init_from,
+        "first": None if init_from else first_window(points, first),
         "attempts": int(round(points[-1][1])),
         "successes": int(round(points[-1][2])),
         "window": window(points, last),
@@ -85,20 +119,26 @@ def evaluate(runs: Sequence[str], last: int) -> dict:
 
 
 def table(result: dict) -> str:
-    w = result["window"]
     lines = [
-        f"Grasp success over the last {result['last']} training attempts (whole history recordings; "
-        f"every attempt the actors made, exploratory ones too if the run explored), runs {', '.join(result['runs'])}",
+        f"Grasp success over a training run's attempts (whole history recordings; every attempt the "
+        f"actors made, exploratory ones too if the run explored), runs {', '.join(result['runs'])}",
         "",
-        "| attempts in all | window | successes | success (95 % Wilson) |",
-        "| --- | --- | --- | --- |",
+        "| attempts in all | window | attempts | successes | success (95 % Wilson) |",
+        "| --- | --- | --- | --- | --- |",
     ]
-    if w is None:
-        lines.append(f"| {result['attempts']} | fewer than {result['last']} attempts | - | - |")
-    else:
+    rows = [(f"the last {result['last']}", result["window"], result["last"])]
+    if "first_n" in result:  # results written before the first window existed have none
+        rows.append((f"the first {result['first_n']}", result["first"], result["first_n"]))
+    for i, (label, w, n) in enumerate(rows):
+        if w is None:
+            resumed = i == 1 and result.get("init_from")
+            why = f"started from {result['init_from']}" if resumed else f"fewer than {n} attempts"
+            lines.append(f"| {result['attempts']} | {label} | {why} | - | - |")
+            continue
         lo, hi = w["ci95"]
+        end = w["attempts_before"] + w["n"]
         lines.append(
-            f"| {result['attempts']} | {w['attempts_before'] + 1}-{result['attempts']} (n = {w['n']}) | "
+            f"| {result['attempts']} | {label} | {w['attempts_before'] + 1}-{end} (n = {w['n']}) | "
             f"{w['k']} | {100 * w['rate']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] |"
         )
     return "\n".join(lines) + "\n"

@@ -10,6 +10,9 @@
 #   uois  the initial segmenter's masks as h_t (results/segmentation/initial/segmenter.pt): the UOIS-VPG analogue
 #   sag   the SaG fine-tuned segmenter's masks as h_t (SAG_SEGMENTER, default
 #         results/segmentation/finetune-r5/sag.pt): SaG-VPG
+#   sim   the simulator's own masks as h_t (env.segmenter ground-truth): what a perfect segmenter gives
+#   MASK_H=separated (any variant with h_t): h_t with a gap cut where two masks meet
+#         (env.mask_h), instead of their union, which d_t mostly shows already
 # and, for the Stage III comparison (issue #22 point 4), VPG itself:
 #   vpg-push-grasp  pushes and grasps, the primitive of the higher max Q at every step
 #         (env.primitive_choice policy), VPG's rewards (push 0.5 when the scene changed), no
@@ -22,19 +25,25 @@
 #   TAG=T (all): run runs/grasp-VARIANT-T and folder downstream/VARIANT-T, e.g. a row trained on
 #   from a committed checkpoint (`--set learner.init_from=...`) to another budget
 #
-# eval: success over the last 1,000 training attempts (`sag eval attempts`) and the greedy policy on
+# eval: success over the last 1,000 training attempts and over the first 1,000 from scratch (the
+# paper's "1000 epochs", `sag eval attempts`) and the greedy policy on
 # the committed clutter trials, 6 and 10 blocks (`sag eval clear --mode grasp-only`).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
-what=${1:?train or eval}; variant=${2:?vpg, uois, sag or vpg-push-grasp}
+what=${1:?train or eval}; variant=${2:?vpg, uois, sag, sim or vpg-push-grasp}
 case "$variant" in
   vpg) inputs=(--set env.segmenter=none --set net.use_mask_h=false) ;;
   uois) inputs=(--set env.segmenter=maskrcnn --set env.segmenter_checkpoint=results/segmentation/initial/segmenter.pt) ;;
   sag) inputs=(--set env.segmenter=maskrcnn --set "env.segmenter_checkpoint=${SAG_SEGMENTER:-results/segmentation/finetune-r5/sag.pt}") ;;
+  sim) inputs=(--set env.segmenter=ground-truth) ;;
   vpg-push-grasp) inputs=(--set env.segmenter=none --set net.use_mask_h=false --set env.primitive_choice=policy --set env.push_reward=vpg) ;;
-  *) echo "downstream.sh: unknown variant $variant (vpg, uois, sag or vpg-push-grasp)" >&2; exit 2 ;;
+  *) echo "downstream.sh: unknown variant $variant (vpg, uois, sag, sim or vpg-push-grasp)" >&2; exit 2 ;;
 esac
+if [ -n "${MASK_H:-}" ]; then
+  case "$variant" in vpg|vpg-push-grasp) echo "downstream.sh: MASK_H: $variant has no h_t" >&2; exit 2 ;; esac
+  inputs+=(--set "env.mask_h=$MASK_H")
+fi
 scene=(--set env.layout=random --set env.object_set=vpg-blocks --set env.gripper=rg2)
 run_id=grasp-$variant${TAG:+-$TAG}
 stage=2; mode=grasp-only
@@ -59,7 +68,7 @@ if [ "$what" = fisher ]; then  # one-sided Fisher tests of this row against each
     echo 'Made by `bash results/grasp/downstream.sh fisher '"$name $*"'` (`sag eval compare`, one-sided Fisher exact tests).'
     for ref in "$@"; do
       r=results/grasp/downstream/$ref
-      echo; echo "## Against $ref: success over the last 1,000 training attempts"; echo
+      echo; echo "## Against $ref: success over the last and the first 1,000 training attempts"; echo
       $SAG eval compare "$ref=$r/attempts.json" "$name=$out/attempts.json"
       for n in 6 10; do
         echo; echo "## Against $ref: the greedy policies on the committed clear-$n trials"; echo
@@ -82,7 +91,7 @@ if [ "$what" = fresh ]; then  # the row's committed checkpoint, greedy, on a tri
 fi
 [ "$what" = eval ] || { echo "downstream.sh: train, eval, fisher or fresh, not $what" >&2; exit 2; }
 mkdir -p "$out"
-$SAG eval attempts --run "runs/$run_id" --last 1000 --out "$out"
+$SAG eval attempts --run "runs/$run_id" --last 1000 --first 1000 --out "$out"
 ckpt=$(ls "runs/$run_id"/checkpoints/ckpt-*.pt | tail -1)
 for n in 6 10; do
   $SAG eval clear --policy sag --checkpoint "$ckpt" --mode $mode --workers 2 \

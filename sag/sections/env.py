@@ -16,6 +16,7 @@ PushReward = Literal["sag", "sag-density", "vpg"]
 GripperKind = Literal["legacy", "rg2", "panda"]
 PrimitiveChoice = Literal["stage", "policy"]
 MostClutteredTie = Literal["index", "nearest"]
+MaskInput = Literal["union", "separated"]
 LAYOUTS, SEGMENTERS, OBJECT_SETS, PUSH_REWARDS, GRIPPERS = (
     choices(t) for t in (Layout, Segmenter, ObjectSet, PushReward, GripperKind)
 )
@@ -52,6 +53,12 @@ class EnvConfig:
             ``maskrcnn`` (a checkpoint, through ``sag.maskrcnn.load_segmenter``) or ``none``
             (no hypotheses: VPG's input, h_t = 0; random grasps go anywhere).
         segmenter_checkpoint: the Mask R-CNN checkpoint path for ``maskrcnn``.
+        mask_h: what h_t holds of the hypotheses. ``union``: every hypothesis' pixels (the
+            paper's "object binary masks", merged), which for objects standing above the
+            table says little that d_t does not. ``separated``: the same with a gap of
+            ``mask_gap_px`` pixels cut where two hypotheses meet, so that h_t also shows where
+            one object ends and the next begins (``actors.sim.segmentation.separated``).
+        mask_gap_px: half the width (pixels) of that gap on each side of a boundary.
         component_height: height (m) above the table that counts as an object pixel.
         min_mask_pixels: hypotheses smaller than this many heightmap pixels are dropped.
         merge_prob: ground-truth corruption: probability that a pair of touching
@@ -140,6 +147,8 @@ class EnvConfig:
     num_rotations: int = 16
     segmenter: Segmenter = "components"
     segmenter_checkpoint: str = ""
+    mask_h: MaskInput = "union"
+    mask_gap_px: int = 2
     component_height: float = 0.01
     min_mask_pixels: int = 20
     merge_prob: float = 0.0
@@ -175,6 +184,8 @@ class EnvConfig:
         check_choices(self)
         if self.segmenter == "maskrcnn" and not self.segmenter_checkpoint:
             raise ValueError("segmenter 'maskrcnn' needs segmenter_checkpoint")
+        if self.mask_gap_px < 1:
+            raise ValueError(f"mask_gap_px must be >= 1, got {self.mask_gap_px}")
         if self.num_objects < 1:
             raise ValueError("num_objects must be >= 1")
         if self.num_rotations < 1:
