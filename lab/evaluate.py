@@ -239,6 +239,25 @@ def _parser() -> argparse.ArgumentParser:
         metavar="NAME=JSON",
         help="another row's attempts.json, drawn beside this one in attempts.png (repeatable)",
     )
+    rs = sub.add_parser(
+        "runs",
+        help="rows of several training runs each (their sag eval attempts results): each run, pooled, "
+        "and one-sided Fisher (pooled attempts) and permutation (runs) tests against a row",
+        description="Rows of several training runs each (lab/evaluation/runs.py): each run's rate over its "
+        "first (or last) attempts, the rows' mean and pooled rate, and against --against one-sided Fisher "
+        "tests on the pooled attempts and exact permutation tests on the runs' rates (the run as the unit).",
+    )
+    rs.add_argument(
+        "--row", action="append", required=True, metavar="NAME=JSON[,JSON...]", help="a row and its runs (repeatable)"
+    )
+    rs.add_argument(
+        "--window",
+        choices=("first", "window"),
+        default="first",
+        help="first: the first N attempts from scratch; window: the last N",
+    )
+    rs.add_argument("--against", metavar="NAME", help="the row the others are tested against")
+    rs.add_argument("--out", metavar="MD", help="also write the table here (and its .json beside it)")
     cv = sub.add_parser("curve", help="a training run's learning curve: its checkpoints on fixed trials")
     cv.add_argument(
         "--run",
@@ -513,6 +532,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         stem = Path(result["trials_file"]).stem
         return _finish(result, args, f"clear-{spec.label}-{args.mode}-{stem}")
+    if args.what == "runs":
+        from lab.evaluation import runs
+
+        try:
+            print(runs.main(args.row, args.window, args.against, args.out), end="")
+        except (OSError, ValueError) as exc:
+            print(f"sag eval runs: {exc}", file=sys.stderr)
+            return 2
+        return 0
     if args.what == "attempts":
         from lab.evaluation import attempts
         from lab.evaluation.output import load_json

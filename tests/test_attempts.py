@@ -105,3 +105,39 @@ def test_the_first_window_counts_from_the_start_and_not_for_a_resumed_run(tmp_pa
     assert eval_main(["compare", a, b]) == 0
     out = capsys.readouterr().out
     assert "| first attempts | 324/1080 = 30.0 % | 540/1080 = 50.0 %" in out and "| last attempts |" in out
+
+
+def test_rows_of_runs_pool_and_test_by_run_and_by_attempt(tmp_path, capsys):
+    from lab.evaluation.runs import permutation_greater
+
+    assert permutation_greater([3, 4, 5], [0, 1, 2]) == pytest.approx(1 / 20)  # the extreme split of C(6, 3)
+    assert permutation_greater([0, 1, 2], [3, 4, 5]) == 1.0
+    paths = {}
+    for name, per in (("a1", 20), ("a2", 30), ("b1", 60), ("b2", 70)):  # successes per 100 attempts
+        _write(tmp_path / name, [_rec(30.0 * i, "actor-0", 100 * i, per * i) for i in range(1, 13)])
+        assert eval_main(["attempts", "--run", str(tmp_path / name), "--out", str(tmp_path / f"o{name}")]) == 0
+        paths[name] = str(tmp_path / f"o{name}" / "attempts.json")
+    capsys.readouterr()
+    args = ["runs", "--row", f"a={paths['a1']},{paths['a2']}", "--row", f"b={paths['b1']},{paths['b2']}"]
+    assert eval_main(args + ["--against", "a", "--out", str(tmp_path / "t.md")]) == 0
+    out = capsys.readouterr().out
+    # 1,000 attempts each from scratch: a 200 + 300 of 2,000, b 600 + 700
+    assert "| a | 2 | 20.0 %, 30.0 % | 25.0 % | 500/2000 = 25.0 %" in out
+    assert "| b | 2 | 60.0 %, 70.0 % | 65.0 % | 1300/2000 = 65.0 %" in out
+    res = json.loads((tmp_path / "t.json").read_text())["rows"]["b"]["against"]
+    assert res["fisher_greater"] < 1e-12 and res["permutation_greater"] == pytest.approx(1 / 6)  # 2 runs: C(4, 2)
+    assert res["fisher_less"] == pytest.approx(1.0) and res["permutation_less"] == 1.0
+    # refused: no NAME=, a result of another kind, a run without the window, an unknown --against
+    (tmp_path / "other.json").write_text(json.dumps([1, 2]))
+    _write(tmp_path / "r", [_rec(30.0, "actor-0", 10, 5)])
+    assert eval_main(["attempts", "--run", str(tmp_path / "r"), "--out", str(tmp_path / "or")]) == 0
+    for bad, msg in (
+        (["--row", paths["a1"]], "NAME=JSON"),
+        (["--row", f"x={tmp_path / 'other.json'}"], "not a sag eval attempts result"),
+        (["--row", f"x={tmp_path / 'or' / 'attempts.json'}"], "no 'first' window"),
+        (["--row", f"x={paths['a1']}", "--against", "y"], "not one of the rows"),
+        (["--row", f"x={paths['a1']}", "--row", f"x={paths['a2']}"], "names repeat"),
+    ):
+        capsys.readouterr()
+        assert eval_main(["runs", *bad]) == 2
+        assert msg in capsys.readouterr().err
