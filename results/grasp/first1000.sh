@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# The paper's downstream experiment (Table "ablation2", issue #22 point 2) read as the paper
+# words it: grasp-only policies "trained from scratch for 1000 epochs", scored on "the last 1000
+# attempts", i.e. (one attempt per epoch, as VPG's loop executes one action per iteration) all
+# of a run's attempts, the learning included. Each row is several runs with other seeds,
+# because one run's first 1,000 attempts swing by far more than their Wilson interval.
+# Every run is results/grasp/downstream.sh's recipe (VPG's clutter, the RG2, VPG's blocks, no
+# exploration), trained to 560 learner steps (about 1,180 attempts at 4 samples per insert)
+# and read on its first 1,000 attempts (`sag eval attempts --first 1000`).
+#
+#   bash results/grasp/first1000.sh train ROW SEED    # -> runs/grasp-ROW-f1000-sSEED (about 8 min; 13 with a Mask R-CNN)
+#   bash results/grasp/first1000.sh collect ROW SEED  # -> results/grasp/first1000/ROW-sSEED/
+#   bash results/grasp/first1000.sh table             # -> results/grasp/first1000/table.md (+ .json)
+#
+# ROW: vpg (no segmentation), sim (the simulator's masks as h_t), sim-sep (the same with a gap cut
+# where two masks meet, env.mask_h separated), uois (the initial segmenter), sag (the SaG
+# fine-tuned segmenter). `table` also reads the seed-0 runs of results/grasp/downstream/{vpg,uois,sag}/,
+# trained with the same recipe to 2,646 steps: their first 1,000 attempts are the same protocol.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+SAG=${SAG:-sag}
+out=results/grasp/first1000
+what=${1:?train, collect or table}
+variant_of() { case "$1" in sim-sep) echo sim ;; *) echo "$1" ;; esac; }
+case "$what" in
+  train|collect)
+    row=${2:?ROW}; seed=${3:?SEED}
+    case "$row" in vpg|sim|sim-sep|uois|sag) ;; *) echo "first1000.sh: unknown row $row" >&2; exit 2 ;; esac
+    run=runs/grasp-$row-f1000-s$seed
+    if [ "$what" = train ]; then
+      mask=(); [ "$row" = sim-sep ] && mask=(env MASK_H=separated)
+      tag=f1000-s$seed; [ "$row" = sim-sep ] && tag=sep-f1000-s$seed
+      seeds=(); [ "$seed" = 0 ] || seeds=(--set "run.seed=$seed" --set "learner.seed=$seed")
+      "${mask[@]}" env TAG=$tag bash results/grasp/downstream.sh train "$(variant_of "$row")" 2400 \
+        --set learner.max_steps=560 "${seeds[@]}"
+      exit 0
+    fi
+    dest=$out/$row-s$seed; mkdir -p "$dest"
+    $SAG eval attempts --run "$run" --last 1000 --first 1000 --out "$dest" > /dev/null
+    cp "$run/history.jsonl" "$run/config.yaml" "$dest/"
+    ckpt=$(ls "$run"/checkpoints/ckpt-*.pt | tail -1)
+    cp "$ckpt" "$dest/last.pt"; (cd "$dest" && sha256sum last.pt | cut -d' ' -f1 > last.pt.sha256)
+    echo "$dest"
+    ;;
+  table)
+    rows=()
+    for row in vpg sim sim-sep uois sag; do
+      files=()
+      [ -f "results/grasp/downstream/$row/attempts.json" ] && files+=("results/grasp/downstream/$row/attempts.json")
+      for f in "$out/$row"-s*/attempts.json; do [ -f "$f" ] && files+=("$f"); done
+      [ ${#files[@]} -gt 0 ] && rows+=(--row "$row=$(IFS=,; echo "${files[*]}")")
+    done
+    $SAG eval runs "${rows[@]}" --window first --against vpg --out "$out/table.md"
+    ;;
+  *) echo "first1000.sh: train, collect or table, not $what" >&2; exit 2 ;;
+esac
