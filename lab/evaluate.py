@@ -258,6 +258,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     rs.add_argument("--against", metavar="NAME", help="the row the others are tested against")
     rs.add_argument("--out", metavar="MD", help="also write the table here (and its .json beside it)")
+    rs.add_argument(
+        "--plot",
+        metavar="PNG",
+        help="each run's success over its previous 200 attempts, from the history.jsonl beside its attempts.json",
+    )
     cv = sub.add_parser("curve", help="a training run's learning curve: its checkpoints on fixed trials")
     cv.add_argument(
         "--run",
@@ -536,7 +541,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from lab.evaluation import runs
 
         try:
-            print(runs.main(args.row, args.window, args.against, args.out), end="")
+            print(runs.main(args.row, args.window, args.against, args.out, args.plot), end="")
         except (OSError, ValueError) as exc:
             print(f"sag eval runs: {exc}", file=sys.stderr)
             return 2

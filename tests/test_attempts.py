@@ -127,6 +127,12 @@ def test_rows_of_runs_pool_and_test_by_run_and_by_attempt(tmp_path, capsys):
     res = json.loads((tmp_path / "t.json").read_text())["rows"]["b"]["against"]
     assert res["fisher_greater"] < 1e-12 and res["permutation_greater"] == pytest.approx(1 / 6)  # 2 runs: C(4, 2)
     assert res["fisher_less"] == pytest.approx(1.0) and res["permutation_less"] == 1.0
+    # the plot reads each run's history beside its attempts.json
+    assert eval_main(args + ["--plot", str(tmp_path / "runs.png")]) == 2
+    assert "no run has its history.jsonl" in capsys.readouterr().err
+    (tmp_path / "oa1" / "history.jsonl").write_text((tmp_path / "a1" / "history.jsonl").read_text())
+    assert eval_main(args + ["--plot", str(tmp_path / "runs.png")]) == 0
+    assert (tmp_path / "runs.png").stat().st_size > 0
     # refused: no NAME=, a result of another kind, a run without the window, an unknown --against
     (tmp_path / "other.json").write_text(json.dumps([1, 2]))
     _write(tmp_path / "r", [_rec(30.0, "actor-0", 10, 5)])

@@ -123,7 +123,54 @@ def table(summary: dict, window: str, against: str | None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(row_specs: Sequence[str], window: str, against: str | None, out: str | None) -> str:
+def plot(rows: list[tuple[str, list[tuple[str, dict]]]], out: Path, span: int = 200, upto: int = 1000) -> Path | None:
+    """Each run's success over its previous ``span`` attempts up to ``upto`` (from the
+    ``history.jsonl`` beside its attempts.json, as ``first1000.sh collect`` leaves it), one
+    colour a row; None when no run has its history beside it."""
+    from lab.evaluation.attempts import cumulative, window
+    from sag.history import load
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    drawn = False
+    for colour, (name, runs) in zip(itertools.cycle([f"C{i}" for i in range(10)]), rows):
+        for j, (path, _) in enumerate(runs):
+            hist = Path(path).parent / "history.jsonl"
+            if not hist.exists():
+                continue
+            points = cumulative(load(hist))
+            xs, ys = [], []
+            for i, (_, a, _) in enumerate(points):
+                w = window(points, span, i)
+                if w is not None and a <= upto + span:
+                    xs.append(a)
+                    ys.append(100 * w["rate"])
+            ax.plot(xs, ys, color=colour, alpha=0.8, label=name if j == 0 else None)
+            drawn = True
+    if not drawn:
+        plt.close(fig)
+        return None
+    ax.set(
+        xlabel="grasp attempts from scratch",
+        ylabel=f"success over the previous {span} (%)",
+        ylim=(0, 100),
+        title="grasp-only training, one line a run",
+    )
+    ax.axvline(upto, color="grey", lw=0.8, ls="--")
+    ax.legend(loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def main(row_specs: Sequence[str], window: str, against: str | None, out: str | None, png: str | None = None) -> str:
     rows = [load_row(spec, window) for spec in row_specs]
     names = [name for name, _ in rows]
     if len(set(names)) != len(names):
@@ -138,4 +185,6 @@ def main(row_specs: Sequence[str], window: str, against: str | None, out: str | 
         Path(out).with_suffix(".json").write_text(
             json.dumps({"window": window, "against": against, "rows": summary}, indent=1)
         )
+    if png and plot(rows, Path(png)) is None:
+        raise ValueError(f"--plot {png}: no run has its history.jsonl beside its attempts.json")
     return text

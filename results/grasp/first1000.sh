@@ -47,10 +47,10 @@ case "$what" in
     for row in vpg sim sim-sep uois sag; do
       files=()
       [ -f "results/grasp/downstream/$row/attempts.json" ] && files+=("results/grasp/downstream/$row/attempts.json")
-      for f in "$out/$row"-s*/attempts.json; do [ -f "$f" ] && files+=("$f"); done
+      for f in "$out/$row"-s[0-9]*/attempts.json; do [ -f "$f" ] && files+=("$f"); done
       [ ${#files[@]} -gt 0 ] && rows+=(--row "$row=$(IFS=,; echo "${files[*]}")")
     done
-    $SAG eval runs "${rows[@]}" --window first --against vpg --out "$out/table.md"
+    $SAG eval runs "${rows[@]}" --window first --against vpg --out "$out/table.md" --plot "$out/runs.png"
     ;;
   *) echo "first1000.sh: train, collect or table, not $what" >&2; exit 2 ;;
 esac
