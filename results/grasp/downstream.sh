@@ -22,6 +22,7 @@
 #   bash results/grasp/downstream.sh eval VARIANT                        # -> results/grasp/downstream/VARIANT/
 #   bash results/grasp/downstream.sh fisher VARIANT REF...             # -> downstream/VARIANT/fisher.md
 #   bash results/grasp/downstream.sh fresh VARIANT TRIALS.jsonl OUT    # the committed checkpoint on other trials
+#     (CKPT=PATH: another checkpoint of the row, e.g. first1000.sh's)
 #   TAG=T (all): run runs/grasp-VARIANT-T and folder downstream/VARIANT-T, e.g. a row trained on
 #   from a committed checkpoint (`--set learner.init_from=...`) to another budget
 #
@@ -83,7 +84,7 @@ evalset=("${scene[@]}")
 for a in "${inputs[@]}"; do [ "$a" = --set ] || case "$a" in env.*) evalset+=(--set "$a") ;; esac; done
 if [ "$what" = fresh ]; then  # the row's committed checkpoint, greedy, on a trials file it never saw
   trials=${3:?TRIALS.jsonl}; dest=${4:?OUT folder}
-  ckpt=$out/$variant${TAG:+-$TAG}.pt
+  ckpt=${CKPT:-$out/$variant${TAG:+-$TAG}.pt}
   [ -f "$ckpt" ] || { echo "downstream.sh fresh: $ckpt: no committed checkpoint for this row" >&2; exit 2; }
   $SAG eval clear --policy sag --checkpoint "$ckpt" --mode $mode --workers 2 \
     --trials-file "$trials" "${evalset[@]}" --out "$dest"

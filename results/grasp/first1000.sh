@@ -10,7 +10,8 @@
 #
 #   bash results/grasp/first1000.sh train ROW SEED    # -> runs/grasp-ROW-f1000-sSEED (about 8 min; 13 with a Mask R-CNN)
 #   bash results/grasp/first1000.sh collect ROW SEED  # -> results/grasp/first1000/ROW-sSEED/
-#   bash results/grasp/first1000.sh table             # -> results/grasp/first1000/table.md (+ .json)
+#   bash results/grasp/first1000.sh clear ROW SEED    # its last checkpoint, greedy, on the committed clear-6 trials
+#   bash results/grasp/first1000.sh table             # -> results/grasp/first1000/table.md (+ .json), runs.png
 #
 # ROW: vpg (no segmentation), sim (the simulator's masks as h_t), sim-sep (the same with a gap cut
 # where two masks meet, env.mask_h separated), uois (the initial segmenter), sag (the SaG
@@ -20,10 +21,10 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 SAG=${SAG:-sag}
 out=results/grasp/first1000
-what=${1:?train, collect or table}
+what=${1:?train, collect, clear or table}
 variant_of() { case "$1" in sim-sep) echo sim ;; *) echo "$1" ;; esac; }
 case "$what" in
-  train|collect)
+  train|collect|clear)
     row=${2:?ROW}; seed=${3:?SEED}
     case "$row" in vpg|sim|sim-sep|uois|sag) ;; *) echo "first1000.sh: unknown row $row" >&2; exit 2 ;; esac
     run=runs/grasp-$row-f1000-s$seed
@@ -35,7 +36,15 @@ case "$what" in
         --set learner.max_steps=560 "${seeds[@]}"
       exit 0
     fi
-    dest=$out/$row-s$seed; mkdir -p "$dest"
+    dest=$out/$row-s$seed
+    if [ "$what" = clear ]; then
+      [ -f "$dest/last.pt" ] || { echo "first1000.sh clear: $dest/last.pt: collect it first" >&2; exit 2; }
+      mask=(); [ "$row" = sim-sep ] && mask=(env MASK_H=separated)
+      "${mask[@]}" env CKPT="$dest/last.pt" bash results/grasp/downstream.sh fresh "$(variant_of "$row")" \
+        actors/testcases/clear-6.jsonl "$dest"
+      exit 0
+    fi
+    mkdir -p "$dest"
     $SAG eval attempts --run "$run" --last 1000 --first 1000 --out "$dest" > /dev/null
     cp "$run/history.jsonl" "$run/config.yaml" "$dest/"
     ckpt=$(ls "$run"/checkpoints/ckpt-*.pt | tail -1)
@@ -52,5 +61,5 @@ case "$what" in
     done
     $SAG eval runs "${rows[@]}" --window first --against vpg --out "$out/table.md" --plot "$out/runs.png"
     ;;
-  *) echo "first1000.sh: train, collect or table, not $what" >&2; exit 2 ;;
+  *) echo "first1000.sh: train, collect, clear or table, not $what" >&2; exit 2 ;;
 esac
