@@ -252,9 +252,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     rs.add_argument(
         "--window",
-        choices=("first", "window"),
+        choices=("first", "window", "completion", "grasp_success"),
         default="first",
-        help="first: the first N attempts from scratch; window: the last N",
+        help="first: the first N attempts from scratch; window: the last N (sag eval attempts results); "
+        "completion, grasp_success: of sag eval clear results",
     )
     rs.add_argument("--against", metavar="NAME", help="the row the others are tested against")
     rs.add_argument("--out", metavar="MD", help="also write the table here (and its .json beside it)")

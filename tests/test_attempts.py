@@ -147,3 +147,24 @@ def test_rows_of_runs_pool_and_test_by_run_and_by_attempt(tmp_path, capsys):
         capsys.readouterr()
         assert eval_main(["runs", *bad]) == 2
         assert msg in capsys.readouterr().err
+
+
+def test_rows_of_clear_results_compare_by_completion_and_grasp_success(tmp_path, capsys):
+    def clear(name, done, grasps_ok, grasps):
+        path = tmp_path / f"{name}.json"
+        summary = {"completion": {"k": done, "n": 50, "rate": done / 50}, "grasp_success": {}}
+        summary["grasp_success"] = {"k": grasps_ok, "n": grasps, "rate": grasps_ok / grasps}
+        path.write_text(json.dumps({"kind": "clear", "summary": summary}))
+        return str(path)
+
+    a = f"a={clear('a1', 40, 200, 300)},{clear('a2', 42, 210, 300)}"
+    b = f"b={clear('b1', 50, 290, 300)},{clear('b2', 49, 280, 300)}"
+    assert eval_main(["runs", "--row", a, "--row", b, "--window", "completion", "--against", "a"]) == 0
+    out = capsys.readouterr().out
+    assert "Completion of each run's checkpoint" in out and "| b | 2 | 100.0 %, 98.0 % | 99.0 % | 99/100" in out
+    assert eval_main(["runs", "--row", a, "--window", "grasp_success"]) == 0
+    assert "410/600" in capsys.readouterr().out
+    attempts = tmp_path / "att.json"
+    attempts.write_text(json.dumps({"what": "training-attempts", "first": None}))
+    assert eval_main(["runs", "--row", f"x={attempts}", "--window", "completion"]) == 2
+    assert "not a sag eval clear result" in capsys.readouterr().err

@@ -15,6 +15,9 @@ first 1,000 grasp attempts, for example, at 72 % and 46 %). So a row here is sev
 
     sag eval runs --row vpg=A/attempts.json,B/attempts.json --row sim=C/attempts.json,... \\
         --window first --against vpg --out table.md
+
+The same rows of ``sag eval clear`` results (each run's checkpoint on the same clutter trials)
+compare by ``--window completion`` or ``grasp_success``.
 """
 
 from __future__ import annotations
@@ -26,18 +29,26 @@ from typing import Sequence
 from lab.evaluation.output import load_json
 from lab.evaluation.stats import fisher_greater, rate
 
-WINDOWS = ("first", "window")
+
+ATTEMPT_WINDOWS = ("first", "window")  #: of a ``sag eval attempts`` result
+CLEAR_RATES = ("completion", "grasp_success")  #: of a ``sag eval clear`` result (its summary)
+WINDOWS = ATTEMPT_WINDOWS + CLEAR_RATES
 
 
 def load_row(spec: str, window: str) -> tuple[str, list[tuple[str, dict]]]:
-    """``NAME=JSON[,JSON...]`` -> (name, [(path, that window)]); refuses what is not a run's
-    attempts result or lacks the window."""
+    """``NAME=JSON[,JSON...]`` -> (name, [(path, that rate)]); refuses a result of the wrong kind
+    for ``window`` or one that lacks it."""
     name, sep, paths = spec.partition("=")
     if not sep or not name or not paths:
         raise ValueError(f"--row {spec!r}: NAME=JSON[,JSON...]")
     runs = []
     for path in paths.split(","):
         res = load_json(path)
+        if window in CLEAR_RATES:
+            if not isinstance(res, dict) or res.get("kind") != "clear":
+                raise ValueError(f"--row {name}: {path}: not a sag eval clear result (--window {window})")
+            runs.append((path, res["summary"][window]))
+            continue
         if not isinstance(res, dict) or res.get("what") != "training-attempts":
             raise ValueError(f"--row {name}: {path}: not a sag eval attempts result")
         w = res.get(window)
@@ -93,9 +104,14 @@ def summarize(rows: list[tuple[str, list[tuple[str, dict]]]], against: str | Non
 
 
 def table(summary: dict, window: str, against: str | None) -> str:
-    what = "the first attempts from scratch" if window == "first" else "the last attempts"
+    what = {
+        "first": "Grasp success over the first attempts from scratch of each training run",
+        "window": "Grasp success over the last attempts of each training run",
+        "completion": "Completion of each run's checkpoint on the clutter trials (sag eval clear)",
+        "grasp_success": "Grasp success of each run's checkpoint on the clutter trials (sag eval clear)",
+    }[window]
     lines = [
-        f"Grasp success over {what} of each training run (`sag eval runs --window {window}`)",
+        f"{what} (`sag eval runs --window {window}`)",
         "",
         "| row | runs | each run | mean of the runs | pooled (95 % Wilson) |"
         + (

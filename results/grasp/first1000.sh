@@ -11,7 +11,8 @@
 #   bash results/grasp/first1000.sh train ROW SEED    # -> runs/grasp-ROW-f1000-sSEED (about 8 min; 13 with a Mask R-CNN)
 #   bash results/grasp/first1000.sh collect ROW SEED  # -> results/grasp/first1000/ROW-sSEED/
 #   bash results/grasp/first1000.sh clear ROW SEED    # its last checkpoint, greedy, on the committed clear-6 trials
-#   bash results/grasp/first1000.sh table             # -> results/grasp/first1000/table.md (+ .json), runs.png
+#   bash results/grasp/first1000.sh table             # -> results/grasp/first1000/table.md (+ .json), runs.png,
+#                                                     #    clear-6-{completion,grasp_success}.md (+ .json)
 #
 # ROW: vpg (no segmentation), sim (the simulator's masks as h_t), sim-sep (the same with a gap cut
 # where two masks meet, env.mask_h separated), uois (the initial segmenter), sag (the SaG
@@ -60,6 +61,19 @@ case "$what" in
       [ ${#files[@]} -gt 0 ] && rows+=(--row "$row=$(IFS=,; echo "${files[*]}")")
     done
     $SAG eval runs "${rows[@]}" --window first --against vpg --out "$out/table.md" --plot "$out/runs.png"
+    # the 560-step checkpoints, greedy, on clear-6 (`clear`): this folder's runs only (the seed-0
+    # runs of ../downstream/ were evaluated at 2,646 steps)
+    rows=()
+    for row in vpg sim sim-sep uois sag; do
+      files=()
+      for f in "$out/$row"-s[0-9]*/clear-sag-grasp-only-clear-6.json; do [ -f "$f" ] && files+=("$f"); done
+      [ ${#files[@]} -gt 0 ] && rows+=(--row "$row=$(IFS=,; echo "${files[*]}")")
+    done
+    if [ ${#rows[@]} -gt 0 ]; then
+      for rate in completion grasp_success; do
+        $SAG eval runs "${rows[@]}" --window $rate --against vpg --out "$out/clear-6-$rate.md"
+      done
+    fi
     ;;
   *) echo "first1000.sh: train, collect, clear or table, not $what" >&2; exit 2 ;;
 esac
