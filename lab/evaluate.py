@@ -239,6 +239,8 @@ def _parser() -> argparse.ArgumentParser:
         metavar="NAME=JSON",
         help="another row's attempts.json, drawn beside this one in attempts.png (repeatable)",
     )
+    from lab.evaluation.runs import WINDOWS
+
     rs = sub.add_parser(
         "runs",
         help="rows of several training runs each (their sag eval attempts results): each run, pooled, "
@@ -252,7 +254,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     rs.add_argument(
         "--window",
-        choices=("first", "window", "completion", "grasp_success"),
+        choices=WINDOWS,
         default="first",
         help="first: the first N attempts from scratch; window: the last N (sag eval attempts results); "
         "completion, grasp_success: of sag eval clear results",

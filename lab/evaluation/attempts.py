@@ -76,9 +76,9 @@ def started_from_checkpoint(run: str) -> str:
         return ""
     import yaml
 
-    cfg = yaml.safe_load(path.read_text()) or {}
+    cfg = yaml.safe_load(path.read_text())
     learner = cfg.get("learner") if isinstance(cfg, dict) else None
-    return str((learner or {}).get("init_from") or "") if isinstance(learner, dict) else ""
+    return str(learner.get("init_from") or "") if isinstance(learner, dict) else ""
 
 
 def evaluate(runs: Sequence[str], last: int, first: int = 1000) -> dict:

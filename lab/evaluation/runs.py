@@ -61,15 +61,15 @@ def load_row(spec: str, window: str) -> tuple[str, list[tuple[str, dict]]]:
 
 def permutation_greater(a: Sequence[float], b: Sequence[float]) -> float:
     """Exact one-sided permutation p of mean(a) - mean(b) over every split of a + b."""
-    pooled = list(a) + list(b)
-    observed = sum(a) / len(a) - sum(b) / len(b)
-    splits = list(itertools.combinations(range(len(pooled)), len(a)))
-    hits = 0
-    for idx in splits:
-        sa = [pooled[i] for i in idx]
-        sb = [pooled[i] for i in range(len(pooled)) if i not in idx]
-        hits += sum(sa) / len(sa) - sum(sb) / len(sb) >= observed - 1e-12
-    return hits / len(splits)
+    pooled, na, nb = list(a) + list(b), len(a), len(b)
+    total = sum(pooled)
+
+    def diff(sum_a: float) -> float:
+        return sum_a / na - (total - sum_a) / nb
+
+    observed = diff(sum(a))
+    sums = [sum(pooled[i] for i in idx) for idx in itertools.combinations(range(na + nb), na)]
+    return sum(diff(x) >= observed - 1e-12 for x in sums) / len(sums)
 
 
 def summarize(rows: list[tuple[str, list[tuple[str, dict]]]], against: str | None) -> dict:

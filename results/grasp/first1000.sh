@@ -24,13 +24,24 @@ SAG=${SAG:-sag}
 out=results/grasp/first1000
 what=${1:?train, collect, clear or table}
 variant_of() { case "$1" in sim-sep) echo sim ;; *) echo "$1" ;; esac; }
+# --row ROW=FILE,... for every row with FILE under this folder's runs (and EXTRA, a folder, first)
+rows_of() {  # PATTERN [EXTRA]
+  local row f files
+  for row in vpg sim sim-sep uois sag; do
+    files=()
+    [ -n "${2:-}" ] && [ -f "$2/$row/$1" ] && files+=("$2/$row/$1")
+    for f in "$out/$row"-s[0-9]*/"$1"; do [ -f "$f" ] && files+=("$f"); done
+    [ ${#files[@]} -gt 0 ] && rows+=(--row "$row=$(IFS=,; echo "${files[*]}")")
+  done
+  return 0
+}
 case "$what" in
   train|collect|clear)
     row=${2:?ROW}; seed=${3:?SEED}
     case "$row" in vpg|sim|sim-sep|uois|sag) ;; *) echo "first1000.sh: unknown row $row" >&2; exit 2 ;; esac
     run=runs/grasp-$row-f1000-s$seed
+    mask=(); [ "$row" = sim-sep ] && mask=(env MASK_H=separated)
     if [ "$what" = train ]; then
-      mask=(); [ "$row" = sim-sep ] && mask=(env MASK_H=separated)
       tag=f1000-s$seed; [ "$row" = sim-sep ] && tag=sep-f1000-s$seed
       seeds=(); [ "$seed" = 0 ] || seeds=(--set "run.seed=$seed" --set "learner.seed=$seed")
       "${mask[@]}" env TAG=$tag bash results/grasp/downstream.sh train "$(variant_of "$row")" 2400 \
@@ -40,7 +51,6 @@ case "$what" in
     dest=$out/$row-s$seed
     if [ "$what" = clear ]; then
       [ -f "$dest/last.pt" ] || { echo "first1000.sh clear: $dest/last.pt: collect it first" >&2; exit 2; }
-      mask=(); [ "$row" = sim-sep ] && mask=(env MASK_H=separated)
       "${mask[@]}" env CKPT="$dest/last.pt" bash results/grasp/downstream.sh fresh "$(variant_of "$row")" \
         actors/testcases/clear-6.jsonl "$dest"
       exit 0
@@ -53,22 +63,11 @@ case "$what" in
     echo "$dest"
     ;;
   table)
-    rows=()
-    for row in vpg sim sim-sep uois sag; do
-      files=()
-      [ -f "results/grasp/downstream/$row/attempts.json" ] && files+=("results/grasp/downstream/$row/attempts.json")
-      for f in "$out/$row"-s[0-9]*/attempts.json; do [ -f "$f" ] && files+=("$f"); done
-      [ ${#files[@]} -gt 0 ] && rows+=(--row "$row=$(IFS=,; echo "${files[*]}")")
-    done
+    rows=(); rows_of attempts.json results/grasp/downstream
     $SAG eval runs "${rows[@]}" --window first --against vpg --out "$out/table.md" --plot "$out/runs.png"
     # the 560-step checkpoints, greedy, on clear-6 (`clear`): this folder's runs only (the seed-0
     # runs of ../downstream/ were evaluated at 2,646 steps)
-    rows=()
-    for row in vpg sim sim-sep uois sag; do
-      files=()
-      for f in "$out/$row"-s[0-9]*/clear-sag-grasp-only-clear-6.json; do [ -f "$f" ] && files+=("$f"); done
-      [ ${#files[@]} -gt 0 ] && rows+=(--row "$row=$(IFS=,; echo "${files[*]}")")
-    done
+    rows=(); rows_of clear-sag-grasp-only-clear-6.json
     if [ ${#rows[@]} -gt 0 ]; then
       for rate in completion grasp_success; do
         $SAG eval runs "${rows[@]}" --window $rate --against vpg --out "$out/clear-6-$rate.md"
