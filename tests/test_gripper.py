@@ -149,3 +149,72 @@ def test_no_segmenter_gives_vpg_its_blind_state_and_random_grasps_anywhere():
         assert not res.observation.state.mask.any()
     finally:
         env.close()
+
+
+def push_once(case, x, y, rotation=0, **env):
+    """One push from (x, y) with the rg2; (result, displacement of each object in m)."""
+    env = SagEnv(EnvConfig(segmenter="ground-truth", gripper="rg2", **env), seed=0)
+    try:
+        obs = env.reset(Stage.SINGULATION, case)
+        before = {int(b): p.copy() for b, p in zip(obs.object_ids, obs.object_poses)}
+        res = env.step(Action("push", *pixel(x, y), rotation))
+        after = {int(b): p for b, p in zip(res.observation.object_ids, res.observation.object_poses)}
+        return res, {b: float(np.linalg.norm(after[b][:3] - before[b][:3])) for b in before if b in after}
+    finally:
+        env.close()
+
+
+def stack(x, y):
+    """Two 5 cm cubes, one on the other: 10 cm tall, above the palm of a push at table height."""
+    return TestCase(
+        "stack",
+        objects=[
+            ObjectSpec("cube", (0.05,) * 3, (0.2, 0.6, 0.3), (x, y, 0.025 + 1e-4), (0, 0, 0, 1)),
+            ObjectSpec("cube", (0.05,) * 3, (0.6, 0.2, 0.3), (x, y, 0.075 + 2e-4), (0, 0, 0, 1)),
+        ],
+    )
+
+
+def test_rg2_push_whose_palm_lands_on_a_stack_stops_instead_of_dragging_it():
+    # the fingertip's start patch is free table (the stack's face is 1.5 cm ahead), but the palm,
+    # 5 cm above the tip and 6.5 cm ahead of it, lands on the 10 cm stack
+    res, moved = push_once(stack(-0.50, 0.05), -0.56, 0.05)
+    assert res.info["blocked"] and max(moved.values()) < 0.005 and not res.info["out_of_workspace_ids"]
+    # without the following-error stop the 100 N constraint drags the stack along the stroke
+    res, moved = push_once(stack(-0.50, 0.05), -0.56, 0.05, push_collision_stop=False)
+    assert res.info["blocked"] and min(moved.values()) > 0.03
+
+
+def test_rg2_push_over_free_table_is_unchanged_by_the_collision_stop():
+    for stop in (True, False):
+        res, moved = push_once(scene((*CUBE5, -0.50, 0.05)), -0.56, 0.05, push_collision_stop=stop)
+        assert not res.info["blocked"] and 0.06 < max(moved.values()) < 0.09
+
+
+@pytest.mark.parametrize(
+    "dx,dy,rotation,clear",
+    [
+        (0.06, 0.0, 0, False),  # the stack 6 cm ahead: under the palm, 6.5 cm long each way
+        (0.09, 0.0, 0, True),  # 9 cm ahead: the palm comes down in front of it, the stroke drives it
+        (-0.07, 0.0, 0, False),  # behind the start: under the palm too
+        (0.0, 0.06, 0, True),  # 6 cm beside a push along x: beyond the palm's 2 cm half-width
+        (0.0, 0.06, 4, False),  # the same start, pushing along y: now under the palm
+    ],
+)
+def test_palm_clear_predicts_which_rg2_pushes_land_on_a_stack(dx, dy, rotation, clear):
+    from actors.sim.pushes import palm_clear
+
+    cfg = EnvConfig(segmenter="ground-truth", gripper="rg2")
+    x, y = -0.50, 0.05
+    env = SagEnv(cfg, seed=0)
+    try:
+        depth = env.reset(Stage.SINGULATION, stack(x, y)).state.depth
+    finally:
+        env.close()
+    row, col = pixel(x - dx, y - dy)
+    assert bool(palm_clear(depth, rotation, cfg)[row, col]) == clear
+    res, _ = push_once(stack(x, y), x - dx, y - dy, rotation)
+    assert res.info["blocked"] == (not clear)
+    # the legacy gripper and the stop turned off predict no landing: their pushes are not stopped
+    for off in (EnvConfig(gripper="legacy"), EnvConfig(gripper="rg2", push_collision_stop=False)):
+        assert palm_clear(depth, rotation, off).all()

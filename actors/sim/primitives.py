@@ -25,6 +25,7 @@ from actors.sim.physics import Physics
 FINGER_STEPS = 120
 ARRIVE_TOL = 0.002  #: metres: a motion has arrived
 EXTRA_STEPS = 40  #: steps allowed after the pivot reached the goal
+MAX_LAG = 0.01  #: metres behind the commanded path at which a push's motion stops (free motion: 3.3 mm)
 LIFTED_MIN_Z = 0.03  #: legacy: an object's lowest point above the table that counts as lifted
 EMPTY_MARGIN = 0.002  #: legacy: finger travel short of closed that still means "closed on nothing"
 
@@ -50,11 +51,19 @@ class PrimitiveResult:
     double: bool = False
 
 
-def move_line(grip: Gripper, phys: Physics, goal: np.ndarray, cfg: EnvConfig, stop_force: float | None = None) -> bool:
+def move_line(
+    grip: Gripper,
+    phys: Physics,
+    goal: np.ndarray,
+    cfg: EnvConfig,
+    stop_force: float | None = None,
+    max_lag: float | None = None,
+) -> bool:
     """Drag the tool point in a straight line to ``goal``; return whether it arrived.
 
     With ``stop_force``, the motion stops where it is (and returns False) as soon as the
-    normal contact force on the gripper exceeds it.
+    normal contact force on the gripper exceeds it; with ``max_lag``, as soon as the tool
+    point is more than that (m) behind its commanded position (a following-error stop).
     """
     start = grip.target.copy()
     goal = np.asarray(goal, dtype=np.float64)
@@ -64,7 +73,9 @@ def move_line(grip: Gripper, phys: Physics, goal: np.ndarray, cfg: EnvConfig, st
     for k in range(1, n + 1):
         grip.pivot(start + (goal - start) * min(1.0, k / n))
         phys.step(1)
-        if stop_force is not None and grip.contact_force() > stop_force:
+        if (stop_force is not None and grip.contact_force() > stop_force) or (
+            max_lag is not None and float(np.linalg.norm(grip.target - grip.tool_position())) > max_lag
+        ):
             grip.pivot(grip.tool_position())
             phys.step(1)
             return False
@@ -86,12 +97,23 @@ def push(
     bodies: list[int],
     cfg: EnvConfig,
 ) -> PrimitiveResult:
-    """Closed gripper: come down at ``start``, push straight to ``end``, lift, park."""
+    """Closed gripper: come down at ``start``, push straight to ``end``, lift, park.
+
+    With ``cfg.push_collision_stop`` and a faithful preset (``rg2``, ``panda``), the descent
+    and the stroke stop where the tool point falls ``MAX_LAG`` behind its path; a push whose
+    descent stopped is not stroked, and the gripper lifts from where it stopped.
+    """
     s0 = phys.steps
+    lag = MAX_LAG if cfg.push_collision_stop and grip.spec.faithful_success else None
     grip.teleport(np.array([start[0], start[1], approach_z]), yaw, opening=0.0)
-    blocked = not move_line(grip, phys, start, cfg)
-    blocked |= not move_line(grip, phys, end, cfg)
-    move_line(grip, phys, np.array([end[0], end[1], approach_z]), cfg)
+    arrived = move_line(grip, phys, start, cfg, max_lag=lag)
+    blocked = not arrived
+    if arrived or lag is None:
+        blocked |= not move_line(grip, phys, end, cfg, max_lag=lag)
+    if lag is not None:
+        grip.target = grip.tool_position()  # a stopped motion lifts from where it stopped
+    here = grip.target
+    move_line(grip, phys, np.array([here[0], here[1], approach_z]), cfg)
     grip.park()
     phys.settle(bodies)
     return PrimitiveResult(steps=phys.steps - s0, blocked=blocked, end=np.asarray(end))

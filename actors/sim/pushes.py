@@ -9,14 +9,14 @@ that block and slides over it: VPG's no-op.
 
 :func:`push_candidates` is the set of start pixels at one rotation that can move something:
 the patch is free table, and the finger's swept path (its width included) meets an object
-pixel within the stroke. Exploration, the random baseline, the heuristic and the oracle all
-draw from it.
+pixel within the stroke, and (the faithful grippers, :func:`palm_clear`) the palm comes down
+on nothing. Exploration, the random baseline, the heuristic and the oracle all draw from it.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import ndimage
+from scipy import ndimage, signal
 
 from sag.sections.env import EnvConfig
 
@@ -35,6 +35,49 @@ def free_patch(height: np.ndarray, cfg: EnvConfig) -> np.ndarray:
     """``(H, W)`` bool: the push patch around each pixel holds no object (VPG's safe start)."""
     k = 2 * cfg.push_patch + 1
     return ndimage.maximum_filter(height, size=k, mode="nearest") < cfg.component_height
+
+
+def palm_clear(height: np.ndarray, rotation: int, cfg: EnvConfig) -> np.ndarray:
+    """``(H, W)`` bool: a push starting here at ``rotation`` lands no part of the palm on an object.
+
+    The faithful presets' palm (:mod:`actors.sim.gripper`: the RG2's is 13 x 4 cm, long along the
+    push) sits the finger length (5 cm) above the fingertip, so with
+    ``env.push_collision_stop`` a push whose palm would come down on anything taller than that
+    stops in its descent and is not stroked (:func:`actors.sim.primitives.push`): a start that
+    the gripper cannot reach. All True for the ``legacy`` gripper and with the stop off, whose
+    pushes are not stopped by a landing.
+    """
+    from actors.sim.gripper import SPECS
+
+    spec = SPECS[cfg.gripper]
+    if not (cfg.push_collision_stop and spec.faithful_success):
+        return np.ones(height.shape, dtype=bool)
+    tall = height >= cfg.push_tip_clearance + 2 * spec.finger_half[2]
+    if not tall.any():
+        return np.ones(height.shape, dtype=bool)
+    # a dilation by the (centrally symmetric) footprint, as an FFT convolution: 16 rotations of a
+    # 71 x 71 footprint cost a few ms this way, ndimage.binary_dilation 100 times that
+    foot = _palm_footprint(rotation, cfg, spec.palm_half[:2])
+    return signal.fftconvolve(tall.astype(np.float32), foot.astype(np.float32), mode="same") < 0.5
+
+
+def _palm_footprint(rotation: int, cfg: EnvConfig, half: tuple[float, float]) -> np.ndarray:
+    """The palm's rectangle (``half`` extents along and across the push, m) as a pixel mask
+    centred on the start, at ``rotation`` (centrally symmetric, so a dilation by it marks every
+    start whose palm covers a marked pixel)."""
+    key = (rotation, cfg.num_rotations, cfg.heightmap_resolution, tuple(half))
+    if key not in _PALMS:
+        res = cfg.heightmap_resolution
+        a = int(np.ceil(np.hypot(*half) / res))
+        dr, dc = np.mgrid[-a : a + 1, -a : a + 1] * res
+        yaw = rotation * 2 * np.pi / cfg.num_rotations
+        along = dc * np.cos(yaw) + dr * np.sin(yaw)
+        across = -dc * np.sin(yaw) + dr * np.cos(yaw)
+        _PALMS[key] = (np.abs(along) <= half[0]) & (np.abs(across) <= half[1])
+    return _PALMS[key]
+
+
+_PALMS: dict[tuple, np.ndarray] = {}
 
 
 def direction(rotation: int, num_rotations: int) -> np.ndarray:
@@ -75,14 +118,16 @@ def push_candidates(height: np.ndarray, rotation: int, cfg: EnvConfig, objects: 
     ``objects`` defaults to the heightmap pixels above ``component_height``.
     """
     occupied = height > cfg.component_height if objects is None else objects
-    return free_patch(height, cfg) & swept_hits(occupied, rotation, cfg)
+    return free_patch(height, cfg) & palm_clear(height, rotation, cfg) & swept_hits(occupied, rotation, cfg)
 
 
 def movable_pushes(height: np.ndarray, cfg: EnvConfig, objects: np.ndarray | None = None) -> np.ndarray:
     """``(k, H, W)`` bool: :func:`push_candidates` at every rotation (``actor.push_mask: movable``)."""
     occupied = height > cfg.component_height if objects is None else objects
     free = free_patch(height, cfg)
-    return np.stack([free & swept_hits(occupied, r, cfg) for r in range(cfg.num_rotations)])
+    return np.stack(
+        [free & palm_clear(height, r, cfg) & swept_hits(occupied, r, cfg) for r in range(cfg.num_rotations)]
+    )
 
 
 def ends_inside(shape: tuple[int, int], cfg: EnvConfig) -> np.ndarray:
@@ -116,7 +161,9 @@ def contact_pushes(height: np.ndarray, cfg: EnvConfig, reach_m: float = CONTACT_
     """``(k, H, W)`` bool: pushes from free table whose finger meets an object within ``reach_m``."""
     occupied = height > cfg.component_height
     free = free_patch(height, cfg)
-    return np.stack([free & swept_hits(occupied, r, cfg, reach_m) for r in range(cfg.num_rotations)])
+    return np.stack(
+        [free & palm_clear(height, r, cfg) & swept_hits(occupied, r, cfg, reach_m) for r in range(cfg.num_rotations)]
+    )
 
 
 def allowed_pushes(height: np.ndarray, cfg: EnvConfig, mode: str) -> np.ndarray | None:

@@ -99,6 +99,18 @@ class EnvConfig:
             (:mod:`actors.sim.pushes`).
         push_patch: half-size (pixels) of the patch whose maximum height sets the push
             height (VPG: finger width / 2 = 5 px).
+        push_collision_stop: the faithful gripper presets (``rg2``, ``panda``) only: a push's
+            descent and stroke stop where the tool point lags its commanded path by more than
+            ``actors.sim.primitives.MAX_LAG`` (1 cm; the constraint's lag in free motion is
+            3.3 mm at 0.2 m/s): a robot arm's following-error stop, as when the palm or a finger
+            lands on an object. A push whose descent stopped is not stroked: the gripper lifts
+            from where it stopped (``blocked`` in ``info``). Off, the 100 N constraint keeps
+            pressing whatever the gripper landed on and drags it along the stroke, which
+            launched blocks at up to 15 m/s out of VPG's clutter
+            (``results/stage3/first_push.py``); every row committed before this setting ran
+            with it off. With it on, the push candidates (every push mask, the heuristic,
+            exploration, the random floor) also leave out the starts whose palm would land
+            (``actors.sim.pushes.palm_clear``). ``legacy`` ignores it.
         grasp_depth: VPG's descent below the height at the grasp pixel (m).
         grasp_min_height: lowest tool-point height above the table (m) for a grasp.
         lift_height: tool-point height (m) a grasp lifts to before success is read.
@@ -166,6 +178,7 @@ class EnvConfig:
     push_edge_margin: float = 0.05
     push_tip_clearance: float = 0.003
     push_patch: int = 5
+    push_collision_stop: bool = True
     grasp_depth: float = 0.04
     grasp_min_height: float = 0.02
     lift_height: float = 0.15
