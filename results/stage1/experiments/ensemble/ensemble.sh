@@ -9,6 +9,11 @@
 #                        # rows sag-ensN[-VIEWS], --push-views VIEWS (none)
 #   bash results/stage1/experiments/ensemble/ensemble.sh fresh [N [ROWS]]  # and on N never-committed trials (ROWS:
 #                        # "heuristic sag-stage1 sag-ens3 sag-stage1-flip sag-ensN-flip"; sag-ens3 was run on the first 50)
+#   bash results/stage1/experiments/ensemble/ensemble.sh dev-ladder   # the four runs + mirror view on the 50 development
+#                        # trials, with and without the ladder at test time -> dev-ens4-flip{,-ladder}/, and sag.pt
+#                        # with it (dev-stage1-flip-ladder/; without it: ../views/dev-flip/)
+#   LADDER=1 (all, fresh): G, d(G) and m_t of the state at the smallest of 6-10 cm not yet met
+#                        # (`--set env.cluster_ladder=true`, test time only; the runs trained at 6 cm) -> rows ...-ladder
 #   bash results/stage1/experiments/ensemble/ensemble.sh fisher
 # The baselines get the same: `no-ht-ens2` is the two committed runs of SaG without h_t.
 set -euo pipefail
@@ -17,12 +22,14 @@ SAG=${SAG:-sag}
 here=results/stage1/experiments/ensemble
 s0=results/stage1/sag.pt s1=results/stage1/experiments/seed1/seed1.pt s2=$here/seed2.pt
 nh0=results/stage1/baselines/no-ht/no-ht.pt nh1=results/stage1/baselines/no-ht-1/no-ht-1.pt
+ladder=(); lsuffix=""
+[ "${LADDER:-0}" = 1 ] && { ladder=(--set env.cluster_ladder=true); lsuffix=-ladder; }
 ev() { local out=$1; shift; $SAG eval singulation --workers 2 --resume --push-mask inside --out "$out" "$@"; }
 # every run of the recipe committed: sag.pt, seed1 and the seedK.pt trained here (K = 2, 3, ...)
 members=("$s1" $(ls $here/seed[0-9]*.pt | sort -V))
 ens=(); for m in "${members[@]}"; do ens+=(--ensemble "$m"); done
 n_all=$(( ${#members[@]} + 1 ))
-case "${1:?train, dev, eval, all, fresh or fisher}" in
+case "${1:?train, dev, dev-ladder, eval, all, fresh or fisher}" in
   train)
     k=${2:-2}
     bash results/stage1/train.sh 4500 stage1-field-s$k --set net.q_upsample=centred --set net.push_lookahead=25 \
@@ -31,6 +38,14 @@ case "${1:?train, dev, eval, all, fresh or fisher}" in
     cp "$last" $here/seed$k.pt; (cd $here && sha256sum seed$k.pt | cut -d' ' -f1 > seed$k.pt.sha256)
     cp runs/stage1-field-s$k/config.yaml $here/seed$k-config.yaml
     cp runs/stage1-field-s$k/history.jsonl $here/seed$k-history.jsonl
+    ;;
+  dev-ladder)
+    dev=(--trials-file actors/testcases/singulation-dev-6.jsonl --push-views flip)
+    ev $here/dev-ens$n_all-flip --policy sag --checkpoint $s0 "${ens[@]}" "${dev[@]}"
+    ev $here/dev-ens$n_all-flip-ladder --policy sag --checkpoint $s0 "${ens[@]}" "${dev[@]}" --set env.cluster_ladder=true
+    ev $here/dev-stage1-flip-ladder --policy sag --checkpoint $s0 "${dev[@]}" --set env.cluster_ladder=true  # sag.pt alone
+    $SAG eval compare "ladder=$here/dev-ens$n_all-flip-ladder/singulation-sag.json" \
+      "flip=$here/dev-ens$n_all-flip/singulation-sag.json" --out $here/fisher-dev-ladder.md > /dev/null
     ;;
   dev)
     ev $here/dev-ens2 --policy sag --checkpoint $s0 --ensemble $s1 --trials-file actors/testcases/singulation-dev-6.jsonl
@@ -50,7 +65,8 @@ case "${1:?train, dev, eval, all, fresh or fisher}" in
         novel) t=(--trials-file actors/testcases/singulation-novel-6.jsonl) ;;
         *) echo "ensemble.sh all: toy or novel, not $set" >&2; exit 2 ;;
       esac
-      ev results/singulation/$set/sag-ens$n_all$suffix --policy sag --checkpoint $s0 "${ens[@]}" --push-views "$v" "${t[@]}"
+      ev results/singulation/$set/sag-ens$n_all$suffix$lsuffix --policy sag --checkpoint $s0 "${ens[@]}" --push-views "$v" \
+        "${ladder[@]}" "${t[@]}"
     done
     ;;
   fresh)
@@ -67,6 +83,8 @@ case "${1:?train, dev, eval, all, fresh or fisher}" in
         sag-ens3) ev $out/$row --policy sag --checkpoint $s0 --ensemble $s1 --ensemble $s2 "${t[@]}" ;;
         sag-stage1-flip) ev $out/$row --policy sag --checkpoint $s0 --push-views flip "${t[@]}" ;;
         sag-ens$n_all-flip) ev $out/$row --policy sag --checkpoint $s0 "${ens[@]}" --push-views flip "${t[@]}" ;;
+        sag-ens$n_all-flip-ladder) ev $out/$row --policy sag --checkpoint $s0 "${ens[@]}" --push-views flip \
+          --set env.cluster_ladder=true "${t[@]}" ;;
         *) echo "ensemble.sh fresh: no row $row" >&2; exit 2 ;;
       esac
     done
