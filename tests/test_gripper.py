@@ -218,3 +218,28 @@ def test_palm_clear_predicts_which_rg2_pushes_land_on_a_stack(dx, dy, rotation, 
     # the legacy gripper and the stop turned off predict no landing: their pushes are not stopped
     for off in (EnvConfig(gripper="legacy"), EnvConfig(gripper="rg2", push_collision_stop=False)):
         assert palm_clear(depth, rotation, off).all()
+
+
+def test_rg2_free_motion_lags_well_inside_the_collision_stop():
+    """The following-error stop (1 cm) sits well above the constraint's lag in free motion."""
+    from actors.sim import primitives
+
+    env = SagEnv(EnvConfig(segmenter="ground-truth", gripper="rg2"), seed=0)
+    try:
+        env.reset(Stage.SINGULATION, scene((*CUBE5, -0.40, 0.15)))
+        grip, phys, lags = env.gripper, env.physics, []
+        step = phys.step
+
+        def watched(n=1):
+            for _ in range(n):
+                step(1)
+                lags.append(float(np.linalg.norm(grip.target - grip.tool_position())))
+
+        phys.step = watched
+        grip.teleport(np.array([-0.60, -0.10, 0.15]), 0.0, opening=0.0)
+        assert primitives.move_line(grip, phys, np.array([-0.60, -0.10, 0.02]), env.cfg, max_lag=primitives.MAX_LAG)
+        assert primitives.move_line(grip, phys, np.array([-0.50, -0.10, 0.02]), env.cfg, max_lag=primitives.MAX_LAG)
+        print(f"max lag in free motion: {1000 * max(lags):.1f} mm")
+        assert 0 < max(lags) < primitives.MAX_LAG / 2
+    finally:
+        env.close()
