@@ -386,6 +386,7 @@ def test_clear_runs_a_real_trial_and_writes_its_table(tmp_path, capsys):
     t = doc["trials"][0]
     assert t["actions"] <= 4 and t["objects_start"] == 6 and doc["gripper"] == "rg2"
     assert t["actions"] == t["pushes"] + t["grasps"] and len(t["primitives"]) == t["actions"]
+    assert 0 <= t["pushes_blocked"] <= t["pushes"]
     assert t["completed"] == (t["objects_removed"] == 6)
     assert "completion" in capsys.readouterr().out
     assert main(["clear", "--policy", "heuristic", "--max-failures", "-1"]) == 2

@@ -57,7 +57,7 @@ def run_trial(job: tuple[int, str, int, str, int, int]) -> dict[str, Any]:
     t0 = time.perf_counter()
     stage = Stage.GRASPING if mode == "grasp-only" else Stage.COORDINATION
     actions: list[str] = []
-    grasps = successes = failures_in_row = 0
+    grasps = successes = failures_in_row = blocked = 0
     reason = ""
     try:
         obs = env.reset(stage, tc)
@@ -78,6 +78,8 @@ def run_trial(job: tuple[int, str, int, str, int, int]) -> dict[str, Any]:
             acted = w["policy"].act(obs, rng, env)
             res = env.step(acted.action)
             actions.append(acted.action.primitive)
+            if acted.action.primitive != GRASP:
+                blocked += bool(res.info.get("blocked"))
             if acted.action.primitive == GRASP:
                 grasps += 1
                 ok = bool(res.success)
@@ -106,6 +108,7 @@ def run_trial(job: tuple[int, str, int, str, int, int]) -> dict[str, Any]:
         "end_reason": reason,
         "actions": len(actions),
         "pushes": actions.count("push"),
+        "pushes_blocked": blocked,  # stopped in their descent or stroke (env.push_collision_stop)
         "grasps": grasps,
         "grasp_successes": successes,
         "primitives": "".join("p" if a == "push" else "g" for a in actions),
