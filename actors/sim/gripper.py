@@ -87,6 +87,12 @@ class GripperSpec:
     hold_steps: int
     finger_speed: float = 0.1
 
+    def push_stops(self, cfg) -> bool:
+        """Whether this preset's pushes stop on a following error (``env.push_collision_stop``;
+        the faithful presets only): :func:`actors.sim.primitives.push` stops them and
+        :func:`actors.sim.pushes.palm_clear` leaves out the starts where they would."""
+        return bool(cfg.push_collision_stop and self.faithful_success)
+
     @property
     def closed_q(self) -> float:
         """Joint travel at which the pads touch (half the opening)."""

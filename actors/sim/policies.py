@@ -12,7 +12,7 @@ import numpy as np
 
 from sag.sections.env import WORKSPACE, EnvConfig
 from actors.sim.env import Observation
-from actors.sim.pushes import SWEEP_HALF_PX, free_patch, palm_clear, sample_push
+from actors.sim.pushes import SWEEP_HALF_PX, reachable_starts, sample_push
 from sag.types import ANY, GRASP, PUSH, Action, Stage
 
 #: the heuristic's goal distance (m): pairs farther apart than this gain nothing more
@@ -146,8 +146,7 @@ class HeuristicPolicy:
         s, cfg, res = obs.state, self.cfg, self.res
         centers = s.centers.astype(np.float64)
         n = len(centers)
-        free = free_patch(s.depth, cfg)
-        palm = [palm_clear(s.depth, r, cfg) for r in range(self.k)]  # all True for the legacy gripper
+        starts = reachable_starts(s.depth, cfg)  # free patch and (faithful grippers) a palm that lands on nothing
         h, w = s.depth.shape
         base = spread(centers)
         stroke = cfg.push_length / res
@@ -171,7 +170,7 @@ class HeuristicPolicy:
                     gap = cfg.push_patch + 1 + extra  # patch edge clear of the object
                     x, y = cpx - (back + gap) * d
                     col, row = int(round(x)), int(round(y))
-                    if 0 <= row < h and 0 <= col < w and free[row, col] and palm[rot][row, col]:
+                    if 0 <= row < h and 0 <= col < w and starts[rot, row, col]:
                         break
                 else:
                     continue

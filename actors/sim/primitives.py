@@ -104,7 +104,7 @@ def push(
     descent stopped is not stroked, and the gripper lifts from where it stopped.
     """
     s0 = phys.steps
-    lag = MAX_LAG if cfg.push_collision_stop and grip.spec.faithful_success else None
+    lag = MAX_LAG if grip.spec.push_stops(cfg) else None
     grip.teleport(np.array([start[0], start[1], approach_z]), yaw, opening=0.0)
     arrived = move_line(grip, phys, start, cfg, max_lag=lag)
     blocked = not arrived

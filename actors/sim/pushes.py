@@ -50,7 +50,7 @@ def palm_clear(height: np.ndarray, rotation: int, cfg: EnvConfig) -> np.ndarray:
     from actors.sim.gripper import SPECS
 
     spec = SPECS[cfg.gripper]
-    if not (cfg.push_collision_stop and spec.faithful_success):
+    if not spec.push_stops(cfg):
         return np.ones(height.shape, dtype=bool)
     tall = height >= cfg.push_tip_clearance + 2 * spec.finger_half[2]
     if not tall.any():
@@ -59,6 +59,13 @@ def palm_clear(height: np.ndarray, rotation: int, cfg: EnvConfig) -> np.ndarray:
     # 71 x 71 footprint cost a few ms this way, ndimage.binary_dilation 100 times that
     foot = _palm_footprint(rotation, cfg, spec.palm_half[:2])
     return signal.fftconvolve(tall.astype(np.float32), foot.astype(np.float32), mode="same") < 0.5
+
+
+def reachable_starts(height: np.ndarray, cfg: EnvConfig) -> np.ndarray:
+    """``(k, H, W)`` bool: the start pixels of each rotation that a push can come down on:
+    :func:`free_patch` and :func:`palm_clear`."""
+    free = free_patch(height, cfg)
+    return np.stack([free & palm_clear(height, r, cfg) for r in range(cfg.num_rotations)])
 
 
 def _palm_footprint(rotation: int, cfg: EnvConfig, half: tuple[float, float]) -> np.ndarray:
@@ -124,10 +131,8 @@ def push_candidates(height: np.ndarray, rotation: int, cfg: EnvConfig, objects: 
 def movable_pushes(height: np.ndarray, cfg: EnvConfig, objects: np.ndarray | None = None) -> np.ndarray:
     """``(k, H, W)`` bool: :func:`push_candidates` at every rotation (``actor.push_mask: movable``)."""
     occupied = height > cfg.component_height if objects is None else objects
-    free = free_patch(height, cfg)
-    return np.stack(
-        [free & palm_clear(height, r, cfg) & swept_hits(occupied, r, cfg) for r in range(cfg.num_rotations)]
-    )
+    starts = reachable_starts(height, cfg)
+    return np.stack([starts[r] & swept_hits(occupied, r, cfg) for r in range(cfg.num_rotations)])
 
 
 def ends_inside(shape: tuple[int, int], cfg: EnvConfig) -> np.ndarray:
@@ -160,10 +165,8 @@ def _ends_inside(shape: tuple[int, int], cfg: EnvConfig, margin: float) -> np.nd
 def contact_pushes(height: np.ndarray, cfg: EnvConfig, reach_m: float = CONTACT_M) -> np.ndarray:
     """``(k, H, W)`` bool: pushes from free table whose finger meets an object within ``reach_m``."""
     occupied = height > cfg.component_height
-    free = free_patch(height, cfg)
-    return np.stack(
-        [free & palm_clear(height, r, cfg) & swept_hits(occupied, r, cfg, reach_m) for r in range(cfg.num_rotations)]
-    )
+    starts = reachable_starts(height, cfg)
+    return np.stack([starts[r] & swept_hits(occupied, r, cfg, reach_m) for r in range(cfg.num_rotations)])
 
 
 def allowed_pushes(height: np.ndarray, cfg: EnvConfig, mode: str) -> np.ndarray | None:

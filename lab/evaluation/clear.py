@@ -43,6 +43,11 @@ MODES = ("sag", "grasp-only", "vpg")
 MAX_FAILURES = 10  #: VPG: a run fails after more than this many consecutive failed grasps
 
 
+def trial_seeds(seed: int, n: int) -> list[int]:
+    """The env / policy seed of each of ``n`` runs of an evaluation at ``seed``."""
+    return [int(seed) * 1_000_003 + 70_000 + i for i in range(n)]
+
+
 def run_trial(job: tuple[int, str, int, str, int, int]) -> dict[str, Any]:
     """One run: ``(index, test case JSON, seed, mode, max actions, max consecutive failures)``."""
     from actors.sim.env import SagEnv
@@ -78,13 +83,13 @@ def run_trial(job: tuple[int, str, int, str, int, int]) -> dict[str, Any]:
             acted = w["policy"].act(obs, rng, env)
             res = env.step(acted.action)
             actions.append(acted.action.primitive)
-            if acted.action.primitive != GRASP:
-                blocked += bool(res.info.get("blocked"))
             if acted.action.primitive == GRASP:
                 grasps += 1
                 ok = bool(res.success)
                 successes += ok
                 failures_in_row = 0 if ok else failures_in_row + 1
+            else:
+                blocked += bool(res.info.get("blocked"))
             obs = res.observation
             why = res.info.get("done_reason", "")
             if res.done and why not in ("workspace-empty", "object-lost"):
@@ -176,7 +181,7 @@ def evaluate(
     limit = max_actions if max_actions is not None else 3 * n_obj + cfg.max_pushes  # see --max-actions
     if limit < 1 or max_failures < 0:
         raise ValueError(f"max_actions must be >= 1 and max_failures >= 0, got {limit}, {max_failures}")
-    seeds = [int(seed) * 1_000_003 + 70_000 + i for i in range(len(cases))]
+    seeds = trial_seeds(seed, len(cases))
     jobs = [(i, c.to_json(), s, mode, limit, max_failures) for i, (c, s) in enumerate(zip(cases, seeds))]
     t0 = time.perf_counter()
     out = run_parallel(

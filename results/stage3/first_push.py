@@ -50,6 +50,7 @@ def one_trial(index: int, line: str, seed: int, policy, cfg) -> dict:
         obs = env.reset(Stage.COORDINATION, tc)
         bodies = list(env.bodies)
         before = scene.poses(env.client, bodies)[:, :2]
+        kinds = {b: s.kind for b, s in zip(bodies, env.object_specs())}
         acted = policy.act(obs, rng, env)
         a = acted.action
         peak = [0.0]  # the fastest any object moved during the action (m/s)
@@ -67,7 +68,6 @@ def one_trial(index: int, line: str, seed: int, policy, cfg) -> dict:
         out = [int(b) for b in res.info.get("out_of_workspace_ids", [])]
         moved = [int(b) for b in res.info.get("moved_ids", [])]
         blocked = bool(res.info.get("blocked"))
-        kinds = {b: env._specs[b].kind for b in bodies}
     finally:
         env.close()
     (x0, _), (y0, _), _ = WORKSPACE
@@ -111,6 +111,7 @@ def _angle(v: np.ndarray, u: np.ndarray) -> float:
 
 
 def main(argv=None) -> int:
+    from lab.evaluation.clear import trial_seeds
     from lab.evaluation.common import env_config
     from lab.evaluation.policies import PolicySpec, build
     from actors.sim.testcases import load_testcases
@@ -143,7 +144,7 @@ def main(argv=None) -> int:
         push_mask="inside",
     )
     policy = build(spec, cfg)
-    seeds = [70_000 + i for i in range(len(cases))]  # lab.evaluation.clear.evaluate at seed 0
+    seeds = trial_seeds(0, len(cases))  # as `sag eval clear` at its default seed
     rows = [one_trial(i, c.to_json(), s, policy, cfg) for i, (c, s) in enumerate(zip(cases, seeds))]
     if args.json:
         Path(args.json).write_text("".join(json.dumps(r) + "\n" for r in rows))
@@ -152,7 +153,7 @@ def main(argv=None) -> int:
     lost_d = [d for r in lost for d in r["lost_edge_distance"]]
     first = sum(x for r in lost for x in r["lost_is_first_met"])
     n_lost = sum(len(r["lost"]) for r in lost)
-    all_d = np.concatenate([[r["edge_distance_min"]] for r in rows])
+    all_d = np.array([r["edge_distance_min"] for r in rows])
     lines = [
         f"# The first action of Stage III on `{args.trials_file}` (edge margin {args.edge} m)",
         "",
