@@ -55,8 +55,8 @@ def palm_clear(height: np.ndarray, rotation: int, cfg: EnvConfig) -> np.ndarray:
     tall = height >= cfg.push_tip_clearance + 2 * spec.finger_half[2]
     if not tall.any():
         return np.ones(height.shape, dtype=bool)
-    # a dilation by the (centrally symmetric) footprint, as an FFT convolution: 16 rotations of a
-    # 71 x 71 footprint cost a few ms this way, ndimage.binary_dilation 100 times that
+    # a dilation by the (centrally symmetric) footprint, as an FFT convolution: for a footprint
+    # this large (71 x 71 pixels) far cheaper than ndimage.binary_dilation, and the same result
     foot = _palm_footprint(rotation, cfg, spec.palm_half[:2])
     return signal.fftconvolve(tall.astype(np.float32), foot.astype(np.float32), mode="same") < 0.5
 
