@@ -480,6 +480,16 @@ def _finish(result: dict, args, stem: str) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    from sag.config import ConfigError
+
+    try:
+        return _run(args)
+    except ConfigError as exc:  # a --set or --config the env / network cannot take
+        print(f"sag eval {args.what}: {exc}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.what == "singulation":
         from lab.evaluation.singulation import evaluate
 

@@ -390,6 +390,9 @@ def test_clear_runs_a_real_trial_and_writes_its_table(tmp_path, capsys):
     assert t["completed"] == (t["objects_removed"] == 6)
     assert "completion" in capsys.readouterr().out
     assert main(["clear", "--policy", "heuristic", "--max-failures", "-1"]) == 2
+    capsys.readouterr()
+    assert main(["clear", "--policy", "heuristic", "--trials", "1", "--set", "env.push_collision_stop=maybe"]) == 2
+    assert "env.push_collision_stop: expected bool" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------ does Q rank pushes
